@@ -116,6 +116,7 @@ SWITCHES = [
     ("sgm", {"sgm": True}),
     ("left_right_check", {"left_right_check": True, "interpolate": True}),
     ("subpixel", {"subpixel": True}),
+    ("disparity_offset", {"disparity_offset": 0.4}),
     ("median", {"median": True}),
     ("bilateral", {"bilateral": True, "blur_sigma": 2.0, "blur_threshold": 3.0}),
 ]
@@ -127,6 +128,14 @@ def test_every_switch_changes_the_chain(name: str, switch: dict) -> None:
     base = run(StereoPipeline(**OFF), case)
     changed = run(StereoPipeline(**{**OFF, **switch}), case)
     assert not torch.equal(base["disp"], changed["disp"]), f"turning on {name} changed nothing"
+
+
+def test_disparity_offset_shifts_and_clamps() -> None:
+    case = noisy_case()
+    base = run(StereoPipeline(**OFF), case)["disp"]
+    shifted = run(StereoPipeline(**{**OFF, "disparity_offset": 0.4}), case)["disp"]
+    assert torch.allclose(shifted, (base - 0.4).clamp_min(0))
+    assert bool((shifted == 0).any()) and bool((shifted >= 0).all())
 
 
 def test_left_right_check_without_interpolation_only_labels() -> None:

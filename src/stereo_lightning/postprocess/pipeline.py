@@ -301,6 +301,9 @@ class StereoPipeline(nn.Module):
         conf_threshold: τ2 of the confidence clause (used only when the selector gives confidences).
         conf_margin: τ3 of the confidence clause.
         subpixel: parabola sub-pixel enhancement on the left post-SGM volume.
+        disparity_offset: subtracted from every disparity after the sub-pixel step (results clamped at 0): a
+            calibration of a network's systematic sub-pixel shift (the CNES accurate Middlebury weights predict
+            about 0.4 px too much, ``docs/pipeline.md``); 0 = off.
         median: 5×5 median (``median_size``).
         median_size: odd median window.
         bilateral: the gated Gaussian filter (``blur_sigma``, ``blur_threshold``).
@@ -331,6 +334,7 @@ class StereoPipeline(nn.Module):
         conf_threshold: float = 0.7,
         conf_margin: float = 0.1,
         subpixel: bool = True,
+        disparity_offset: float = 0.0,
         median: bool = True,
         median_size: int = 5,
         bilateral: bool = True,
@@ -362,6 +366,7 @@ class StereoPipeline(nn.Module):
         )
         self.interpolate = bool(interpolate)
         self.subpixel = bool(subpixel)
+        self.disparity_offset = float(disparity_offset)
         self.median: MedianFilter | None = MedianFilter(median_size) if median else None
         self.bilateral: GatedGaussianFilter | None = (
             GatedGaussianFilter(blur_sigma, blur_threshold) if bilateral else None
@@ -481,7 +486,7 @@ class StereoPipeline(nn.Module):
         timings: dict[str, float] | None = None,
         stage_callback: StageCallback | None = None,
     ) -> tuple[Tensor, Tensor | None]:
-        """The steps after disparity selection: left-right check, interpolation, sub-pixel, median, bilateral.
+        """The steps after selection: left-right check, interpolation, sub-pixel (and offset), median, bilateral.
 
         Args:
             disp: ``(B, 1, H, W)`` left disparity from :meth:`select`.
@@ -514,6 +519,8 @@ class StereoPipeline(nn.Module):
             clock.begin("subpixel")
             disp = subpixel_refinement(disp, cost_left)
             clock.end()
+        if self.disparity_offset != 0.0:
+            disp = (disp - self.disparity_offset).clamp_min(0.0)
         if self.median is not None:
             clock.begin("median")
             disp = self.median(disp)
@@ -721,7 +728,8 @@ class StereoPipeline(nn.Module):
         """CBCA settings (the other steps print as submodules)."""
         return (f"cbca_arm_length={self.cbca_arm_length}, cbca_tau={self.cbca_tau}, "
                 f"cbca_iterations=({self.cbca_iterations_pre}, {self.cbca_iterations_post}), "
-                f"interpolate={self.interpolate}, subpixel={self.subpixel}, swap_right_roles={self.swap_right_roles}")
+                f"interpolate={self.interpolate}, subpixel={self.subpixel}, disparity_offset={self.disparity_offset}, "
+                f"swap_right_roles={self.swap_right_roles}")
 
 
 def _constructor_arguments() -> tuple[str, ...]:
