@@ -10,11 +10,16 @@ import numpy as np
 import pytest
 import torch
 
+from stereo_lightning.postprocess import native
 from stereo_lightning.postprocess.disparity import winner_takes_all
 from stereo_lightning.postprocess.reference import sgm_reference
 from stereo_lightning.postprocess.sgm import SemiGlobalMatching, semi_global_matching
 
 CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+NATIVE = pytest.mark.skipif(not native.available(),
+                            reason=f"native CPU kernels unavailable: {native.unavailable_reason()}")
+#: Both implementations are checked against the same plain-loop reference.
+BACKENDS = ["torch", pytest.param("native", marks=NATIVE)]
 
 # pi1, pi2, q1, q2, alpha1, tau_so
 PARAMS = (1.3, 4.5, 2.0, 3.0, 1.7, 0.3)
@@ -35,25 +40,28 @@ def shifted_pair(height: int, width: int, d0: int, seed: int = 0) -> tuple[torch
     return texture[:, :width].unsqueeze(0), texture[:, d0 : d0 + width].unsqueeze(0)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("shape", [(1, 5, 6, 7), (2, 6, 7, 9), (1, 8, 9, 11), (2, 7, 8, 10), (1, 6, 11, 7)])
 @pytest.mark.parametrize("direction", [-1, 1])
-def test_sgm_matches_reference(shape: tuple[int, int, int, int], direction: int) -> None:
+def test_sgm_matches_reference(shape: tuple[int, int, int, int], direction: int, backend: str) -> None:
     cost, left, right = random_case(shape, sum(shape) + direction)
-    out = semi_global_matching(cost, left, right, direction, *PARAMS)
+    out = semi_global_matching(cost, left, right, direction, *PARAMS, backend=backend)
     expected = sgm_reference(cost.numpy(), left.numpy(), right.numpy(), direction, *PARAMS)
     np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("shape", [(1, 4, 1, 9), (1, 4, 8, 1), (1, 1, 5, 6), (1, 3, 1, 1), (1, 12, 4, 5)])
-def test_sgm_degenerate_shapes_match_reference(shape: tuple[int, int, int, int]) -> None:
+def test_sgm_degenerate_shapes_match_reference(shape: tuple[int, int, int, int], backend: str) -> None:
     cost, left, right = random_case(shape, 11)
     for direction in (-1, 1):
-        out = semi_global_matching(cost, left, right, direction, *PARAMS)
+        out = semi_global_matching(cost, left, right, direction, *PARAMS, backend=backend)
         expected = sgm_reference(cost.numpy(), left.numpy(), right.numpy(), direction, *PARAMS)
         np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
 
 
-def test_sgm_gradient_equal_to_tau_uses_the_middle_penalty() -> None:
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_sgm_gradient_equal_to_tau_uses_the_middle_penalty(backend: str) -> None:
     # Quarter-step intensities make many gradients exactly 0.25 == tau_so.
     g = torch.Generator().manual_seed(12)
     left = torch.randint(0, 4, (2, 7, 9), generator=g).float() / 4
@@ -61,25 +69,28 @@ def test_sgm_gradient_equal_to_tau_uses_the_middle_penalty() -> None:
     cost = torch.rand(2, 6, 7, 9, generator=g)
     params = (1.3, 4.5, 2.0, 3.0, 1.7, 0.25)
     for direction in (-1, 1):
-        out = semi_global_matching(cost, left, right, direction, *params)
+        out = semi_global_matching(cost, left, right, direction, *params, backend=backend)
         expected = sgm_reference(cost.numpy(), left.numpy(), right.numpy(), direction, *params)
         np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
 
 
-def test_sgm_jmlr_convention_multiplies_p2_by_p1() -> None:
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_sgm_jmlr_convention_multiplies_p2_by_p1(backend: str) -> None:
     cost, left, right = random_case((1, 6, 7, 9), 13)
     pi1, pi2, q1, q2, alpha1, tau = PARAMS
-    out = semi_global_matching(cost, left, right, -1, pi1, pi2, q1, q2, alpha1, tau, p2_convention="jmlr")
+    out = semi_global_matching(cost, left, right, -1, pi1, pi2, q1, q2, alpha1, tau, p2_convention="jmlr",
+                               backend=backend)
     expected = sgm_reference(cost.numpy(), left.numpy(), right.numpy(), -1, pi1, pi1 * pi2, q1, q2, alpha1, tau)
     np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
     kernel = semi_global_matching(cost, left, right, -1, *PARAMS)
     assert not torch.allclose(kernel, out)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("direction", [-1, 1])
-def test_sgm_swap_right_roles(direction: int) -> None:
+def test_sgm_swap_right_roles(direction: int, backend: str) -> None:
     cost, left, right = random_case((2, 6, 7, 9), 14)
-    out = semi_global_matching(cost, left, right, direction, *PARAMS, swap_right_roles=True)
+    out = semi_global_matching(cost, left, right, direction, *PARAMS, swap_right_roles=True, backend=backend)
     ref_img, other_img = (right, left) if direction == 1 else (left, right)
     expected = sgm_reference(cost.numpy(), ref_img.numpy(), other_img.numpy(), direction, *PARAMS)
     np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
@@ -226,3 +237,52 @@ def test_sgm_improves_census_matching_on_a_real_pair(realdata: Path) -> None:
     after = bad(winner_takes_all(aggregated))
     print(f"teddy bad-1: WTA {raw:.3f} -> SGM {after:.3f}")
     assert after < 0.7 * raw, (raw, after)
+
+
+@NATIVE
+@pytest.mark.parametrize("direction", [-1, 1])
+def test_native_matches_torch_on_a_larger_volume(direction: int) -> None:
+    # Several 64-column tiles, a width that is not a multiple of the tile, more disparities than columns of the
+    # last tile, the KITTI parameters (divisions that are not exact in binary) and gradients equal to tau.
+    g = torch.Generator().manual_seed(21)
+    cost = torch.rand(2, 40, 23, 150, generator=g) * 2
+    left = torch.randint(0, 13, (2, 23, 150), generator=g).float() * 0.04
+    right = torch.randint(0, 13, (2, 23, 150), generator=g).float() * 0.04
+    params = (2.3, 24.25, 3.0, 2.0, 1.75, 0.08)
+    expected = semi_global_matching(cost, left, right, direction, *params, backend="torch")
+    out = semi_global_matching(cost, left, right, direction, *params, backend="native")
+    torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-5)
+    assert semi_global_matching(cost, left, right, direction, *params).data_ptr() != cost.data_ptr()
+
+
+def test_backend_errors() -> None:
+    cost, left, right = random_case((1, 4, 5, 6), 22)
+    with pytest.raises(ValueError, match="backend must be"):
+        semi_global_matching(cost, left, right, -1, *PARAMS, backend="cuda")
+    with pytest.raises(ValueError, match="float32 CPU volume"):
+        semi_global_matching(cost.double(), left.double(), right.double(), -1, *PARAMS, backend="native")
+    with pytest.raises(ValueError, match="backend must be"):
+        SemiGlobalMatching(*PARAMS, backend="fast")  # type: ignore[arg-type]
+    # "auto" on a dtype the native kernel does not take runs the tensor code.
+    out = semi_global_matching(cost.double(), left.double(), right.double(), -1, *PARAMS)
+    assert out.dtype == torch.float64
+
+
+def test_native_unavailable_is_reported(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setattr(native, "_library", None)
+    monkeypatch.setattr(native, "_error", None)
+    monkeypatch.setenv("STEREO_LIGHTNING_NATIVE", "0")
+    assert not native.available()
+    assert "STEREO_LIGHTNING_NATIVE" in (native.unavailable_reason() or "")
+    cost, left, right = random_case((1, 4, 5, 6), 23)
+    with pytest.raises(native.NativeUnavailableError, match="STEREO_LIGHTNING_NATIVE"):
+        semi_global_matching(cost, left, right, -1, *PARAMS, backend="native")
+    auto = semi_global_matching(cost, left, right, -1, *PARAMS)  # falls back to the tensor code
+    torch.testing.assert_close(auto, semi_global_matching(cost, left, right, -1, *PARAMS, backend="torch"))
+    # A compiler that fails: the reason names the command; nothing is left in the cache.
+    monkeypatch.setattr(native, "_error", None)
+    monkeypatch.setenv("STEREO_LIGHTNING_NATIVE", "1")
+    monkeypatch.setenv("STEREO_LIGHTNING_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "false")
+    assert not native.available()
+    assert "false" in (native.unavailable_reason() or "") and list(tmp_path.iterdir()) == []

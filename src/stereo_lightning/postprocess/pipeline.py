@@ -43,7 +43,7 @@ from stereo_lightning.postprocess.disparity import (
     interpolate_occlusions,
     subpixel_refinement,
 )
-from stereo_lightning.postprocess.sgm import P2Convention, SemiGlobalMatching
+from stereo_lightning.postprocess.sgm import Backend, P2Convention, SemiGlobalMatching
 
 if TYPE_CHECKING:
     from stereo_lightning.models.matching.base import MatchingNetwork
@@ -290,6 +290,8 @@ class StereoPipeline(nn.Module):
         sgm_alpha1: α1 (``sgm_V``).
         sgm_tau_so: τ_so (``sgm_D``).
         sgm_iterations: ``sgm_i`` (1 in every published configuration).
+        sgm_backend: ``"auto"`` (the native CPU kernel for float32 CPU volumes where it builds, else the tensor
+            code), ``"torch"`` or ``"native"``; see :func:`~stereo_lightning.postprocess.sgm.semi_global_matching`.
         p2_convention: ``"kernel"`` (P2 = π2, the reference kernels) or ``"jmlr"`` (P2 = π1·π2).
         swap_right_roles: on the right volume, use the right image's arms / gradients at ``p`` (geometrically
             consistent); ``False`` keeps the reference kernels' roles.
@@ -325,6 +327,7 @@ class StereoPipeline(nn.Module):
         sgm_alpha1: float = 1.5,
         sgm_tau_so: float = 0.08,
         sgm_iterations: int = 1,
+        sgm_backend: Backend = "auto",
         p2_convention: P2Convention = "kernel",
         swap_right_roles: bool = False,
         selector: DisparitySelector | None = None,
@@ -357,7 +360,7 @@ class StereoPipeline(nn.Module):
         self.sgm: SemiGlobalMatching | None = (
             SemiGlobalMatching(sgm_penalty_p1, sgm_penalty_p2, sgm_q1, sgm_q2, sgm_alpha1, sgm_tau_so,
                                iterations=_check_positive_int(sgm_iterations, "sgm_iterations"),
-                               p2_convention=p2_convention, swap_right_roles=swap_right_roles)
+                               p2_convention=p2_convention, swap_right_roles=swap_right_roles, backend=sgm_backend)
             if sgm else None
         )
         self.selector: DisparitySelector = selector if selector is not None else WinnerTakesAll()

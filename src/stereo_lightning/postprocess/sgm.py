@@ -38,6 +38,14 @@ copy's memory); vertical paths scan the input layout directly and add into the r
 of its costs, so no final division pass is needed. The per-step penalties are one select between two small
 precomputed ``(B, ., .)`` images (``P2`` as a function of ``D2`` for a reference gradient below / above ``τ_so``),
 never a volume. Peak memory is the input plus two volumes.
+
+Backends: ``backend="torch"`` is the tensor implementation above (every device and dtype). ``"native"`` runs
+the whole recursion in one C/OpenMP kernel on float32 CPU volumes
+(:mod:`stereo_lightning.postprocess.native`, compiled on first use): each image row (horizontal paths) or
+tile of 64 columns (vertical paths) is one task whose state stays in cache, about 5x faster than the chain of
+tensor ops on a KITTI-size volume (``docs/benchmarks.md``), and peak memory is the input plus one volume.
+``"auto"`` (default) takes the native kernel for float32 CPU volumes when it could be built, else the tensor code;
+both give the same result to float32 rounding and are tested against the same plain-loop reference.
 """
 
 from __future__ import annotations
@@ -47,6 +55,7 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
+from stereo_lightning.postprocess import native
 from stereo_lightning.postprocess.cbca import _channel0, _check_cost, _check_direction, _check_image
 
 __all__ = ["SemiGlobalMatching", "semi_global_matching"]
@@ -55,6 +64,7 @@ __all__ = ["SemiGlobalMatching", "semi_global_matching"]
 OUT_OF_BOUNDS_GRADIENT = 10.0
 
 P2Convention = Literal["kernel", "jmlr"]
+Backend = Literal["auto", "torch", "native"]
 
 
 class _Penalties:
@@ -202,6 +212,7 @@ def semi_global_matching(
     tau_so: float,
     p2_convention: P2Convention = "kernel",
     swap_right_roles: bool = False,
+    backend: Backend = "auto",
 ) -> Tensor:
     """Four-path semi-global matching of a cost volume (see the module docstring for the exact rules).
 
@@ -219,13 +230,17 @@ def semi_global_matching(
         tau_so: τ_so (``sgm_D``), the gradient threshold, in normalised intensity units.
         p2_convention: ``"kernel"`` (P2 = π2, reference default) or ``"jmlr"`` (P2 = π1·π2).
         swap_right_roles: on the right volume use the right image for D1 and the left image for D2.
+        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see the module docstring).
 
     Returns:
         ``(B, D, H, W)`` aggregated costs (mean of the four paths), same dtype and device as ``cost``.
 
     Raises:
-        ValueError: on shape mismatches, bad ``direction`` / ``p2_convention`` or non-positive divisors.
+        ValueError: on shape mismatches, bad ``direction`` / ``p2_convention`` / ``backend`` or non-positive
+            divisors, or ``backend="native"`` for a volume that is not float32 on the CPU.
         TypeError: on non-tensor or non-float inputs.
+        stereo_lightning.postprocess.native.NativeUnavailableError: ``backend="native"`` where the kernels could
+            not be built.
     """
     fn = "semi_global_matching"
     _check_cost(cost, fn)
@@ -241,6 +256,11 @@ def semi_global_matching(
             raise ValueError(f"{fn}: {name} is on {img.device} but cost is on {cost.device}")
     if p2_convention not in ("kernel", "jmlr"):
         raise ValueError(f"{fn}: p2_convention must be 'kernel' or 'jmlr', got {p2_convention!r}")
+    if backend not in ("auto", "torch", "native"):
+        raise ValueError(f"{fn}: backend must be 'auto', 'torch' or 'native', got {backend!r}")
+    native_ok = cost.device.type == "cpu" and cost.dtype == torch.float32
+    if backend == "native" and not native_ok:
+        raise ValueError(f"{fn}: backend='native' needs a float32 CPU volume, got {cost.dtype} on {cost.device}")
     for name, value in (("q1", q1), ("q2", q2), ("alpha1", alpha1)):
         if not value > 0:
             raise ValueError(f"{fn}: {name} must be > 0, got {value!r}")
@@ -256,6 +276,8 @@ def semi_global_matching(
         ref, other = image_right, image_left
     else:
         ref, other = image_left, image_right
+    if backend == "native" or (backend == "auto" and native_ok and native.available()):
+        return native.sgm4(cost, ref, other, direction, p2, ratio, q1, q2, alpha1, tau)
     ref = ref.float() if ref.dtype in (torch.float16, torch.bfloat16) else ref
     other = other.float() if other.dtype in (torch.float16, torch.bfloat16) else other
     dtype = cost.dtype
@@ -305,10 +327,12 @@ class SemiGlobalMatching(nn.Module):
         iterations: ``sgm_i``, number of SGM passes (1 in every published configuration).
         p2_convention: ``"kernel"`` or ``"jmlr"``.
         swap_right_roles: see :func:`semi_global_matching`.
+        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`semi_global_matching`).
     """
 
     def __init__(self, penalty_p1: float, penalty_p2: float, q1: float, q2: float, alpha1: float, tau_so: float,
-                 iterations: int = 1, p2_convention: P2Convention = "kernel", swap_right_roles: bool = False) -> None:
+                 iterations: int = 1, p2_convention: P2Convention = "kernel", swap_right_roles: bool = False,
+                 backend: Backend = "auto") -> None:
         super().__init__()
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
             raise ValueError(f"SemiGlobalMatching: iterations must be an int >= 0, got {iterations!r}")
@@ -323,6 +347,9 @@ class SemiGlobalMatching(nn.Module):
         self.iterations = iterations
         self.p2_convention: P2Convention = p2_convention
         self.swap_right_roles = bool(swap_right_roles)
+        if backend not in ("auto", "torch", "native"):
+            raise ValueError(f"SemiGlobalMatching: backend must be 'auto', 'torch' or 'native', got {backend!r}")
+        self.backend: Backend = backend
 
     def forward(self, cost: Tensor, image_left: Tensor, image_right: Tensor, direction: int) -> Tensor:
         """Aggregate ``cost``; images are ``(B, H, W)`` or ``(B, C, H, W)`` (channel 0 is used)."""
@@ -331,11 +358,12 @@ class SemiGlobalMatching(nn.Module):
         for _ in range(self.iterations):
             cost = semi_global_matching(cost, left, right, direction, self.penalty_p1, self.penalty_p2, self.q1,
                                         self.q2, self.alpha1, self.tau_so, self.p2_convention,
-                                        self.swap_right_roles)
+                                        self.swap_right_roles, self.backend)
         return cost
 
     def extra_repr(self) -> str:
         """Hyperparameters shown by ``print(module)``."""
         return (f"penalty_p1={self.penalty_p1}, penalty_p2={self.penalty_p2}, q1={self.q1}, q2={self.q2}, "
                 f"alpha1={self.alpha1}, tau_so={self.tau_so}, iterations={self.iterations}, "
-                f"p2_convention={self.p2_convention!r}, swap_right_roles={self.swap_right_roles}")
+                f"p2_convention={self.p2_convention!r}, swap_right_roles={self.swap_right_roles}, "
+                f"backend={self.backend!r}")

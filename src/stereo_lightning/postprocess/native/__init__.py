@@ -1,0 +1,143 @@
+"""Optional native CPU kernels, compiled on first use with the system C compiler and loaded through ctypes.
+
+The tensor implementations in :mod:`stereo_lightning.postprocess` are the reference and run on every device;
+these kernels are a faster CPU path for the steps whose tensor form is a long chain of small ops (the SGM
+recursion). They are built from the C sources next to this file with ``cc -O3 -march=native -fopenmp`` into
+``$STEREO_LIGHTNING_CACHE`` (default ``~/.cache/stereo_lightning``), keyed by the source, the compiler flags and
+the CPU, so a cache shared between machines never runs code built for another CPU. Where no compiler is found,
+the build fails, or ``STEREO_LIGHTNING_NATIVE=0`` is set, :func:`available` is ``False`` and callers use the
+tensor code (``backend="auto"``); asking for ``backend="native"`` then raises with the reason.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import threading
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+__all__ = ["NativeUnavailableError", "available", "sgm4", "unavailable_reason"]
+
+_SOURCES = ("sgm.c",)
+_FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
+
+_lock = threading.Lock()
+_library: ctypes.CDLL | None = None
+_error: str | None = None
+
+
+class NativeUnavailableError(RuntimeError):
+    """The native kernels could not be built or loaded (the message says why)."""
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("STEREO_LIGHTNING_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "stereo_lightning"
+
+
+def _cpu_signature() -> str:
+    """The CPU's model and feature flags (``-march=native`` code is only valid on the same kind of CPU)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor() or platform.machine()
+    wanted = [line for line in text.splitlines() if line.startswith(("model name", "flags", "Features"))]
+    return "\n".join(sorted(set(wanted))) or platform.machine()
+
+
+def _build(compiler: str) -> Path:
+    here = Path(__file__).parent
+    sources = [here / name for name in _SOURCES]
+    digest = hashlib.sha256()
+    for path in sources:
+        digest.update(path.read_bytes())
+    digest.update(" ".join((compiler, *_FLAGS)).encode())
+    digest.update(_cpu_signature().encode())
+    target = _cache_dir() / f"libstereo_lightning_{digest.hexdigest()[:16]}.so"
+    if target.exists():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    # Build next to the target and rename: a concurrent or interrupted build never leaves a partial library.
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+    os.close(fd)
+    try:
+        cmd = [compiler, *_FLAGS, "-o", tmp, *map(str, sources), "-lm"]
+        result = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        if result.returncode != 0:
+            raise NativeUnavailableError(f"`{' '.join(cmd)}` failed:\n{result.stderr.strip()[-2000:]}")
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return target
+
+
+def _load() -> ctypes.CDLL | None:
+    global _library, _error
+    with _lock:
+        if _library is not None or _error is not None:
+            return _library
+        if os.environ.get("STEREO_LIGHTNING_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
+            _error = "disabled by STEREO_LIGHTNING_NATIVE=0"
+            return None
+        compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+        if compiler is None:
+            _error = "no C compiler found (set CC or install gcc)"
+            return None
+        try:
+            lib = ctypes.CDLL(str(_build(compiler)))
+        except (OSError, subprocess.SubprocessError, NativeUnavailableError) as err:
+            _error = f"could not build or load the native kernels: {err}"
+            return None
+        f, i, p = ctypes.c_float, ctypes.c_int, ctypes.c_void_p
+        lib.sl_sgm4.argtypes = [p, p, p, p, i, i, i, i, i, f, f, f, f, f, f, i]
+        lib.sl_sgm4.restype = i
+        _library = lib
+        return _library
+
+
+def available() -> bool:
+    """Whether the native kernels are built and loaded (builds them on the first call)."""
+    return _load() is not None
+
+
+def unavailable_reason() -> str | None:
+    """Why :func:`available` is ``False`` (``None`` when it is ``True``)."""
+    _load()
+    return _error
+
+
+def _require() -> ctypes.CDLL:
+    lib = _load()
+    if lib is None:
+        raise NativeUnavailableError(f"native CPU kernels unavailable: {_error}")
+    return lib
+
+
+def sgm4(cost: Tensor, ref: Tensor, other: Tensor, direction: int, p2: float, ratio: float, q1: float, q2: float,
+         alpha1: float, tau: float) -> Tensor:
+    """Four-path SGM of a float32 CPU volume; the arguments of :func:`..sgm.semi_global_matching` after its checks.
+
+    ``cost`` is ``(B, D, H, W)``, ``ref`` / ``other`` ``(B, H, W)`` (the images of ``D1`` / ``D2``), ``p2`` the
+    absolute large penalty and ``ratio = P1 / P2``. Returns a new ``(B, D, H, W)`` float32 tensor.
+    """
+    lib = _require()
+    cost = cost.contiguous()
+    ref = ref.to(torch.float32).contiguous()
+    other = other.to(torch.float32).contiguous()
+    batch, num_disp, height, width = cost.shape
+    out = torch.empty_like(cost)
+    status = lib.sl_sgm4(cost.data_ptr(), out.data_ptr(), ref.data_ptr(), other.data_ptr(), batch, num_disp,
+                         height, width, int(direction), float(p2), float(ratio), float(q1), float(q2),
+                         float(alpha1), float(tau), max(1, torch.get_num_threads()))
+    if status != 0:
+        raise MemoryError("sgm4: could not allocate the per-thread work buffers")
+    return out
