@@ -113,7 +113,7 @@ def load_pair(case: dict[str, Any], quick: bool) -> dict[str, Any]:
     height, width = (64, 160) if quick else case["size"]
     max_disp = 32 if quick else case["max_disp"]
     scene = render_synthetic_pair(height, width, max_disp, seed=1, index=0)
-    to_t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).permute(2, 0, 1)  # noqa: E731
+    to_t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).permute(2, 0, 1)
     return {"id": f"synthetic_{height}x{width}", "left": to_t(scene["left"]), "right": to_t(scene["right"]),
             "max_disp": max_disp, "disp": torch.from_numpy(scene["disp"]).float()[None],
             "valid": torch.from_numpy(np.isfinite(scene["disp"]) & (scene["disp"] > 0))}

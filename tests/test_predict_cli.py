@@ -15,10 +15,12 @@ import stereo_lightning.callbacks.writer as writer_module
 from stereo_lightning.callbacks import DisparityWriter
 from stereo_lightning.cli import main
 from stereo_lightning.data import StereoPairDataModule, scan_pair_folder
+from stereo_lightning.data.datasets.manifest import ManifestDataset
 from stereo_lightning.io import read_image, read_kitti_disparity, read_pfm, write_image, write_pfm
 from stereo_lightning.losses import HingeLoss
 from stereo_lightning.models import MCCNNFast
 from stereo_lightning.tasks import MatchingCostTask
+from stereo_lightning.tools.score import score
 from stereo_lightning.tools.sgbm import background_fill, sgbm, sgbm_disparity
 from tests.data import fixtures
 
@@ -288,3 +290,35 @@ def test_sgbm_on_a_real_pair(realdata: Path) -> None:
     """OpenCV SGBM on Middlebury 2001 'bull' (measured: 1.03 % bad-2 over all GT pixels)."""
     (row,) = sgbm(manifest=str(realdata / "scenes.json"), include="mb2001_bull")
     assert row["bad2_all"] < 3.0 and row["density_all"] == 100.0
+
+
+def test_score_tool_matches_the_sgbm_table_and_checks_its_input(manifest: Path, tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "sgbm"
+    rows = sgbm(manifest=str(manifest), include=None, exclude="no GT", output_dir=str(out))
+    scored = score(str(out), manifest=str(manifest), exclude="no GT", json_out=str(tmp_path / "s.json"))
+    assert [r["id"] for r in scored] == [r["id"] for r in rows]
+    for a, b in zip(scored, rows, strict=True):
+        assert a["bad2_all"] == pytest.approx(b["bad2_all"]) and a["epe_all"] == pytest.approx(b["epe_all"])
+    assert "**mean**" in capsys.readouterr().out and len(json.loads((tmp_path / "s.json").read_text())) == 4
+    # The ground truth itself scores zero error; an offset shifts the signed bias by exactly that much.
+    gt_dir = tmp_path / "gt"
+    gt_dir.mkdir()
+    dataset = ManifestDataset(manifest, exclude="no GT")
+    for i in range(len(dataset)):
+        sample = dataset[i]
+        disp = torch.where(sample["valid"], sample["disp"], torch.zeros_like(sample["disp"]))[0].numpy()
+        write_pfm(gt_dir / f"{sample['id']}.pfm", disp)
+    perfect = score(str(gt_dir), manifest=str(manifest), exclude="no GT", thresholds=[0.25])
+    assert all(r["bad0_25_all"] == 0.0 and r["epe_all"] == 0.0 for r in perfect)
+    shifted = score(str(gt_dir), manifest=str(manifest), exclude="no GT", thresholds=[0.25], offset=0.5)
+    assert all(r["bias_all"] == pytest.approx(-0.5, abs=0.05) for r in shifted)
+    # Missing predictions and wrong sizes name the file.
+    (gt_dir / f"{rows[0]['id']}.pfm").unlink()
+    with pytest.raises(FileNotFoundError, match=str(rows[0]["id"])):
+        score(str(gt_dir), manifest=str(manifest), exclude="no GT")
+    write_pfm(gt_dir / f"{rows[0]['id']}.pfm", np.zeros((3, 4), np.float32))
+    with pytest.raises(ValueError, match="ground truth"):
+        score(str(gt_dir), manifest=str(manifest), exclude="no GT")
+    with pytest.raises(FileNotFoundError, match="not found"):
+        score(str(tmp_path / "missing"), manifest=str(manifest))

@@ -355,7 +355,7 @@ def test_manifest_fixture(trees: dict[str, Path]) -> None:
     assert len(val) == 2 and len(train) == 3 and set(val.ids).isdisjoint(train.ids)
 
 
-def _manifest_with(tmp_path: Path, trees: dict[str, Path], edit) -> Path:  # noqa: ANN001
+def _manifest_with(tmp_path: Path, trees: dict[str, Path], edit) -> Path:
     data = json.loads(trees["manifest"].read_text())
     edit(data["scenes"])
     out = tmp_path / "scenes.json"
@@ -378,7 +378,7 @@ def _manifest_with(tmp_path: Path, trees: dict[str, Path], edit) -> Path:  # noq
         (lambda s: s[0].update(max_disp=2), "kit_a.*exclusive bound"),
     ],
 )
-def test_manifest_validation(tmp_path: Path, trees: dict[str, Path], edit, message: str) -> None:  # noqa: ANN001
+def test_manifest_validation(tmp_path: Path, trees: dict[str, Path], edit, message: str) -> None:
     path = _manifest_with(tmp_path, trees, edit)
     with pytest.raises(ValueError, match=message) as err:
         ds = ManifestDataset(path)
@@ -504,7 +504,7 @@ def test_collate_and_layout(trees: dict[str, Path]) -> None:
 
 
 def test_transform_is_applied(trees: dict[str, Path]) -> None:
-    def flip_ids(sample):  # noqa: ANN001, ANN202
+    def flip_ids(sample):
         sample["id"] = sample["id"].upper()
         return sample
 

@@ -52,7 +52,7 @@ def normalised_waves(x: np.ndarray, y: np.ndarray, h: int, w: int, channel: int 
     return (f - mean) / std
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _wave_stats(h: int, w: int) -> tuple[float, float]:
     grid = waves(h, w).double()[0]
     return float(grid.mean()), float(grid.std())

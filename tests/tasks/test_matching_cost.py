@@ -12,8 +12,8 @@ from lightning.pytorch import Trainer, seed_everything
 from stereo_lightning.cli import main
 from stereo_lightning.data import PatchPairDataModule
 from stereo_lightning.data.patches import PatchAugmentation
-from stereo_lightning.losses import HingeLoss, HybridLoss
-from stereo_lightning.models import MCCNNFast, LambdaResMatch
+from stereo_lightning.losses import HingeLoss
+from stereo_lightning.models import LambdaResMatch, MCCNNFast
 from stereo_lightning.tasks import MatchingCostTask
 
 SYNTH = {"num_pairs": 6, "height": 48, "width": 96, "max_disp": 16}

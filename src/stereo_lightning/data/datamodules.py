@@ -9,7 +9,6 @@ fields).
 from __future__ import annotations
 
 import dataclasses
-
 import re
 import warnings
 from collections.abc import Sequence

@@ -20,7 +20,7 @@ __all__ = [
     "ResMatchHybrid",
 ]
 
-from stereo_lightning.models.pretrained import (  # noqa: E402
+from stereo_lightning.models.pretrained import (
     convert_mccnn_state_dict,
     load_mccnn_pretrained,
     mccnn_weights_path,

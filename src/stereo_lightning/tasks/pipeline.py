@@ -471,7 +471,7 @@ class PipelineTask(LightningModule):
 
     def configure_optimizers(self) -> None:
         """No training: the task only tests and predicts."""
-        return None
+        return
 
 
 def _json_default(value: Any) -> Any:

@@ -24,8 +24,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from stereo_lightning.models.layers import (
-    DecisionMLP,
     SHORTCUT_TYPES,
+    DecisionMLP,
     LambdaScale,
     OuterResidualBlock,
     ShortcutType,

@@ -70,7 +70,7 @@ def _build(compiler: str) -> Path:
     os.close(fd)
     try:
         cmd = [compiler, *_FLAGS, "-o", tmp, *map(str, sources), "-lm"]
-        result = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
         if result.returncode != 0:
             raise NativeUnavailableError(f"`{' '.join(cmd)}` failed:\n{result.stderr.strip()[-2000:]}")
         os.replace(tmp, target)
