@@ -6,11 +6,16 @@ import numpy as np
 import pytest
 import torch
 
+from stereo_lightning.postprocess import native
 from stereo_lightning.postprocess.cbca import CrossBasedAggregation, cross_arms, cross_based_aggregation
 from stereo_lightning.postprocess.disparity import winner_takes_all
 from stereo_lightning.postprocess.reference import cbca_reference, cross_arms_reference
 
 CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+NATIVE = pytest.mark.skipif(not native.available(),
+                            reason=f"native CPU kernels unavailable: {native.unavailable_reason()}")
+#: Both implementations are checked against the same plain-loop reference.
+BACKENDS = ["torch", pytest.param("native", marks=NATIVE)]
 
 SHAPES = [(1, 5, 6, 7), (2, 6, 7, 9), (1, 8, 9, 11), (2, 7, 8, 10)]
 
@@ -68,10 +73,11 @@ def test_cross_arms_always_include_the_distance_one_neighbours() -> None:
     assert torch.equal(arms[:, 3], (y + 2).clamp(max=6).expand(1, 6, 8))
 
 
-@pytest.mark.parametrize("shape", SHAPES)
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("shape", [*SHAPES, (1, 12, 5, 6), (1, 3, 1, 8), (1, 4, 7, 1)])
 @pytest.mark.parametrize("direction", [-1, 1])
 @pytest.mark.parametrize("swap", [False, True])
-def test_cbca_matches_reference(shape: tuple[int, int, int, int], direction: int, swap: bool) -> None:
+def test_cbca_matches_reference(shape: tuple[int, int, int, int], direction: int, swap: bool, backend: str) -> None:
     batch, num_disp, height, width = shape
     g = torch.Generator().manual_seed(sum(shape) + direction)
     left = torch.rand(batch, height, width, generator=g)
@@ -79,7 +85,8 @@ def test_cbca_matches_reference(shape: tuple[int, int, int, int], direction: int
     cost = torch.rand(shape, generator=g)
     arms_l = cross_arms(left, 4, 0.4)
     arms_r = cross_arms(right, 4, 0.4)
-    out = cross_based_aggregation(cost, arms_l, arms_r, direction, iterations=2, swap_right_roles=swap)
+    out = cross_based_aggregation(cost, arms_l, arms_r, direction, iterations=2, swap_right_roles=swap,
+                                  backend=backend)
     ref_arms, other_arms = (arms_r, arms_l) if swap and direction == 1 else (arms_l, arms_r)
     expected = cost.numpy()
     for _ in range(2):
@@ -98,16 +105,42 @@ def test_cbca_swap_only_changes_the_right_volume() -> None:
         assert torch.equal(a, b) != changes
 
 
-def test_cbca_keeps_out_of_image_matches_and_constant_volumes() -> None:
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_cbca_keeps_out_of_image_matches_and_constant_volumes(backend: str) -> None:
     g = torch.Generator().manual_seed(4)
     image = torch.rand(1, 7, 9, generator=g)
     arms = cross_arms(image, 5, 0.5)
     cost = torch.rand(1, 6, 7, 9, generator=g)
-    out = cross_based_aggregation(cost, arms, arms, -1)
+    out = cross_based_aggregation(cost, arms, arms, -1, backend=backend)
     for d in range(6):
         assert torch.equal(out[0, d, :, :d], cost[0, d, :, :d])  # x - d < 0: unchanged
     const = torch.full((1, 6, 7, 9), 0.25)
-    torch.testing.assert_close(cross_based_aggregation(const, arms, arms, 1, iterations=3), const)
+    torch.testing.assert_close(cross_based_aggregation(const, arms, arms, 1, iterations=3, backend=backend), const)
+
+
+@NATIVE
+@pytest.mark.parametrize("direction", [-1, 1])
+def test_native_cbca_equals_the_tensor_code_on_a_larger_volume(direction: int) -> None:
+    # Middlebury-like arms (L1 = 14) on quantised images: long arms, many equal intensities, several threads.
+    g = torch.Generator().manual_seed(24)
+    left = torch.randint(0, 6, (2, 30, 90), generator=g).float() * 0.01
+    right = torch.randint(0, 6, (2, 30, 90), generator=g).float() * 0.01
+    cost = torch.rand(2, 40, 30, 90, generator=g)
+    arms_l, arms_r = cross_arms(left, 14, 0.02), cross_arms(right, 14, 0.02)
+    expected = cross_based_aggregation(cost, arms_l, arms_r, direction, iterations=2, backend="torch")
+    out = cross_based_aggregation(cost, arms_l, arms_r, direction, iterations=2, backend="native")
+    torch.testing.assert_close(out, expected, rtol=1e-6, atol=1e-7)
+
+
+def test_cbca_backend_errors() -> None:
+    cost = torch.rand(1, 3, 4, 5)
+    arms = cross_arms(torch.rand(1, 4, 5), 3, 0.5)
+    with pytest.raises(ValueError, match="backend must be"):
+        cross_based_aggregation(cost, arms, arms, -1, backend="gpu")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="float32 CPU volume"):
+        cross_based_aggregation(cost.double(), arms, arms, -1, backend="native")
+    with pytest.raises(ValueError, match="backend must be"):
+        CrossBasedAggregation(3, 0.5, backend="c")  # type: ignore[arg-type]
 
 
 def test_cbca_zero_iterations_returns_a_copy() -> None:

@@ -29,12 +29,21 @@ Image roles: the reference always passes the left image's arms as the reference 
 image's arms as the other ones (at ``q``), also for the right-reference volume (``direction=+1``), where ``p`` is in
 fact a right-image pixel. ``swap_right_roles=True`` uses the geometrically consistent roles for that volume (right
 arms at ``p``, left arms at ``q``); the default keeps the reference behaviour.
+
+Backends: ``backend="torch"`` is the tensor code above (every device and dtype); ``"native"`` runs each pass in
+one C/OpenMP kernel on float32 CPU volumes (:mod:`stereo_lightning.postprocess.native`, compiled on first use),
+one task per disparity plane with the same two prefix sums in float64, about 3.5x faster on a KITTI-size volume
+(``docs/benchmarks.md``); ``"auto"`` (default) takes the native kernel where it applies and could be built.
 """
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
 from torch import Tensor, nn
+
+from stereo_lightning.postprocess import native
 
 __all__ = ["CrossBasedAggregation", "cross_arms", "cross_based_aggregation"]
 
@@ -199,6 +208,7 @@ def cross_based_aggregation(
     direction: int,
     iterations: int = 1,
     swap_right_roles: bool = False,
+    backend: Literal["auto", "torch", "native"] = "auto",
 ) -> Tensor:
     """Average a cost volume over the cross-based support regions (module docstring), ``iterations`` times.
 
@@ -211,13 +221,17 @@ def cross_based_aggregation(
         iterations: number of aggregation passes (``cbca_i1`` / ``cbca_i2``); 0 returns the input.
         swap_right_roles: for ``direction=+1`` use the right arms at ``p`` and the left arms at ``q`` (geometrically
             consistent); the default ``False`` keeps the reference kernels' left-at-``p`` roles for both volumes.
+        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see the module docstring).
 
     Returns:
         The aggregated ``(B, D, H, W)`` volume (a new tensor, same dtype and device as ``cost``).
 
     Raises:
-        ValueError: on a shape mismatch, a bad ``direction`` or a negative ``iterations``.
+        ValueError: on a shape mismatch, a bad ``direction``, ``backend`` or a negative ``iterations``, or
+            ``backend="native"`` for a volume that is not float32 on the CPU.
         TypeError: on non-float costs or non-int64 arms.
+        stereo_lightning.postprocess.native.NativeUnavailableError: ``backend="native"`` where the kernels could
+            not be built.
     """
     fn = "cross_based_aggregation"
     _check_cost(cost, fn)
@@ -228,12 +242,23 @@ def cross_based_aggregation(
         raise ValueError(f"{fn}: iterations must be an int >= 0, got {iterations!r}")
     if arms_left.device != cost.device or arms_right.device != cost.device:
         raise ValueError(f"{fn}: cost, arms_left and arms_right must be on the same device")
+    if backend not in ("auto", "torch", "native"):
+        raise ValueError(f"{fn}: backend must be 'auto', 'torch' or 'native', got {backend!r}")
+    native_ok = cost.device.type == "cpu" and cost.dtype == torch.float32
+    if backend == "native" and not native_ok:
+        raise ValueError(f"{fn}: backend='native' needs a float32 CPU volume, got {cost.dtype} on {cost.device}")
     if swap_right_roles and direction == 1:
         ref_arms, other_arms = arms_right, arms_left
     else:
         ref_arms, other_arms = arms_left, arms_right
     if iterations == 0:
         return cost.clone()
+    if backend == "native" or (backend == "auto" and native_ok and native.available()):
+        ref_bounds, other_bounds = native.cbca_arms(ref_arms), native.cbca_arms(other_arms)
+        out = cost
+        for _ in range(iterations):
+            out = native.cbca(out, ref_bounds, other_bounds, direction)
+        return out
     ref, other = _Arms(ref_arms), _Arms(other_arms)
     out = cost
     for _ in range(iterations):
@@ -249,9 +274,11 @@ class CrossBasedAggregation(nn.Module):
         tau: τ1 (``cbca_tau1``), the intensity threshold in normalised-image units, e.g. 0.03 (KITTI 2015).
         iterations: passes per call (``cbca_i1`` before SGM, ``cbca_i2`` after it).
         swap_right_roles: see :func:`cross_based_aggregation`; ``False`` keeps the reference behaviour.
+        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`cross_based_aggregation`).
     """
 
-    def __init__(self, arm_length: int, tau: float, iterations: int = 1, swap_right_roles: bool = False) -> None:
+    def __init__(self, arm_length: int, tau: float, iterations: int = 1, swap_right_roles: bool = False,
+                 backend: Literal["auto", "torch", "native"] = "auto") -> None:
         super().__init__()
         if isinstance(arm_length, bool) or not isinstance(arm_length, int) or arm_length < 0:
             raise ValueError(f"CrossBasedAggregation: arm_length must be an int >= 0, got {arm_length!r}")
@@ -261,6 +288,9 @@ class CrossBasedAggregation(nn.Module):
         self.tau = float(tau)
         self.iterations = iterations
         self.swap_right_roles = bool(swap_right_roles)
+        if backend not in ("auto", "torch", "native"):
+            raise ValueError(f"CrossBasedAggregation: backend must be 'auto', 'torch' or 'native', got {backend!r}")
+        self.backend: Literal["auto", "torch", "native"] = backend
 
     def forward(self, cost: Tensor, image_left: Tensor, image_right: Tensor, direction: int) -> Tensor:
         """Aggregate ``cost`` (``(B, D, H, W)``).
@@ -288,9 +318,9 @@ class CrossBasedAggregation(nn.Module):
         arms_left = cross_arms(left, self.arm_length, self.tau)
         arms_right = cross_arms(right, self.arm_length, self.tau)
         return cross_based_aggregation(cost, arms_left, arms_right, direction, self.iterations,
-                                       self.swap_right_roles)
+                                       self.swap_right_roles, self.backend)
 
     def extra_repr(self) -> str:
         """Hyperparameters shown by ``print(module)``."""
         return (f"arm_length={self.arm_length}, tau={self.tau}, iterations={self.iterations}, "
-                f"swap_right_roles={self.swap_right_roles}")
+                f"swap_right_roles={self.swap_right_roles}, backend={self.backend!r}")

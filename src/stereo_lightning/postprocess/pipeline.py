@@ -290,8 +290,9 @@ class StereoPipeline(nn.Module):
         sgm_alpha1: α1 (``sgm_V``).
         sgm_tau_so: τ_so (``sgm_D``).
         sgm_iterations: ``sgm_i`` (1 in every published configuration).
-        sgm_backend: ``"auto"`` (the native CPU kernel for float32 CPU volumes where it builds, else the tensor
-            code), ``"torch"`` or ``"native"``; see :func:`~stereo_lightning.postprocess.sgm.semi_global_matching`.
+        backend: implementation of CBCA and SGM: ``"auto"`` (the native CPU kernels for float32 CPU volumes where
+            they build, else the tensor code), ``"torch"`` or ``"native"``; see
+            :func:`~stereo_lightning.postprocess.sgm.semi_global_matching`.
         p2_convention: ``"kernel"`` (P2 = π2, the reference kernels) or ``"jmlr"`` (P2 = π1·π2).
         swap_right_roles: on the right volume, use the right image's arms / gradients at ``p`` (geometrically
             consistent); ``False`` keeps the reference kernels' roles.
@@ -327,7 +328,7 @@ class StereoPipeline(nn.Module):
         sgm_alpha1: float = 1.5,
         sgm_tau_so: float = 0.08,
         sgm_iterations: int = 1,
-        sgm_backend: Backend = "auto",
+        backend: Backend = "auto",
         p2_convention: P2Convention = "kernel",
         swap_right_roles: bool = False,
         selector: DisparitySelector | None = None,
@@ -350,6 +351,9 @@ class StereoPipeline(nn.Module):
         self.cbca_iterations_pre = _check_positive_int(cbca_iterations_pre, "cbca_iterations_pre")
         self.cbca_iterations_post = _check_positive_int(cbca_iterations_post, "cbca_iterations_post")
         self.swap_right_roles = bool(swap_right_roles)
+        if backend not in ("auto", "torch", "native"):
+            raise ValueError(f"StereoPipeline: backend must be 'auto', 'torch' or 'native', got {backend!r}")
+        self.backend: Backend = backend
         if interpolate and not left_right_check:
             raise ValueError("StereoPipeline: interpolate=True needs left_right_check=True (the labels come from it)")
         if selector is not None and not isinstance(selector, DisparitySelector):
@@ -360,7 +364,7 @@ class StereoPipeline(nn.Module):
         self.sgm: SemiGlobalMatching | None = (
             SemiGlobalMatching(sgm_penalty_p1, sgm_penalty_p2, sgm_q1, sgm_q2, sgm_alpha1, sgm_tau_so,
                                iterations=_check_positive_int(sgm_iterations, "sgm_iterations"),
-                               p2_convention=p2_convention, swap_right_roles=swap_right_roles, backend=sgm_backend)
+                               p2_convention=p2_convention, swap_right_roles=swap_right_roles, backend=backend)
             if sgm else None
         )
         self.selector: DisparitySelector = selector if selector is not None else WinnerTakesAll()
@@ -536,7 +540,8 @@ class StereoPipeline(nn.Module):
 
     def _aggregate(self, cost: Tensor, arms: tuple[Tensor, Tensor] | None, iterations: int, direction: int) -> Tensor:
         assert arms is not None
-        return cross_based_aggregation(cost, arms[0], arms[1], direction, iterations, self.swap_right_roles)
+        return cross_based_aggregation(cost, arms[0], arms[1], direction, iterations, self.swap_right_roles,
+                                       self.backend)
 
     def _chain(
         self,
@@ -732,7 +737,7 @@ class StereoPipeline(nn.Module):
         return (f"cbca_arm_length={self.cbca_arm_length}, cbca_tau={self.cbca_tau}, "
                 f"cbca_iterations=({self.cbca_iterations_pre}, {self.cbca_iterations_post}), "
                 f"interpolate={self.interpolate}, subpixel={self.subpixel}, disparity_offset={self.disparity_offset}, "
-                f"swap_right_roles={self.swap_right_roles}")
+                f"swap_right_roles={self.swap_right_roles}, backend={self.backend!r}")
 
 
 def _constructor_arguments() -> tuple[str, ...]:

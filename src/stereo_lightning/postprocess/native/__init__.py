@@ -2,7 +2,7 @@
 
 The tensor implementations in :mod:`stereo_lightning.postprocess` are the reference and run on every device;
 these kernels are a faster CPU path for the steps whose tensor form is a long chain of small ops (the SGM
-recursion). They are built from the C sources next to this file with ``cc -O3 -march=native -fopenmp`` into
+recursion, and CBCA's per-disparity prefix sums). They are built from the C sources next to this file with ``cc -O3 -march=native -fopenmp`` into
 ``$STEREO_LIGHTNING_CACHE`` (default ``~/.cache/stereo_lightning``), keyed by the source, the compiler flags and
 the CPU, so a cache shared between machines never runs code built for another CPU. Where no compiler is found,
 the build fails, or ``STEREO_LIGHTNING_NATIVE=0`` is set, :func:`available` is ``False`` and callers use the
@@ -24,9 +24,9 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-__all__ = ["NativeUnavailableError", "available", "sgm4", "unavailable_reason"]
+__all__ = ["NativeUnavailableError", "available", "cbca", "cbca_arms", "sgm4", "unavailable_reason"]
 
-_SOURCES = ("sgm.c",)
+_SOURCES = ("sgm.c", "cbca.c")
 _FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
 
 _lock = threading.Lock()
@@ -100,6 +100,8 @@ def _load() -> ctypes.CDLL | None:
         f, i, p = ctypes.c_float, ctypes.c_int, ctypes.c_void_p
         lib.sl_sgm4.argtypes = [p, p, p, p, i, i, i, i, i, f, f, f, f, f, f, i]
         lib.sl_sgm4.restype = i
+        lib.sl_cbca.argtypes = [p, p, p, p, i, i, i, i, i, i]
+        lib.sl_cbca.restype = i
         _library = lib
         return _library
 
@@ -140,4 +142,26 @@ def sgm4(cost: Tensor, ref: Tensor, other: Tensor, direction: int, p2: float, ra
                          float(alpha1), float(tau), max(1, torch.get_num_threads()))
     if status != 0:
         raise MemoryError("sgm4: could not allocate the per-thread work buffers")
+    return out
+
+
+def cbca_arms(arms: Tensor) -> Tensor:
+    """``(B, 4, H, W)`` int32 ``[first column, end column, first row, end row]`` of :func:`..cbca.cross_arms`."""
+    bounds = torch.stack([arms[:, 0] + 1, arms[:, 1], arms[:, 2] + 1, arms[:, 3]], dim=1)
+    return bounds.to(torch.int32).contiguous()
+
+
+def cbca(cost: Tensor, ref_bounds: Tensor, other_bounds: Tensor, direction: int) -> Tensor:
+    """One CBCA pass of a float32 CPU volume with the :func:`cbca_arms` bounds of the two images' arms.
+
+    Returns a new ``(B, D, H, W)`` float32 tensor.
+    """
+    lib = _require()
+    cost = cost.contiguous()
+    batch, num_disp, height, width = cost.shape
+    out = torch.empty_like(cost)
+    status = lib.sl_cbca(cost.data_ptr(), out.data_ptr(), ref_bounds.data_ptr(), other_bounds.data_ptr(), batch,
+                         num_disp, height, width, int(direction), max(1, torch.get_num_threads()))
+    if status != 0:
+        raise MemoryError("cbca: could not allocate the per-thread work buffers")
     return out
