@@ -57,5 +57,7 @@ data:
       d_hshear: 0.3
       d_brightness: 0.7
       d_contrast: 1.1
+      d_exp: 0.2                # other exposure / lighting for the right patches; used where the data have
+      d_light: 0.2              # them (Middlebury2014Dataset variant "lightings")
     batch_size: 64
     num_workers: 2

@@ -13,6 +13,8 @@ collate function batches it. Conventions (left-referenced, 0-indexed disparities
 * ``disp_right``: optional ``(1, H, W)`` right-view ground truth (``x_left = x_right + disp``).
 * ``max_disp``: exclusive bound of the disparity search, ``d in [0, max_disp)``.
 * ``id``: a unique, file-system safe scene name.
+* ``lightings``: optional other acquisitions of the same pair (Middlebury 2014 ambient images): one list per
+  lighting of ``(left, right)`` pairs by exposure, each image like ``left``; used by patch training only.
 
 Splits without ground truth leave out ``disp``, ``valid`` and ``nonocc``.
 """
@@ -40,6 +42,7 @@ class StereoSample(TypedDict):
     valid: NotRequired[Tensor]
     nonocc: NotRequired[Tensor]
     disp_right: NotRequired[Tensor]
+    lightings: NotRequired[list[list[tuple[Tensor, Tensor]]]]
 
 
 #: Cost volumes are ``(B, D, H, W)``, lower is better; ``D = max_disp``.

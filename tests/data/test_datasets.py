@@ -33,6 +33,8 @@ from stereo_lightning.data.datasets.middlebury import (
     downsample_image_half,
     left_right_consistency,
 )
+from stereo_lightning.data.patch_builder import build_patch_file
+from stereo_lightning.data.patches import PatchAugmentation, PatchPairDataset
 from stereo_lightning.data.splits import num_val_items, select_split, split_indices
 from stereo_lightning.data.transforms import to_gray
 from tests.data import fixtures as fx
@@ -255,6 +257,31 @@ def test_middlebury2014_full_size_variants_and_groups(trees: dict[str, Path]) ->
         Middlebury2014Dataset(trees["mb14"], variant="ambient:L3e0")
     with pytest.raises(ValueError, match="variant"):
         Middlebury2014Dataset(trees["mb14"], variant="X")
+
+
+def test_middlebury2014_lightings_variant_feeds_the_patch_file(trees: dict[str, Path], tmp_path: Path) -> None:
+    ds = Middlebury2014Dataset(trees["mb14"], variant="lightings", half_size=False, channels=1)
+    assert ds.ids == list(fx.MB2014_SCENES)  # one sample per scene
+    sample = ds[2]
+    assert [len(e) for e in sample["lightings"]] == [2, 1]  # L1: e0, e1; L2: e0
+    scene = fx.mb2014_scene(2)
+    for (li, ei), gain in (((0, 0), 0.5), ((0, 1), 0.8), ((1, 0), 0.7)):
+        left, right = sample["lightings"][li][ei]
+        torch.testing.assert_close(left, to_gray(_u8(scene["left"] * gain)))
+        torch.testing.assert_close(right, to_gray(_u8(scene["right"] * gain)))
+    torch.testing.assert_close(sample["left"], to_gray(_u8(scene["left"])))  # the main pair stays im0 / im1
+    # A changed ambient image changes the fingerprint (the patch file is rebuilt).
+    copy = tmp_path / "mb14"
+    shutil.copytree(trees["mb14"], copy)
+    before = Middlebury2014Dataset(copy, variant="lightings", half_size=False, channels=1).fingerprint()
+    image = copy / f"{fx.MB2014_SCENES[0]}-imperfect" / "ambient" / "L2" / "im1e0.png"
+    os.utime(image, (time.time() + 100, time.time() + 100))
+    assert Middlebury2014Dataset(copy, variant="lightings", half_size=False, channels=1).fingerprint() != before
+    path = build_patch_file(ds, tmp_path / "mb14.h5", channels=1, progress=False)
+    patches = PatchPairDataset(path, patch_size=9, augmentation=PatchAugmentation.middlebury(), return_params=True)
+    assert patches.lightings == [[2, 1]] * 3
+    item = patches[0]
+    assert item["left"].shape == (1, 9, 9) and item["params"]["left_lighting"] in (0.0, 1.0)
 
 
 # ---------------------------------------------------------------------------------- legacy

@@ -112,6 +112,7 @@ def test_presets_follow_the_spec_table() -> None:
     assert (m.brightness, m.contrast) == (1.3, 1.1)
     assert (m.d_vtrans, m.d_rotate, m.d_hscale, m.d_hshear) == (1, 3, 0.9, 0.3)
     assert (m.d_brightness, m.d_contrast) == (0.7, 1.1)
+    assert (m.d_exp, m.d_light) == (0.2, 0.2) and (k.d_exp, k.d_light) == (0, 0)
     assert PatchAugmentation.middlebury(neg_high=18).neg_high == 18
     n = PatchAugmentation.none()
     assert (n.pos, n.neg_low, n.neg_high) == (1, 4, 10)
@@ -121,7 +122,9 @@ def test_presets_follow_the_spec_table() -> None:
     names = {f.name for f in dataclasses.fields(PatchAugmentation)}
     assert names == {"pos", "neg_low", "neg_high", "rotate", "scale", "hscale", "trans", "hshear", "brightness",
                      "contrast", "d_vtrans", "d_rotate", "d_hscale", "d_hshear", "d_brightness", "d_contrast",
-                     "hflip", "vflip", "enabled"}
+                     "hflip", "vflip", "d_exp", "d_light", "enabled"}
+    with pytest.raises(ValueError, match="probability"):
+        PatchAugmentation(d_exp=1.5)
 
 
 @pytest.mark.parametrize(
@@ -405,3 +408,73 @@ def test_dataloader_workers_give_the_same_batches(roll_file: Path) -> None:
         for a, b in zip(serial[e], parallel[e]):
             assert torch.equal(a, b)
     assert not torch.equal(serial[0][0], serial[1][0])
+
+
+# ------------------------------------------------------------------------------------------------ lightings
+
+
+@pytest.fixture(scope="module")
+def lighting_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One pair with two extra lightings (2 and 1 exposures), each view a different texture rolled by d = 5."""
+    g = torch.Generator().manual_seed(3)
+
+    def texture() -> torch.Tensor:
+        return torch.nn.functional.avg_pool2d(torch.rand(1, 1, 40, 64, generator=g), 3, 1, 1)[0]
+
+    def pair() -> tuple[torch.Tensor, torch.Tensor]:
+        t = texture()
+        return t, torch.roll(t, -5, dims=-1)
+
+    main = pair()
+    sample = {"id": "lit", "left": main[0], "right": main[1], **gt(40, 64, 5),
+              "lightings": [[pair(), pair()], [pair()]]}
+    path = tmp_path_factory.mktemp("patches") / "lightings.h5"
+    return build_patch_file(Pairs([sample]), path, channels=1, progress=False)
+
+
+def _lighting_views(path: Path, **probabilities: float) -> tuple[PatchPairDataset, list[dict]]:
+    aug = dataclasses.replace(PatchAugmentation.none(), pos=0.0, enabled=False, **probabilities)
+    ds = PatchPairDataset(path, patch_size=9, augmentation=aug, return_params=True)
+    return ds, [ds[i] for i in range(0, len(ds), 5)]
+
+
+def test_lightings_are_stored_and_the_right_view_follows_the_left_one(lighting_file: Path) -> None:
+    ds, items = _lighting_views(lighting_file)
+    assert ds.lightings == [[2, 1]]
+    views = {(int(it["params"]["left_lighting"]), int(it["params"]["left_exposure"])) for it in items}
+    assert views == {(0, 0), (0, 1), (1, 0)}  # every stored acquisition is drawn; never the main pair
+    checked = 0
+    for it in items:
+        p = it["params"]
+        assert (p["right_lighting"], p["right_exposure"]) == (p["left_lighting"], p["left_exposure"])
+        if 4 <= p["col"] - p["disp"] and p["col"] + 4 < 64 and 4 <= p["row"] < 36:
+            # Each acquisition is its own texture: the positive matches only when both come from the same one.
+            torch.testing.assert_close(it["pos"], it["left"], atol=1e-5, rtol=0)
+            checked += 1
+    assert checked > 50
+
+
+def test_d_light_and_d_exp_change_the_right_acquisition(lighting_file: Path) -> None:
+    _, items = _lighting_views(lighting_file, d_light=1.0)
+    for it in items:
+        p = it["params"]
+        assert p["right_lighting"] == max(0, p["left_lighting"] - 1)
+        assert p["right_exposure"] == min(p["left_exposure"], (2, 1)[int(p["right_lighting"])] - 1)
+    moved = [it for it in items if it["params"]["left_lighting"] == 1]
+    assert moved and all((it["pos"] - it["left"]).abs().mean() > 0.1 for it in moved)
+    _, items = _lighting_views(lighting_file, d_exp=1.0)
+    pairs = {(int(it["params"]["left_exposure"]), int(it["params"]["right_exposure"]))
+             for it in items if it["params"]["left_lighting"] == 0}
+    assert pairs == {(0, 0), (0, 1), (1, 0), (1, 1)}
+    assert all(it["params"]["right_lighting"] == it["params"]["left_lighting"] for it in items)
+
+
+def test_lighting_windows_match_in_memory(lighting_file: Path) -> None:
+    aug = dataclasses.replace(PatchAugmentation.middlebury(), d_exp=0.5, d_light=0.5)
+    mem = PatchPairDataset(lighting_file, augmentation=aug, in_memory=True).preload()
+    win = PatchPairDataset(lighting_file, augmentation=aug, in_memory=False)
+    assert len(mem._cache) == 4  # the main pair and the three acquisitions
+    for i in range(0, len(mem), 97):
+        a, b = mem[(2, i)], win[(2, i)]
+        for key in a:
+            torch.testing.assert_close(a[key], b[key], atol=1e-4, rtol=0)

@@ -5,6 +5,8 @@ The file is what :class:`~stereo_lightning.data.patches.PatchPairDataset` sample
     /                       attrs: format_version, fingerprint, channels, num_images, num_positions, complete
     /images/<k>/left        float32 (C, H, W), image k normalised on its own, chunked
     /images/<k>/right       float32 (C, H, W)
+    /images/<k>/lightings/<l>/<e>/left|right   optional other lightings l and exposures e of image k (Middlebury
+                            2014 ambient images, same preprocessing); group attr ``exposures`` = per-lighting counts
     /positions              float32 (N, 4): [image index k, row, col, d], 0-indexed, row/col in the stored image
     /meta/ids               str (K,)   sample id of image k
     /meta/source            int32 (K,) which input dataset image k came from
@@ -341,8 +343,23 @@ def _prepare_sample(sample: Any, channels: int, crop: int | None, what: str) -> 
         left, right, disp = left[:, top:], right[:, top:], disp[:, top:]
         mask = mask[top:] if mask is not None else None
     max_disp = int(sample.get("max_disp", 0))
+    lightings = []
+    for li, exposures in enumerate(sample.get("lightings") or []):
+        pairs = []
+        for ei, (l_img, r_img) in enumerate(exposures):
+            views = []
+            for side, image in (("left", l_img), ("right", r_img)):
+                view = _to_channels(torch.as_tensor(image), channels, f"{what} lighting {li} exposure {ei} {side}")
+                if tuple(view.shape) != (left.shape[0], h, w):
+                    raise ValueError(f"{what}: lighting {li} exposure {ei} {side} image has shape "
+                                     f"{tuple(view.shape)}, expected {(left.shape[0], h, w)}")
+                views.append(normalize_image(view[:, top:]).contiguous())
+            pairs.append(tuple(views))
+        if pairs:
+            lightings.append(pairs)
     return {
         "id": str(sample.get("id", "")),
+        "lightings": lightings,
         "left": normalize_image(left).contiguous(),
         "right": normalize_image(right).contiguous(),
         "disp": disp,
@@ -449,10 +466,18 @@ def build_patch_file(
                         what = f"datasets[{s}][{i}]"
                         sample = _prepare_sample(ds[i], channels, crop, what)
                         group = images.create_group(str(k))
-                        for key in ("left", "right"):
-                            arr = sample[key].numpy().astype(np.float32, copy=False)
+                        views = [(group, key, sample[key]) for key in ("left", "right")]
+                        if sample["lightings"]:
+                            lights = group.create_group("lightings")
+                            lights.attrs["exposures"] = np.asarray([len(e) for e in sample["lightings"]], np.int32)
+                            for li, exposures in enumerate(sample["lightings"]):
+                                for ei, pair in enumerate(exposures):
+                                    sub = lights.create_group(f"{li}/{ei}")
+                                    views += [(sub, "left", pair[0]), (sub, "right", pair[1])]
+                        for where, key, image in views:
+                            arr = image.numpy().astype(np.float32, copy=False)
                             c, h, w = arr.shape
-                            group.create_dataset(key, data=arr, chunks=(c, min(_CHUNK, h), min(_CHUNK, w)),
+                            where.create_dataset(key, data=arr, chunks=(c, min(_CHUNK, h), min(_CHUNK, w)),
                                                  compression=compression)
                         pos = training_positions(sample["disp"], sample["mask"], image_index=k).numpy()
                         n0 = positions.shape[0]
@@ -499,7 +524,8 @@ def read_patch_file_info(path: str | os.PathLike[str]) -> dict[str, Any]:
 
     Returns:
         ``{"fingerprint", "channels", "num_images", "num_positions", "ids", "source", "original_size",
-        "crop_top", "max_disp", "offsets", "image_sizes", "options"}``; arrays are numpy.
+        "crop_top", "max_disp", "offsets", "image_sizes", "lightings", "options"}``; arrays are numpy;
+        ``lightings[k]`` lists the exposure count of every extra lighting of image ``k`` (empty: none).
 
     Raises:
         FileNotFoundError: no such file.
@@ -517,7 +543,13 @@ def read_patch_file_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         meta = f["meta"]
         num_images = int(f.attrs["num_images"])
         sizes = np.asarray([f[f"images/{k}/left"].shape for k in range(num_images)], dtype=np.int64)
+        lightings = []
+        for k in range(num_images):
+            group = f[f"images/{k}"]
+            counts = group["lightings"].attrs["exposures"] if "lightings" in group else []
+            lightings.append([int(c) for c in counts])
         return {
+            "lightings": lightings,
             "fingerprint": str(f.attrs["fingerprint"]),
             "channels": int(f.attrs["channels"]),
             "num_images": num_images,

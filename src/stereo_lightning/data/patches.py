@@ -77,6 +77,10 @@ class PatchAugmentation:
         d_contrast: right contrast, ``contrast * U(1/d_contrast, d_contrast)`` (>= 1).
         hflip: mirror the left patch horizontally with probability 0.5 (off in every reference recipe).
         vflip: mirror it vertically with probability 0.5 (off in every reference recipe).
+        d_exp: for images stored with other lightings / exposures (Middlebury 2014 ambient images): probability
+            that the right patches come from another random exposure of the left patch's lighting.
+        d_light: probability that they come from the previous lighting, ``max(first, l - 1)`` (the exposure
+            index is clamped to that lighting's count). The left lighting and exposure are drawn uniformly.
         enabled: ``False`` cuts plain (translated) patches: no warp and no photometric change; the ``pos`` /
             ``neg_*`` offsets still apply.
     """
@@ -99,6 +103,8 @@ class PatchAugmentation:
     d_contrast: float = 1.0
     hflip: bool = False
     vflip: bool = False
+    d_exp: float = 0.0
+    d_light: float = 0.0
     enabled: bool = True
 
     def __post_init__(self) -> None:
@@ -121,6 +127,9 @@ class PatchAugmentation:
         for name in ("contrast", "d_contrast"):
             if getattr(self, name) < 1:
                 raise ValueError(f"PatchAugmentation.{name}: expected a value >= 1, got {getattr(self, name)}")
+        for name in ("d_exp", "d_light"):
+            if getattr(self, name) > 1:
+                raise ValueError(f"PatchAugmentation.{name}: expected a probability in [0, 1], got {getattr(self, name)}")
 
     @classmethod
     def kitti(cls) -> PatchAugmentation:
@@ -136,7 +145,7 @@ class PatchAugmentation:
         """
         return cls(pos=0.5, neg_low=1.5, neg_high=neg_high, rotate=28.0, scale=0.8, hscale=0.8, trans=0.0,
                    hshear=0.1, brightness=1.3, contrast=1.1, d_vtrans=1.0, d_rotate=3.0, d_hscale=0.9,
-                   d_hshear=0.3, d_brightness=0.7, d_contrast=1.1)
+                   d_hshear=0.3, d_brightness=0.7, d_contrast=1.1, d_exp=0.2, d_light=0.2)
 
     @classmethod
     def none(cls) -> PatchAugmentation:
@@ -411,11 +420,13 @@ class PatchPairDataset(Dataset):
         self.image_sizes: np.ndarray = info["image_sizes"]  # (K, 3): C, H, W
         self.num_images: int = info["num_images"]
         self._num_positions: int = info["num_positions"]
+        self.lightings: list[list[int]] = info["lightings"]  # exposure counts of the extra lightings per image
         self._positions: np.ndarray | None = self._read_positions()
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        # Keyed by (image, lighting, exposure); (k, -1, -1) is the image's main pair.
+        self._cache: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._file: h5py.File | None = None
         self._file_pid: int | None = None
-        self._datasets: dict[tuple[int, int], h5py.Dataset] = {}
+        self._datasets: dict[tuple[int, int, int, int], h5py.Dataset] = {}
 
     # -- state -------------------------------------------------------------------------------------------------
 
@@ -458,8 +469,10 @@ class PatchPairDataset(Dataset):
         if self.in_memory:
             with h5py.File(self.path, "r") as f:
                 for k in range(self.num_images):
-                    if k not in self._cache:
-                        self._cache[k] = self._load_pair(f, k)
+                    views = [(-1, -1)] + [(li, ei) for li, n in enumerate(self.lightings[k]) for ei in range(n)]
+                    for view in views:
+                        if (k, *view) not in self._cache:
+                            self._cache[(k, *view)] = self._load_pair(f, k, view)
         return self
 
     # -- image access ------------------------------------------------------------------------------------------
@@ -471,16 +484,20 @@ class PatchPairDataset(Dataset):
             return np.ascontiguousarray(array[0], dtype=np.float32)
         return np.ascontiguousarray(np.moveaxis(array, 0, -1), dtype=np.float32)
 
-    def _load_pair(self, f: h5py.File, k: int) -> tuple[np.ndarray, np.ndarray]:
-        group = f[f"images/{k}"]
+    @staticmethod
+    def _group_path(k: int, view: tuple[int, int]) -> str:
+        return f"images/{k}" if view[0] < 0 else f"images/{k}/lightings/{view[0]}/{view[1]}"
+
+    def _load_pair(self, f: h5py.File, k: int, view: tuple[int, int] = (-1, -1)) -> tuple[np.ndarray, np.ndarray]:
+        group = f[self._group_path(k, view)]
         return self._hwc(group["left"][()]), self._hwc(group["right"][()])
 
-    def _pair(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        pair = self._cache.get(k)
+    def _pair(self, k: int, view: tuple[int, int] = (-1, -1)) -> tuple[np.ndarray, np.ndarray]:
+        pair = self._cache.get((k, *view))
         if pair is None:
             with h5py.File(self.path, "r") as f:
-                pair = self._load_pair(f, k)
-            self._cache[k] = pair
+                pair = self._load_pair(f, k, view)
+            self._cache[(k, *view)] = pair
         return pair
 
     def _handle(self) -> h5py.File:
@@ -495,27 +512,28 @@ class PatchPairDataset(Dataset):
             self._datasets = {}
         return self._file
 
-    def _image_dataset(self, k: int, side: int) -> h5py.Dataset:
+    def _image_dataset(self, k: int, side: int, view: tuple[int, int] = (-1, -1)) -> h5py.Dataset:
         handle = self._handle()
-        key = (k, side)
+        key = (k, side, *view)
         ds = self._datasets.get(key)
         if ds is None:  # resolving the path costs more than reading a small window
-            ds = handle[f"images/{k}/{'left' if side == 0 else 'right'}"]
+            ds = handle[f"{self._group_path(k, view)}/{'left' if side == 0 else 'right'}"]
             self._datasets[key] = ds
         return ds
 
-    def _cut(self, k: int, side: int, row: float, col: float, params: WarpParams | None) -> np.ndarray:
+    def _cut(self, k: int, side: int, row: float, col: float, params: WarpParams | None,
+             view: tuple[int, int] = (-1, -1)) -> np.ndarray:
         p = self.patch_size
         inverse = patch_inverse_transform(row, col, p, params)
         if self.in_memory:
-            patch = _warp(self._pair(k)[side], inverse, p)
+            patch = _warp(self._pair(k, view)[side], inverse, p)
         else:
             _, height, width = (int(v) for v in self.image_sizes[k])
             r0, r1, c0, c1 = patch_source_window(inverse, p, height, width)
             if r0 >= r1 or c0 >= c1:
                 patch = np.zeros((self.channels, p, p), dtype=np.float32)
             else:
-                data = self._image_dataset(k, side)[:, r0:r1, c0:c1]
+                data = self._image_dataset(k, side, view)[:, r0:r1, c0:c1]
                 shifted = inverse.copy()
                 shifted[0, 2] -= c0
                 shifted[1, 2] -= r0
@@ -542,6 +560,19 @@ class PatchPairDataset(Dataset):
             raise IndexError(f"PatchPairDataset: epoch must be >= 0, got {epoch}")
         return epoch, i
 
+    def _draw_views(self, exposures: list[int], rng: np.random.Generator) -> tuple[tuple[int, int], tuple[int, int]]:
+        """``(lighting, exposure)`` of the left and of the right patches (PIPELINE_SPEC §a, MB lighting sampling)."""
+        aug = self.augmentation
+        light = int(rng.integers(len(exposures)))
+        exposure = int(rng.integers(exposures[light]))
+        r_light, r_exposure = light, exposure
+        if rng.uniform() < aug.d_exp:
+            r_exposure = int(rng.integers(exposures[light]))
+        if rng.uniform() < aug.d_light:
+            r_light = max(0, light - 1)
+            r_exposure = min(r_exposure, exposures[r_light] - 1)
+        return (light, exposure), (r_light, r_exposure)
+
     def __getitem__(self, index: int | tuple[int, int]) -> dict[str, Any]:
         """Patch triplet of position ``i`` (or of ``(epoch, i)``); see the class docstring."""
         epoch, i = self._resolve(index)
@@ -557,14 +588,19 @@ class PatchPairDataset(Dataset):
         right_p: WarpParams | None = None
         if aug.enabled:
             left_p, right_p = sample_warp_params(aug, rng)
+        left_view = right_view = (-1, -1)
+        if self.lightings[k]:  # drawn last, so images without lightings keep the same random stream
+            left_view, right_view = self._draw_views(self.lightings[k], rng)
         item: dict[str, Any] = {
-            "left": torch.from_numpy(self._cut(k, 0, row, col, left_p)),
-            "pos": torch.from_numpy(self._cut(k, 1, row, col - d + o_pos, right_p)),
-            "neg": torch.from_numpy(self._cut(k, 1, row, col - d + o_neg, right_p)),
+            "left": torch.from_numpy(self._cut(k, 0, row, col, left_p, left_view)),
+            "pos": torch.from_numpy(self._cut(k, 1, row, col - d + o_pos, right_p, right_view)),
+            "neg": torch.from_numpy(self._cut(k, 1, row, col - d + o_neg, right_p, right_view)),
         }
         if self.return_params:
             params = {"image": float(k), "row": row, "col": col, "disp": d, "o_pos": float(o_pos),
-                      "o_neg": float(o_neg)}
+                      "o_neg": float(o_neg), "left_lighting": float(left_view[0]),
+                      "left_exposure": float(left_view[1]), "right_lighting": float(right_view[0]),
+                      "right_exposure": float(right_view[1])}
             params.update((left_p or WarpParams()).as_dict("left_"))
             params.update((right_p or WarpParams()).as_dict("right_"))
             item["params"] = params

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -14,6 +14,7 @@ from torch import Tensor
 
 from stereo_lightning.data.datasets.base import SceneRecord, StereoDataset, Transform, gt_fields, image_to_tensor
 from stereo_lightning.io import read_disparity, read_gray8, read_image, read_middlebury_calib
+from stereo_lightning.types import StereoSample
 
 __all__ = [
     "MiddEval3Dataset",
@@ -233,10 +234,15 @@ class Middlebury2014Dataset(StereoDataset):
 
     ``variant`` picks the right image: ``"default"`` (``im1.png``), ``"E"`` (``im1E.png``, other
     exposure), ``"L"`` (``im1L.png``, other lighting), ``"ambient:L<k>e<j>"``
-    (``ambient/L<k>/im0e<j>.png`` and ``im1e<j>.png``) or ``"all"`` (every variant found becomes
-    its own sample). Sample ids are the scene name plus a suffix for non-default variants
-    (``Adirondack``, ``Adirondack_E``, ``Adirondack_L``, ``Adirondack_L1e0``); the split is done
-    over scenes, so all variants of a scene are on the same side. Explicit ``ids`` may name scenes.
+    (``ambient/L<k>/im0e<j>.png`` and ``im1e<j>.png``), ``"all"`` (every variant found becomes
+    its own sample) or ``"lightings"`` (one sample per scene, ``im0``/``im1`` as ``left``/``right``,
+    plus ``lightings``: for every ambient lighting ``L<k>`` in order, the list of its ``(im0e<j>,
+    im1e<j>)`` pairs by exposure; patch files keep them and the patch sampler draws a lighting and
+    an exposure per example, with the ``d_exp`` / ``d_light`` changes of the right view of the
+    reference training, see :class:`~stereo_lightning.data.PatchAugmentation`). Sample ids are the
+    scene name plus a suffix for non-default variants (``Adirondack``, ``Adirondack_E``,
+    ``Adirondack_L``, ``Adirondack_L1e0``); the split is done over scenes, so all variants of a scene
+    are on the same side. Explicit ``ids`` may name scenes.
 
     Args:
         root: folder holding the ``<Scene>-<calibration>`` folders.
@@ -276,10 +282,10 @@ class Middlebury2014Dataset(StereoDataset):
             raise ValueError(
                 f"Middlebury2014Dataset: calibration must be 'imperfect' or 'perfect', got {calibration!r}"
             )
-        if variant not in ("default", "E", "L", "all") and not _AMBIENT.match(variant):
+        if variant not in ("default", "E", "L", "all", "lightings") and not _AMBIENT.match(variant):
             raise ValueError(
-                "Middlebury2014Dataset: variant must be 'default', 'E', 'L', 'ambient:L<k>e<j>' or 'all', "
-                f"got {variant!r}"
+                "Middlebury2014Dataset: variant must be 'default', 'E', 'L', 'ambient:L<k>e<j>', 'all' or "
+                f"'lightings', got {variant!r}"
             )
         self.calibration = calibration
         self.half_size = bool(half_size)
@@ -334,6 +340,9 @@ class Middlebury2014Dataset(StereoDataset):
             ndisp = int(read_middlebury_calib(common["calib"])["ndisp"])
             max_disp = int(math.ceil(ndisp / 2)) if self.half_size else ndisp
             variants = self._variants(folder)
+            if self.variant == "lightings":
+                records.append(self._lightings_record(scene, folder, variants, common, max_disp))
+                continue
             if self.variant != "all":
                 chosen = [v for v in variants if v[1] == self.variant]
                 if not chosen:
@@ -351,6 +360,39 @@ class Middlebury2014Dataset(StereoDataset):
                     SceneRecord(id=f"{scene}{sfx}", files=files, group=scene, max_disp=max_disp, meta={"variant": name})
                 )
         return records
+
+    def _lightings_record(self, scene: str, folder: Path, variants: list[tuple[str, str, Path, Path]],
+                          common: dict[str, Path], max_disp: int) -> SceneRecord:
+        """One record per scene whose ``meta["lightings"]`` lists the ambient pairs by lighting, then exposure."""
+        by_light: dict[int, list[tuple[int, Path, Path]]] = {}
+        files = {"left": folder / "im0.png", "right": folder / "im1.png", **common}
+        for _, name, left, right in variants:
+            m = _AMBIENT.match(name)
+            if m:
+                by_light.setdefault(int(m.group(1)), []).append((int(m.group(2)), left, right))
+                files[f"{name}:left"], files[f"{name}:right"] = left, right
+        lightings = [[(lp, rp) for _, lp, rp in sorted(by_light[k])] for k in sorted(by_light)]
+        return SceneRecord(id=scene, files=files, group=scene, max_disp=max_disp,
+                           meta={"variant": "lightings", "lightings": lightings})
+
+    def _load(self, record: SceneRecord) -> StereoSample:
+        sample = super()._load(record)
+        lightings = record.meta.get("lightings")
+        if lightings:
+            sample["lightings"] = [[(self._read_view(lp), self._read_view(rp)) for lp, rp in exposures]
+                                   for exposures in lightings]
+        return sample
+
+    def _check_sample(self, sample: Mapping[str, Any], record: SceneRecord) -> None:
+        super()._check_sample(sample, record)
+        shape = tuple(sample["left"].shape)
+        for li, exposures in enumerate(sample.get("lightings", [])):
+            for ei, pair in enumerate(exposures):
+                for side, image in zip(("left", "right"), pair):
+                    if tuple(image.shape) != shape:
+                        path = record.meta["lightings"][li][ei][0 if side == "left" else 1]
+                        raise ValueError(f"Middlebury2014Dataset sample {record.id!r}: {path} is "
+                                         f"{tuple(image.shape)}, but im0.png is {shape}")
 
     def _read_view(self, path: Path) -> Tensor:
         image = read_image(path)
