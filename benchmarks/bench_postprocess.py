@@ -52,8 +52,8 @@ from stereo_lightning.postprocess.disparity import (
 from stereo_lightning.postprocess.sgm import semi_global_matching
 
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
-STEPS = ("cross", "cbca", "sgm", "sgm_torch", "wta", "lr_check", "occlusion", "mismatch", "subpixel", "median", "bilateral")
-LOW_PRECISION_STEPS = ("cbca", "sgm", "sgm_torch")
+STEPS = ("cross", "cbca", "cbca_torch", "sgm", "sgm_torch", "wta", "lr_check", "occlusion", "mismatch", "subpixel", "median", "bilateral")
+LOW_PRECISION_STEPS = ("cbca", "cbca_torch", "sgm", "sgm_torch")
 
 
 @dataclass(frozen=True)
@@ -192,8 +192,10 @@ def run_setting(setting: Setting, device: torch.device, dtypes: list[str], steps
         calls: dict[str, Callable[[], object]] = {
             "cross": lambda: (cross_arms(data["image_l"], setting.arm_length, setting.tau),
                               cross_arms(data["image_r"], setting.arm_length, setting.tau)),
+            # "cbca" / "sgm": the default backend (native kernels for float32 CPU volumes); "*_torch": tensor code.
             "cbca": lambda cost=cost: cross_based_aggregation(cost, arms_l, arms_r, -1, iterations=1),
-            # "sgm": the default backend (native kernel for float32 CPU volumes); "sgm_torch": the tensor code.
+            "cbca_torch": lambda cost=cost: cross_based_aggregation(cost, arms_l, arms_r, -1, iterations=1,
+                                                                  backend="torch"),
             "sgm": lambda cost=cost: semi_global_matching(cost, data["image_l"], data["image_r"], -1, pi1, pi2,
                                                           q1, q2, alpha1, tau_so),
             "sgm_torch": lambda cost=cost: semi_global_matching(cost, data["image_l"], data["image_r"], -1, pi1,
