@@ -72,7 +72,23 @@ def l2_normalize(x: Tensor, dim: int = 1, eps: float = 1e-5) -> Tensor:
     return (acc * inv).to(x.dtype)
 
 
-def conv2d(conv: nn.Conv2d, x: Tensor, padding: int, channels_last: bool = False) -> Tensor:
+_fused_relu_ok = True
+
+
+def _fused_conv_relu(x: Tensor, weight: Tensor, bias: Tensor | None, padding: int) -> Tensor | None:
+    """oneDNN convolution with the ReLU as a post-op (one pass less over the output); ``None`` if unavailable."""
+    global _fused_relu_ok
+    op = getattr(torch.ops.mkldnn, "_convolution_pointwise", None) if _fused_relu_ok else None
+    if op is None:
+        return None
+    try:
+        return op(x, weight, bias, [padding, padding], [1, 1], [1, 1], 1, "relu", [], "")
+    except (RuntimeError, TypeError):  # an older / newer signature, or a build without oneDNN
+        _fused_relu_ok = False
+        return None
+
+
+def conv2d(conv: nn.Conv2d, x: Tensor, padding: int, channels_last: bool = False, relu: bool = False) -> Tensor:
     """Apply ``conv`` with an explicit zero ``padding``, casting its parameters to ``x.dtype``.
 
     The training networks use unpadded 3×3 convolutions on patches, the full-image networks pad every
@@ -84,6 +100,8 @@ def conv2d(conv: nn.Conv2d, x: Tensor, padding: int, channels_last: bool = False
         padding: zero padding on each side.
         channels_last: run in and return the channels-last layout. Later convolutions keep it, which is ~1.5x
             (float32) to ~3x (bfloat16) faster on CPU for full images.
+        relu: apply a ReLU to the result; for channels-last inference on the CPU it runs inside the oneDNN
+            convolution (the same values, ~4 % faster on the full-image towers).
     """
     weight = conv.weight.to(x.dtype)
     bias = conv.bias.to(x.dtype) if conv.bias is not None else None
@@ -95,10 +113,15 @@ def conv2d(conv: nn.Conv2d, x: Tensor, padding: int, channels_last: bool = False
         else:
             x = x.contiguous(memory_format=torch.channels_last)
         weight = weight.contiguous(memory_format=torch.channels_last)
+        plain = conv.groups == 1 and tuple(conv.stride) == (1, 1) and tuple(conv.dilation) == (1, 1)
+        if relu and plain and x.device.type == "cpu" and not torch.is_grad_enabled():
+            y = _fused_conv_relu(x, weight, bias, padding)
+            if y is not None and y.is_contiguous(memory_format=torch.channels_last):
+                return y
     y = F.conv2d(x, weight, bias, stride=1, padding=padding)
     if channels_last and not y.is_contiguous(memory_format=torch.channels_last):
         y = y.contiguous(memory_format=torch.channels_last)
-    return y
+    return F.relu(y, inplace=True) if relu else y
 
 
 class LambdaScale(nn.Module):

@@ -11,7 +11,6 @@ Weights and biases use the Torch-7 default ``U(±1/sqrt(fan_in))``.
 
 from __future__ import annotations
 
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from stereo_lightning.models.layers import DecisionMLP, conv2d, torch7_init_
@@ -37,9 +36,7 @@ class _MCCNN(MatchingNetwork):
         last = len(self.convs) - 1
         for i, conv in enumerate(self.convs):
             assert isinstance(conv, nn.Conv2d)
-            x = conv2d(conv, x, padding=pad, channels_last=same_padding)
-            if i < last or self.relu_last:
-                x = F.relu(x, inplace=True)
+            x = conv2d(conv, x, padding=pad, channels_last=same_padding, relu=i < last or self.relu_last)
         return x
 
 

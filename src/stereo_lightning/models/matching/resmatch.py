@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from typing import Literal
 
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from stereo_lightning.models.layers import (
@@ -54,8 +53,8 @@ class ResMatchStack(nn.Module):
 
     def forward(self, x: Tensor, same_padding: bool = False) -> Tensor:
         """Apply the stage; the scaling convolution is padded only when ``same_padding``."""
-        x = conv2d(self.scale_conv, x, padding=1 if same_padding else 0, channels_last=same_padding)
-        return self.block(F.relu(x, inplace=True))
+        x = conv2d(self.scale_conv, x, padding=1 if same_padding else 0, channels_last=same_padding, relu=True)
+        return self.block(x)
 
 
 class LambdaResMatch(MatchingNetwork):
