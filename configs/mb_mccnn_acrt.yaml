@@ -4,10 +4,11 @@
 # sigma 1.67 / t 2), variant "ours": the right view is processed too, with the left-right check and the occlusion /
 # mismatch interpolation (`--model.variant parity` = reference behaviour, left view only).
 # The decision network runs in bfloat16 (2-3x faster on CPUs with AVX-512-BF16; the volumes stay float32;
-# `--model.dtype float32` for full precision). Scores / writes the Middlebury pairs of the manifest:
+# `--model.dtype float32` for full precision). Scores / writes the pairs of the manifest:
 #   stereo-lightning test --config configs/mb_mccnn_acrt.yaml
 #   stereo-lightning predict --config configs/mb_mccnn_acrt.yaml --data.manifest <scenes.json> --output_dir <dir>
-# (another manifest without "Middlebury" families: add `--data.include null`).
+# (predict writes every scene of the manifest; `--data.include Middlebury` restricts both commands to those
+# families, e.g. for the Middlebury table of docs/benchmarks.md).
 trainer:
   accelerator: auto
   devices: 1
@@ -27,5 +28,5 @@ data:
   class_path: stereo_lightning.data.StereoPairDataModule
   init_args:
     manifest: ../shared/realdata/scenes.json
-    include: Middlebury
+    include: null              # every scene; `--data.include Middlebury` scores / writes only those
     channels: 3

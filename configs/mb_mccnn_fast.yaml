@@ -2,10 +2,11 @@
 # fast post-processing of MC-CNN / λ-ResMatch (SGM pi1 2.3 / pi2 24.3, q1 4 / q2 2, alpha1 1.5, tau_so 0.08;
 # no CBCA; sub-pixel, 5x5 median, gated Gaussian sigma 6 / t 2), variant "ours": the right view is processed too,
 # with the left-right check and the occlusion / mismatch interpolation (the reference code skips them on
-# Middlebury; `--model.variant parity` restores that). Scores / writes the Middlebury pairs of the manifest:
+# Middlebury; `--model.variant parity` restores that). Scores / writes the pairs of the manifest:
 #   stereo-lightning test --config configs/mb_mccnn_fast.yaml
 #   stereo-lightning predict --config configs/mb_mccnn_fast.yaml --data.manifest <scenes.json> --output_dir <dir>
-# (another manifest without "Middlebury" families: add `--data.include null`).
+# (predict writes every scene of the manifest; `--data.include Middlebury` restricts both commands to those
+# families, e.g. for the Middlebury table of docs/benchmarks.md).
 trainer:
   accelerator: auto
   devices: 1
@@ -24,5 +25,5 @@ data:
   class_path: stereo_lightning.data.StereoPairDataModule
   init_args:
     manifest: ../shared/realdata/scenes.json
-    include: Middlebury
+    include: null              # every scene; `--data.include Middlebury` scores / writes only those
     channels: 3
