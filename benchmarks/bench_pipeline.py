@@ -21,7 +21,7 @@ peak allocated memory above the allocation before the pair on CUDA. The table al
 Usage::
 
     python benchmarks/bench_pipeline.py [--cases kitti_fast mb_fast mb_acrt] [--device cpu|cuda] [--threads N]
-        [--quick] [--json results.json]
+        [--quick] [--bf16] [--json results.json]
 """
 
 from __future__ import annotations
@@ -133,13 +133,13 @@ def make_network(kind: str) -> tuple[torch.nn.Module, str]:
 
 
 # ----------------------------------------------------------------------------------------------- runs
-def run_case(name: str, device: torch.device, quick: bool) -> dict[str, Any]:
+def run_case(name: str, device: torch.device, quick: bool, bf16: bool = False) -> dict[str, Any]:
     case = CASES[name]
     pair = load_pair(case, quick)
     network, network_name = make_network(case["network"])
     network = network.to(device)
     pipe = StereoPipeline.preset(case["preset"], "ours").to(device)
-    dtype = torch.bfloat16 if case["network"] == "accurate" else None
+    dtype = torch.bfloat16 if case["network"] == "accurate" or bf16 else None
     probe = MemoryProbe(device)
     stage_peaks: dict[str, float] = {}
 
@@ -219,6 +219,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     parser.add_argument("--quick", action="store_true", help="small synthetic pairs (a smoke run)")
+    parser.add_argument("--bf16", action="store_true", help="run the fast networks' towers in bfloat16 too")
     parser.add_argument("--json", default=None, help="write the results there")
     args = parser.parse_args(argv)
     if args.threads:
@@ -228,7 +229,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, device {device}"
           + (f" ({torch.cuda.get_device_name(device)})" if device.type == "cuda" else ""), file=sys.stderr)
-    results = [run_case(name, device, args.quick) for name in cases]
+    results = [run_case(name, device, args.quick, args.bf16) for name in cases]
     print(report(results))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
