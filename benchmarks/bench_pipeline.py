@@ -5,7 +5,8 @@ Cases (``--cases``):
 * ``kitti_fast``: a KITTI-size pair (1242 x 375, D = 228) with MC-CNN fast and the KITTI 2015 fast preset;
 * ``mb_fast``: a half-size Middlebury pair (695 x 555, D = 128) with MC-CNN fast and the Middlebury fast preset;
 * ``mb_acrt``: the same pair with MC-CNN accurate (bfloat16 decision network) and the Middlebury accurate preset
-  (CBCA 2 + 16 passes; about half an hour on a 2-core CPU, so not in the default set on CPU).
+  (CBCA 2 + 16 passes); ``kitti_acrt``: the KITTI pair with MC-CNN accurate and the KITTI 2015 accurate preset.
+  The accurate cases take minutes on a 2-core CPU (the decision network), so they are not in the default set there.
 
 Pairs: ``kitti2012_000070`` and ``mb2005h_art`` of ``../shared/realdata/scenes.json`` when present, otherwise
 synthetic pairs of the same size. Networks: the pretrained CNES Middlebury MC-CNN weights when ``mccnn`` is
@@ -20,7 +21,7 @@ peak allocated memory above the allocation before the pair on CUDA. The table al
 
 Usage::
 
-    python benchmarks/bench_pipeline.py [--cases kitti_fast mb_fast mb_acrt] [--device cpu|cuda] [--threads N]
+    python benchmarks/bench_pipeline.py [--cases kitti_fast mb_fast mb_acrt kitti_acrt] [--device cpu|cuda] [--threads N]
         [--quick] [--bf16] [--json results.json]
 """
 
@@ -52,6 +53,8 @@ CASES = {
                 "preset": "middlebury_fast", "bad": 2.0},
     "mb_acrt": {"pair": "mb2005h_art", "size": (555, 695), "max_disp": 128, "network": "accurate",
                 "preset": "middlebury_accurate", "bad": 2.0},
+    "kitti_acrt": {"pair": "kitti2012_000070", "size": (375, 1242), "max_disp": 228, "network": "accurate",
+                   "preset": "kitti2015_accurate", "bad": 3.0},
 }
 MIB = 2**20
 

@@ -33,6 +33,7 @@ from stereo_lightning.data.datasets.middlebury import (
     downsample_image_half,
     left_right_consistency,
 )
+from stereo_lightning.data.datamodules import ValidationPairs
 from stereo_lightning.data.patch_builder import build_patch_file
 from stereo_lightning.data.patches import PatchAugmentation, PatchPairDataset
 from stereo_lightning.data.splits import num_val_items, select_split, split_indices
@@ -282,6 +283,9 @@ def test_middlebury2014_lightings_variant_feeds_the_patch_file(trees: dict[str, 
     assert patches.lightings == [[2, 1]] * 3
     item = patches[0]
     assert item["left"].shape == (1, 9, 9) and item["params"]["left_lighting"] in (0.0, 1.0)
+    # Validation reads the main pair only.
+    val = ValidationPairs(Middlebury2014Dataset(trees["mb14"], variant="lightings", half_size=False, channels=1))
+    assert "lightings" not in val[0] and not val.dataset.with_lightings
 
 
 # ---------------------------------------------------------------------------------- legacy

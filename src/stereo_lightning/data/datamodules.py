@@ -86,6 +86,8 @@ class ValidationPairs(Dataset):
     ) -> None:
         """See the class docstring."""
         self.dataset = dataset
+        if getattr(dataset, "with_lightings", False):
+            dataset.with_lightings = False  # type: ignore[attr-defined]  # validation reads the main pair only
         count = len(dataset)  # type: ignore[arg-type]
         self.indices = list(range(count)) if indices is None else [int(i) for i in indices]
         self.crop_bottom = crop_bottom
@@ -99,6 +101,7 @@ class ValidationPairs(Dataset):
     def __getitem__(self, index: int) -> dict[str, Any]:
         """The cropped sample."""
         sample = dict(self.dataset[self.indices[index]])
+        sample.pop("lightings", None)
         for key in ("left", "right"):
             sample[key] = _match_channels(sample[key], self.channels)
         return _crop_sample(sample, self.crop_bottom, self.crop)

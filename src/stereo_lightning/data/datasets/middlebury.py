@@ -290,6 +290,8 @@ class Middlebury2014Dataset(StereoDataset):
         self.calibration = calibration
         self.half_size = bool(half_size)
         self.variant = variant
+        #: With ``variant="lightings"``: read the ambient pairs into ``sample["lightings"]`` (validation turns it off).
+        self.with_lightings = True
         super().__init__(root, split, ids, channels, val_fraction, split_seed, num_val=num_val, transform=transform)
 
     def _options(self) -> dict[str, Any]:
@@ -378,7 +380,7 @@ class Middlebury2014Dataset(StereoDataset):
     def _load(self, record: SceneRecord) -> StereoSample:
         sample = super()._load(record)
         lightings = record.meta.get("lightings")
-        if lightings:
+        if lightings and self.with_lightings:
             sample["lightings"] = [[(self._read_view(lp), self._read_view(rp)) for lp, rp in exposures]
                                    for exposures in lightings]
         return sample
