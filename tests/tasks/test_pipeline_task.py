@@ -19,7 +19,7 @@ from stereo_lightning.losses import HingeLoss
 from stereo_lightning.models import MCCNNFast
 from stereo_lightning.postprocess import MemoryBudgetError, StereoPipeline
 from stereo_lightning.tasks import MatchingCostTask, PipelineTask
-from stereo_lightning.tasks.pipeline import format_metrics_table, pair_metrics, restore_original_size
+from stereo_lightning.tasks.pipeline import format_metrics_table, pair_metrics, restore_original_size, write_rows_json
 from tests.data import fixtures
 
 
@@ -203,3 +203,14 @@ def test_pretrained_fast_pipeline_on_a_real_pair(realdata: Path, tmp_path: Path)
     trainer(tmp_path).test(task, datamodule=data)
     (row,) = json.loads((tmp_path / "r.json").read_text())
     assert row["bad2_all"] < 1.0 and row["density_all"] == 100.0
+
+
+def test_rows_json_is_strict_json(tmp_path: Path) -> None:
+    path = tmp_path / "rows.json"
+    write_rows_json(path, [{"id": "a", "bad2_noc": float("nan"), "epe_all": np.float32(1.5), "n": np.int64(3)}])
+
+    def reject(name: str) -> None:
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    assert json.loads(path.read_text(), parse_constant=reject) == [{"id": "a", "bad2_noc": None, "epe_all": 1.5,
+                                                                    "n": 3}]

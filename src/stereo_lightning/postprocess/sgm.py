@@ -42,7 +42,7 @@ never a volume. Peak memory is the input plus two volumes.
 Backends: ``backend="torch"`` is the tensor implementation above (every device and dtype). ``"native"`` runs
 the whole recursion in one C/OpenMP kernel on float32 CPU volumes
 (:mod:`stereo_lightning.postprocess.native`, compiled on first use): each image row (horizontal paths) or
-tile of 64 columns (vertical paths) is one task whose state stays in cache, about 5x faster than the chain of
+tile of 64 columns (vertical paths) is one task whose state stays in cache, about 2.5x faster than the chain of
 tensor ops on a KITTI-size volume (``docs/benchmarks.md``), and peak memory is the input plus one volume.
 ``"auto"`` (default) takes the native kernel for float32 CPU volumes when it could be built, else the tensor code;
 both give the same result to float32 rounding and are tested against the same plain-loop reference.

@@ -455,7 +455,7 @@ class PipelineTask(LightningModule):
                 lg.experiment.add_text(f"{stage}/pairs", table, self.global_step)
         if self.results_file is not None and self.global_rank == 0:
             path = Path(self.results_file)
-            _atomic_text(path, json.dumps(self.pair_rows, indent=2, default=_json_default))
+            write_rows_json(path, self.pair_rows)
             _atomic_text(path.with_suffix(".md"), table + "\n")
         return table
 
@@ -474,12 +474,21 @@ class PipelineTask(LightningModule):
         return
 
 
-def _json_default(value: Any) -> Any:
-    if isinstance(value, float) and math.isnan(value):
-        return None
+def _json_value(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _json_value(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_value(v) for v in value]
     if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None  # empty masks give NaN: JSON has no NaN, null is what readers expect
+    return value
+
+
+def write_rows_json(path: str | Path, rows: Any) -> None:
+    """Write metric rows as JSON, atomically, with NaN as ``null`` and numpy scalars as numbers."""
+    _atomic_text(Path(path), json.dumps(_json_value(rows), indent=2))
 
 
 def _pair_id(batch: dict[str, Any]) -> str:

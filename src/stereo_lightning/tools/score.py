@@ -8,8 +8,6 @@ write every number to JSON.
 
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +15,7 @@ import torch
 
 from stereo_lightning.data.datasets.manifest import ManifestDataset
 from stereo_lightning.io import read_pfm
-from stereo_lightning.tasks.pipeline import format_metrics_table, pair_metrics
+from stereo_lightning.tasks.pipeline import format_metrics_table, pair_metrics, write_rows_json
 
 
 def score(
@@ -79,5 +77,5 @@ def score(
     for mask in ("all", "noc"):
         print(format_metrics_table(rows, ts, mask, title=f"\n{mask.upper()} pixels ({len(rows)} pairs, {folder})"))
     if json_out:
-        Path(json_out).write_text(json.dumps(rows, indent=1, default=lambda v: None if math.isnan(v) else v))
+        write_rows_json(json_out, rows)
     return rows

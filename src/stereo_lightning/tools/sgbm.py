@@ -10,10 +10,8 @@ its nearest valid neighbours on the same row, i.e. the farther surface, as occlu
 
 from __future__ import annotations
 
-import json
 import math
 import time
-from pathlib import Path
 from typing import Any, Literal
 
 import cv2
@@ -219,7 +217,7 @@ def sgbm(
     else:
         print("\n".join(f"{r['id']}: {r['seconds']:.2f} s (no ground truth)" for r in rows))
     if json_out is not None:
-        from stereo_lightning.tasks.pipeline import _atomic_text, _json_default
+        from stereo_lightning.tasks.pipeline import write_rows_json
 
-        _atomic_text(Path(json_out), json.dumps(rows, indent=2, default=_json_default))
+        write_rows_json(json_out, rows)
     return rows
