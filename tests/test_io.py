@@ -79,7 +79,7 @@ def test_pfm_malformed(tmp_path: Path, content: bytes, message: str) -> None:
 def test_missing_files_name_the_path(tmp_path: Path) -> None:
     missing = tmp_path / "nope.pfm"
     for reader in (io.read_pfm, io.read_image, io.read_kitti_disparity, io.read_middlebury_calib, io.read_gray8):
-        with pytest.raises(FileNotFoundError, match="nope.pfm"):
+        with pytest.raises(FileNotFoundError, match=r"nope\.pfm"):
             reader(missing)
 
 
@@ -160,7 +160,7 @@ def test_npz_disparity(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match=r"\(H,W\)"):
         io.read_npz_disparity(tmp_path / "d.npz", key="other")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    with pytest.raises(ValueError, match="junk.npz"):
+    with pytest.raises(ValueError, match=r"junk\.npz"):
         io.read_npz_disparity(tmp_path / "junk.npz")
 
 
@@ -202,7 +202,7 @@ def test_read_image_channels_and_ranges(tmp_path: Path) -> None:
     cv2.imwrite(str(tmp_path / "d.png"), np.full((2, 3), 65535, np.uint16))
     assert np.allclose(io.read_image(tmp_path / "d.png"), 1.0)
     (tmp_path / "bad.png").write_bytes(b"\x89PNG garbage")
-    with pytest.raises(ValueError, match="bad.png"):
+    with pytest.raises(ValueError, match=r"bad\.png"):
         io.read_image(tmp_path / "bad.png")
 
 

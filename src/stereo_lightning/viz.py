@@ -8,14 +8,14 @@ Inputs are NumPy arrays or torch tensors (any device; they are copied to the hos
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal, Union
+from typing import Literal
 
 import cv2
 import numpy as np
 import torch
 from torch import Tensor
 
-ArrayLike = Union[np.ndarray, Tensor]
+ArrayLike = np.ndarray | Tensor
 
 __all__ = [
     "KITTI_ERROR_COLORS",
@@ -258,6 +258,11 @@ def _resize_to_width(img: np.ndarray, width: int) -> np.ndarray:
     return cv2.resize(img, (width, height), interpolation=interp)
 
 
+def _is_array(value: object) -> bool:
+    """Whether ``value`` is a single array or tensor (checked where a list of images is expected)."""
+    return isinstance(value, (np.ndarray, Tensor))
+
+
 def make_stereo_grid(
     rows: Sequence[Sequence[ArrayLike]],
     gap: int = 4,
@@ -278,7 +283,7 @@ def make_stereo_grid(
         ``(H,W,3)`` uint8 RGB.
     """
     fn = "make_stereo_grid"
-    if isinstance(rows, (np.ndarray, Tensor)) or not rows:
+    if _is_array(rows) or not rows:
         raise ValueError(f"{fn}: `rows` must be a non-empty list of lists of images")
     if gap < 0:
         raise ValueError(f"{fn}: `gap` must be >= 0, got {gap}")
@@ -286,7 +291,7 @@ def make_stereo_grid(
         raise ValueError(f"{fn}: `background` must be in [0, 255], got {background}")
     tiles: list[list[np.ndarray]] = []
     for r, row in enumerate(rows):
-        if isinstance(row, (np.ndarray, Tensor)) or not row:
+        if _is_array(row) or not row:
             raise ValueError(f"{fn}: row {r} of `rows` must be a non-empty list of images")
         tiles.append([_to_rgb_u8(img, f"rows[{r}][{c}]", fn) for c, img in enumerate(row)])
     width = tile_width if tile_width is not None else max(t.shape[1] for row in tiles for t in row)
@@ -299,7 +304,7 @@ def make_stereo_grid(
     out_w = ncols * width + gap * (ncols - 1)
     grid = np.full((out_h, out_w, 3), background, dtype=np.uint8)
     y = 0
-    for row, height in zip(tiles, row_heights):
+    for row, height in zip(tiles, row_heights, strict=True):
         for c, t in enumerate(row):
             x = c * (width + gap)
             grid[y : y + t.shape[0], x : x + width] = t
@@ -336,10 +341,10 @@ def _curves(xs: ArrayLike | Sequence[ArrayLike], ys: ArrayLike | Sequence[ArrayL
         x_list = x_list * len(y_list)
     if len(x_list) != len(y_list):
         raise ValueError(f"{fn}: got {len(x_list)} x arrays for {len(y_list)} curves")
-    for i, (x, y) in enumerate(zip(x_list, y_list)):
+    for i, (x, y) in enumerate(zip(x_list, y_list, strict=True)):
         if x.shape != y.shape:
             raise ValueError(f"{fn}: curve {i} has {x.size} x values and {y.size} y values")
-    return list(zip(x_list, y_list))
+    return list(zip(x_list, y_list, strict=True))
 
 
 def _fmt(v: float) -> str:
@@ -439,15 +444,15 @@ def plot_curve(
         return px, py
 
     grid_px, _ = to_px(x_ticks, np.full_like(x_ticks, y_lo))
-    for value, px in zip(x_ticks, grid_px):
-        tx = int(round(px))
+    for value, px in zip(x_ticks, grid_px, strict=True):
+        tx = round(px)
         cv2.line(img, (tx, y0), (tx, y1), (232, 232, 232), 1)
         label = _fmt(value)
         (tw, th), _ = cv2.getTextSize(label, font, scale, 1)
         cv2.putText(img, label, (tx - tw // 2, y1 + th + 6), font, scale, ink, 1, cv2.LINE_AA)
     _, grid_py = to_px(np.full_like(y_ticks, x_lo), y_ticks)
-    for value, py in zip(y_ticks, grid_py):
-        ty = int(round(py))
+    for value, py in zip(y_ticks, grid_py, strict=True):
+        ty = round(py)
         cv2.line(img, (x0, ty), (x1, ty), (232, 232, 232), 1)
         label = _fmt(value)
         (tw, th), _ = cv2.getTextSize(label, font, scale, 1)

@@ -250,7 +250,7 @@ def test_measures_with_given_disparity() -> None:
     assert torch.all(lrd[..., :2] == 0)  # x - 2 < 0: no right pixel
     with pytest.raises(ValueError, match="`disp` has holes"):
         confidence_msm(cost, torch.full((2, 1, 3, 6), float("nan")))
-    with pytest.raises(ValueError, match="`disp` .* does not match the cost volume"):
+    with pytest.raises(ValueError, match=r"`disp` .* does not match the cost volume"):
         confidence_msm(cost, torch.zeros(2, 1, 3, 5))
 
 
@@ -273,7 +273,7 @@ def test_nem_and_prob_limits() -> None:
 def test_measure_errors() -> None:
     with pytest.raises(ValueError, match=r"`cost` must be a \(B,D,H,W\) cost volume"):
         confidence_msm(torch.zeros(3, 4, 5))
-    with pytest.raises(ValueError, match="`cost_right` .* must match `cost`"):
+    with pytest.raises(ValueError, match=r"`cost_right` .* must match `cost`"):
         confidence_lrd(torch.zeros(1, 4, 2, 2), torch.zeros(1, 3, 2, 2))
     with pytest.raises(ValueError, match="'lrd' needs `cost_right`"):
         confidence_measure("lrd", torch.zeros(1, 4, 2, 2))
@@ -340,7 +340,7 @@ def test_confidence_metric_holes_are_wrong_and_shapes_checked() -> None:
     sp = SparsificationAUC(fractions=[0.5, 1.0])
     sp.update(conf, pred, target)
     assert sp.compute().item() == pytest.approx(0.5 * 0.0 + 0.5 * (0.0 + 0.5) / 2)
-    with pytest.raises(ValueError, match="`confidence` .* does not match `pred`"):
+    with pytest.raises(ValueError, match=r"`confidence` .* does not match `pred`"):
         roc.update(torch.zeros(1, 1, 3), pred, target)
     with pytest.raises(ValueError, match="`threshold` must be a non-negative"):
         SparsificationAUC(threshold=-1.0)

@@ -39,7 +39,7 @@ DEVICES = ["cpu"] + ([pytest.param("cuda", marks=pytest.mark.gpu)] if torch.cuda
 # ---------------------------------------------------------------------------------------------------------------------
 def _ref_per_image(kind: str, pred: np.ndarray, target: np.ndarray, valid: np.ndarray, **kw: float) -> np.ndarray:
     out = []
-    for p, t, v in zip(pred, target, valid):
+    for p, t, v in zip(pred, target, valid, strict=True):
         v = v & np.isfinite(t)
         hole = ~np.isfinite(p) | (p < 0)
         if kind == "density":
@@ -198,13 +198,13 @@ def test_metric_accumulates_like_functional_on_concatenation(metric_cls, fn, kw,
     metric = metric_cls(reduction=reduction, **kw)
     for pred, target, valid in batches:
         metric.update(pred, target, valid)
-    pred, target, valid = (torch.cat(x) for x in zip(*batches))
+    pred, target, valid = (torch.cat(x) for x in zip(*batches, strict=True))
     expected = fn(pred, target, valid, reduction=reduction, **kw)
     torch.testing.assert_close(metric.compute(), expected, rtol=1e-6, atol=1e-7)
 
 
 def test_density_metric_matches_functional() -> None:
-    pred, target, valid = _random_batch(5)
+    pred, _, valid = _random_batch(5)
     metric = Density()
     metric.update(pred[:2], valid[:2])
     metric.update(pred[2:], valid[2:])
@@ -289,7 +289,7 @@ def test_other_input_errors() -> None:
     x = torch.ones(1, 2, 2)
     with pytest.raises(TypeError, match="`valid` must be a bool mask"):
         bad_pixel_rate(x, x, torch.ones(1, 2, 2))
-    with pytest.raises(TypeError, match="`pred` must be a torch.Tensor"):
+    with pytest.raises(TypeError, match=r"`pred` must be a torch\.Tensor"):
         bad_pixel_rate(np.ones((1, 2, 2)), x)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="`threshold` must be a non-negative"):
         bad_pixel_rate(x, x, threshold=-1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +40,7 @@ def _package_layout(
         state[f"conv_blocks.{2 * i}.bias"] = torch.randn(features, generator=g) * 0.1
     if fc_layers:
         sizes = [2 * features] + [fc_units] * fc_layers + [1]
-        for j, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        for j, (a, b) in enumerate(itertools.pairwise(sizes)):
             state[f"fl_blocks.{2 * j}.weight"] = torch.randn(b, a, generator=g) / a**0.5
             state[f"fl_blocks.{2 * j}.bias"] = torch.randn(b, generator=g) * 0.1
     return state

@@ -13,9 +13,10 @@ network.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterator
-from typing import Literal, get_args
+from typing import Literal, cast, get_args
 
 import torch
 import torch.nn.functional as F
@@ -33,8 +34,8 @@ def torch7_init_(module: nn.Module) -> nn.Module:
 
     Weights and biases are drawn from ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))`` with
     ``fan_in = in_channels * kh * kw`` (convolutions) or ``in_features`` (linear layers). This is the
-    initialisation of the MC-CNN and λ-ResMatch matching-cost networks (PIPELINE_SPEC §b). λ gates are not
-    touched (they start at 1).
+    initialisation of the MC-CNN and λ-ResMatch matching-cost networks (Torch's ``nn.SpatialConvolution`` and
+    ``nn.Linear`` defaults). λ gates are not touched (they start at 1).
 
     Args:
         module: any module; its ``nn.Conv2d`` and ``nn.Linear`` submodules are re-initialised in place.
@@ -76,7 +77,7 @@ _fused_relu_ok = True
 
 
 def _fused_conv_relu(x: Tensor, weight: Tensor, bias: Tensor | None, padding: int) -> Tensor | None:
-    """oneDNN convolution with the ReLU as a post-op (one pass less over the output); ``None`` if unavailable."""
+    """Run a oneDNN convolution with the ReLU as a post-op (one pass less over the output); ``None`` if unavailable."""
     global _fused_relu_ok
     op = getattr(torch.ops.mkldnn, "_convolution_pointwise", None) if _fused_relu_ok else None
     if op is None:
@@ -204,8 +205,8 @@ class InnerResidualBlock(nn.Module):
     """Inner λ-residual block: ``y = f(x) + shortcut(x)``, ``f = conv3×3 → ReLU → conv3×3`` (both padded by 1).
 
     Both convolutions keep the spatial size, so the block does not change the receptive field of a
-    patch-trained network. The reference code has no ReLU after the sum; the paper has one
-    (``relu_after=True``).
+    patch-trained network. The authors' implementation has no ReLU after the sum; the paper (Shaked & Wolf,
+    CVPR 2017, §3) has one (``relu_after=True``).
     """
 
     def __init__(self, channels: int, shortcut: ShortcutType = "lambda", relu_after: bool = False) -> None:
@@ -233,7 +234,7 @@ class InnerResidualBlock(nn.Module):
 class OuterResidualBlock(nn.Module):
     """Outer λ-residual block: ``y = inner_n(...inner_1(x)) + shortcut_0(x)``.
 
-    As in the reference code, the outer shortcut only exists when there is more than one inner block.
+    As in the authors' implementation, the outer shortcut only exists when there is more than one inner block.
     """
 
     def __init__(
@@ -268,11 +269,17 @@ class OuterResidualBlock(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         """Return the block output, same shape as ``x`` ``(B, C, H, W)``."""
         y = x
-        for block in self.inner:
+        for block in self.blocks():
             y = block(y)
         if self.shortcut is not None:
             y = y + self.shortcut(x)
         return y
+
+    def blocks(self) -> list[InnerResidualBlock]:
+        """The inner blocks, in order."""
+        blocks = list(self.inner)
+        assert all(isinstance(b, InnerResidualBlock) for b in blocks)
+        return cast(list[InnerResidualBlock], blocks)
 
     def unrolled_skip_weight(self) -> float | None:
         """Weight of ``x`` in the unrolled block, ``λ0 + Π_k λk`` (paper eq. 3 and appendix).
@@ -287,7 +294,7 @@ class OuterResidualBlock(nn.Module):
         if outer is None:
             return None
         product = 1.0
-        for block in self.inner:
+        for block in self.blocks():
             gate = 0.0 if block.shortcut is None else block.shortcut.scalar_gate
             if gate is None:
                 return None
@@ -322,7 +329,7 @@ class DecisionMLP(nn.Module):
             )
         self.num_features = num_features
         sizes = [2 * num_features] + [hidden] * num_hidden
-        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(sizes))
         self.layers.append(nn.Linear(hidden, 1))
 
     def forward(self, desc_left: Tensor, desc_right: Tensor) -> Tensor:

@@ -230,13 +230,14 @@ class MatchingNetwork(nn.Module):
         dtype: torch.dtype | None = None,
         out: tuple[Tensor, Tensor] | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """Full-image cost volumes for both reference views (PIPELINE_SPEC §c).
+        """Full-image cost volumes for both reference views (Shaked & Wolf, CVPR 2017, §3).
 
         Runs in eval and inference mode. The tower runs once per image with same padding; fast networks
         score ``-<û_L, û_R>`` (:func:`~stereo_lightning.postprocess.cost_volume.dot_product_cost_volume`),
         accurate and hybrid networks their decision head
         (:func:`~stereo_lightning.postprocess.cost_volume.decision_cost_volume`). Entries without a partner
-        pixel are 1; then ``fixBorder`` with ``n = (patch_size - 1) // 2``.
+        pixel are 1; then :func:`~stereo_lightning.postprocess.cost_volume.fix_border` with
+        ``n = (patch_size - 1) // 2``.
 
         Args:
             left: ``(B, C, H, W)`` normalised left image.
@@ -244,7 +245,7 @@ class MatchingNetwork(nn.Module):
             max_disp: ``D``, exclusive bound of the disparities.
             chunk: disparities per decision step (accurate/hybrid; default: sized to ≲ 1 GiB, or to the cache
                 on CPU).
-            border_fix: apply ``fixBorder``.
+            border_fix: apply the border fix (``fix_border``).
             dtype: compute dtype, e.g. ``torch.bfloat16`` (~2-3x faster on CPUs with AVX-512-BF16); default
                 the parameters' dtype. The volumes are always float32.
             out: optional preallocated float32 contiguous ``(B, D, H, W)`` pair to write into (saves the

@@ -1,4 +1,4 @@
-"""MC-CNN matching-cost networks (Žbontar & LeCun, JMLR 2016), as in jzbontar/mc-cnn ``main.lua``.
+"""MC-CNN matching-cost networks (Žbontar & LeCun, JMLR 2016), with the authors' published hyper-parameters.
 
 * :class:`MCCNNFast`: ``num_layers`` 3×3 convolutions with ReLU between them (none after the last), L2
   normalisation, cost ``-<û_L, û_R>``. KITTI: 4 layers × 64 maps (9×9 patches); Middlebury: 5 layers.

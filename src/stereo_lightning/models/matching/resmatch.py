@@ -1,4 +1,4 @@
-r"""λ-ResMatch matching-cost networks (Shaked & Wolf, CVPR 2017), defaults from amitshaked/resmatch.
+r"""λ-ResMatch matching-cost networks (Shaked & Wolf, CVPR 2017, §3), defaults of the authors' implementation.
 
 Description tower: ``num_stacks`` × [scaling conv 3×3 (unpadded; padded by 1 at test time) + ReLU → outer
 λ-residual block of ``inner_blocks`` inner λ-blocks]. With ``num_stacks = 5`` the training receptive field is
@@ -8,12 +8,13 @@ Heads (``head``):
 
 * ``"fast"``: L2-normalised dot product (ResMatch-fast: 5 stacks of one inner block, trained with the hinge loss);
 * ``"accurate"``: decision MLP on ``concat(u_L, u_R)`` (4 hidden FC layers; Middlebury 3), BCE loss;
-* ``"hybrid"``: both; the dot head normalises, the decision head (5 hidden FC layers as in the code) gives the
-  test-time cost. Trained with ``0.8·BCE + 0.2·hinge``.
+* ``"hybrid"``: both; the dot head normalises, the decision head (5 hidden FC layers, as in the authors'
+  implementation) gives the test-time cost. Trained with ``0.8·BCE + 0.2·hinge`` (§3.3).
 
 Every shortcut is selectable (``inner_shortcut``/``outer_shortcut``: ``lambda`` | ``identity`` (A) | ``conv``
-(B/C) | ``conv_lambda`` (D) | ``none``), so the paper's Table 3 ablation is a configuration change. Paper vs code:
-the paper puts a ReLU after every inner block (``relu_after_block=True``), the code does not (default).
+(B/C) | ``conv_lambda`` (D) | ``none``), so the paper's Table 3 ablation is a configuration change. Paper vs
+implementation: the paper puts a ReLU after every inner block (``relu_after_block=True``), the authors'
+implementation does not (default).
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ from torch import Tensor, nn
 from stereo_lightning.models.layers import (
     SHORTCUT_TYPES,
     DecisionMLP,
-    LambdaScale,
     OuterResidualBlock,
+    Shortcut,
     ShortcutType,
     conv2d,
     torch7_init_,
@@ -87,15 +88,15 @@ class LambdaResMatch(MatchingNetwork):
             head: ``"fast"`` | ``"accurate"`` | ``"hybrid"``.
             num_stacks: scaling-conv + outer-block stages (5 → 11×11 patches).
             inner_blocks: inner λ-blocks per outer block (fast 1, accurate/hybrid 2); with 1 there is no outer
-                shortcut, as in the code.
-            num_features: feature maps (``-fm``, 112).
+                shortcut, as in the authors' implementation.
+            num_features: feature maps of the description network (112 in the authors' implementation).
             inner_shortcut: shortcut of the inner blocks (λ-ResMatch: ``"lambda"``).
             outer_shortcut: shortcut of the outer blocks (λ-ResMatch: ``"lambda"``).
             relu_after_block: ReLU after each inner block (paper) — except the very last one, so the descriptor
-                is not forced non-negative; the code has none (default ``False``).
+                is not forced non-negative; the authors' implementation has none (default ``False``).
             fc_layers: hidden layers of the decision network; ``None`` → 4 (accurate; set 3 for Middlebury) or
-                5 (hybrid, as in the code). Must be ``None`` for ``head="fast"``.
-            fc_units: units per hidden FC layer (``-nh2``, 384).
+                5 (hybrid, as in the authors' implementation). Must be ``None`` for ``head="fast"``.
+            fc_units: units per hidden FC layer (384 in the authors' implementation).
             normalize_fast: L2-normalise the descriptors before the dot product of the similarity head.
 
         Raises:
@@ -153,7 +154,7 @@ class LambdaResMatch(MatchingNetwork):
         """Every λ by name: ``stack{i}.inner{k}`` (inner shortcut of block k) and ``stack{i}.outer`` (0-based)."""
         values: dict[str, float] = {}
         for i, block in enumerate(self._blocks()):
-            for k, inner in enumerate(block.inner):
+            for k, inner in enumerate(block.blocks()):
                 values.update(_gate_values(inner.shortcut, f"stack{i}.inner{k}"))
             values.update(_gate_values(block.shortcut, f"stack{i}.outer"))
         return values
@@ -172,14 +173,15 @@ class LambdaResMatch(MatchingNetwork):
         return products
 
 
-def _gate_values(shortcut: nn.Module | None, name: str) -> dict[str, float]:
-    if shortcut is None:
+def _gate_values(shortcut: Shortcut | None, name: str) -> dict[str, float]:
+    """``{name: λ}`` for a shortcut with a learnable gate (``lambda``, ``conv_lambda``), else ``{}``."""
+    if shortcut is None or shortcut.scale is None:
         return {}
-    return {name: float(m.weight.detach()) for m in shortcut.modules() if isinstance(m, LambdaScale)}
+    return {name: float(shortcut.scale.weight.detach())}
 
 
 class ResMatchFast(LambdaResMatch):
-    """ResMatch-fast as in the code: 5 stacks of [scaling conv → one inner λ-block], L2-normalised dot product."""
+    """ResMatch-fast as the authors build it: 5 stacks of [scaling conv → one inner λ-block], normalised dot product."""
 
     def __init__(
         self,
