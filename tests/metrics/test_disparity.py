@@ -31,7 +31,7 @@ from stereo_lightning.metrics import functional as functional_module
 NAN = float("nan")
 INF = float("inf")
 
-DEVICES = ["cpu"] + ([pytest.param("cuda", marks=pytest.mark.gpu)] if torch.cuda.is_available() else [])
+DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.gpu)]  # the gpu case is skipped without CUDA (conftest)
 
 
 # ---------------------------------------------------------------------------------------------------------------------
