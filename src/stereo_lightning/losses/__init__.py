@@ -1,5 +1,6 @@
-"""Training losses."""
+"""Training losses (the ``__all__`` of :mod:`~stereo_lightning.losses.matching`)."""
 
-from stereo_lightning.losses.matching import BCELoss, HingeLoss, HybridLoss, bce_cost_loss, hinge_loss
+from stereo_lightning.losses import matching
+from stereo_lightning.losses.matching import *
 
-__all__ = ["BCELoss", "HingeLoss", "HybridLoss", "bce_cost_loss", "hinge_loss"]
+__all__ = [*matching.__all__]

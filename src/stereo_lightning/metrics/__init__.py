@@ -1,56 +1,12 @@
-"""Evaluation metrics: masked disparity errors and confidence evaluation (functional core + torchmetrics classes)."""
+"""Evaluation metrics: masked disparity errors and confidence evaluation (functional core + torchmetrics classes).
 
-from stereo_lightning.metrics.confidence import (
-    ConfidenceROCAUC,
-    SparsificationAUC,
-    confidence_cur,
-    confidence_lrd,
-    confidence_measure,
-    confidence_msm,
-    confidence_nem,
-    confidence_pkrn,
-    confidence_prob,
-    roc_auc,
-    sparsification_auc,
-    sparsification_auc_optimal,
-    sparsification_curve,
-)
-from stereo_lightning.metrics.disparity import BadPixelRate, D1Error, Density, EndPointError
-from stereo_lightning.metrics.functional import (
-    bad_pixel_rate,
-    bad_pixel_rate_per_image,
-    d1_error,
-    d1_error_per_image,
-    density,
-    density_per_image,
-    end_point_error,
-    end_point_error_per_image,
-)
+The package re-exports the public names (``__all__``) of :mod:`~stereo_lightning.metrics.functional`,
+:mod:`~stereo_lightning.metrics.disparity` and :mod:`~stereo_lightning.metrics.confidence`.
+"""
 
-__all__ = [
-    "BadPixelRate",
-    "ConfidenceROCAUC",
-    "D1Error",
-    "Density",
-    "EndPointError",
-    "SparsificationAUC",
-    "bad_pixel_rate",
-    "bad_pixel_rate_per_image",
-    "confidence_cur",
-    "confidence_lrd",
-    "confidence_measure",
-    "confidence_msm",
-    "confidence_nem",
-    "confidence_pkrn",
-    "confidence_prob",
-    "d1_error",
-    "d1_error_per_image",
-    "density",
-    "density_per_image",
-    "end_point_error",
-    "end_point_error_per_image",
-    "roc_auc",
-    "sparsification_auc",
-    "sparsification_auc_optimal",
-    "sparsification_curve",
-]
+from stereo_lightning.metrics import confidence, disparity, functional
+from stereo_lightning.metrics.confidence import *
+from stereo_lightning.metrics.disparity import *
+from stereo_lightning.metrics.functional import *
+
+__all__ = [*functional.__all__, *disparity.__all__, *confidence.__all__]

@@ -1,29 +1,10 @@
-"""Networks: matching-cost networks (MC-CNN, λ-ResMatch) and their building blocks."""
+"""Networks: matching-cost networks (MC-CNN, λ-ResMatch), their building blocks and pretrained weights.
 
-from stereo_lightning.models.matching import (
-    LambdaResMatch,
-    MatchingNetwork,
-    MCCNNAccurate,
-    MCCNNFast,
-    ResMatchAccurate,
-    ResMatchFast,
-    ResMatchHybrid,
-)
+The package re-exports :mod:`~stereo_lightning.models.matching` and :mod:`~stereo_lightning.models.pretrained`.
+"""
 
-__all__ = [
-    "LambdaResMatch",
-    "MCCNNAccurate",
-    "MCCNNFast",
-    "MatchingNetwork",
-    "ResMatchAccurate",
-    "ResMatchFast",
-    "ResMatchHybrid",
-]
+from stereo_lightning.models import matching, pretrained
+from stereo_lightning.models.matching import *
+from stereo_lightning.models.pretrained import *
 
-from stereo_lightning.models.pretrained import (
-    convert_mccnn_state_dict,
-    load_mccnn_pretrained,
-    mccnn_weights_path,
-)
-
-__all__ += ["convert_mccnn_state_dict", "load_mccnn_pretrained", "mccnn_weights_path"]
+__all__ = [*matching.__all__, *pretrained.__all__]

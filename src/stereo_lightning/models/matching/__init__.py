@@ -1,21 +1,8 @@
-"""Matching-cost networks: MC-CNN baselines and λ-ResMatch."""
+"""Matching-cost networks: MC-CNN baselines and λ-ResMatch (the ``__all__`` of each module)."""
 
-from stereo_lightning.models.matching.base import MatchingNetwork, NetworkKind
-from stereo_lightning.models.matching.mccnn import MCCNNAccurate, MCCNNFast
-from stereo_lightning.models.matching.resmatch import (
-    LambdaResMatch,
-    ResMatchAccurate,
-    ResMatchFast,
-    ResMatchHybrid,
-)
+from stereo_lightning.models.matching import base, mccnn, resmatch
+from stereo_lightning.models.matching.base import *
+from stereo_lightning.models.matching.mccnn import *
+from stereo_lightning.models.matching.resmatch import *
 
-__all__ = [
-    "LambdaResMatch",
-    "MCCNNAccurate",
-    "MCCNNFast",
-    "MatchingNetwork",
-    "NetworkKind",
-    "ResMatchAccurate",
-    "ResMatchFast",
-    "ResMatchHybrid",
-]
+__all__ = [*base.__all__, *mccnn.__all__, *resmatch.__all__]

@@ -23,6 +23,8 @@ from torch import Tensor, nn
 from stereo_lightning.models.layers import DecisionMLP, l2_normalize
 from stereo_lightning.postprocess.cost_volume import decision_cost_volume, dot_product_cost_volume, fix_border
 
+__all__ = ["MatchingNetwork", "NetworkKind"]
+
 NetworkKind = Literal["fast", "accurate", "hybrid"]
 _KINDS = ("fast", "accurate", "hybrid")
 

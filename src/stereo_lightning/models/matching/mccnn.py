@@ -16,6 +16,8 @@ from torch import Tensor, nn
 from stereo_lightning.models.layers import DecisionMLP, conv2d, torch7_init_
 from stereo_lightning.models.matching.base import MatchingNetwork
 
+__all__ = ["MCCNNAccurate", "MCCNNFast"]
+
 
 def _conv_tower(in_channels: int, num_layers: int, num_features: int) -> nn.ModuleList:
     if num_layers < 1:

@@ -34,6 +34,8 @@ from stereo_lightning.models.layers import (
 )
 from stereo_lightning.models.matching.base import MatchingNetwork
 
+__all__ = ["LambdaResMatch", "ResMatchAccurate", "ResMatchFast", "ResMatchHybrid"]
+
 _DEFAULT_FC_LAYERS = {"accurate": 4, "hybrid": 5}
 
 
@@ -195,19 +197,8 @@ class ResMatchFast(LambdaResMatch):
         normalize_fast: bool = True,
     ) -> None:
         """Create the network (arguments as :class:`LambdaResMatch`, ``head="fast"``)."""
-        super().__init__(
-            in_channels,
-            "fast",
-            num_stacks,
-            inner_blocks,
-            num_features,
-            inner_shortcut,
-            outer_shortcut,
-            relu_after_block,
-            None,
-            384,
-            normalize_fast,
-        )
+        super().__init__(in_channels, "fast", num_stacks, inner_blocks, num_features, inner_shortcut, outer_shortcut,
+                         relu_after_block, normalize_fast=normalize_fast)
 
 
 class ResMatchAccurate(LambdaResMatch):
@@ -226,18 +217,8 @@ class ResMatchAccurate(LambdaResMatch):
         fc_units: int = 384,
     ) -> None:
         """Create the network (arguments as :class:`LambdaResMatch`, ``head="accurate"``; Middlebury: fc_layers 3)."""
-        super().__init__(
-            in_channels,
-            "accurate",
-            num_stacks,
-            inner_blocks,
-            num_features,
-            inner_shortcut,
-            outer_shortcut,
-            relu_after_block,
-            fc_layers,
-            fc_units,
-        )
+        super().__init__(in_channels, "accurate", num_stacks, inner_blocks, num_features, inner_shortcut,
+                         outer_shortcut, relu_after_block, fc_layers, fc_units)
 
 
 class ResMatchHybrid(LambdaResMatch):
@@ -257,16 +238,5 @@ class ResMatchHybrid(LambdaResMatch):
         normalize_fast: bool = True,
     ) -> None:
         """Create the network (arguments as :class:`LambdaResMatch`, ``head="hybrid"``)."""
-        super().__init__(
-            in_channels,
-            "hybrid",
-            num_stacks,
-            inner_blocks,
-            num_features,
-            inner_shortcut,
-            outer_shortcut,
-            relu_after_block,
-            fc_layers,
-            fc_units,
-            normalize_fast,
-        )
+        super().__init__(in_channels, "hybrid", num_stacks, inner_blocks, num_features, inner_shortcut,
+                         outer_shortcut, relu_after_block, fc_layers, fc_units, normalize_fast)
