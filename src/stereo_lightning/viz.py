@@ -445,14 +445,14 @@ def plot_curve(
 
     grid_px, _ = to_px(x_ticks, np.full_like(x_ticks, y_lo))
     for value, px in zip(x_ticks, grid_px, strict=True):
-        tx = round(px)
+        tx = int(np.rint(px))  # a Python int for OpenCV, whatever the NumPy version
         cv2.line(img, (tx, y0), (tx, y1), (232, 232, 232), 1)
         label = _fmt(value)
         (tw, th), _ = cv2.getTextSize(label, font, scale, 1)
         cv2.putText(img, label, (tx - tw // 2, y1 + th + 6), font, scale, ink, 1, cv2.LINE_AA)
     _, grid_py = to_px(np.full_like(y_ticks, x_lo), y_ticks)
     for value, py in zip(y_ticks, grid_py, strict=True):
-        ty = round(py)
+        ty = int(np.rint(py))
         cv2.line(img, (x0, ty), (x1, ty), (232, 232, 232), 1)
         label = _fmt(value)
         (tw, th), _ = cv2.getTextSize(label, font, scale, 1)
