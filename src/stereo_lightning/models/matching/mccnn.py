@@ -1,4 +1,4 @@
-"""MC-CNN matching-cost networks (Žbontar & LeCun, JMLR 2016), as in jzbontar/mc-cnn ``main.lua``.
+"""MC-CNN matching-cost networks (Žbontar & LeCun, JMLR 2016), with the authors' published hyper-parameters.
 
 * :class:`MCCNNFast`: ``num_layers`` 3×3 convolutions with ReLU between them (none after the last), L2
   normalisation, cost ``-<û_L, û_R>``. KITTI: 4 layers × 64 maps (9×9 patches); Middlebury: 5 layers.
@@ -15,6 +15,8 @@ from torch import Tensor, nn
 
 from stereo_lightning.models.layers import DecisionMLP, conv2d, torch7_init_
 from stereo_lightning.models.matching.base import MatchingNetwork
+
+__all__ = ["MCCNNAccurate", "MCCNNFast"]
 
 
 def _conv_tower(in_channels: int, num_layers: int, num_features: int) -> nn.ModuleList:
