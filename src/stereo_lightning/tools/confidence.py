@@ -1,4 +1,4 @@
-"""``stereo-lightning confidence``: how well each confidence measure separates correct from wrong disparities.
+r"""``stereo-lightning confidence``: how well each confidence measure separates correct from wrong disparities.
 
 For every pair with ground truth the matching network's volumes of both views go through the preset's CBCA + SGM
 + CBCA (Shaked & Wolf, CVPR 2017, §6.2: the classic measures read the post-SGM volume). Each measure scores the
@@ -9,7 +9,7 @@ when its error is at most ``threshold`` pixels. Per image and measure the tool r
 * the ROC-AUC of "confidence separates correct from wrong pixels" (the scale of the paper's confidence table:
   higher is better, 0.5 is chance),
 * the sparsification AUC (Hu & Mordohai 2012; lower is better) and its optimum
-  :math:`\\varepsilon + (1 - \\varepsilon)\\ln(1 - \\varepsilon)` for the map's error rate ε,
+  :math:`\varepsilon + (1 - \varepsilon)\ln(1 - \varepsilon)` for the map's error rate ε,
 
 then the means over the images in the shape of the paper's table, the mean sparsification curves as a PNG, and the
 same curves and tables in TensorBoard.
@@ -130,8 +130,8 @@ def summarize(rows: Sequence[Mapping[str, Any]], measures: Sequence[str]) -> dic
         scored = [row["measures"][name] for row in rows if name in row["measures"]]
         if not scored:
             continue
-        entry = {key: _nanmean([s[key] for s in scored])
-                 for key in ("roc_auc", "sparsification_auc", "optimal_auc", "error_rate")}
+        entry: dict[str, Any] = {key: _nanmean([s[key] for s in scored])
+                                 for key in ("roc_auc", "sparsification_auc", "optimal_auc", "error_rate")}
         curves = np.array([s["curve"] for s in scored], dtype=np.float64)
         entry["curve"] = [float(v) for v in np.nanmean(curves, axis=0)] if len(curves) else []
         entry["images"] = len(scored)
