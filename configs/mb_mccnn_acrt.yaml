@@ -2,7 +2,8 @@
 # Middlebury accurate post-processing of MC-CNN / λ-ResMatch (CBCA L1 14 / tau1 0.02, 2 passes before and 16 after
 # SGM; SGM pi1 1.3 / pi2 13.9, q1 4.5 / q2 2, alpha1 2.75, tau_so 0.13; sub-pixel, 5x5 median, gated Gaussian
 # sigma 1.67 / t 2), variant "ours": the right view is processed too, with the left-right check and the occlusion /
-# mismatch interpolation (`--model.variant parity` = reference behaviour, left view only).
+# mismatch interpolation (`--model.pipeline.left_right_check false --model.pipeline.interpolate false` = reference behaviour,
+# left view only).
 # The decision network runs in bfloat16 (2-3x faster on CPUs with AVX-512-BF16; the volumes stay float32;
 # `--model.dtype float32` for full precision). Scores / writes the pairs of the manifest:
 #   stereo-lightning test --config configs/mb_mccnn_acrt.yaml
@@ -15,12 +16,30 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args: {save_dir: logs, name: mb_mccnn_acrt}
+  callbacks:
+    - class_path: stereo_lightning.callbacks.LogDisparityImages
+      init_args: {threshold: 2.0}
 model:
   class_path: stereo_lightning.tasks.PipelineTask
   init_args:
     pretrained: mccnn_acrt_mb
-    pipeline: middlebury_accurate
-    variant: ours
+    pipeline:                      # StereoPipeline.preset('middlebury_accurate', variant='ours')
+      class_path: stereo_lightning.postprocess.StereoPipeline
+      init_args:
+        cbca_arm_length: 14
+        cbca_tau: 0.02
+        cbca_iterations_pre: 2
+        cbca_iterations_post: 16
+        sgm_penalty_p1: 1.3
+        sgm_penalty_p2: 13.9
+        sgm_q1: 4.5
+        sgm_q2: 2.0
+        sgm_alpha1: 2.75
+        sgm_tau_so: 0.13
+        blur_sigma: 1.67
+        blur_threshold: 2.0
+        left_right_check: true
+        interpolate: true
     dtype: bfloat16
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]

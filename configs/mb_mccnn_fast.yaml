@@ -2,7 +2,8 @@
 # fast post-processing of MC-CNN / λ-ResMatch (SGM pi1 2.3 / pi2 24.3, q1 4 / q2 2, alpha1 1.5, tau_so 0.08;
 # no CBCA; sub-pixel, 5x5 median, gated Gaussian sigma 6 / t 2), variant "ours": the right view is processed too,
 # with the left-right check and the occlusion / mismatch interpolation (the reference code skips them on
-# Middlebury; `--model.variant parity` restores that). Scores / writes the pairs of the manifest:
+# Middlebury; `--model.pipeline.left_right_check false --model.pipeline.interpolate false` restores that).
+# Scores / writes the pairs of the manifest:
 #   stereo-lightning test --config configs/mb_mccnn_fast.yaml
 #   stereo-lightning predict --config configs/mb_mccnn_fast.yaml --data.manifest <scenes.json> --output_dir <dir>
 # (predict writes every scene of the manifest; `--data.include Middlebury` restricts both commands to those
@@ -13,12 +14,30 @@ trainer:
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args: {save_dir: logs, name: mb_mccnn_fast}
+  callbacks:
+    - class_path: stereo_lightning.callbacks.LogDisparityImages
+      init_args: {threshold: 2.0}
 model:
   class_path: stereo_lightning.tasks.PipelineTask
   init_args:
     pretrained: mccnn_fast_mb
-    pipeline: middlebury_fast
-    variant: ours
+    pipeline:                      # StereoPipeline.preset('middlebury_fast', variant='ours')
+      class_path: stereo_lightning.postprocess.StereoPipeline
+      init_args:
+        cbca_arm_length: 0
+        cbca_tau: 0.0
+        cbca_iterations_pre: 0
+        cbca_iterations_post: 0
+        sgm_penalty_p1: 2.3
+        sgm_penalty_p2: 24.3
+        sgm_q1: 4.0
+        sgm_q2: 2.0
+        sgm_alpha1: 1.5
+        sgm_tau_so: 0.08
+        blur_sigma: 6.0
+        blur_threshold: 2.0
+        left_right_check: true
+        interpolate: true
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]
 data:

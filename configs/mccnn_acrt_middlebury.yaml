@@ -31,7 +31,7 @@ model:
       class_path: torch.optim.lr_scheduler.MultiStepLR
       init_args: {milestones: [11], gamma: 0.1}   # lr / 10 from the 12th epoch (reference: epoch == 12, 1-indexed)
     val_threshold: 1.0
-    val_mask: valid
+    val_mask: all
 data:
   class_path: stereo_lightning.data.PatchPairDataModule
   init_args:

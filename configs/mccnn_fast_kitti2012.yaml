@@ -32,7 +32,7 @@ model:
       class_path: torch.optim.lr_scheduler.MultiStepLR
       init_args: {milestones: [11], gamma: 0.1}   # lr / 10 from the 12th epoch (reference: epoch == 12, 1-indexed)
     val_threshold: 3.0
-    val_mask: nonocc
+    val_mask: noc
 data:
   class_path: stereo_lightning.data.PatchPairDataModule
   init_args:

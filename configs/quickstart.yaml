@@ -35,7 +35,7 @@ model:
       class_path: torch.optim.lr_scheduler.MultiStepLR
       init_args: {milestones: [12], gamma: 0.1}
     val_threshold: 2.0
-    val_mask: valid
+    val_mask: all
 data:
   class_path: stereo_lightning.data.PatchPairDataModule
   init_args:

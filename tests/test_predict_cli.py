@@ -19,6 +19,7 @@ from stereo_lightning.data.datasets.manifest import ManifestDataset
 from stereo_lightning.io import read_image, read_kitti_disparity, read_pfm, write_image, write_pfm
 from stereo_lightning.losses import HingeLoss
 from stereo_lightning.models import MCCNNFast
+from stereo_lightning.postprocess import preset_parameters
 from stereo_lightning.tasks import MatchingCostTask
 from stereo_lightning.tools.score import score
 from stereo_lightning.tools.sgbm import background_fill, sgbm, sgbm_disparity
@@ -26,6 +27,8 @@ from tests.data import fixtures
 
 ROOT = Path(__file__).resolve().parents[1]
 PIPELINE_CONFIGS = sorted((ROOT / "configs" / "pipeline").glob("*.yaml"))
+KITTI2015_FAST = {"class_path": "stereo_lightning.postprocess.StereoPipeline",
+                  "init_args": preset_parameters("kitti2015_fast")}
 TINY_NETWORK = {"class_path": "stereo_lightning.models.MCCNNFast",
                 "init_args": {"in_channels": 1, "num_layers": 2, "num_features": 8}}
 
@@ -40,7 +43,7 @@ def write_config(path: Path) -> Path:
         "trainer": {"accelerator": "cpu", "logger": False, "enable_progress_bar": False,
                     "enable_model_summary": False},
         "model": {"class_path": "stereo_lightning.tasks.PipelineTask",
-                  "init_args": {"network": TINY_NETWORK, "pipeline": "kitti2015_fast"}},
+                  "init_args": {"network": TINY_NETWORK, "pipeline": KITTI2015_FAST}},
         "data": {"class_path": "stereo_lightning.data.StereoPairDataModule", "init_args": {"channels": 3}},
     }
     path.write_text(yaml.safe_dump(config))

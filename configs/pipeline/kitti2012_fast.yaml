@@ -18,15 +18,31 @@ trainer:
   callbacks:
     - class_path: stereo_lightning.callbacks.DisparityWriter
       init_args: {output_dir: outputs/kitti2012_fast, layout: kitti2012, pfm: false, color: true}
+    - class_path: stereo_lightning.callbacks.LogDisparityImages
+      init_args: {threshold: 3.0}
 model:
   class_path: stereo_lightning.tasks.PipelineTask
   init_args:
     checkpoint: null               # required: --model.checkpoint <MatchingCostTask .ckpt>
-    pipeline: kitti2012_fast
-    variant: ours
+    pipeline:                      # StereoPipeline.preset('kitti2012_fast', variant='ours')
+      class_path: stereo_lightning.postprocess.StereoPipeline
+      init_args:
+        cbca_arm_length: 0
+        cbca_tau: 0.0
+        cbca_iterations_pre: 0
+        cbca_iterations_post: 0
+        sgm_penalty_p1: 4.0
+        sgm_penalty_p2: 55.72
+        sgm_q1: 3.0
+        sgm_q2: 2.5
+        sgm_alpha1: 1.5
+        sgm_tau_so: 0.02
+        blur_sigma: 7.74
+        blur_threshold: 5.0
+        left_right_check: true
+        interpolate: true
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]
-    error_threshold: 3.0
 data:
   class_path: stereo_lightning.data.StereoPairDataModule
   init_args:

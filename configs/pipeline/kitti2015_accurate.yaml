@@ -18,16 +18,32 @@ trainer:
   callbacks:
     - class_path: stereo_lightning.callbacks.DisparityWriter
       init_args: {output_dir: outputs/kitti2015_accurate, layout: kitti2015, pfm: false, color: true}
+    - class_path: stereo_lightning.callbacks.LogDisparityImages
+      init_args: {threshold: 3.0}
 model:
   class_path: stereo_lightning.tasks.PipelineTask
   init_args:
     checkpoint: null               # required: --model.checkpoint <MatchingCostTask .ckpt>
-    pipeline: kitti2015_accurate
-    variant: ours
+    pipeline:                      # StereoPipeline.preset('kitti2015_accurate', variant='ours')
+      class_path: stereo_lightning.postprocess.StereoPipeline
+      init_args:
+        cbca_arm_length: 5
+        cbca_tau: 0.03
+        cbca_iterations_pre: 2
+        cbca_iterations_post: 4
+        sgm_penalty_p1: 2.3
+        sgm_penalty_p2: 24.25
+        sgm_q1: 3.0
+        sgm_q2: 2.0
+        sgm_alpha1: 1.75
+        sgm_tau_so: 0.08
+        blur_sigma: 5.99
+        blur_threshold: 5.0
+        left_right_check: true
+        interpolate: true
     dtype: bfloat16              # decision network in bfloat16 (volumes stay float32); float32 for full precision
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]
-    error_threshold: 3.0
 data:
   class_path: stereo_lightning.data.StereoPairDataModule
   init_args:

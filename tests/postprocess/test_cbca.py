@@ -9,7 +9,7 @@ import torch
 from stereo_lightning.postprocess import native
 from stereo_lightning.postprocess.cbca import CrossBasedAggregation, cross_arms, cross_based_aggregation
 from stereo_lightning.postprocess.disparity import winner_takes_all
-from stereo_lightning.postprocess.reference import cbca_reference, cross_arms_reference
+from tests.postprocess.reference import cbca_reference, cross_arms_reference
 
 CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 NATIVE = pytest.mark.skipif(not native.available(),

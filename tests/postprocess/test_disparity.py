@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-from stereo_lightning.postprocess import reference as ref
 from stereo_lightning.postprocess.disparity import (
     CORRECT,
     MISMATCH,
@@ -26,6 +25,7 @@ from stereo_lightning.postprocess.disparity import (
     subpixel_refinement,
     winner_takes_all,
 )
+from tests.postprocess import reference as ref
 
 CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 

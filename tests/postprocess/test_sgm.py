@@ -12,8 +12,8 @@ import torch
 
 from stereo_lightning.postprocess import native
 from stereo_lightning.postprocess.disparity import winner_takes_all
-from stereo_lightning.postprocess.reference import sgm_reference
 from stereo_lightning.postprocess.sgm import SemiGlobalMatching, semi_global_matching
+from tests.postprocess.reference import sgm_reference
 
 CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 NATIVE = pytest.mark.skipif(not native.available(),

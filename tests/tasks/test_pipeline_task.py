@@ -18,8 +18,9 @@ from stereo_lightning.io import read_image, read_pfm
 from stereo_lightning.losses import HingeLoss
 from stereo_lightning.models import MCCNNFast
 from stereo_lightning.postprocess import MemoryBudgetError, StereoPipeline
+from stereo_lightning.postprocess.resize import restore_original_size
+from stereo_lightning.reporting import format_metrics_table, pair_metrics, write_rows_json
 from stereo_lightning.tasks import MatchingCostTask, PipelineTask
-from stereo_lightning.tasks.pipeline import format_metrics_table, pair_metrics, restore_original_size, write_rows_json
 from tests.data import fixtures
 
 
@@ -41,7 +42,7 @@ def manifest(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_predict_writes_pfms_of_the_image_size(manifest: Path, tmp_path: Path) -> None:
-    task = PipelineTask(network=tiny_network(), pipeline="kitti2015_fast")
+    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("kitti2015_fast"))
     data = StereoPairDataModule(manifest=str(manifest))
     out = tmp_path / "out"
     predictions = trainer(tmp_path, callbacks=[DisparityWriter(str(out))]).predict(task, datamodule=data)
@@ -61,7 +62,7 @@ def test_predict_writes_pfms_of_the_image_size(manifest: Path, tmp_path: Path) -
 def test_test_scores_both_masks_and_prints_the_table(manifest: Path, tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
     results = tmp_path / "res" / "pairs.json"
-    task = PipelineTask(network=tiny_network(), pipeline="middlebury_fast", results_file=str(results),
+    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"), results_file=str(results),
                         num_logged_images=2)
     data = StereoPairDataModule(manifest=str(manifest), exclude="no GT")
     logger = TensorBoardLogger(str(tmp_path), name="tb")
@@ -81,20 +82,20 @@ def test_test_scores_both_masks_and_prints_the_table(manifest: Path, tmp_path: P
 
 
 def test_test_needs_ground_truth(manifest: Path, tmp_path: Path) -> None:
-    task = PipelineTask(network=tiny_network(), pipeline="middlebury_fast")
+    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"))
     data = StereoPairDataModule(manifest=str(manifest), include="no GT")
     with pytest.raises(ValueError, match="nogt_e.*has no ground truth"):
         trainer(tmp_path).test(task, datamodule=data)
 
 
 def test_full_resolution_scoring_and_restored_prediction_size(manifest: Path, tmp_path: Path) -> None:
-    task = PipelineTask(network=tiny_network(), pipeline="middlebury_fast", results_file=str(tmp_path / "r.json"))
+    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"), results_file=str(tmp_path / "r.json"))
     data = StereoPairDataModule(manifest=str(manifest), include="PFM pairs", downscale=2)
     trainer(tmp_path).test(task, datamodule=data)
     rows = json.loads((tmp_path / "r.json").read_text())
     assert all((r["height"], r["width"]) == fixtures.FIXTURE_SHAPE for r in rows)
     assert all(r["max_disp"] == fixtures.FIXTURE_MAX_DISP // 2 for r in rows)
-    half = PipelineTask(network=tiny_network(), pipeline="middlebury_fast", full_resolution=False,
+    half = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"), full_resolution=False,
                         results_file=str(tmp_path / "h.json"))
     trainer(tmp_path).test(half, datamodule=data)
     rows = json.loads((tmp_path / "h.json").read_text())
@@ -105,7 +106,7 @@ def test_full_resolution_scoring_and_restored_prediction_size(manifest: Path, tm
 
 
 def test_crop_bottom_prediction_is_pasted_into_the_full_size(manifest: Path, tmp_path: Path) -> None:
-    task = PipelineTask(network=tiny_network(), pipeline="kitti2015_fast")
+    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("kitti2015_fast"))
     data = StereoPairDataModule(manifest=str(manifest), include="kit_a", crop_bottom=10)
     (prediction,) = trainer(tmp_path).predict(task, datamodule=data)
     disp = prediction["disp"][0]
@@ -149,7 +150,7 @@ def save_matching_checkpoint(path: Path, network: MCCNNFast) -> Path:
 def test_checkpoint_weights_replace_the_injected_network(tmp_path: Path) -> None:
     trained = tiny_network(seed=1)
     path = save_matching_checkpoint(tmp_path / "mc.ckpt", trained)
-    task = PipelineTask(network=tiny_network(seed=2), checkpoint=str(path), pipeline="kitti2015_fast")
+    task = PipelineTask(network=tiny_network(seed=2), checkpoint=str(path), pipeline=StereoPipeline.preset("kitti2015_fast"))
     for key, value in trained.state_dict().items():
         assert torch.equal(task.network.state_dict()[key], value)
     with pytest.raises(ValueError, match="mc.ckpt.*do not fit"):
@@ -168,17 +169,15 @@ def test_network_source_errors() -> None:
         PipelineTask(pretrained="mccnn_fast_mb", checkpoint="x.ckpt")
     with pytest.raises(ValueError, match="pretrained_path needs pretrained"):
         PipelineTask(network=tiny_network(), pretrained_path="w.pt")
-    with pytest.raises(ValueError, match="unknown name"):
-        PipelineTask(network=tiny_network(), pipeline="nowhere_fast")
-    with pytest.raises(ValueError, match="pipeline_options apply to a preset"):
-        PipelineTask(network=tiny_network(), pipeline=StereoPipeline(), pipeline_options={"median": False})
+    with pytest.raises(TypeError, match="pipeline must be a StereoPipeline"):
+        PipelineTask(network=tiny_network(), pipeline="middlebury_fast")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="memory_budget_gb"):
         PipelineTask(network=tiny_network(), memory_budget_gb=-1.0)
 
 
 def test_pretrained_weights_load() -> None:
     pytest.importorskip("mc_cnn")
-    task = PipelineTask(pretrained="mccnn_fast_mb", pipeline="middlebury_fast", pipeline_options={"median": False})
+    task = PipelineTask(pretrained="mccnn_fast_mb", pipeline=StereoPipeline.preset("middlebury_fast", median=False))
     assert task.network.in_channels == 1 and task.network.patch_size == 11 and task.pipeline.median is None
     injected = MCCNNFast(in_channels=1, num_layers=5, num_features=64)
     task = PipelineTask(network=injected, pretrained="mccnn_fast_mb")
@@ -188,7 +187,7 @@ def test_pretrained_weights_load() -> None:
 
 
 def test_memory_budget_is_enforced_per_pair(manifest: Path, tmp_path: Path) -> None:
-    task = PipelineTask(network=tiny_network(), pipeline="kitti2015_fast", memory_budget_gb=1e-6)
+    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("kitti2015_fast"), memory_budget_gb=1e-6)
     data = StereoPairDataModule(manifest=str(manifest), include="kit_a")
     with pytest.raises(MemoryBudgetError, match="16x32 pair with max_disp=8"):
         trainer(tmp_path).predict(task, datamodule=data)
@@ -198,7 +197,7 @@ def test_memory_budget_is_enforced_per_pair(manifest: Path, tmp_path: Path) -> N
 def test_pretrained_fast_pipeline_on_a_real_pair(realdata: Path, tmp_path: Path) -> None:
     """MC-CNN fast + the Middlebury fast preset on Middlebury 2001 'bull' (measured: 0.26 % bad-2, SGBM 1.03 %)."""
     pytest.importorskip("mc_cnn")
-    task = PipelineTask(pretrained="mccnn_fast_mb", pipeline="middlebury_fast", results_file=str(tmp_path / "r.json"))
+    task = PipelineTask(pretrained="mccnn_fast_mb", pipeline=StereoPipeline.preset("middlebury_fast"), results_file=str(tmp_path / "r.json"))
     data = StereoPairDataModule(manifest=str(realdata / "scenes.json"), include="mb2001_bull")
     trainer(tmp_path).test(task, datamodule=data)
     (row,) = json.loads((tmp_path / "r.json").read_text())

@@ -1,4 +1,4 @@
-"""TensorBoard images of validation disparities."""
+"""TensorBoard images of validation and test disparities."""
 
 from __future__ import annotations
 
@@ -13,15 +13,17 @@ from stereo_lightning.viz import colorize_disparity, error_map, make_stereo_grid
 
 
 class LogDisparityImages(Callback):
-    """Log, for a fixed set of validation pairs, left image | predicted disparity | GT | error map.
+    """Log, for a fixed set of validation / test pairs, left image | predicted disparity | GT | error map.
 
-    The task keeps its first ``num_logged_images`` validation pairs in ``pl_module.val_examples`` (a list of dicts
-    with ``id``, ``left``, ``disp``, ``target``, ``mask``, ``max_disp``); this callback draws them on rank zero
-    under ``images/val/<i>`` when the logger is a :class:`TensorBoardLogger` (other loggers are left alone).
+    The task keeps its first ``num_logged_images`` pairs of an epoch in ``pl_module.image_examples`` (a list of
+    dicts with ``id``, ``disp``, ``target``, ``mask``, ``max_disp`` and optionally ``left``, see
+    :meth:`~stereo_lightning.tasks.base.StereoTask.keep_image_example`); this callback draws them on rank zero under
+    ``images/<stage>/<i>`` (``stage``: ``val`` or ``test``) when the logger is a :class:`TensorBoardLogger` (other
+    loggers are left alone).
 
     Args:
         threshold: error threshold in pixels of the red/green error map.
-        every_n_epochs: log every n validation epochs.
+        every_n_epochs: log every n validation epochs (test epochs are always logged).
     """
 
     def __init__(self, threshold: float = 3.0, every_n_epochs: int = 1) -> None:
@@ -31,31 +33,41 @@ class LogDisparityImages(Callback):
     @rank_zero_only
     def on_validation_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         """Draw and log the kept examples."""
-        examples: list[dict[str, Any]] = getattr(pl_module, "val_examples", [])
-        if trainer.sanity_checking or not examples or trainer.current_epoch % self.every_n_epochs:
+        if trainer.sanity_checking or trainer.current_epoch % self.every_n_epochs:
             return
+        self._log(trainer, pl_module, "val")
+
+    @rank_zero_only
+    def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        """Draw and log the kept examples of the test run."""
+        self._log(trainer, pl_module, "test")
+
+    def _log(self, trainer: Trainer, pl_module: LightningModule, stage: str) -> None:
+        examples: list[dict[str, Any]] = getattr(pl_module, "image_examples", [])
         loggers = [lg for lg in trainer.loggers if isinstance(lg, TensorBoardLogger)]
-        if not loggers:
+        if not examples or not loggers:
             return
         for i, ex in enumerate(examples):
             grid = self.render(ex, self.threshold)
             for lg in loggers:
-                lg.experiment.add_image(f"images/val/{i}", to_chw_float(grid), trainer.global_step)
+                lg.experiment.add_image(f"images/{stage}/{i}", to_chw_float(grid), trainer.global_step)
 
     @staticmethod
     def render(example: dict[str, Any], threshold: float) -> np.ndarray:
-        """Return the ``(H', W', 3)`` uint8 picture of one example."""
-        left = example["left"].float().numpy()
-        left = np.repeat(left, 3, axis=0) if left.shape[0] == 1 else left[:3]
-        left_u8 = (np.clip(left.transpose(1, 2, 0), 0.0, 1.0) * 255).astype(np.uint8)
-        disp = example["disp"].squeeze(0).numpy()
-        target = example["target"].squeeze(0).numpy()
+        """Return the ``(H', W', 3)`` uint8 picture of one example (without ``left``: disparity, GT, error)."""
+        disp = example["disp"].squeeze(0).float().numpy()
+        target = example["target"].squeeze(0).float().numpy()
         mask = example["mask"].numpy().astype(bool)
         max_disp = float(example["max_disp"])
-        row = [
-            left_u8,
+        tiles = [
             colorize_disparity(disp, max_disp=max_disp),
             colorize_disparity(target, max_disp=max_disp, valid=mask),
             error_map(disp, target, mask, threshold=threshold),
         ]
+        if example.get("left") is None:
+            return make_stereo_grid([tiles])
+        left = example["left"].float().numpy()
+        left = np.repeat(left, 3, axis=0) if left.shape[0] == 1 else left[:3]
+        left_u8 = (np.clip(left.transpose(1, 2, 0), 0.0, 1.0) * 255).astype(np.uint8)
+        row = [left_u8, *tiles]
         return make_stereo_grid([row[:2], row[2:]])

@@ -32,17 +32,11 @@ from stereo_lightning.postprocess.disparity import (
     subpixel_refinement,
     winner_takes_all,
 )
-from stereo_lightning.postprocess.pipeline import (
-    PRESET_NAMES,
-    PRESETS,
-    STAGES,
-    MemoryBudgetError,
-    StereoPipeline,
-    available_memory,
-    estimate_pipeline_memory,
-    preset_parameters,
-)
+from stereo_lightning.postprocess.memory import MemoryBudgetError, available_memory, estimate_pipeline_memory
+from stereo_lightning.postprocess.pipeline import StereoPipeline
+from stereo_lightning.postprocess.presets import PRESET_NAMES, PRESETS, preset_parameters
 from stereo_lightning.postprocess.sgm import SemiGlobalMatching, semi_global_matching
+from stereo_lightning.postprocess.timing import STAGES, StageCallback, StageClock
 
 __all__ = [
     "CORRECT",
@@ -60,6 +54,8 @@ __all__ = [
     "MemoryBudgetError",
     "OutlierInterpolation",
     "SemiGlobalMatching",
+    "StageCallback",
+    "StageClock",
     "StereoPipeline",
     "SubpixelRefinement",
     "WinnerTakesAll",

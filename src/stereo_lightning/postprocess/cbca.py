@@ -43,43 +43,17 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
+from stereo_lightning.checks import (
+    BACKENDS,
+    channel0,
+    check_choice,
+    check_cost_volume,
+    check_direction,
+    check_intensity,
+)
 from stereo_lightning.postprocess import native
 
 __all__ = ["CrossBasedAggregation", "cross_arms", "cross_based_aggregation"]
-
-def _check_image(image: Tensor, name: str, fn: str) -> None:
-    if not isinstance(image, Tensor):
-        raise TypeError(f"{fn}: {name} must be a torch.Tensor, got {type(image).__name__}")
-    if image.dim() != 3:
-        raise ValueError(f"{fn}: {name} must be (B, H, W) (channel 0 of the normalised image), "
-                         f"got shape {tuple(image.shape)}")
-    if not image.is_floating_point():
-        raise TypeError(f"{fn}: {name} must be a floating point tensor, got {image.dtype}")
-
-
-def _check_cost(cost: Tensor, fn: str) -> None:
-    if not isinstance(cost, Tensor):
-        raise TypeError(f"{fn}: cost must be a torch.Tensor, got {type(cost).__name__}")
-    if cost.dim() != 4:
-        raise ValueError(f"{fn}: cost must be (B, D, H, W), got shape {tuple(cost.shape)}")
-    if not cost.is_floating_point():
-        raise TypeError(f"{fn}: cost must be a floating point tensor, got {cost.dtype}")
-    if min(cost.shape) == 0:
-        raise ValueError(f"{fn}: cost must not be empty, got shape {tuple(cost.shape)}")
-
-
-def _check_direction(direction: int, fn: str) -> None:
-    if direction not in (-1, 1) or isinstance(direction, bool):
-        raise ValueError(f"{fn}: direction must be -1 (left volume) or +1 (right volume), got {direction!r}")
-
-
-def _channel0(image: Tensor, name: str, fn: str) -> Tensor:
-    """Accept ``(B, H, W)`` or ``(B, C, H, W)`` (channel 0 is used) for the modules' convenience."""
-    if isinstance(image, Tensor) and image.dim() == 4:
-        return image[:, 0]
-    _check_image(image, name, fn)
-    return image
-
 
 def cross_arms(image: Tensor, arm_length: int, tau: float) -> Tensor:
     """Exclusive stop coordinates of the four cross arms of every pixel.
@@ -99,7 +73,7 @@ def cross_arms(image: Tensor, arm_length: int, tau: float) -> Tensor:
         ValueError: if ``image`` is not ``(B, H, W)`` or ``arm_length`` is negative.
         TypeError: if ``image`` is not a floating point tensor or ``arm_length`` is not an int.
     """
-    _check_image(image, "image", "cross_arms")
+    check_intensity(image, "image", "cross_arms")
     if isinstance(arm_length, bool) or not isinstance(arm_length, int):
         raise TypeError(f"cross_arms: arm_length must be an int, got {type(arm_length).__name__}")
     if arm_length < 0:
@@ -234,16 +208,15 @@ def cross_based_aggregation(
             not be built.
     """
     fn = "cross_based_aggregation"
-    _check_cost(cost, fn)
+    check_cost_volume(cost, fn)
     _check_arms(arms_left, "arms_left", cost)
     _check_arms(arms_right, "arms_right", cost)
-    _check_direction(direction, fn)
+    check_direction(direction, fn)
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
         raise ValueError(f"{fn}: iterations must be an int >= 0, got {iterations!r}")
     if arms_left.device != cost.device or arms_right.device != cost.device:
         raise ValueError(f"{fn}: cost, arms_left and arms_right must be on the same device")
-    if backend not in ("auto", "torch", "native"):
-        raise ValueError(f"{fn}: backend must be 'auto', 'torch' or 'native', got {backend!r}")
+    check_choice(backend, BACKENDS, "backend", fn)
     native_ok = cost.device.type == "cpu" and cost.dtype == torch.float32
     if backend == "native" and not native_ok:
         raise ValueError(f"{fn}: backend='native' needs a float32 CPU volume, got {cost.dtype} on {cost.device}")
@@ -288,8 +261,7 @@ class CrossBasedAggregation(nn.Module):
         self.tau = float(tau)
         self.iterations = iterations
         self.swap_right_roles = bool(swap_right_roles)
-        if backend not in ("auto", "torch", "native"):
-            raise ValueError(f"CrossBasedAggregation: backend must be 'auto', 'torch' or 'native', got {backend!r}")
+        check_choice(backend, BACKENDS, "backend", "CrossBasedAggregation")
         self.backend: Literal["auto", "torch", "native"] = backend
 
     def forward(self, cost: Tensor, image_left: Tensor, image_right: Tensor, direction: int) -> Tensor:
@@ -307,9 +279,9 @@ class CrossBasedAggregation(nn.Module):
         if self.iterations == 0:
             return cost
         fn = "CrossBasedAggregation"
-        left = _channel0(image_left, "image_left", fn)
-        right = _channel0(image_right, "image_right", fn)
-        _check_cost(cost, fn)
+        left = channel0(image_left, "image_left", fn)
+        right = channel0(image_right, "image_right", fn)
+        check_cost_volume(cost, fn)
         expected = (cost.shape[0], cost.shape[2], cost.shape[3])
         for name, img in (("image_left", left), ("image_right", right)):
             if tuple(img.shape) != expected:

@@ -24,6 +24,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from stereo_lightning.checks import check_max_disp
+
 __all__ = ["decision_cost_volume", "dot_product_cost_volume", "fill_invalid", "fix_border"]
 
 _CPU_STEP_BYTES = 24 * 2**20
@@ -44,8 +46,7 @@ def _check_features(feat_l: Tensor, feat_r: Tensor, max_disp: int, fn: str) -> N
         raise ValueError(f"{fn}: feat_l and feat_r are on different devices ({feat_l.device}, {feat_r.device})")
     if not feat_l.is_floating_point() or not feat_r.is_floating_point():
         raise TypeError(f"{fn}: features must be floating point, got {feat_l.dtype} and {feat_r.dtype}")
-    if isinstance(max_disp, bool) or not isinstance(max_disp, int) or max_disp < 1:
-        raise ValueError(f"{fn}: max_disp must be a positive int (exclusive bound), got {max_disp!r}")
+    check_max_disp(max_disp, fn)
 
 
 def _check_out(

@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from stereo_lightning.postprocess.cbca import _check_cost
+from stereo_lightning.checks import check_cost_volume, check_float_tensor, check_max_disp, check_shape
 
 __all__ = [
     "CORRECT",
@@ -54,14 +54,7 @@ MISMATCH_DIRECTIONS: tuple[tuple[float, float], ...] = (
 
 
 def _check_disp(disp: Tensor, name: str, fn: str) -> None:
-    if not isinstance(disp, Tensor):
-        raise TypeError(f"{fn}: {name} must be a torch.Tensor, got {type(disp).__name__}")
-    if disp.dim() != 4 or disp.shape[1] != 1:
-        raise ValueError(f"{fn}: {name} must be (B, 1, H, W), got shape {tuple(disp.shape)}")
-    if not disp.is_floating_point():
-        raise TypeError(f"{fn}: {name} must be a floating point tensor, got {disp.dtype}")
-    if min(disp.shape) == 0:
-        raise ValueError(f"{fn}: {name} must not be empty, got shape {tuple(disp.shape)}")
+    check_float_tensor(check_shape(disp, "B 1 H W", name, fn), name, fn, allow_empty=False)
 
 
 def _check_same_map(ref: Tensor, other: Tensor, name: str, fn: str) -> None:
@@ -94,7 +87,7 @@ def winner_takes_all(cost: Tensor) -> Tensor:
     Returns:
         ``(B, 1, H, W)`` float32 disparities in ``[0, D)``.
     """
-    _check_cost(cost, "winner_takes_all")
+    check_cost_volume(cost, "winner_takes_all")
     return cost.argmin(dim=1, keepdim=True).to(torch.float32)
 
 
@@ -170,8 +163,7 @@ def left_right_labels(
     _check_same_map(disp_left, disp_right, "disp_right", fn)
     if (conf_left is None) != (conf_right is None):
         raise ValueError(f"{fn}: conf_left and conf_right must be given together (got only one)")
-    if isinstance(max_disp, bool) or not isinstance(max_disp, int) or max_disp < 1:
-        raise ValueError(f"{fn}: max_disp must be an int >= 1, got {max_disp!r}")
+    check_max_disp(max_disp, fn)
     _check_nonnegative(disp_left, "disp_left", fn)
     width = disp_left.shape[-1]
     left = disp_left[:, 0]
@@ -318,7 +310,7 @@ def subpixel_refinement(disp: Tensor, cost: Tensor) -> Tensor:
     """
     fn = "subpixel_refinement"
     _check_disp(disp, "disp", fn)
-    _check_cost(cost, fn)
+    check_cost_volume(cost, fn)
     batch, num_disp, height, width = cost.shape
     if (disp.shape[0], disp.shape[2], disp.shape[3]) != (batch, height, width):
         raise ValueError(f"{fn}: disp must be (B, 1, H, W) = ({batch}, 1, {height}, {width}) to match cost, "

@@ -13,25 +13,28 @@ Every step can be switched off. The cross-based aggregation (CBCA) and semi-glob
 intensities on **channel 0 of the normalised images** (what the network sees), so their thresholds are in
 normalised units.
 
-Presets (:meth:`StereoPipeline.preset`) hold the tuned parameters of MC-CNN / λ-ResMatch for KITTI 2012, KITTI
-2015 and Middlebury, fast and accurate networks. ``variant="parity"`` reproduces the reference code, which for
-Middlebury processes only the left volume (no left-right check, no interpolation); ``variant="ours"`` (default)
-turns the check and the interpolation on for Middlebury as well. KITTI is identical in both variants.
-
-:meth:`StereoPipeline.run_network` is the convenience entry point: images in ``[0, 1]`` in, disparity out, with a
-dictionary of per-stage timings and an optional memory-budget check that fails before the volumes are allocated.
+The tuned parameters of the published configurations are in :mod:`~stereo_lightning.postprocess.presets`
+(:meth:`StereoPipeline.preset`); the memory estimate in :mod:`~stereo_lightning.postprocess.memory`; the stage clock
+in :mod:`~stereo_lightning.postprocess.timing`. :meth:`StereoPipeline.run_network` (images in ``[0, 1]`` in,
+disparity out, see :mod:`~stereo_lightning.postprocess.runner`) is the convenience entry point.
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
+import inspect
 from typing import TYPE_CHECKING, Any, Literal
 
 import torch
 from torch import Tensor, nn
 
-from stereo_lightning.data.transforms import normalize_image, to_gray
+from stereo_lightning.checks import (
+    BACKENDS,
+    channel0,
+    check_choice,
+    check_direction,
+    check_max_disp,
+    check_positive_int,
+)
 from stereo_lightning.postprocess.cbca import cross_arms, cross_based_aggregation
 from stereo_lightning.postprocess.disparity import (
     DisparitySelector,
@@ -43,233 +46,16 @@ from stereo_lightning.postprocess.disparity import (
     interpolate_occlusions,
     subpixel_refinement,
 )
+from stereo_lightning.postprocess.presets import PresetVariant, preset_parameters
 from stereo_lightning.postprocess.sgm import Backend, P2Convention, SemiGlobalMatching
+from stereo_lightning.postprocess.timing import StageCallback, StageClock
 
 if TYPE_CHECKING:
     from stereo_lightning.models.matching.base import MatchingNetwork
 
-__all__ = [
-    "PRESETS",
-    "PRESET_NAMES",
-    "STAGES",
-    "MemoryBudgetError",
-    "StageCallback",
-    "StereoPipeline",
-    "available_memory",
-    "estimate_pipeline_memory",
-    "preset_parameters",
-]
+__all__ = ["StereoPipeline"]
 
-PresetVariant = Literal["ours", "parity"]
-#: ``callback(stage, seconds)``: called with ``seconds=None`` when a stage starts and with its duration when it ends.
-StageCallback = Callable[[str, "float | None"], None]
-
-#: Stage names, in chain order, as used in the timing dictionaries.
-STAGES: tuple[str, ...] = (
-    "cost_volume",
-    "cbca_pre",
-    "sgm",
-    "cbca_post",
-    "selection",
-    "left_right",
-    "interpolation",
-    "subpixel",
-    "median",
-    "bilateral",
-)
-
-# Tuned post-processing parameters of MC-CNN (main.lua), reused unchanged by resmatch (fast.lua / acrt.lua).
-# Columns of PIPELINE_SPEC §d: cbca L1 / tau1, cbca_i1 / cbca_i2, pi1 / pi2, q1 / q2, alpha1 / tau_so, blur.
-_TABLE: dict[str, tuple[float, ...]] = {
-    #                     L1  tau1  i1  i2  pi1   pi2    q1   q2   alpha1 tau_so sigma t
-    "kitti2012_fast": (0, 0.0, 0, 0, 4.0, 55.72, 3.0, 2.5, 1.5, 0.02, 7.74, 5.0),
-    "kitti2015_fast": (0, 0.0, 0, 0, 2.3, 18.38, 3.0, 2.0, 1.25, 0.08, 4.64, 5.0),
-    "middlebury_fast": (0, 0.0, 0, 0, 2.3, 24.3, 4.0, 2.0, 1.5, 0.08, 6.0, 2.0),
-    "kitti2012_accurate": (5, 0.13, 2, 0, 1.32, 24.25, 3.0, 2.0, 2.0, 0.08, 5.99, 6.0),
-    "kitti2015_accurate": (5, 0.03, 2, 4, 2.3, 24.25, 3.0, 2.0, 1.75, 0.08, 5.99, 5.0),
-    "middlebury_accurate": (14, 0.02, 2, 16, 1.3, 13.9, 4.5, 2.0, 2.75, 0.13, 1.67, 2.0),
-}
-_KEYS = (
-    "cbca_arm_length",
-    "cbca_tau",
-    "cbca_iterations_pre",
-    "cbca_iterations_post",
-    "sgm_penalty_p1",
-    "sgm_penalty_p2",
-    "sgm_q1",
-    "sgm_q2",
-    "sgm_alpha1",
-    "sgm_tau_so",
-    "blur_sigma",
-    "blur_threshold",
-)
-_INT_KEYS = ("cbca_arm_length", "cbca_iterations_pre", "cbca_iterations_post")
-
-#: Parameter dictionaries of the presets (before the variant is applied), by canonical name.
-PRESETS: dict[str, dict[str, float | int]] = {
-    name: {key: (int(v) if key in _INT_KEYS else float(v)) for key, v in zip(_KEYS, values, strict=True)}
-    for name, values in _TABLE.items()
-}
-#: Canonical preset names.
-PRESET_NAMES: tuple[str, ...] = tuple(PRESETS)
-
-_DATASET_ALIASES = {
-    "kitti2012": "kitti2012", "kitti12": "kitti2012", "k12": "kitti2012",
-    "kitti2015": "kitti2015", "kitti15": "kitti2015", "k15": "kitti2015",
-    "middlebury": "middlebury", "mb": "middlebury", "middeval3": "middlebury",
-}
-_MODE_ALIASES = {"fast": "fast", "accurate": "accurate", "acrt": "accurate"}
-
-
-def _canonical_preset(name: str) -> str:
-    """``"mb_acrt"``, ``"kitti15-fast"``, ``"middlebury_accurate"`` -> canonical preset name."""
-    if not isinstance(name, str):
-        raise TypeError(f"preset: name must be a string, got {type(name).__name__}")
-    key = name.strip().lower().replace("-", "_")
-    if key in PRESETS:
-        return key
-    dataset, _, mode = key.rpartition("_")
-    if dataset in _DATASET_ALIASES and mode in _MODE_ALIASES:
-        return f"{_DATASET_ALIASES[dataset]}_{_MODE_ALIASES[mode]}"
-    raise ValueError(
-        f"preset: unknown name {name!r}; expected one of {list(PRESET_NAMES)} (aliases: k12/k15/mb, acrt)"
-    )
-
-
-def preset_parameters(name: str, variant: PresetVariant = "ours") -> dict[str, Any]:
-    """Constructor arguments of :class:`StereoPipeline` for a preset.
-
-    Args:
-        name: ``{kitti2012, kitti2015, middlebury}_{fast, accurate}`` (aliases ``k12``, ``k15``, ``mb``, ``acrt``).
-        variant: ``"parity"``: the reference code's behaviour (Middlebury: left volume only, no left-right check,
-            no interpolation); ``"ours"``: the left-right check and the interpolation on every dataset.
-
-    Returns:
-        A new dict of keyword arguments.
-
-    Raises:
-        ValueError: on an unknown name or variant.
-    """
-    canonical = _canonical_preset(name)
-    if variant not in ("ours", "parity"):
-        raise ValueError(f"preset: variant must be 'ours' or 'parity', got {variant!r}")
-    params: dict[str, Any] = dict(PRESETS[canonical])
-    with_check = variant == "ours" or not canonical.startswith("middlebury")
-    params["left_right_check"] = with_check
-    params["interpolate"] = with_check
-    return params
-
-
-_OVERHEAD = 128 * 2**20
-"""Allocator and library workspaces, which dominate the peak of small pairs."""
-
-
-class MemoryBudgetError(MemoryError):
-    """A stereo pair needs more memory than the configured budget (raised before anything large is allocated)."""
-
-
-def estimate_pipeline_memory(
-    height: int,
-    width: int,
-    max_disp: int,
-    *,
-    batch: int = 1,
-    left_right_check: bool = True,
-    num_features: int = 112,
-    work_bytes: int = 4,
-    decision_chunk_bytes: int = 0,
-) -> int:
-    """Peak memory estimate, in bytes, of :meth:`StereoPipeline.run_network` on one batch.
-
-    The chain holds the two float32 volumes of the network, the volume of the stage being computed and the two
-    working volumes of SGM (its transposed copy and its output), so the peak is about ``5 V`` with
-    ``V = B·D·H·W·4`` (``4 V`` when only the left view is processed, since the right raw volume is released
-    first), plus the two descriptor maps, one step of the decision network and a fixed 128 MiB for allocator and
-    library workspaces. Measured peaks stay below this estimate (``docs/pipeline.md``).
-
-    Args:
-        height: image rows.
-        width: image columns.
-        max_disp: ``D``.
-        batch: pairs per batch.
-        left_right_check: whether the right view is processed too.
-        num_features: descriptor channels of the network.
-        work_bytes: bytes per element of the network's compute dtype.
-        decision_chunk_bytes: activation budget of one decision-network step (0 for fast networks).
-
-    Returns:
-        The estimate in bytes.
-    """
-    volume = batch * max_disp * height * width * 4
-    descriptors = 2 * batch * num_features * height * width * work_bytes
-    per_pixel = batch * height * width * 64  # arms, prefix sums, maps of the refinement steps
-    return (5 if left_right_check else 4) * volume + descriptors + decision_chunk_bytes + per_pixel + _OVERHEAD
-
-
-def available_memory(device: torch.device | str) -> int | None:
-    """Free memory of ``device`` in bytes: CUDA free memory, or ``MemAvailable`` of ``/proc/meminfo`` on CPU.
-
-    Returns:
-        The byte count, or ``None`` where it cannot be determined (then no budget check is made).
-    """
-    dev = torch.device(device)
-    if dev.type == "cuda" and torch.cuda.is_available():
-        free, _ = torch.cuda.mem_get_info(dev)
-        return int(free)
-    if dev.type == "cpu":
-        try:
-            with open("/proc/meminfo", encoding="ascii") as fh:
-                for line in fh:
-                    if line.startswith("MemAvailable:"):
-                        return int(line.split()[1]) * 1024
-        except OSError:
-            return None
-    return None
-
-
-def _channel0(image: Tensor, name: str) -> Tensor:
-    if not isinstance(image, Tensor):
-        raise TypeError(f"StereoPipeline: {name} must be a torch.Tensor, got {type(image).__name__}")
-    if image.dim() == 4:
-        return image[:, 0]
-    if image.dim() == 3:
-        return image
-    raise ValueError(
-        f"StereoPipeline: {name} must be (B, C, H, W) or (B, H, W) (normalised image), got {tuple(image.shape)}"
-    )
-
-
-def _check_positive_int(value: object, name: str, minimum: int = 0) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"StereoPipeline: {name} must be an int >= {minimum}, got {value!r}")
-    return value
-
-
-class _Clock:
-    """Per-stage wall-clock timer; synchronises CUDA so that a stage's time is its own."""
-
-    def __init__(self, device: torch.device, callback: StageCallback | None, timings: dict[str, float]) -> None:
-        self.sync = device.type == "cuda"
-        self.callback = callback
-        self.timings = timings
-        self.stage = ""
-        self.start = 0.0
-
-    def begin(self, stage: str) -> None:
-        if self.callback is not None:
-            self.callback(stage, None)
-        if self.sync:
-            torch.cuda.synchronize()
-        self.stage = stage
-        self.start = time.perf_counter()
-
-    def end(self) -> None:
-        if self.sync:
-            torch.cuda.synchronize()
-        seconds = time.perf_counter() - self.start
-        self.timings[self.stage] = self.timings.get(self.stage, 0.0) + seconds
-        if self.callback is not None:
-            self.callback(self.stage, seconds)
+_FN = "StereoPipeline"
 
 
 class StereoPipeline(nn.Module):
@@ -346,14 +132,12 @@ class StereoPipeline(nn.Module):
         blur_threshold: float = 2.0,
     ) -> None:
         super().__init__()
-        self.cbca_arm_length = _check_positive_int(cbca_arm_length, "cbca_arm_length")
+        self.cbca_arm_length = check_positive_int(cbca_arm_length, "cbca_arm_length", _FN)
         self.cbca_tau = float(cbca_tau)
-        self.cbca_iterations_pre = _check_positive_int(cbca_iterations_pre, "cbca_iterations_pre")
-        self.cbca_iterations_post = _check_positive_int(cbca_iterations_post, "cbca_iterations_post")
+        self.cbca_iterations_pre = check_positive_int(cbca_iterations_pre, "cbca_iterations_pre", _FN)
+        self.cbca_iterations_post = check_positive_int(cbca_iterations_post, "cbca_iterations_post", _FN)
         self.swap_right_roles = bool(swap_right_roles)
-        if backend not in ("auto", "torch", "native"):
-            raise ValueError(f"StereoPipeline: backend must be 'auto', 'torch' or 'native', got {backend!r}")
-        self.backend: Backend = backend
+        self.backend: Backend = check_choice(backend, BACKENDS, "backend", _FN)  # type: ignore[assignment]
         if interpolate and not left_right_check:
             raise ValueError("StereoPipeline: interpolate=True needs left_right_check=True (the labels come from it)")
         if selector is not None and not isinstance(selector, DisparitySelector):
@@ -363,7 +147,7 @@ class StereoPipeline(nn.Module):
             )
         self.sgm: SemiGlobalMatching | None = (
             SemiGlobalMatching(sgm_penalty_p1, sgm_penalty_p2, sgm_q1, sgm_q2, sgm_alpha1, sgm_tau_so,
-                               iterations=_check_positive_int(sgm_iterations, "sgm_iterations"),
+                               iterations=check_positive_int(sgm_iterations, "sgm_iterations", _FN),
                                p2_convention=p2_convention, swap_right_roles=swap_right_roles, backend=backend)
             if sgm else None
         )
@@ -399,7 +183,7 @@ class StereoPipeline(nn.Module):
             A new pipeline.
         """
         params = preset_parameters(name, variant)
-        unknown = set(overrides) - set(_constructor_arguments())
+        unknown = set(overrides) - set(inspect.signature(cls.__init__).parameters) - {"self"}
         if unknown:
             raise ValueError(f"StereoPipeline.preset: unknown override(s) {sorted(unknown)}")
         params.update(overrides)
@@ -425,9 +209,11 @@ class StereoPipeline(nn.Module):
             image_left: ``(B, C, H, W)`` normalised left image (channel 0 is used) or ``(B, H, W)``.
             image_right: same for the right image.
         """
+        return self._arms(channel0(image_left, "image_left", _FN), channel0(image_right, "image_right", _FN))
+
+    def _arms(self, left0: Tensor, right0: Tensor) -> tuple[Tensor, Tensor] | None:
         if self.cbca_iterations_pre == 0 and self.cbca_iterations_post == 0:
             return None
-        left0, right0 = _channel0(image_left, "image_left"), _channel0(image_right, "image_right")
         return (cross_arms(left0.float(), self.cbca_arm_length, self.cbca_tau),
                 cross_arms(right0.float(), self.cbca_arm_length, self.cbca_tau))
 
@@ -457,13 +243,17 @@ class StereoPipeline(nn.Module):
             ``(post_cost, disp, confidence)``: the aggregated volume, the ``(B, 1, H, W)`` disparity and the
             selector's confidence (or ``None``).
         """
-        if direction not in (-1, 1) or isinstance(direction, bool):
-            raise ValueError(f"StereoPipeline.select: direction must be -1 or +1, got {direction!r}")
-        left0 = _channel0(image_left, "image_left").to(cost.device, torch.float32)
-        right0 = _channel0(image_right, "image_right").to(cost.device, torch.float32)
-        clock = _Clock(cost.device, stage_callback, timings if timings is not None else {})
-        if arms is None and (self.cbca_iterations_pre > 0 or self.cbca_iterations_post > 0):
-            arms = self.arms(left0, right0)
+        fn = f"{_FN}.select"
+        check_direction(direction, fn)
+        left0 = channel0(image_left, "image_left", fn).to(cost.device, torch.float32)
+        right0 = channel0(image_right, "image_right", fn).to(cost.device, torch.float32)
+        clock = StageClock(cost.device, stage_callback, timings if timings is not None else {})
+        return self._select(cost, direction, left0, right0, arms, clock)
+
+    def _select(self, cost: Tensor, direction: int, left0: Tensor, right0: Tensor,
+                arms: tuple[Tensor, Tensor] | None, clock: StageClock) -> tuple[Tensor, Tensor, Tensor | None]:
+        if arms is None:
+            arms = self._arms(left0, right0)
         if self.cbca_iterations_pre > 0:
             clock.begin("cbca_pre")
             cost = self._aggregate(cost, arms, self.cbca_iterations_pre, direction)
@@ -508,7 +298,7 @@ class StereoPipeline(nn.Module):
         Returns:
             ``(disp, labels)``; ``labels`` is ``None`` without the left-right check.
         """
-        clock = _Clock(disp.device, stage_callback, timings if timings is not None else {})
+        clock = StageClock(disp.device, stage_callback, timings if timings is not None else {})
         labels = None
         if self.left_right is not None:
             if disp_right is None:
@@ -559,8 +349,7 @@ class StereoPipeline(nn.Module):
             shape = tuple(cost_left.shape) if isinstance(cost_left, Tensor) else type(cost_left).__name__
             raise ValueError(f"StereoPipeline: cost_left must be (B, D, H, W), got {shape}")
         batch, num_disp, height, width = cost_left.shape
-        if isinstance(max_disp, bool) or not isinstance(max_disp, int) or max_disp < 1:
-            raise ValueError(f"StereoPipeline: max_disp must be a positive int, got {max_disp!r}")
+        check_max_disp(max_disp, _FN)
         if num_disp != max_disp:
             raise ValueError(
                 f"StereoPipeline: cost_left has D = {num_disp} disparity planes but max_disp is {max_disp}"
@@ -577,7 +366,7 @@ class StereoPipeline(nn.Module):
                 )
         else:
             cost_right = None
-        left0, right0 = _channel0(image_left, "image_left"), _channel0(image_right, "image_right")
+        left0, right0 = channel0(image_left, "image_left", _FN), channel0(image_right, "image_right", _FN)
         for name, img in (("image_left", left0), ("image_right", right0)):
             if tuple(img.shape) != (batch, height, width):
                 raise ValueError(
@@ -586,16 +375,17 @@ class StereoPipeline(nn.Module):
                 )
         left0 = left0.to(cost_left.device, torch.float32)
         right0 = right0.to(cost_left.device, torch.float32)
-        arms = self.arms(left0, right0)
-        opts = {"timings": timings, "stage_callback": stage_callback}
+        arms = self._arms(left0, right0)
+        clock = StageClock(cost_left.device, stage_callback, timings)
         disp_right = conf_right = None
         if cost_right is not None:
             # The right view first, so that only its disparity map outlives its volumes.
-            _, disp_right, conf_right = self.select(cost_right, 1, left0, right0, arms, **opts)
+            _, disp_right, conf_right = self._select(cost_right, 1, left0, right0, arms, clock)
             cost_right = None
-        post_left, disp, conf = self.select(cost_left, -1, left0, right0, arms, **opts)
+        post_left, disp, conf = self._select(cost_left, -1, left0, right0, arms, clock)
         del cost_left
-        disp, labels = self.refine(disp, post_left, max_disp, disp_right, conf, conf_right, **opts)
+        disp, labels = self.refine(disp, post_left, max_disp, disp_right, conf, conf_right, timings=timings,
+                                   stage_callback=stage_callback)
         return {"disp": disp, "confidence": conf, "labels": labels, "cost_left": post_left, "disp_right": disp_right}
 
     def forward(
@@ -635,17 +425,11 @@ class StereoPipeline(nn.Module):
     # ------------------------------------------------------------------ end to end
     def memory_estimate(self, network: MatchingNetwork, height: int, width: int, max_disp: int, batch: int = 1,
                         dtype: torch.dtype | None = None) -> int:
-        """:func:`estimate_pipeline_memory` for this pipeline and ``network``."""
-        work = dtype or next(network.parameters()).dtype
-        work_bytes = torch.empty((), dtype=work).element_size()
-        device = next(network.parameters()).device
-        chunk_bytes = 0
-        if network.has_decision:
-            chunk_bytes = 24 * 2**20 if device.type == "cpu" else 2**30
-        return estimate_pipeline_memory(height, width, max_disp, batch=batch,
-                                        left_right_check=self.needs_right_volume,
-                                        num_features=network.num_features, work_bytes=work_bytes,
-                                        decision_chunk_bytes=chunk_bytes)
+        """:func:`~stereo_lightning.postprocess.memory.estimate_pipeline_memory` for this pipeline and ``network``."""
+        from stereo_lightning.postprocess.runner import network_memory_estimate
+
+        return network_memory_estimate(network, height, width, max_disp, batch=batch, dtype=dtype,
+                                       left_right_check=self.needs_right_volume)
 
     def run_network(
         self,
@@ -659,10 +443,7 @@ class StereoPipeline(nn.Module):
         memory_budget: int | Literal["auto"] | None = None,
         stage_callback: StageCallback | None = None,
     ) -> dict[str, Any]:
-        """Images in, disparity out: convert, normalise, compute both volumes and run the chain.
-
-        Images are converted to the network's channel count (BT.601 gray or repeated gray), moved to the network's
-        device and normalised image by image (``(x - mean) / std``, the MC-CNN preprocessing).
+        """Images in, disparity out: :func:`~stereo_lightning.postprocess.runner.run_network` with this pipeline.
 
         Args:
             network: a matching-cost network (:class:`~stereo_lightning.models.matching.base.MatchingNetwork`).
@@ -671,66 +452,34 @@ class StereoPipeline(nn.Module):
             max_disp: ``D``, exclusive disparity bound.
             chunk: disparities per decision-network step (accurate networks); ``None`` lets the network choose.
             dtype: the network's compute dtype (e.g. ``torch.bfloat16``); the volumes are float32.
-            memory_budget: bytes the pair may use; ``"auto"`` takes the free memory of the network's device
-                (:func:`available_memory`); ``None`` skips the check.
-            stage_callback: optional progress callback (see :data:`StageCallback`).
+            memory_budget: bytes the pair may use; ``"auto"`` takes the free memory of the network's device;
+                ``None`` skips the check.
+            stage_callback: optional progress callback (see :data:`~stereo_lightning.postprocess.timing.StageCallback`).
 
         Returns:
-            The dict of :meth:`forward` plus ``timings``: seconds per stage (``cost_volume`` first, see
-            :data:`STAGES`) and ``total``.
-
-        Raises:
-            MemoryBudgetError: before any volume is allocated, when :meth:`memory_estimate` exceeds the budget.
-            ValueError: on mismatched images or a bad ``max_disp``.
+            The dict of :meth:`forward` plus ``timings`` (seconds per stage and ``total``).
         """
-        if left.dim() == 3:
-            left, right = left.unsqueeze(0), right.unsqueeze(0)
-        if left.dim() != 4 or right.shape != left.shape:
-            raise ValueError(
-                f"StereoPipeline.run_network: left and right must be (B, C, H, W) images of the same shape, got "
-                f"{tuple(left.shape)} and {tuple(right.shape)}"
-            )
-        if isinstance(max_disp, bool) or not isinstance(max_disp, int) or max_disp < 1:
-            raise ValueError(f"StereoPipeline.run_network: max_disp must be a positive int, got {max_disp!r}")
-        param = next(network.parameters())
-        batch, _, height, width = left.shape
-        if memory_budget is not None:
-            budget = available_memory(param.device) if memory_budget == "auto" else int(memory_budget)
-            need = self.memory_estimate(network, height, width, max_disp, batch, dtype)
-            if budget is not None and need > budget:
-                raise MemoryBudgetError(
-                    f"StereoPipeline: a {height}x{width} pair with max_disp={max_disp} needs about "
-                    f"{need / 2**30:.2f} GiB ({'both views' if self.needs_right_volume else 'left view'}, "
-                    f"{batch} pair(s)), more than the budget of {budget / 2**30:.2f} GiB on {param.device}; "
-                    "downscale the images, lower max_disp, or raise the budget"
-                )
-        timings: dict[str, float] = {}
-        clock = _Clock(param.device, stage_callback, timings)
-        start = time.perf_counter()
-        clock.begin("cost_volume")
-        images = []
-        for image in (left, right):
-            x = image.to(param.device)
-            if network.in_channels == 1:
-                x = to_gray(x)
-            elif x.shape[1] == 1:
-                x = x.expand(-1, network.in_channels, -1, -1)
-            elif x.shape[1] != network.in_channels:
-                raise ValueError(
-                    f"StereoPipeline.run_network: images have {x.shape[1]} channels, the network expects "
-                    f"{network.in_channels}"
-                )
-            images.append(normalize_image(x))
-        volumes: list[Tensor | None] = list(network.cost_volume(images[0], images[1], max_disp, chunk=chunk,
-                                                                dtype=dtype))
-        clock.end()
-        with torch.inference_mode():
-            out = self._chain(volumes, images[0], images[1], max_disp, timings, stage_callback)
-        if param.device.type == "cuda":
-            torch.cuda.synchronize()
-        timings["total"] = time.perf_counter() - start
-        out["timings"] = timings
-        return out
+        from stereo_lightning.postprocess.runner import run_network
+
+        return run_network(self, network, left, right, max_disp, chunk=chunk, dtype=dtype,
+                           memory_budget=memory_budget, stage_callback=stage_callback)
+
+    def chain(self, volumes: list[Tensor | None], image_left: Tensor, image_right: Tensor, max_disp: int,
+              timings: dict[str, float], stage_callback: StageCallback | None = None) -> dict[str, Any]:
+        """:meth:`forward` on a ``[cost_left, cost_right]`` list that is emptied, so each raw volume is freed early.
+
+        Args:
+            volumes: ``[cost_left, cost_right]`` (``cost_right`` may be ``None`` without the left-right check).
+            image_left: normalised left image, ``(B, C, H, W)`` or ``(B, H, W)``.
+            image_right: same for the right image.
+            max_disp: ``D``.
+            timings: dict receiving the seconds of every stage.
+            stage_callback: optional progress callback.
+
+        Returns:
+            The dict of :meth:`forward`.
+        """
+        return self._chain(volumes, image_left, image_right, max_disp, timings, stage_callback)
 
     def extra_repr(self) -> str:
         """CBCA settings (the other steps print as submodules)."""
@@ -738,9 +487,3 @@ class StereoPipeline(nn.Module):
                 f"cbca_iterations=({self.cbca_iterations_pre}, {self.cbca_iterations_post}), "
                 f"interpolate={self.interpolate}, subpixel={self.subpixel}, disparity_offset={self.disparity_offset}, "
                 f"swap_right_roles={self.swap_right_roles}, backend={self.backend!r}")
-
-
-def _constructor_arguments() -> tuple[str, ...]:
-    import inspect
-
-    return tuple(p for p in inspect.signature(StereoPipeline.__init__).parameters if p != "self")

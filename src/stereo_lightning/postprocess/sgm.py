@@ -55,8 +55,16 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
+from stereo_lightning.checks import (
+    BACKENDS,
+    channel0,
+    check_choice,
+    check_cost_volume,
+    check_direction,
+    check_intensity,
+    check_positive_int,
+)
 from stereo_lightning.postprocess import native
-from stereo_lightning.postprocess.cbca import _channel0, _check_cost, _check_direction, _check_image
 
 __all__ = ["SemiGlobalMatching", "semi_global_matching"]
 
@@ -64,6 +72,7 @@ __all__ = ["SemiGlobalMatching", "semi_global_matching"]
 OUT_OF_BOUNDS_GRADIENT = 10.0
 
 P2Convention = Literal["kernel", "jmlr"]
+P2_CONVENTIONS: tuple[str, ...] = ("kernel", "jmlr")
 Backend = Literal["auto", "torch", "native"]
 
 
@@ -243,10 +252,10 @@ def semi_global_matching(
             not be built.
     """
     fn = "semi_global_matching"
-    _check_cost(cost, fn)
-    _check_image(image_left, "image_left", fn)
-    _check_image(image_right, "image_right", fn)
-    _check_direction(direction, fn)
+    check_cost_volume(cost, fn)
+    check_intensity(image_left, "image_left", fn)
+    check_intensity(image_right, "image_right", fn)
+    check_direction(direction, fn)
     batch, num_disp, height, width = cost.shape
     for name, img in (("image_left", image_left), ("image_right", image_right)):
         if tuple(img.shape) != (batch, height, width):
@@ -254,10 +263,8 @@ def semi_global_matching(
                              f"(B, D, H, W) = {tuple(cost.shape)}, got {tuple(img.shape)}")
         if img.device != cost.device:
             raise ValueError(f"{fn}: {name} is on {img.device} but cost is on {cost.device}")
-    if p2_convention not in ("kernel", "jmlr"):
-        raise ValueError(f"{fn}: p2_convention must be 'kernel' or 'jmlr', got {p2_convention!r}")
-    if backend not in ("auto", "torch", "native"):
-        raise ValueError(f"{fn}: backend must be 'auto', 'torch' or 'native', got {backend!r}")
+    check_choice(p2_convention, P2_CONVENTIONS, "p2_convention", fn)
+    check_choice(backend, BACKENDS, "backend", fn)
     native_ok = cost.device.type == "cpu" and cost.dtype == torch.float32
     if backend == "native" and not native_ok:
         raise ValueError(f"{fn}: backend='native' needs a float32 CPU volume, got {cost.dtype} on {cost.device}")
@@ -334,10 +341,8 @@ class SemiGlobalMatching(nn.Module):
                  iterations: int = 1, p2_convention: P2Convention = "kernel", swap_right_roles: bool = False,
                  backend: Backend = "auto") -> None:
         super().__init__()
-        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
-            raise ValueError(f"SemiGlobalMatching: iterations must be an int >= 0, got {iterations!r}")
-        if p2_convention not in ("kernel", "jmlr"):
-            raise ValueError(f"SemiGlobalMatching: p2_convention must be 'kernel' or 'jmlr', got {p2_convention!r}")
+        check_positive_int(iterations, "iterations", "SemiGlobalMatching")
+        check_choice(p2_convention, P2_CONVENTIONS, "p2_convention", "SemiGlobalMatching")
         self.penalty_p1 = float(penalty_p1)
         self.penalty_p2 = float(penalty_p2)
         self.q1 = float(q1)
@@ -347,14 +352,13 @@ class SemiGlobalMatching(nn.Module):
         self.iterations = iterations
         self.p2_convention: P2Convention = p2_convention
         self.swap_right_roles = bool(swap_right_roles)
-        if backend not in ("auto", "torch", "native"):
-            raise ValueError(f"SemiGlobalMatching: backend must be 'auto', 'torch' or 'native', got {backend!r}")
+        check_choice(backend, BACKENDS, "backend", "SemiGlobalMatching")
         self.backend: Backend = backend
 
     def forward(self, cost: Tensor, image_left: Tensor, image_right: Tensor, direction: int) -> Tensor:
         """Aggregate ``cost``; images are ``(B, H, W)`` or ``(B, C, H, W)`` (channel 0 is used)."""
-        left = _channel0(image_left, "image_left", "SemiGlobalMatching")
-        right = _channel0(image_right, "image_right", "SemiGlobalMatching")
+        left = channel0(image_left, "image_left", "SemiGlobalMatching")
+        right = channel0(image_right, "image_right", "SemiGlobalMatching")
         for _ in range(self.iterations):
             cost = semi_global_matching(cost, left, right, direction, self.penalty_p1, self.penalty_p2, self.q1,
                                         self.q2, self.alpha1, self.tau_so, self.p2_convention,

@@ -2,33 +2,22 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import Any, Literal
 
 import torch
-from lightning.pytorch import LightningModule
 from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 from torch import Tensor, nn
 
 from stereo_lightning.data.transforms import normalize_image
 from stereo_lightning.metrics import BadPixelRate, EndPointError
+from stereo_lightning.metrics.functional import bad_pixel_rate_per_image, end_point_error_per_image
 from stereo_lightning.models.layers import LambdaScale
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.disparity import winner_takes_all
-
-
-def _from_cli() -> bool:
-    """Whether LightningCLI is instantiating this module with its parsed config.
-
-    Then the saved hyperparameters are the config dicts of the injected network, loss and optimizer, so
-    ``load_from_checkpoint`` rebuilds them; built by hand, those arguments are objects, which are left out of
-    the hyperparameters (a checkpoint must stay loadable with ``weights_only=True``) and passed again on load.
-    """
-    try:
-        from lightning.pytorch.core.mixins.hparams_mixin import _given_hyperparameters
-    except ImportError:  # pragma: no cover - older/newer Lightning without the CLI instantiator
-        return False
-    return _given_hyperparameters.get() is not None
+from stereo_lightning.reporting import threshold_key
+from stereo_lightning.tasks.base import StereoTask, batch_mask, pair_id, resolve_mask
 
 
 def _default_optimizer(params: Any) -> torch.optim.Optimizer:
@@ -42,14 +31,15 @@ def _default_scheduler(optimizer: torch.optim.Optimizer) -> torch.optim.lr_sched
     return torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=[11], gamma=0.1)
 
 
-class MatchingCostTask(LightningModule):
+class MatchingCostTask(StereoTask):
     """Train a :class:`~stereo_lightning.models.matching.base.MatchingNetwork` on positive/negative patch pairs.
 
     Training batches are ``{"left", "pos", "neg"}`` patch tensors ``(B, C, p, p)`` (one left patch, its matching and
     its non-matching right patch). Validation batches are full :class:`~stereo_lightning.types.StereoSample` pairs:
     the task normalises both images, computes the full-image cost volume with the network's inference mode and
     scores the winner-takes-all disparity with the reference code's error (fraction of GT pixels off by more than
-    ``val_threshold``; 3 px on KITTI's NOC mask, 1 px on half-size Middlebury), averaged over images.
+    ``val_threshold``; 3 px on KITTI's NOC mask, 1 px on half-size Middlebury), averaged over images. ``test``
+    scores the same way (``stereo-lightning evaluate`` runs it) and keeps one row per pair in :attr:`pair_rows`.
 
     Args:
         network: the matching-cost network.
@@ -59,7 +49,8 @@ class MatchingCostTask(LightningModule):
             (λ-ResMatch accurate; use 0.002 for the fast networks).
         lr_scheduler: scheduler factory (stepped per epoch); default divides the rate by 10 from the 12th epoch.
         val_threshold: error threshold in pixels of the monitored validation metric ``val/bad``.
-        val_mask: ``"nonocc"`` scores non-occluded GT only (KITTI ``disp_noc``), ``"valid"`` every GT pixel.
+        val_mask: ``"noc"`` scores non-occluded GT only (KITTI ``disp_noc``), ``"all"`` every GT pixel (the old
+            spellings ``"nonocc"`` / ``"valid"`` are accepted).
         extra_thresholds: more bad-N thresholds logged as ``val/bad<N>``.
         val_chunk: disparities per chunk of the validation cost volume (bounds memory); ``None`` lets the network
             choose.
@@ -81,30 +72,24 @@ class MatchingCostTask(LightningModule):
         optimizer: OptimizerCallable = _default_optimizer,
         lr_scheduler: LRSchedulerCallable = _default_scheduler,
         val_threshold: float = 3.0,
-        val_mask: Literal["nonocc", "valid"] = "nonocc",
+        val_mask: Literal["noc", "all", "nonocc", "valid"] = "noc",
         extra_thresholds: Sequence[float] = (1.0, 2.0),
         val_chunk: int | None = None,
         num_logged_images: int = 2,
         skip_loss_above: float = 100.0,
         lambda_weight_decay: bool = True,
     ) -> None:
-        super().__init__()
-        self.save_hyperparameters(ignore=None if _from_cli() else ["network", "loss", "optimizer", "lr_scheduler"])
+        super().__init__(num_logged_images=num_logged_images)
+        self.save_plain_hyperparameters()
         self.network = network
         self.loss = loss
         self.optimizer_factory = optimizer
         self.scheduler_factory = lr_scheduler
-        self.val_bad = BadPixelRate(threshold=val_threshold)
-        self.val_extra = nn.ModuleDict(
-            {self._threshold_key(t): BadPixelRate(threshold=t) for t in extra_thresholds if t != val_threshold}
-        )
-        self.val_epe = EndPointError()
-        #: Disparity examples of the current validation epoch, for image logging callbacks.
-        self.val_examples: list[dict[str, Tensor]] = []
-
-    @staticmethod
-    def _threshold_key(threshold: float) -> str:
-        return f"bad{threshold:g}".replace(".", "_")
+        self.val_mask = resolve_mask(val_mask, "MatchingCostTask")
+        metrics: dict[str, Any] = {"bad": BadPixelRate(threshold=val_threshold)}
+        metrics.update({threshold_key(t): BadPixelRate(threshold=t) for t in extra_thresholds if t != val_threshold})
+        metrics["epe"] = EndPointError()
+        self.configure_metrics(metrics)
 
     # ------------------------------------------------------------------ training
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor | None:
@@ -157,43 +142,42 @@ class MatchingCostTask(LightningModule):
         )
         return winner_takes_all(cost_left), cost_left
 
+    def _score(self, batch: dict[str, Any], stage: str) -> dict[str, Any]:
+        """Full-image cost volume, WTA and error of one pair; returns the pair's row (``disp`` included)."""
+        if "disp" not in batch:
+            raise ValueError(f"MatchingCostTask: {stage} pair {pair_id(batch)!r} has no ground truth")
+        max_disp = int(torch.as_tensor(batch["max_disp"]).max())
+        start = time.perf_counter()
+        disp, _ = self.predict_disparity(batch["left"], batch["right"], max_disp)
+        seconds = time.perf_counter() - start
+        mask = batch_mask(batch, self.val_mask)
+        target = batch["disp"]
+        self.update_metrics(stage, disp, target, mask)
+        self.keep_image_example({"id": pair_id(batch), "left": batch["left"][0], "disp": disp[0],
+                                 "target": target[0], "mask": mask[0], "max_disp": max_disp})
+        threshold = float(self.hparams.val_threshold)
+        row = {"id": pair_id(batch),
+               "bad": 100.0 * float(bad_pixel_rate_per_image(disp, target, mask, threshold).mean()),
+               "epe": float(end_point_error_per_image(disp, target, mask).mean()), "seconds": seconds}
+        self.pair_rows.append(row)
+        return {**row, "disp": disp}
+
     def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
         """Full-image cost volume, WTA and error of one validation pair."""
-        if "disp" not in batch:
-            raise ValueError(f"validation pair {batch.get('id')} has no ground truth")
-        max_disp = int(torch.as_tensor(batch["max_disp"]).max())
-        disp, _ = self.predict_disparity(batch["left"], batch["right"], max_disp)
-        mask = batch["nonocc"] if self.hparams.val_mask == "nonocc" else batch["valid"]
-        target = batch["disp"]
-        self.val_bad.update(disp, target, mask)
-        for metric in self.val_extra.values():
-            metric.update(disp, target, mask)
-        self.val_epe.update(disp, target, mask)
-        if batch_idx < self.hparams.num_logged_images:
-            self.val_examples.append(
-                {
-                    "id": batch["id"][0] if isinstance(batch["id"], (list, tuple)) else batch["id"],
-                    "left": batch["left"][0].detach().cpu(),
-                    "disp": disp[0].detach().float().cpu(),
-                    "target": target[0].detach().cpu(),
-                    "mask": mask[0].detach().cpu(),
-                    "max_disp": torch.tensor(max_disp),
-                }
-            )
+        self._score(batch, "val")
 
-    def on_validation_epoch_start(self) -> None:
-        """Forget the previous epoch's image examples."""
-        self.val_examples = []
+    def test_step(self, batch: dict[str, Any], batch_idx: int) -> dict[str, Any]:
+        """Score one pair like :meth:`validation_step`; returns its row (``id``, ``bad``, ``epe``, ``seconds``)
+        and ``disp``."""
+        return self._score(batch, "test")
 
     def on_validation_epoch_end(self) -> None:
         """Log the bad-pixel rates (in percent, like the paper's tables) and the end-point error."""
-        self.log("val/bad", 100.0 * self.val_bad.compute(), prog_bar=True, sync_dist=True)
-        self.val_bad.reset()
-        for key, metric in self.val_extra.items():
-            self.log(f"val/{key}", 100.0 * metric.compute(), sync_dist=True)
-            metric.reset()
-        self.log("val/epe", self.val_epe.compute(), sync_dist=True)
-        self.val_epe.reset()
+        self.log_stage_metrics("val", prog_bar=("val/bad",))
+
+    def on_test_epoch_end(self) -> None:
+        """Log the test bad-pixel rates and end-point error."""
+        self.log_stage_metrics("test")
 
     # ---------------------------------------------------------------- optimiser
     def configure_optimizers(self) -> Any:

@@ -1,37 +1,37 @@
-"""``stereo-lightning evaluate``: winner-takes-all error of a matching-cost checkpoint on full stereo pairs."""
+"""``stereo-lightning evaluate``: winner-takes-all error of a matching-cost checkpoint on full stereo pairs.
+
+The scoring is :class:`~stereo_lightning.tasks.MatchingCostTask`'s own ``test`` loop (a Lightning ``Trainer.test``
+run), so the numbers are those the task reports during training.
+"""
 
 from __future__ import annotations
 
-import json
-import time
+import copy
 from pathlib import Path
 from typing import Any, Literal
 
 import torch
+from lightning.pytorch import Callback, LightningModule, Trainer
+from torch.utils.data import DataLoader, Dataset
 
-from stereo_lightning.data.transforms import normalize_image, to_gray
+from stereo_lightning.data.transforms import to_gray
 from stereo_lightning.io import write_image
-from stereo_lightning.metrics.functional import bad_pixel_rate, end_point_error
+from stereo_lightning.models.loading import network_from_checkpoint
 from stereo_lightning.models.matching.base import MatchingNetwork
-from stereo_lightning.postprocess.disparity import winner_takes_all
 from stereo_lightning.viz import colorize_disparity, error_map, make_stereo_grid
+
+__all__ = ["evaluate", "format_table", "load_network", "reinitialised", "wta_errors"]
+
+MaskArg = Literal["all", "noc", "valid", "nonocc"]
 
 
 def load_network(checkpoint: str | Path, map_location: str = "cpu") -> MatchingNetwork:
     """Load the matching-cost network of a :class:`~stereo_lightning.tasks.MatchingCostTask` checkpoint."""
-    from stereo_lightning.tasks import MatchingCostTask
-
-    path = Path(checkpoint)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    task = MatchingCostTask.load_from_checkpoint(path, map_location=map_location)
-    return task.network
+    return network_from_checkpoint(None, checkpoint, owner="evaluate", map_location=map_location)
 
 
 def reinitialised(network: MatchingNetwork, seed: int = 0) -> MatchingNetwork:
     """A copy of ``network`` with freshly initialised weights (the "untrained" baseline of a comparison)."""
-    import copy
-
     fresh = copy.deepcopy(network)
     torch.manual_seed(seed)
     if hasattr(fresh, "reset_parameters"):
@@ -43,70 +43,93 @@ def reinitialised(network: MatchingNetwork, seed: int = 0) -> MatchingNetwork:
     return fresh
 
 
+class _NetworkChannels(Dataset):
+    """The pairs of a dataset with the channel count of the network (BT.601 gray for one-channel networks)."""
+
+    def __init__(self, dataset: Any, in_channels: int) -> None:
+        self.dataset = dataset
+        self.in_channels = in_channels
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        sample = dict(self.dataset[index])
+        if "disp" not in sample:
+            raise ValueError(f"pair {sample['id']} has no ground truth; evaluate needs GT")
+        if self.in_channels == 1:
+            sample["left"], sample["right"] = to_gray(sample["left"]), to_gray(sample["right"])
+        elif sample["left"].shape[0] != self.in_channels:
+            raise ValueError(f"pair {sample['id']}: network expects {self.in_channels} channels, image has "
+                             f"{sample['left'].shape[0]}")
+        return sample
+
+
+class _PairReport(Callback):
+    """Prints one line per scored pair and writes its disparity / error picture."""
+
+    def __init__(self, total: int, threshold: float, output_dir: Path | None, progress: bool) -> None:
+        self.total = total
+        self.threshold = threshold
+        self.output_dir = output_dir
+        self.progress = progress
+
+    def on_test_batch_end(self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any,
+                          batch_idx: int, dataloader_idx: int = 0) -> None:
+        """Report the pair just scored (``outputs`` is the task's row with ``disp``)."""
+        if self.progress:
+            print(f"[{batch_idx + 1}/{self.total}] {outputs['id']}: bad-{self.threshold:g} {outputs['bad']:.2f} %  "
+                  f"EPE {outputs['epe']:.2f}  ({outputs['seconds']:.1f} s)")
+        if self.output_dir is None:
+            return
+        disp = outputs["disp"][0, 0].float().cpu().numpy()
+        target = batch["disp"][0, 0].float().cpu().numpy()
+        mask = (batch["nonocc"] if pl_module.val_mask == "noc" else batch["valid"])[0].cpu().numpy()
+        max_disp = float(torch.as_tensor(batch["max_disp"]).reshape(-1)[0])
+        picture = make_stereo_grid([[colorize_disparity(disp, max_disp=max_disp),
+                                     error_map(disp, target, mask, threshold=self.threshold)]])
+        write_image(self.output_dir / f"{outputs['id']}_wta.png", picture)
+
+
 def wta_errors(
     network: MatchingNetwork,
     dataset: Any,
     threshold: float = 2.0,
-    mask: Literal["valid", "nonocc"] = "valid",
+    mask: MaskArg = "all",
     device: str = "cpu",
     output_dir: str | Path | None = None,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
-    """Winner-takes-all disparity and its errors on every pair of ``dataset``.
+    """Winner-takes-all disparity and its errors on every pair of ``dataset``: a ``MatchingCostTask`` test run.
 
     Args:
         network: matching-cost network (its ``in_channels`` decides gray or colour input).
         dataset: a :class:`~stereo_lightning.data.datasets.StereoDataset` (items with ground truth).
         threshold: bad-pixel threshold in pixels.
-        mask: score every GT pixel (``"valid"``) or non-occluded ones only.
-        device: torch device.
+        mask: score every GT pixel (``"all"``) or non-occluded ones only (``"noc"``; the old spellings
+            ``"valid"`` / ``"nonocc"`` are accepted).
+        device: torch device (``cpu``, ``cuda``, ``cuda:1``).
         output_dir: if given, writes ``<id>_wta.png`` (colourised disparity and error map) per pair.
         progress: print one line per pair.
 
     Returns:
         One row per pair: ``id``, ``bad`` (percent), ``epe``, ``seconds``.
     """
-    network = network.to(device).eval()
-    rows = []
+    from stereo_lightning.tasks.matching_cost import MatchingCostTask
+
+    task = MatchingCostTask(network=network, loss=torch.nn.Identity(), val_threshold=threshold, val_mask=mask,
+                            extra_thresholds=(), num_logged_images=0)
     out = Path(output_dir) if output_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    for i in range(len(dataset)):
-        sample = dataset[i]
-        if "disp" not in sample:
-            raise ValueError(f"pair {sample['id']} has no ground truth; evaluate needs GT")
-        left, right = sample["left"], sample["right"]
-        if network.in_channels == 1:
-            left, right = to_gray(left), to_gray(right)
-        elif left.shape[0] != network.in_channels:
-            raise ValueError(
-                f"pair {sample['id']}: network expects {network.in_channels} channels, image has {left.shape[0]}"
-            )
-        start = time.perf_counter()
-        cost_left, _ = network.cost_volume(
-            normalize_image(left[None].to(device)), normalize_image(right[None].to(device)), int(sample["max_disp"])
-        )
-        disp = winner_takes_all(cost_left).cpu()
-        seconds = time.perf_counter() - start
-        target = sample["disp"][None]
-        valid = (sample["nonocc"] if mask == "nonocc" else sample["valid"])[None]
-        bad = 100.0 * float(bad_pixel_rate(disp, target, valid, threshold))
-        epe = float(end_point_error(disp, target, valid))
-        rows.append({"id": sample["id"], "bad": bad, "epe": epe, "seconds": seconds})
-        if progress:
-            print(f"[{i + 1}/{len(dataset)}] {sample['id']}: bad-{threshold:g} {bad:.2f} %  EPE {epe:.2f}  ({seconds:.1f} s)")
-        if out is not None:
-            d = disp[0, 0].numpy()
-            picture = make_stereo_grid(
-                [
-                    [
-                        colorize_disparity(d, max_disp=float(sample["max_disp"])),
-                        error_map(d, target[0, 0].numpy(), valid[0].numpy(), threshold=threshold),
-                    ]
-                ]
-            )
-            write_image(out / f"{sample['id']}_wta.png", picture)
-    return rows
+    dev = torch.device(device)
+    trainer = Trainer(accelerator="gpu" if dev.type == "cuda" else "cpu",
+                      devices=[dev.index or 0] if dev.type == "cuda" else 1, logger=False,
+                      enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                      callbacks=[_PairReport(len(dataset), threshold, out, progress)])
+    loader = DataLoader(_NetworkChannels(dataset, network.in_channels), batch_size=1, shuffle=False)
+    trainer.test(task, dataloaders=loader, verbose=False)
+    return list(task.pair_rows)
 
 
 def format_table(columns: dict[str, list[dict[str, Any]]], threshold: float) -> str:
@@ -131,7 +154,7 @@ def evaluate(
     include: str | None = None,
     exclude: str | None = None,
     threshold: float = 2.0,
-    mask: Literal["valid", "nonocc"] = "valid",
+    mask: MaskArg = "all",
     compare_untrained: bool = False,
     output_dir: str | None = None,
     json_out: str | None = None,
@@ -146,7 +169,7 @@ def evaluate(
         include: regex on scene id / family to keep (manifest only).
         exclude: regex on scene id / family to drop (manifest only).
         threshold: bad-pixel threshold in pixels.
-        mask: ``valid`` (every GT pixel) or ``nonocc``.
+        mask: ``all`` (every GT pixel) or ``noc`` (non-occluded); ``valid`` / ``nonocc`` are accepted.
         compare_untrained: also evaluate the same architecture with fresh weights.
         output_dir: folder for per-pair disparity / error pictures.
         json_out: write the rows as JSON there.
@@ -156,6 +179,7 @@ def evaluate(
         ``{"trained": rows, "untrained": rows?}``.
     """
     from stereo_lightning.data.registry import make_dataset
+    from stereo_lightning.reporting import write_rows_json
 
     options: dict[str, Any] = {}
     if dataset == "manifest":
@@ -169,6 +193,5 @@ def evaluate(
         results["untrained"] = wta_errors(reinitialised(network), ds, threshold, mask, device, None)
     print(format_table(results, threshold))
     if json_out is not None:
-        Path(json_out).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_out).write_text(json.dumps(results, indent=2))
+        write_rows_json(json_out, results)
     return results

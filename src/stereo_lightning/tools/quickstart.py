@@ -51,7 +51,7 @@ def quickstart(
         root=realdata,
         include=eval_include,
         threshold=2.0,
-        mask="valid",
+        mask="all",
         compare_untrained=True,
         output_dir=output_dir,
         json_out=str(Path(output_dir) / "wta_results.json"),
@@ -80,7 +80,7 @@ def pipeline_errors(
     from stereo_lightning.data.registry import make_dataset
     from stereo_lightning.io import write_image
     from stereo_lightning.metrics.functional import bad_pixel_rate
-    from stereo_lightning.postprocess.pipeline import StereoPipeline
+    from stereo_lightning.postprocess import StereoPipeline
     from stereo_lightning.tools.evaluate import load_network
     from stereo_lightning.viz import colorize_disparity
 

@@ -2,7 +2,7 @@
 
 For the output of ``stereo-lightning predict --output_dir <dir>`` (``<dir>/<scene id>.pfm``) or any folder of
 PFMs named by scene id. Prints, per mask (ALL, NOC), the per-pair table of
-:func:`~stereo_lightning.tasks.pipeline.pair_metrics` (bad-N, D1, EPE, density, signed bias) and the mean, and can
+:func:`~stereo_lightning.reporting.pair_metrics` (bad-N, D1, EPE, density, signed bias) and the mean, and can
 write every number to JSON.
 """
 
@@ -15,7 +15,7 @@ import torch
 
 from stereo_lightning.data.datasets.manifest import ManifestDataset
 from stereo_lightning.io import read_pfm
-from stereo_lightning.tasks.pipeline import format_metrics_table, pair_metrics, write_rows_json
+from stereo_lightning.reporting import format_metrics_table, pair_metrics, write_rows_json
 
 
 def score(

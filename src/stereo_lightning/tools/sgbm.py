@@ -178,11 +178,11 @@ def sgbm(
         json_out: write the rows as JSON there.
 
     Returns:
-        One row per pair: ``id``, ``seconds`` and the :func:`~stereo_lightning.tasks.pipeline.pair_metrics` keys.
+        One row per pair: ``id``, ``seconds`` and the :func:`~stereo_lightning.reporting.pair_metrics` keys.
     """
     from stereo_lightning.callbacks.writer import DisparityWriter
     from stereo_lightning.data.pairs import StereoPairDataModule
-    from stereo_lightning.tasks.pipeline import format_metrics_table, pair_metrics
+    from stereo_lightning.reporting import format_metrics_table, pair_metrics, threshold_key, write_rows_json
 
     if left is not None or right is not None:
         source: dict[str, Any] = {"left": left, "right": right}
@@ -209,7 +209,7 @@ def sgbm(
         if writer is not None:
             writer.write_prediction({"id": sample["id"], "disp": pred, "max_disp": int(sample["max_disp"]),
                                      "seconds": seconds})
-    scored = [r for r in rows if f"{'bad'}{ts[0]:g}".replace(".", "_") + "_all" in r]
+    scored = [r for r in rows if f"{threshold_key(ts[0])}_all" in r]
     if scored:
         for mask in ("all", "noc"):
             print(format_metrics_table(scored, ts, mask, title=f"**OpenCV SGBM: {mask.upper()} pixels** (rates in %)"))
@@ -217,7 +217,5 @@ def sgbm(
     else:
         print("\n".join(f"{r['id']}: {r['seconds']:.2f} s (no ground truth)" for r in rows))
     if json_out is not None:
-        from stereo_lightning.tasks.pipeline import write_rows_json
-
         write_rows_json(json_out, rows)
     return rows

@@ -1,0 +1,142 @@
+"""Where a matching-cost network's weights come from: the pretrained CNES weights or a training checkpoint.
+
+:func:`build_network` resolves the ``network`` / ``checkpoint`` / ``pretrained`` arguments of
+:class:`~stereo_lightning.tasks.PipelineTask` (and of the tools), :func:`network_from_checkpoint` reads the
+``network.*`` weights of a :class:`~stereo_lightning.tasks.MatchingCostTask` checkpoint.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+
+from stereo_lightning.checks import check_choice
+from stereo_lightning.models.matching.base import MatchingNetwork
+
+__all__ = ["PRETRAINED_NAMES", "PretrainedName", "build_network", "load_weights", "network_from_checkpoint"]
+
+PretrainedName = Literal["mccnn_fast_mb", "mccnn_acrt_mb"]
+_PRETRAINED_VARIANT = {"mccnn_fast_mb": "fast", "mccnn_acrt_mb": "accurate"}
+#: Accepted values of ``pretrained``.
+PRETRAINED_NAMES: tuple[str, ...] = tuple(_PRETRAINED_VARIANT)
+
+
+def load_weights(network: nn.Module, state: dict[str, Tensor], what: str, owner: str = "PipelineTask") -> None:
+    """Load ``state`` into ``network`` strictly, with one message listing every mismatch.
+
+    Args:
+        network: the module to fill.
+        state: its state dict.
+        what: where the weights come from (for the message).
+        owner: the caller named in the message.
+
+    Raises:
+        ValueError: missing, unexpected or wrongly shaped entries.
+    """
+    target = network.state_dict()
+    missing = sorted(set(target) - set(state))
+    extra = sorted(set(state) - set(target))
+    wrong = [k for k in target if k in state and tuple(state[k].shape) != tuple(target[k].shape)]
+    if missing or extra or wrong:
+        raise ValueError(
+            f"{owner}: {what} do not fit {type(network).__name__}: missing {missing[:8]}, unexpected "
+            f"{extra[:8]}, wrong shape {wrong[:8]}"
+        )
+    network.load_state_dict(state, strict=True)
+
+
+def network_from_checkpoint(network: MatchingNetwork | None, checkpoint: str | Path, owner: str = "PipelineTask",
+                            map_location: str = "cpu") -> MatchingNetwork:
+    """The network of a ``MatchingCostTask`` checkpoint.
+
+    Args:
+        network: the architecture to fill with the checkpoint's ``network.*`` weights; ``None`` rebuilds the
+            network the checkpoint records (checkpoints written by ``stereo-lightning fit``).
+        checkpoint: the ``.ckpt`` file.
+        owner: the caller named in error messages.
+        map_location: where the weights are loaded.
+
+    Returns:
+        The network.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not a readable Lightning checkpoint, no ``network.*`` weights, weights that do not fit, or a
+            checkpoint that does not record its architecture while ``network`` is ``None``.
+    """
+    path = Path(checkpoint).expanduser()
+    if not path.is_file():
+        raise FileNotFoundError(f"{owner}: checkpoint {path} not found")
+    if network is None:
+        from stereo_lightning.tasks.matching_cost import MatchingCostTask
+
+        try:
+            task = MatchingCostTask.load_from_checkpoint(path, map_location=map_location)
+        except TypeError as err:
+            raise ValueError(
+                f"{owner}: {path} does not record its network's configuration ({err}); inject the "
+                "architecture with --model.network and keep --model.checkpoint for the weights"
+            ) from err
+        return task.network
+    try:
+        # A Lightning checkpoint is a trusted local file here, as for ``load_from_checkpoint``.
+        content = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as err:  # torch raises pickle, zip and runtime errors for foreign files
+        raise ValueError(f"{owner}: {path} is not a readable checkpoint ({type(err).__name__}: {err})") from err
+    state = content.get("state_dict") if isinstance(content, dict) else None
+    if not isinstance(state, dict):
+        # A file whose content is wrong: ValueError, like the other unreadable-checkpoint cases.
+        raise ValueError(f"{owner}: {path} has no 'state_dict' (not a Lightning checkpoint)")  # noqa: TRY004
+    weights = {k[len("network."):]: v for k, v in state.items() if k.startswith("network.")}
+    if not weights:
+        raise ValueError(f"{owner}: {path} holds no 'network.*' weights (not a MatchingCostTask checkpoint)")
+    load_weights(network, weights, f"the weights of {path}", owner)
+    return network
+
+
+def build_network(network: MatchingNetwork | None = None, checkpoint: str | None = None,
+                  pretrained: PretrainedName | None = None, pretrained_path: str | None = None,
+                  owner: str = "PipelineTask") -> MatchingNetwork:
+    """Resolve a network from an injected architecture, a checkpoint or the pretrained CNES weights.
+
+    In this order: ``pretrained`` (optionally from ``pretrained_path``), loaded into ``network`` when one is given
+    (the architectures must match); or ``network``, whose weights are replaced by those of ``checkpoint`` when
+    given; or, with only a ``checkpoint``, the network saved in it.
+
+    Args:
+        network: a :class:`~stereo_lightning.models.matching.base.MatchingNetwork`.
+        checkpoint: a ``MatchingCostTask`` checkpoint (``.ckpt``).
+        pretrained: ``"mccnn_fast_mb"`` or ``"mccnn_acrt_mb"``.
+        pretrained_path: a weight file in the ``mccnn`` format (default: the one shipped with the package).
+        owner: the caller named in error messages.
+
+    Returns:
+        The network.
+
+    Raises:
+        TypeError: ``network`` is not a ``MatchingNetwork``.
+        ValueError: contradictory or missing sources, or weights that do not fit.
+    """
+    if network is not None and not isinstance(network, MatchingNetwork):
+        raise TypeError(f"{owner}: network must be a MatchingNetwork, got {type(network).__name__}")
+    if pretrained is not None and checkpoint is not None:
+        raise ValueError(f"{owner}: give pretrained or checkpoint, not both")
+    if pretrained_path is not None and pretrained is None:
+        raise ValueError(f"{owner}: pretrained_path needs pretrained='mccnn_fast_mb' or 'mccnn_acrt_mb'")
+    if pretrained is not None:
+        check_choice(pretrained, PRETRAINED_NAMES, "pretrained", owner)
+        from stereo_lightning.models.pretrained import load_mccnn_pretrained
+
+        loaded = load_mccnn_pretrained(_PRETRAINED_VARIANT[pretrained], path=pretrained_path)  # type: ignore[arg-type]
+        if network is None:
+            return loaded
+        load_weights(network, loaded.state_dict(), f"pretrained weights {pretrained!r}", owner)
+        return network
+    if checkpoint is not None:
+        return network_from_checkpoint(network, checkpoint, owner)
+    if network is None:
+        raise ValueError(f"{owner}: no network; pass network (class_path), checkpoint or pretrained")
+    return network

@@ -1,0 +1,101 @@
+"""Memory estimate of the post-processing chain and the budget check made before any volume is allocated."""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["MemoryBudgetError", "available_memory", "check_memory_budget", "estimate_pipeline_memory"]
+
+_OVERHEAD = 128 * 2**20
+"""Allocator and library workspaces, which dominate the peak of small pairs."""
+
+
+class MemoryBudgetError(MemoryError):
+    """A stereo pair needs more memory than the configured budget (raised before anything large is allocated)."""
+
+
+def estimate_pipeline_memory(
+    height: int,
+    width: int,
+    max_disp: int,
+    *,
+    batch: int = 1,
+    left_right_check: bool = True,
+    num_features: int = 112,
+    work_bytes: int = 4,
+    decision_chunk_bytes: int = 0,
+) -> int:
+    """Peak memory estimate, in bytes, of :meth:`.StereoPipeline.run_network` on one batch.
+
+    The chain holds the two float32 volumes of the network, the volume of the stage being computed and the two
+    working volumes of SGM (its transposed copy and its output), so the peak is about ``5 V`` with
+    ``V = B·D·H·W·4`` (``4 V`` when only the left view is processed, since the right raw volume is released
+    first), plus the two descriptor maps, one step of the decision network and a fixed 128 MiB for allocator and
+    library workspaces. Measured peaks stay below this estimate (``docs/pipeline.md``).
+
+    Args:
+        height: image rows.
+        width: image columns.
+        max_disp: ``D``.
+        batch: pairs per batch.
+        left_right_check: whether the right view is processed too.
+        num_features: descriptor channels of the network.
+        work_bytes: bytes per element of the network's compute dtype.
+        decision_chunk_bytes: activation budget of one decision-network step (0 for fast networks).
+
+    Returns:
+        The estimate in bytes.
+    """
+    volume = batch * max_disp * height * width * 4
+    descriptors = 2 * batch * num_features * height * width * work_bytes
+    per_pixel = batch * height * width * 64  # arms, prefix sums, maps of the refinement steps
+    return (5 if left_right_check else 4) * volume + descriptors + decision_chunk_bytes + per_pixel + _OVERHEAD
+
+
+def available_memory(device: torch.device | str) -> int | None:
+    """Free memory of ``device`` in bytes: CUDA free memory, or ``MemAvailable`` of ``/proc/meminfo`` on CPU.
+
+    Returns:
+        The byte count, or ``None`` where it cannot be determined (then no budget check is made).
+    """
+    dev = torch.device(device)
+    if dev.type == "cuda" and torch.cuda.is_available():
+        free, _ = torch.cuda.mem_get_info(dev)
+        return int(free)
+    if dev.type == "cpu":
+        try:
+            with open("/proc/meminfo", encoding="ascii") as fh:
+                for line in fh:
+                    if line.startswith("MemAvailable:"):
+                        return int(line.split()[1]) * 1024
+        except OSError:
+            return None
+    return None
+
+
+
+
+def check_memory_budget(need: int, budget: int | None, *, height: int, width: int, max_disp: int, batch: int,
+                        both_views: bool, device: torch.device | str) -> None:
+    """Raise :class:`MemoryBudgetError` when ``need`` bytes exceed ``budget`` (``None``: no check).
+
+    Args:
+        need: the estimate of :func:`estimate_pipeline_memory`.
+        budget: bytes the pair may use, or ``None``.
+        height: image rows (for the message).
+        width: image columns.
+        max_disp: ``D``.
+        batch: pairs per batch.
+        both_views: whether the right view is processed too.
+        device: where the pair runs.
+
+    Raises:
+        MemoryBudgetError: over budget, with the sizes and what to change.
+    """
+    if budget is not None and need > budget:
+        raise MemoryBudgetError(
+            f"StereoPipeline: a {height}x{width} pair with max_disp={max_disp} needs about "
+            f"{need / 2**30:.2f} GiB ({'both views' if both_views else 'left view'}, "
+            f"{batch} pair(s)), more than the budget of {budget / 2**30:.2f} GiB on {device}; "
+            "downscale the images, lower max_disp, or raise the budget"
+        )
