@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -325,3 +326,49 @@ def test_score_tool_matches_the_sgbm_table_and_checks_its_input(manifest: Path, 
         score(str(gt_dir), manifest=str(manifest), exclude="no GT")
     with pytest.raises(FileNotFoundError, match="not found"):
         score(str(tmp_path / "missing"), manifest=str(manifest))
+
+
+def test_print_config_shows_every_pipeline_value(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["test", "--config", str(ROOT / "configs" / "mb_mccnn_fast.yaml"), "--print_config"])
+    assert exit_info.value.code in (0, None)
+    printed = yaml.safe_load(capsys.readouterr().out)
+    pipeline = printed["model"]["init_args"]["pipeline"]
+    assert pipeline["class_path"] == "stereo_lightning.postprocess.StereoPipeline"
+    args = pipeline["init_args"]
+    for key, value in preset_parameters("middlebury_fast").items():
+        assert args[key] == value, key
+    # Every constructor argument is shown, not only those of the preset.
+    for key in ("backend", "sgm_iterations", "p2_convention", "tau_lr", "median_size", "disparity_offset"):
+        assert key in args, key
+    assert "pipeline_options" not in printed["model"]["init_args"]
+
+
+def test_pipeline_values_override_from_the_command_line(manifest: Path, tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    from stereo_lightning.cli import StereoLightningCLI
+
+    monkeypatch.chdir(tmp_path)
+    config = write_config(tmp_path / "tiny.yaml")
+    cli = StereoLightningCLI(args=["--config", str(config), "--data.manifest", str(manifest),
+                                   "--model.pipeline.backend", "torch", "--model.pipeline.median", "false"],
+                             run=False)
+    assert cli.model.pipeline.backend == "torch" and cli.model.pipeline.median is None
+    assert cli.model.pipeline.sgm.penalty_p2 == preset_parameters("kitti2015_fast")["sgm_penalty_p2"]
+
+
+CONFIG_FILES = sorted((ROOT / "configs").glob("*.yaml")) + PIPELINE_CONFIGS
+
+
+@pytest.mark.parametrize("config", CONFIG_FILES, ids=[c.stem for c in CONFIG_FILES])
+def test_config_pipelines_match_their_preset(config: Path) -> None:
+    """A config's pipeline values are those of the preset named in its comment (no drift from the table)."""
+    text = config.read_text()
+    spec = yaml.safe_load(text)
+    pipeline = spec["model"]["init_args"].get("pipeline")
+    if pipeline is None:
+        return
+    match = re.search(r"pipeline: +# StereoPipeline.preset\('(\w+)', variant='(\w+)'\)", text)
+    assert match, f"{config.name}: name the preset of the pipeline in a comment"
+    assert pipeline["init_args"] == preset_parameters(match.group(1), match.group(2))  # type: ignore[arg-type]
+

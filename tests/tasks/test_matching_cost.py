@@ -119,7 +119,7 @@ model:
       class_path: stereo_lightning.models.LambdaResMatch
       init_args: {head: hybrid, num_stacks: 4, inner_blocks: 2, num_features: 8, fc_layers: 2, fc_units: 16}
     loss: {class_path: stereo_lightning.losses.HybridLoss}
-    val_mask: valid
+    val_mask: all
 data:
   class_path: stereo_lightning.data.PatchPairDataModule
   init_args:
@@ -154,6 +154,33 @@ def test_cli_fit_writes_logs_and_checkpoint_that_reloads(tmp_path: Path, monkeyp
     reloaded = task.network.state_dict()
     for key, value in cli.model.network.state_dict().items():
         torch.testing.assert_close(reloaded[key], value)
+    assert task.hparams.val_mask == "all" and task.val_mask == "all"
+    check_evaluate_tool(last, tmp_path)
+
+
+def check_evaluate_tool(checkpoint: Path, tmp_path: Path) -> None:
+    """``evaluate``'s rows are the task's test loop: the WTA errors of the checkpoint's network, pair by pair."""
+    from stereo_lightning.data.registry import make_dataset
+    from stereo_lightning.metrics.functional import bad_pixel_rate, end_point_error
+    from stereo_lightning.models.loading import network_from_checkpoint
+    from stereo_lightning.postprocess.disparity import winner_takes_all
+    from stereo_lightning.postprocess.runner import network_input
+    from stereo_lightning.tools.evaluate import wta_errors
+
+    dataset = make_dataset("synthetic", None, num_pairs=2, height=40, width=80, max_disp=12)
+    network = network_from_checkpoint(None, checkpoint).eval()
+    rows = wta_errors(network, dataset, threshold=2.0, mask="noc", output_dir=tmp_path / "wta", progress=False)
+    assert [r["id"] for r in rows] == [dataset[i]["id"] for i in range(2)]
+    for row, index in zip(rows, range(2), strict=True):
+        sample = dataset[index]
+        with torch.no_grad():
+            cost, _ = network.cost_volume(network_input(network, sample["left"][None]),
+                                          network_input(network, sample["right"][None]), int(sample["max_disp"]))
+        disp = winner_takes_all(cost)
+        mask = sample["nonocc"][None]
+        assert row["bad"] == pytest.approx(100.0 * float(bad_pixel_rate(disp, sample["disp"][None], mask, 2.0)))
+        assert row["epe"] == pytest.approx(float(end_point_error(disp, sample["disp"][None], mask)), rel=1e-5)
+        assert (tmp_path / "wta" / f"{row['id']}_wta.png").is_file()
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="gloo DDP test written for Linux")

@@ -22,6 +22,7 @@ disparity out, see :mod:`~stereo_lightning.postprocess.runner`) is the convenien
 from __future__ import annotations
 
 import inspect
+import time
 from typing import TYPE_CHECKING, Any, Literal
 
 import torch
@@ -46,7 +47,9 @@ from stereo_lightning.postprocess.disparity import (
     interpolate_occlusions,
     subpixel_refinement,
 )
+from stereo_lightning.postprocess.memory import available_memory, check_memory_budget
 from stereo_lightning.postprocess.presets import PresetVariant, preset_parameters
+from stereo_lightning.postprocess.runner import network_input, network_memory_estimate
 from stereo_lightning.postprocess.sgm import Backend, P2Convention, SemiGlobalMatching
 from stereo_lightning.postprocess.timing import StageCallback, StageClock
 
@@ -426,8 +429,6 @@ class StereoPipeline(nn.Module):
     def memory_estimate(self, network: MatchingNetwork, height: int, width: int, max_disp: int, batch: int = 1,
                         dtype: torch.dtype | None = None) -> int:
         """:func:`~stereo_lightning.postprocess.memory.estimate_pipeline_memory` for this pipeline and ``network``."""
-        from stereo_lightning.postprocess.runner import network_memory_estimate
-
         return network_memory_estimate(network, height, width, max_disp, batch=batch, dtype=dtype,
                                        left_right_check=self.needs_right_volume)
 
@@ -443,7 +444,11 @@ class StereoPipeline(nn.Module):
         memory_budget: int | Literal["auto"] | None = None,
         stage_callback: StageCallback | None = None,
     ) -> dict[str, Any]:
-        """Images in, disparity out: :func:`~stereo_lightning.postprocess.runner.run_network` with this pipeline.
+        """Images in, disparity out: convert, normalise, compute both volumes and run the chain.
+
+        Images are converted to the network's channel count (BT.601 gray or repeated gray), moved to the network's
+        device and normalised image by image (``(x - mean) / std``, the MC-CNN preprocessing,
+        :func:`~stereo_lightning.postprocess.runner.network_input`).
 
         Args:
             network: a matching-cost network (:class:`~stereo_lightning.models.matching.base.MatchingNetwork`).
@@ -452,34 +457,47 @@ class StereoPipeline(nn.Module):
             max_disp: ``D``, exclusive disparity bound.
             chunk: disparities per decision-network step (accurate networks); ``None`` lets the network choose.
             dtype: the network's compute dtype (e.g. ``torch.bfloat16``); the volumes are float32.
-            memory_budget: bytes the pair may use; ``"auto"`` takes the free memory of the network's device;
-                ``None`` skips the check.
+            memory_budget: bytes the pair may use; ``"auto"`` takes the free memory of the network's device
+                (:func:`~stereo_lightning.postprocess.memory.available_memory`); ``None`` skips the check.
             stage_callback: optional progress callback (see :data:`~stereo_lightning.postprocess.timing.StageCallback`).
 
         Returns:
-            The dict of :meth:`forward` plus ``timings`` (seconds per stage and ``total``).
+            The dict of :meth:`forward` plus ``timings``: seconds per stage (``cost_volume`` first, see
+            :data:`~stereo_lightning.postprocess.timing.STAGES`) and ``total``.
+
+        Raises:
+            MemoryBudgetError: before any volume is allocated, when :meth:`memory_estimate` exceeds the budget.
+            ValueError: on mismatched images or a bad ``max_disp``.
         """
-        from stereo_lightning.postprocess.runner import run_network
-
-        return run_network(self, network, left, right, max_disp, chunk=chunk, dtype=dtype,
-                           memory_budget=memory_budget, stage_callback=stage_callback)
-
-    def chain(self, volumes: list[Tensor | None], image_left: Tensor, image_right: Tensor, max_disp: int,
-              timings: dict[str, float], stage_callback: StageCallback | None = None) -> dict[str, Any]:
-        """:meth:`forward` on a ``[cost_left, cost_right]`` list that is emptied, so each raw volume is freed early.
-
-        Args:
-            volumes: ``[cost_left, cost_right]`` (``cost_right`` may be ``None`` without the left-right check).
-            image_left: normalised left image, ``(B, C, H, W)`` or ``(B, H, W)``.
-            image_right: same for the right image.
-            max_disp: ``D``.
-            timings: dict receiving the seconds of every stage.
-            stage_callback: optional progress callback.
-
-        Returns:
-            The dict of :meth:`forward`.
-        """
-        return self._chain(volumes, image_left, image_right, max_disp, timings, stage_callback)
+        fn = f"{_FN}.run_network"
+        if left.dim() == 3:
+            left, right = left.unsqueeze(0), right.unsqueeze(0)
+        if left.dim() != 4 or right.shape != left.shape:
+            raise ValueError(f"{fn}: left and right must be (B, C, H, W) images of the same shape, got "
+                             f"{tuple(left.shape)} and {tuple(right.shape)}")
+        check_max_disp(max_disp, fn)
+        device = next(network.parameters()).device
+        batch, _, height, width = left.shape
+        if memory_budget is not None:
+            budget = available_memory(device) if memory_budget == "auto" else int(memory_budget)
+            need = self.memory_estimate(network, height, width, max_disp, batch, dtype)
+            check_memory_budget(need, budget, height=height, width=width, max_disp=max_disp, batch=batch,
+                                both_views=self.needs_right_volume, device=device)
+        timings: dict[str, float] = {}
+        clock = StageClock(device, stage_callback, timings)
+        start = time.perf_counter()
+        clock.begin("cost_volume")
+        images = [network_input(network, image) for image in (left, right)]
+        volumes: list[Tensor | None] = list(network.cost_volume(images[0], images[1], max_disp, chunk=chunk,
+                                                                dtype=dtype))
+        clock.end()
+        with torch.inference_mode():
+            out = self._chain(volumes, images[0], images[1], max_disp, timings, stage_callback)
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+        timings["total"] = time.perf_counter() - start
+        out["timings"] = timings
+        return out
 
     def extra_repr(self) -> str:
         """CBCA settings (the other steps print as submodules)."""

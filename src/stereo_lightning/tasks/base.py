@@ -19,7 +19,7 @@ from __future__ import annotations
 import inspect
 import warnings
 from collections.abc import Mapping, Sequence
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 from lightning.pytorch import LightningModule
 from torch import Tensor, nn
@@ -47,8 +47,8 @@ def resolve_mask(name: str, fn: str) -> MaskName:
     Raises:
         ValueError: any other name.
     """
-    name = MASK_ALIASES.get(name, name) if isinstance(name, str) else name
-    return check_choice(name, (*MASKS, *MASK_ALIASES), "mask", fn)  # type: ignore[return-value]
+    check_choice(name, (*MASKS, *MASK_ALIASES), "mask", fn)
+    return MASK_ALIASES[name] if name in MASK_ALIASES else cast(MaskName, name)
 
 
 def batch_mask(batch: Mapping[str, Any], mask: MaskName, prefix: str = "") -> Tensor:
