@@ -35,7 +35,7 @@ MISMATCH_DIRECTIONS = (
 
 def _round_half_away(v: float) -> int:
     """C ``round``: halves go away from zero."""
-    return int(math.floor(abs(v) + 0.5)) * (1 if v >= 0 else -1)
+    return math.floor(abs(v) + 0.5) * (1 if v >= 0 else -1)
 
 
 def cross_arms_reference(image: np.ndarray, arm_length: int, tau: float) -> np.ndarray:

@@ -78,7 +78,7 @@ def test_cross_arms_always_include_the_distance_one_neighbours() -> None:
 @pytest.mark.parametrize("direction", [-1, 1])
 @pytest.mark.parametrize("swap", [False, True])
 def test_cbca_matches_reference(shape: tuple[int, int, int, int], direction: int, swap: bool, backend: str) -> None:
-    batch, num_disp, height, width = shape
+    batch, _num_disp, height, width = shape
     g = torch.Generator().manual_seed(sum(shape) + direction)
     left = torch.rand(batch, height, width, generator=g)
     right = torch.rand(batch, height, width, generator=g)

@@ -175,7 +175,7 @@ def dot_product_cost_volume(
     _check_features(feat_l, feat_r, max_disp, fn)
     if block_rows < 1 or block_cols < 1:
         raise ValueError(f"{fn}: block_rows and block_cols must be >= 1, got {block_rows}, {block_cols}")
-    bsz, nf, height, width = feat_l.shape
+    bsz, _nf, height, width = feat_l.shape
     num_d = max_disp
     cost_l, cost_r = _check_out(out, (bsz, num_d, height, width), feat_l.device, fn)
     work = dtype or feat_l.dtype

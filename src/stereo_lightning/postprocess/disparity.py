@@ -243,7 +243,7 @@ def interpolate_mismatches(disp: Tensor, labels: Tensor) -> Tensor:
     fn = "interpolate_mismatches"
     _check_disp(disp, "disp", fn)
     _check_labels(labels, disp, fn)
-    batch, _, height, width = disp.shape
+    _batch, _, height, width = disp.shape
     device = disp.device
     out = disp.clone()
     b_idx, y_idx, x_idx = torch.nonzero(labels == MISMATCH, as_tuple=True)

@@ -1,6 +1,7 @@
-"""LightningModules (tasks)."""
+"""LightningModules (tasks) and their shared base."""
 
+from stereo_lightning.tasks.base import StereoTask
 from stereo_lightning.tasks.matching_cost import MatchingCostTask
 from stereo_lightning.tasks.pipeline import PipelineTask
 
-__all__ = ["MatchingCostTask", "PipelineTask"]
+__all__ = ["MatchingCostTask", "PipelineTask", "StereoTask"]
