@@ -34,12 +34,14 @@ def reinitialised(network: MatchingNetwork, seed: int = 0) -> MatchingNetwork:
     """A copy of ``network`` with freshly initialised weights (the "untrained" baseline of a comparison)."""
     fresh = copy.deepcopy(network)
     torch.manual_seed(seed)
-    if hasattr(fresh, "reset_parameters"):
-        fresh.reset_parameters()
+    reset = getattr(fresh, "reset_parameters", None)
+    if callable(reset):
+        reset()
     else:
         for module in fresh.modules():
-            if module is not fresh and hasattr(module, "reset_parameters"):
-                module.reset_parameters()
+            module_reset = getattr(module, "reset_parameters", None)
+            if module is not fresh and callable(module_reset):
+                module_reset()
     return fresh
 
 
@@ -184,7 +186,7 @@ def evaluate(
     options: dict[str, Any] = {}
     if dataset == "manifest":
         options = {"include": include, "exclude": exclude}
-    ds = make_dataset(dataset, root, **options)
+    ds: Any = make_dataset(dataset, root, **options)
     if len(ds) == 0:
         raise ValueError(f"no pairs selected from {root} (include={include!r}, exclude={exclude!r})")
     network = load_network(checkpoint)
