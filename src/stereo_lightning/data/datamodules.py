@@ -17,7 +17,6 @@ from typing import Any
 
 import torch
 from lightning.pytorch import LightningDataModule
-from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from stereo_lightning.data.patch_builder import (
@@ -28,40 +27,9 @@ from stereo_lightning.data.patch_builder import (
 )
 from stereo_lightning.data.patches import EpochShuffleSampler, PatchAugmentation, PatchPairDataset
 from stereo_lightning.data.registry import default_augmentation, default_crop_bottom, get_entry, make_dataset
-from stereo_lightning.data.transforms import to_gray
+from stereo_lightning.data.transforms import BottomCrop, CenterCrop, Compose, ToChannels
 
 _RESERVED_OPTIONS = ("split", "ids", "channels", "val_fraction", "split_seed")
-
-
-def _crop_sample(sample: dict[str, Any], crop_bottom: int | None, size: tuple[int, int] | None) -> dict[str, Any]:
-    """Bottom crop, then centre crop, of every ``(..., H, W)`` tensor of a sample (images, disparities, masks)."""
-    left = sample["left"]
-    height, width = int(left.shape[-2]), int(left.shape[-1])
-    top, bottom, start, stop = 0, height, 0, width
-    if crop_bottom is not None and crop_bottom < height:
-        top = height - crop_bottom
-    if size is not None:
-        h = min(size[0], bottom - top)
-        w = min(size[1], width)
-        top += (bottom - top - h) // 2
-        bottom = top + h
-        start = (width - w) // 2
-        stop = start + w
-    if (top, bottom, start, stop) == (0, height, 0, width):
-        return sample
-    out = dict(sample)
-    for key, value in sample.items():
-        if isinstance(value, Tensor) and value.dim() >= 2 and tuple(value.shape[-2:]) == (height, width):
-            out[key] = value[..., top:bottom, start:stop]
-    return out
-
-
-def _match_channels(image: Tensor, channels: int) -> Tensor:
-    if image.shape[-3] == channels:
-        return image
-    if channels == 1:
-        return to_gray(image)
-    return image.expand(*image.shape[:-3], 3, *image.shape[-2:]).contiguous()
 
 
 class ValidationPairs(Dataset):
@@ -93,6 +61,8 @@ class ValidationPairs(Dataset):
         self.crop_bottom = crop_bottom
         self.crop = None if crop is None else (int(crop[0]), int(crop[1]))
         self.channels = channels
+        self.transform = Compose([ToChannels(channels), BottomCrop(crop_bottom or None),
+                                  CenterCrop(self.crop) if self.crop is not None else None])
 
     def __len__(self) -> int:
         """Number of pairs."""
@@ -102,9 +72,7 @@ class ValidationPairs(Dataset):
         """The cropped sample."""
         sample = dict(self.dataset[self.indices[index]])
         sample.pop("lightings", None)
-        for key in ("left", "right"):
-            sample[key] = _match_channels(sample[key], self.channels)
-        return _crop_sample(sample, self.crop_bottom, self.crop)
+        return self.transform(sample)
 
 
 def _dataset_ids(dataset: Dataset) -> list[str]:

@@ -22,28 +22,26 @@ Items are :class:`~stereo_lightning.types.StereoSample` dicts with ``channels`` 
 them to what its network expects), plus ``orig_size`` (``(2,)`` int64, the image size on disk), ``crop_top`` (rows
 removed at the top by ``crop_bottom``) and ``downscale`` (1 or 2). With ``downscale=2`` the images are halved
 (2×2 area average), ``max_disp`` becomes ``ceil(D / 2)`` and the ground truth is halved the way the Middlebury
-preprocessing does (disparities / 2, then the second-smallest valid value of each 2×2 block); the full-resolution
+preprocessing does (:class:`~stereo_lightning.data.transforms.HalfResolution`: disparities / 2, then the
+second-smallest valid value of each 2×2 block; non-occluded where all four full-size pixels are); the full-resolution
 ground truth stays in ``full_disp`` / ``full_valid`` / ``full_nonocc`` so a task can score the upsampled result at
 full resolution. Batches hold one pair (images differ in size).
 """
 
 from __future__ import annotations
 
-import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-import cv2
-import numpy as np
 import torch
 from lightning.pytorch import LightningDataModule
-from torch import Tensor
 from torch.utils.data import DataLoader, Dataset
 
 from stereo_lightning.data.datasets.base import image_to_tensor
+from stereo_lightning.data.transforms import BottomCrop, HalfResolution
 from stereo_lightning.io import read_image, read_middlebury_calib
 
 __all__ = ["ImagePairDataset", "PairRecord", "StereoPairDataModule", "downscale_sample", "scan_pair_folder"]
@@ -220,32 +218,6 @@ class ImagePairDataset(Dataset):  # type: ignore[type-arg]
         return {"id": rec.id, "left": left, "right": right, "max_disp": int(max_disp)}
 
 
-# ---------------------------------------------------------------------------------------------------- transforms
-def _half_image(image: Tensor) -> Tensor:
-    """``(C, H, W)`` -> ``(C, H // 2, W // 2)`` with 2×2 area averaging."""
-    c, h, w = image.shape
-    if h < 2 or w < 2:
-        raise ValueError(f"downscale: image of size {(h, w)} is too small to halve")
-    array = image.permute(1, 2, 0).numpy()
-    half = cv2.resize(array[: h - h % 2, : w - w % 2], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
-    half = half.reshape(h // 2, w // 2, c)
-    return torch.from_numpy(np.ascontiguousarray(half)).permute(2, 0, 1).contiguous()
-
-
-def _half_disparity(disp: Tensor, valid: Tensor, nonocc: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Middlebury half-size ground truth: ``disp / 2``, then the 2nd-smallest valid value of each 2×2 block."""
-    h, w = disp.shape[-2:]
-    h2, w2 = h // 2, w // 2
-    d = torch.where(valid, disp[0] / 2, torch.tensor(float("inf")))[: 2 * h2, : 2 * w2]
-    blocks = d.reshape(h2, 2, w2, 2).permute(0, 2, 1, 3).reshape(h2, w2, 4)
-    second = blocks.sort(dim=-1).values[..., 1]
-    half_valid = torch.isfinite(second)
-    noc = nonocc[: 2 * h2, : 2 * w2].reshape(h2, 2, w2, 2).permute(0, 2, 1, 3).reshape(h2, w2, 4)
-    half_nonocc = (noc.sum(dim=-1) >= 2) & half_valid
-    half_disp = torch.where(half_valid, second, torch.zeros_like(second)).unsqueeze(0)
-    return half_disp, half_valid, half_nonocc
-
-
 def downscale_sample(sample: Mapping[str, Any]) -> dict[str, Any]:
     """Halve a sample (images, ``max_disp``, ground truth), keeping the full-resolution ground truth.
 
@@ -253,30 +225,11 @@ def downscale_sample(sample: Mapping[str, Any]) -> dict[str, Any]:
         sample: a :class:`~stereo_lightning.types.StereoSample`.
 
     Returns:
-        A new dict: half-size ``left``/``right``, ``max_disp = ceil(D / 2)``, half-size ``disp``/``valid``/``nonocc``
-        (module docstring) and ``full_disp``/``full_valid``/``full_nonocc`` when the sample has ground truth.
+        A new dict (:class:`~stereo_lightning.data.transforms.HalfResolution`): half-size ``left``/``right``,
+        ``max_disp = ceil(D / 2)``, half-size ``disp``/``valid``/``nonocc`` and ``full_disp``/``full_valid``/
+        ``full_nonocc`` when the sample has ground truth.
     """
-    out = dict(sample)
-    out["left"], out["right"] = _half_image(sample["left"]), _half_image(sample["right"])
-    out["max_disp"] = int(math.ceil(int(sample["max_disp"]) / 2))
-    out.pop("disp_right", None)
-    if "disp" in sample:
-        out["full_disp"], out["full_valid"], out["full_nonocc"] = sample["disp"], sample["valid"], sample["nonocc"]
-        out["disp"], out["valid"], out["nonocc"] = _half_disparity(sample["disp"], sample["valid"], sample["nonocc"])
-    return out
-
-
-def _crop_top(sample: dict[str, Any], keep: int) -> dict[str, Any]:
-    height = int(sample["left"].shape[-2])
-    top = max(0, height - keep)
-    if top == 0:
-        return sample
-    out = dict(sample)
-    for key, value in sample.items():
-        if isinstance(value, Tensor) and value.dim() >= 2 and value.shape[-2] == height and key != "orig_size":
-            out[key] = value[..., top:, :]
-    out["crop_top"] = top
-    return out
+    return HalfResolution(keep_full=True)(sample)
 
 
 class _PreparedPairs(Dataset):  # type: ignore[type-arg]
@@ -308,7 +261,9 @@ class _PreparedPairs(Dataset):  # type: ignore[type-arg]
         if self.max_disp is not None:
             sample["max_disp"] = int(self.max_disp)
         if self.crop_bottom is not None:
-            sample = _crop_top(sample, self.crop_bottom)
+            crop = BottomCrop(self.crop_bottom)
+            sample = crop(sample)
+            sample["crop_top"] = crop.top(height)
         if self.downscale == 2:
             sample = downscale_sample(sample)
         return sample

@@ -18,7 +18,7 @@ The file is what :class:`~stereo_lightning.data.patches.PatchPairDataset` sample
 
 Preprocessing follows the MC-CNN / λ-ResMatch scripts (PIPELINE_SPEC §0):
 
-* gray images are the BT.601 luma of RGB (:func:`~stereo_lightning.data.transforms.to_gray`) when
+* gray images are the BT.601 luma of RGB (:func:`~stereo_lightning.data.transforms.to_channels`) when
   ``channels=1``;
 * ``crop_bottom=n`` keeps the bottom ``n`` rows (KITTI: 350). The reference code also zero-pads every KITTI
   image to width 1242, only because it stacks all images in one tensor; images are stored one by one here, so
@@ -53,7 +53,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import ConcatDataset, Dataset, Subset
 
-from stereo_lightning.data.transforms import normalize_image, to_gray
+from stereo_lightning.data.transforms import BottomCrop, Normalize, to_channels
 
 #: Bumped whenever the layout or the preprocessing changes, so that old files are rebuilt.
 FORMAT_VERSION = 1
@@ -304,17 +304,14 @@ def patch_file_status(path: str | os.PathLike[str], fingerprint: str | None = No
 # --------------------------------------------------------------------------------------------------------------
 
 
-def _to_channels(image: Tensor, channels: int, what: str) -> Tensor:
+def _check_image(image: Tensor, what: str) -> Tensor:
     if image.dim() != 3 or image.shape[0] not in (1, 3):
         raise ValueError(f"{what}: expected (C, H, W) with C in (1, 3), got shape {tuple(image.shape)}")
-    if channels == 1:
-        return to_gray(image.float())
-    if image.shape[0] == 1:  # gray source in a colour file: repeat the single channel
-        return image.float().expand(3, -1, -1)
     return image.float()
 
 
 def _prepare_sample(sample: Any, channels: int, crop: int | None, what: str) -> dict[str, Any]:
+    """Check one input sample, then :class:`ToChannels`, :class:`BottomCrop` and :class:`Normalize` it."""
     if not isinstance(sample, dict):
         raise TypeError(f"{what}: expected a StereoSample dict, got {type(sample).__name__}")
     for key in ("left", "right"):
@@ -322,8 +319,8 @@ def _prepare_sample(sample: Any, channels: int, crop: int | None, what: str) -> 
             raise KeyError(f"{what}: sample has no {key!r} image")
     if "disp" not in sample:
         raise ValueError(f"{what}: sample has no 'disp' ground truth; patch training needs disparities")
-    left = _to_channels(torch.as_tensor(sample["left"]), channels, f"{what} left")
-    right = _to_channels(torch.as_tensor(sample["right"]), channels, f"{what} right")
+    left = to_channels(_check_image(torch.as_tensor(sample["left"]), f"{what} left"), channels)
+    right = to_channels(_check_image(torch.as_tensor(sample["right"]), f"{what} right"), channels)
     if left.shape != right.shape:
         raise ValueError(f"{what}: left {tuple(left.shape)} and right {tuple(right.shape)} differ in shape")
     h, w = left.shape[-2:]
@@ -337,36 +334,36 @@ def _prepare_sample(sample: Any, channels: int, crop: int | None, what: str) -> 
         mask = torch.as_tensor(mask).bool()
         if tuple(mask.shape) != (h, w):
             raise ValueError(f"{what}: nonocc/valid mask expected shape ({h}, {w}), got {tuple(mask.shape)}")
-    top = 0
-    if crop is not None and crop < h:
-        top = h - crop
-        left, right, disp = left[:, top:], right[:, top:], disp[:, top:]
-        mask = mask[top:] if mask is not None else None
-    max_disp = int(sample.get("max_disp", 0))
     lightings = []
     for li, exposures in enumerate(sample.get("lightings") or []):
         pairs = []
         for ei, (l_img, r_img) in enumerate(exposures):
             views = []
             for side, image in (("left", l_img), ("right", r_img)):
-                view = _to_channels(torch.as_tensor(image), channels, f"{what} lighting {li} exposure {ei} {side}")
+                where = f"{what} lighting {li} exposure {ei} {side}"
+                view = to_channels(_check_image(torch.as_tensor(image), where), channels)
                 if tuple(view.shape) != (left.shape[0], h, w):
                     raise ValueError(f"{what}: lighting {li} exposure {ei} {side} image has shape "
                                      f"{tuple(view.shape)}, expected {(left.shape[0], h, w)}")
-                views.append(normalize_image(view[:, top:]).contiguous())
+                views.append(view)
             pairs.append(tuple(views))
         if pairs:
             lightings.append(pairs)
+    bottom = BottomCrop(crop)
+    prepared: dict[str, Any] = {"left": left, "right": right, "disp": disp, "lightings": lightings}
+    if mask is not None:
+        prepared["mask"] = mask
+    prepared = Normalize()(bottom(prepared))
     return {
         "id": str(sample.get("id", "")),
-        "lightings": lightings,
-        "left": normalize_image(left).contiguous(),
-        "right": normalize_image(right).contiguous(),
-        "disp": disp,
-        "mask": mask,
+        "lightings": prepared["lightings"],
+        "left": prepared["left"],
+        "right": prepared["right"],
+        "disp": prepared["disp"],
+        "mask": prepared.get("mask"),
         "original_size": (int(h), int(w)),
-        "crop_top": int(top),
-        "max_disp": max_disp,
+        "crop_top": bottom.top(int(h)),
+        "max_disp": int(sample.get("max_disp", 0)),
     }
 
 

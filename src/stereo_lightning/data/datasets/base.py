@@ -26,12 +26,13 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
+from stereo_lightning.data.checks import check_image_pair, check_sample_shapes
 from stereo_lightning.data.splits import select_split
-from stereo_lightning.data.transforms import to_gray
-from stereo_lightning.io import read_image
+from stereo_lightning.data.transforms import to_channels
+from stereo_lightning.io import read_gray8, read_image
 from stereo_lightning.types import StereoSample
 
-__all__ = ["DatasetLayoutError", "SceneRecord", "StereoDataset", "gt_fields", "image_to_tensor"]
+__all__ = ["DatasetLayoutError", "SceneRecord", "StereoDataset", "gt_fields", "image_to_tensor", "read_nonocc_mask"]
 
 Transform = Callable[[StereoSample], StereoSample]
 
@@ -75,11 +76,20 @@ def image_to_tensor(image: np.ndarray, channels: int, what: str = "image") -> Te
     if image.ndim != 3 or image.shape[2] not in (1, 3):
         raise ValueError(f"{what}: expected (H,W,1) or (H,W,3) pixels, got shape {image.shape}")
     t = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32)).permute(2, 0, 1).contiguous()
-    if channels == 1 and t.shape[0] == 3:
-        t = to_gray(t)
-    elif channels == 3 and t.shape[0] == 1:
-        t = t.expand(3, -1, -1).contiguous()
-    return t
+    return to_channels(t, channels)
+
+
+def read_nonocc_mask(path: Path, shape: tuple[int, ...]) -> np.ndarray:
+    """Middlebury-style mask file -> bool non-occluded (255 = non-occluded, 128 = occluded, 0 = no GT).
+
+    Args:
+        path: 8-bit mask image (MiddEval3 / ETH3D ``mask0nocc.png``, Middlebury ``nonocc.png``).
+        shape: the disparity's ``(H, W)``; the mask must have it.
+    """
+    mask = read_gray8(path)
+    if mask.shape != tuple(shape):
+        raise ValueError(f"{path}: mask shape {mask.shape} differs from the disparity shape {tuple(shape)}")
+    return mask == 255
 
 
 def gt_fields(
@@ -376,23 +386,6 @@ class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
 
     def _check_sample(self, sample: Mapping[str, Any], record: SceneRecord) -> None:
         where = f"{type(self).__name__} sample {record.id!r}"
-        left, right = sample["left"], sample["right"]
-        if left.dim() != 3 or left.shape[0] != self.channels:
-            raise ValueError(f"{where}: left must be ({self.channels},H,W), got {tuple(left.shape)}")
-        if right.shape != left.shape:
-            raise ValueError(
-                f"{where}: left {tuple(left.shape)} and right {tuple(right.shape)} image sizes differ "
-                f"({record.files.get('left')}, {record.files.get('right')})"
-            )
-        hw = tuple(left.shape[1:])
-        for key in ("disp", "disp_right"):
-            if key in sample and tuple(sample[key].shape) != (1, *hw):
-                raise ValueError(f"{where}: {key} must be (1,{hw[0]},{hw[1]}), got {tuple(sample[key].shape)}")
-        for key in ("valid", "nonocc"):
-            if key in sample and (tuple(sample[key].shape) != hw or sample[key].dtype != torch.bool):
-                raise ValueError(
-                    f"{where}: {key} must be a ({hw[0]},{hw[1]}) bool mask, got "
-                    f"{sample[key].dtype} {tuple(sample[key].shape)}"
-                )
-        if int(sample["max_disp"]) <= 0:
-            raise ValueError(f"{where}: max_disp must be positive, got {sample['max_disp']}")
+        detail = f" ({record.files.get('left')}, {record.files.get('right')})"
+        check_image_pair(sample["left"], sample["right"], where, self.channels, detail)
+        check_sample_shapes(sample, where)

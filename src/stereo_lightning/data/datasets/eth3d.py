@@ -10,8 +10,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor
 
-from stereo_lightning.data.datasets.base import SceneRecord, StereoDataset, Transform, gt_fields
-from stereo_lightning.data.datasets.middlebury import _mask_nonocc
+from stereo_lightning.data.datasets.base import SceneRecord, StereoDataset, Transform, gt_fields, read_nonocc_mask
 from stereo_lightning.io import read_disparity, read_middlebury_calib
 
 __all__ = ["ETH3DDataset"]
@@ -101,7 +100,7 @@ class ETH3DDataset(StereoDataset):
         if "disp" not in files:
             return {}
         disp, valid = read_disparity(files["disp"], "pfm", invalid="inf")
-        nonocc = _mask_nonocc(files["mask"], disp.shape) if "mask" in files else None
+        nonocc = read_nonocc_mask(files["mask"], disp.shape) if "mask" in files else None
         return gt_fields(disp, valid, nonocc)
 
     def _max_disp(self, record: SceneRecord, gt: Mapping[str, Tensor]) -> int:

@@ -8,11 +8,19 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-import cv2
 import numpy as np
+import torch
 from torch import Tensor
 
-from stereo_lightning.data.datasets.base import SceneRecord, StereoDataset, Transform, gt_fields, image_to_tensor
+from stereo_lightning.data.datasets.base import (
+    SceneRecord,
+    StereoDataset,
+    Transform,
+    gt_fields,
+    image_to_tensor,
+    read_nonocc_mask,
+)
+from stereo_lightning.data.transforms import half_disparity, half_image_array, half_nonocc
 from stereo_lightning.io import read_disparity, read_gray8, read_image, read_middlebury_calib
 from stereo_lightning.types import StereoSample
 
@@ -72,12 +80,8 @@ def left_right_consistency(
 
 
 def downsample_image_half(image: np.ndarray) -> np.ndarray:
-    """Halve an ``(H, W, C)`` image with area averaging (``cv2.INTER_AREA``), dropping an odd last row/column."""
-    h, w = image.shape[0] // 2, image.shape[1] // 2
-    if h == 0 or w == 0:
-        raise ValueError(f"downsample_image_half: image {image.shape} is too small to halve")
-    out = cv2.resize(image[: 2 * h, : 2 * w], (w, h), interpolation=cv2.INTER_AREA)
-    return out[:, :, None] if out.ndim == 2 else out
+    """Halve an ``(H, W, C)`` image with area averaging (:func:`~stereo_lightning.data.transforms.half_image_array`)."""
+    return half_image_array(image)
 
 
 def downsample_disparity_half(disp: np.ndarray, valid: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -85,7 +89,7 @@ def downsample_disparity_half(disp: np.ndarray, valid: np.ndarray | None = None)
 
     The disparity is divided by 2, then every 2x2 block takes its **2nd-smallest** value (invalid
     pixels count as ``+inf``, so a block needs at least two valid pixels). An odd last row/column
-    is dropped.
+    is dropped. The numpy form of :func:`~stereo_lightning.data.transforms.half_disparity`.
 
     Args:
         disp: ``(H, W)`` disparity.
@@ -94,16 +98,10 @@ def downsample_disparity_half(disp: np.ndarray, valid: np.ndarray | None = None)
     Returns:
         ``(disp, valid)`` at ``(H // 2, W // 2)``, disp 0 where invalid.
     """
-    d = np.asarray(disp, dtype=np.float32)
-    v = np.isfinite(d) if valid is None else (np.asarray(valid, dtype=bool) & np.isfinite(d))
-    h, w = d.shape[0] // 2, d.shape[1] // 2
-    if h == 0 or w == 0:
-        raise ValueError(f"downsample_disparity_half: disparity {d.shape} is too small to halve")
-    x = np.where(v, d / 2, np.inf)[: 2 * h, : 2 * w]
-    blocks = x.reshape(h, 2, w, 2).transpose(0, 2, 1, 3).reshape(h, w, 4)
-    second = np.partition(blocks, 1, axis=-1)[..., 1]
-    out_valid = np.isfinite(second)
-    return np.where(out_valid, second, 0.0).astype(np.float32), out_valid
+    d = torch.from_numpy(np.ascontiguousarray(disp, dtype=np.float32))
+    v = torch.isfinite(d) if valid is None else torch.from_numpy(np.ascontiguousarray(valid, dtype=bool))
+    half, half_valid = half_disparity(d, v)
+    return half.numpy(), half_valid.numpy()
 
 
 def _first_existing(folder: Path, names: Sequence[str]) -> Path | None:
@@ -112,14 +110,6 @@ def _first_existing(folder: Path, names: Sequence[str]) -> Path | None:
         if p.is_file():
             return p
     return None
-
-
-def _mask_nonocc(path: Path, shape: tuple[int, ...]) -> np.ndarray:
-    """Middlebury mask file -> bool non-occluded (255 = non-occluded, 128 = occluded, 0 = no GT)."""
-    mask = read_gray8(path)
-    if mask.shape != tuple(shape):
-        raise ValueError(f"{path}: mask shape {mask.shape} differs from the disparity shape {tuple(shape)}")
-    return mask == 255
 
 
 # --------------------------------------------------------------------------------------------
@@ -205,7 +195,7 @@ class MiddEval3Dataset(StereoDataset):
         if "disp" not in files:
             return {}
         disp, valid = read_disparity(files["disp"], "pfm", invalid="inf")
-        nonocc = _mask_nonocc(files["mask"], disp.shape) if "mask" in files else None
+        nonocc = read_nonocc_mask(files["mask"], disp.shape) if "mask" in files else None
         disp_right = None
         if "disp_right" in files:
             disp_right, _ = read_disparity(files["disp_right"], "pfm", invalid="inf")
@@ -418,14 +408,11 @@ class Middlebury2014Dataset(StereoDataset):
             if disp_right.shape != disp.shape:
                 raise ValueError(f"{files['disp_right']}: shape {disp_right.shape} differs from {files['disp']}")
         if "mask" in files:
-            mask = read_gray8(files["mask"])
-            if self.half_size:
-                h, w = mask.shape[0] // 2, mask.shape[1] // 2
-                # a half-size pixel is non-occluded when all four full-size pixels are
-                mask = mask[: 2 * h, : 2 * w].reshape(h, 2, w, 2).min(axis=(1, 3))
-            if mask.shape != disp.shape:
-                raise ValueError(f"{files['mask']}: mask shape {mask.shape} differs from the disparity {disp.shape}")
-            nonocc = mask == 255
+            nonocc = read_gray8(files["mask"]) == 255
+            if self.half_size:  # the one rule of data.transforms: all four full-size pixels non-occluded
+                nonocc = half_nonocc(torch.from_numpy(nonocc)).numpy()
+            if nonocc.shape != disp.shape:
+                raise ValueError(f"{files['mask']}: mask shape {nonocc.shape} differs from the disparity {disp.shape}")
         elif disp_right is not None:
             nonocc = left_right_consistency(disp, valid, disp_right, valid_right)
         return gt_fields(disp, valid, nonocc, disp_right)
@@ -581,7 +568,7 @@ class MiddleburyLegacyDataset(StereoDataset):
             if disp_right.shape != disp.shape:
                 raise ValueError(f"{files['disp_right']}: shape {disp_right.shape} differs from {files['disp']}")
         if "mask" in files:
-            nonocc = _mask_nonocc(files["mask"], disp.shape)
+            nonocc = read_nonocc_mask(files["mask"], disp.shape)
         elif disp_right is not None and self.lr_check:
             nonocc = left_right_consistency(disp, valid, disp_right, valid_right)
         return gt_fields(disp, valid, nonocc, disp_right)
