@@ -29,337 +29,38 @@ index uses the dataset's own epoch (:meth:`PatchPairDataset.set_epoch`, 0 by def
 
 from __future__ import annotations
 
-import math
 import operator
 import os
-from collections.abc import Iterator
-from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-import cv2
 import h5py
 import numpy as np
 import torch
-from torch.utils.data import Dataset, DistributedSampler
+from torch.utils.data import Dataset
 
+from stereo_lightning.data.augmentation import PatchAugmentation, WarpParams, sample_warp_params
 from stereo_lightning.data.patch_builder import read_patch_file_info
+from stereo_lightning.data.samplers import EpochShuffleSampler
+from stereo_lightning.data.warps import (
+    extract_patch,
+    patch_inverse_transform,
+    patch_source_window,
+    patch_transform,
+    warp_patch,
+)
 
-# --------------------------------------------------------------------------------------------------------------
-# Augmentation parameters
-# --------------------------------------------------------------------------------------------------------------
-
-_NUM_DRAWS = 16
-
-
-@dataclass
-class PatchAugmentation:
-    """Sampling offsets and augmentation ranges of MC-CNN / λ-ResMatch (PIPELINE_SPEC §a).
-
-    The defaults are the KITTI values. Angles are in degrees.
-
-    Attributes:
-        pos: positive offset range, ``o_pos ~ U(-pos, pos)`` (``dataset_pos`` / ``true1``).
-        neg_low: smallest negative offset magnitude (``dataset_neg_low`` / ``false1``).
-        neg_high: largest negative offset magnitude (``dataset_neg_high`` / ``false2``).
-        rotate: left rotation range, ``phi ~ U(-rotate, rotate)`` degrees.
-        scale: left scale, ``s ~ U(scale, 1)``.
-        hscale: extra horizontal scale of the left patch, ``sx = s * U(hscale, 1)``, ``sy = s``.
-        trans: left translation range, ``tx, ty ~ U(-trans, trans)``.
-        hshear: left horizontal shear range, ``U(-hshear, hshear)``.
-        brightness: left brightness range, ``U(-brightness, brightness)``.
-        contrast: left contrast range, ``U(1/contrast, contrast)`` (>= 1).
-        d_vtrans: right vertical translation, ``ty + U(-d_vtrans, d_vtrans)``.
-        d_rotate: right rotation, ``phi + U(-d_rotate, d_rotate)`` degrees.
-        d_hscale: right horizontal scale, ``sx * U(d_hscale, 1)``.
-        d_hshear: right shear, ``shear + U(-d_hshear, d_hshear)``.
-        d_brightness: right brightness, ``brightness + U(-d_brightness, d_brightness)``.
-        d_contrast: right contrast, ``contrast * U(1/d_contrast, d_contrast)`` (>= 1).
-        hflip: mirror the left patch horizontally with probability 0.5 (off in every reference recipe).
-        vflip: mirror it vertically with probability 0.5 (off in every reference recipe).
-        d_exp: for images stored with other lightings / exposures (Middlebury 2014 ambient images): probability
-            that the right patches come from another random exposure of the left patch's lighting.
-        d_light: probability that they come from the previous lighting, ``max(first, l - 1)`` (the exposure
-            index is clamped to that lighting's count). The left lighting and exposure are drawn uniformly.
-        enabled: ``False`` cuts plain (translated) patches: no warp and no photometric change; the ``pos`` /
-            ``neg_*`` offsets still apply.
-    """
-
-    pos: float = 1.0
-    neg_low: float = 4.0
-    neg_high: float = 10.0
-    rotate: float = 7.0
-    scale: float = 1.0
-    hscale: float = 0.9
-    trans: float = 0.0
-    hshear: float = 0.1
-    brightness: float = 0.7
-    contrast: float = 1.3
-    d_vtrans: float = 0.0
-    d_rotate: float = 0.0
-    d_hscale: float = 1.0
-    d_hshear: float = 0.0
-    d_brightness: float = 0.3
-    d_contrast: float = 1.0
-    hflip: bool = False
-    vflip: bool = False
-    d_exp: float = 0.0
-    d_light: float = 0.0
-    enabled: bool = True
-
-    def __post_init__(self) -> None:
-        """Check the ranges (the reference code asserts the same bounds)."""
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name in ("hflip", "vflip", "enabled"):
-                if not isinstance(value, (bool, np.bool_)):
-                    raise TypeError(f"PatchAugmentation.{f.name}: expected a bool, got {value!r}")
-                continue
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-                raise ValueError(f"PatchAugmentation.{f.name}: expected a finite number, got {value!r}")
-            if value < 0:
-                raise ValueError(f"PatchAugmentation.{f.name}: expected a value >= 0, got {value}")
-        if self.neg_low > self.neg_high:
-            raise ValueError(f"PatchAugmentation: neg_low ({self.neg_low}) must not exceed neg_high ({self.neg_high})")
-        for name in ("scale", "hscale", "d_hscale"):
-            if not 0 < getattr(self, name) <= 1:
-                raise ValueError(f"PatchAugmentation.{name}: expected a value in (0, 1], got {getattr(self, name)}")
-        for name in ("contrast", "d_contrast"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"PatchAugmentation.{name}: expected a value >= 1, got {getattr(self, name)}")
-        for name in ("d_exp", "d_light"):
-            if getattr(self, name) > 1:
-                raise ValueError(f"PatchAugmentation.{name}: expected a probability in [0, 1], got {getattr(self, name)}")
-
-    @classmethod
-    def kitti(cls) -> PatchAugmentation:
-        """KITTI 2012 / 2015 values (resmatch ``kitti.lua`` = MC-CNN)."""
-        return cls()
-
-    @classmethod
-    def middlebury(cls, neg_high: float = 6.0) -> PatchAugmentation:
-        """Middlebury values (resmatch ``mb.lua``).
-
-        Args:
-            neg_high: 6 for λ-ResMatch in every mode and for MC-CNN fast; MC-CNN accurate uses 18.
-        """
-        return cls(pos=0.5, neg_low=1.5, neg_high=neg_high, rotate=28.0, scale=0.8, hscale=0.8, trans=0.0,
-                   hshear=0.1, brightness=1.3, contrast=1.1, d_vtrans=1.0, d_rotate=3.0, d_hscale=0.9,
-                   d_hshear=0.3, d_brightness=0.7, d_contrast=1.1, d_exp=0.2, d_light=0.2)
-
-    @classmethod
-    def none(cls) -> PatchAugmentation:
-        """No geometric or photometric augmentation; the KITTI offsets (for tests and ablations)."""
-        return cls(rotate=0.0, scale=1.0, hscale=1.0, trans=0.0, hshear=0.0, brightness=0.0, contrast=1.0,
-                   d_vtrans=0.0, d_rotate=0.0, d_hscale=1.0, d_hshear=0.0, d_brightness=0.0, d_contrast=1.0)
-
-
-@dataclass(frozen=True)
-class WarpParams:
-    """Parameters of one patch warp.
-
-    Attributes:
-        sx: horizontal scale (negative: mirrored).
-        sy: vertical scale (negative: mirrored).
-        shear: horizontal shear, ``x' = x + shear * y``.
-        phi: rotation in radians.
-        tx: horizontal translation in source pixels (applied before scaling).
-        ty: vertical translation.
-        brightness: added after the warp.
-        contrast: multiplied after the warp.
-    """
-
-    sx: float = 1.0
-    sy: float = 1.0
-    shear: float = 0.0
-    phi: float = 0.0
-    tx: float = 0.0
-    ty: float = 0.0
-    brightness: float = 0.0
-    contrast: float = 1.0
-
-    def as_dict(self, prefix: str = "") -> dict[str, float]:
-        """The fields as ``{prefix + name: value}``."""
-        return {prefix + key: float(value) for key, value in asdict(self).items()}
-
-
-def sample_warp_params(aug: PatchAugmentation, rng: np.random.Generator) -> tuple[WarpParams, WarpParams]:
-    """Draw the left and the (shared) right warp parameters, as the reference ``obfuscationParams``.
-
-    Left: ``s ~ U(scale, 1)``, ``sx = s * U(hscale, 1)``, ``sy = s``, ``phi ~ U(±rotate°)``,
-    ``shear ~ U(±hshear)``, ``tx, ty ~ U(±trans)``, ``brightness ~ U(±brightness)``,
-    ``contrast ~ U(1/contrast, contrast)``. Right: ``sx * U(d_hscale, 1)``, ``shear + U(±d_hshear)``,
-    ``ty + U(±d_vtrans)``, ``phi + U(±d_rotate°)``, ``brightness + U(±d_brightness)``,
-    ``contrast * U(1/d_contrast, d_contrast)``; ``sy`` and ``tx`` are the left values.
-
-    Args:
-        aug: the ranges.
-        rng: the generator (always advanced by the same 16 uniform draws, whatever the ranges).
-
-    Returns:
-        ``(left, right)`` parameters.
-    """
-    r = rng.random(_NUM_DRAWS)  # one call: the per-call overhead of Generator.uniform dominates otherwise
-
-    def u(k: int, lo: float, hi: float) -> float:
-        return lo + (hi - lo) * float(r[k])
-
-    s = u(0, aug.scale, 1.0)
-    sx = s * u(1, aug.hscale, 1.0)
-    sy = s
-    if aug.hflip and r[2] < 0.5:
-        sx = -sx
-    if aug.vflip and r[3] < 0.5:
-        sy = -sy
-    shear = u(4, -aug.hshear, aug.hshear)
-    tx = u(5, -aug.trans, aug.trans)
-    ty = u(6, -aug.trans, aug.trans)
-    rot = math.radians(aug.rotate)
-    phi = u(7, -rot, rot)
-    brightness = u(8, -aug.brightness, aug.brightness)
-    contrast = u(9, 1.0 / aug.contrast, aug.contrast)
-    left = WarpParams(sx=sx, sy=sy, shear=shear, phi=phi, tx=tx, ty=ty, brightness=brightness, contrast=contrast)
-    d_rot = math.radians(aug.d_rotate)
-    right = WarpParams(
-        sx=sx * u(10, aug.d_hscale, 1.0),
-        sy=sy,
-        shear=shear + u(11, -aug.d_hshear, aug.d_hshear),
-        phi=phi + u(12, -d_rot, d_rot),
-        tx=tx,
-        ty=ty + u(13, -aug.d_vtrans, aug.d_vtrans),
-        brightness=brightness + u(14, -aug.d_brightness, aug.d_brightness),
-        contrast=contrast * u(15, 1.0 / aug.d_contrast, aug.d_contrast),
-    )
-    return left, right
-
-
-# --------------------------------------------------------------------------------------------------------------
-# Patch warping (functional core)
-# --------------------------------------------------------------------------------------------------------------
-
-
-def patch_transform(row: float, col: float, patch_size: int, params: WarpParams | None = None) -> np.ndarray:
-    """The affine map from source-image coordinates ``(x, y)`` to patch coordinates, as a ``(2, 3)`` matrix.
-
-    ``translate((ws-1)/2) · shear · rotate · scale · translate(tx, ty) · translate(-col, -row)``, where the
-    rotation is ``[[cos, sin], [-sin, cos]]`` and the shear ``[[1, shear], [0, 1]]``; without ``params`` only
-    the two translations (the patch centre is source point ``(col, row)``).
-
-    Args:
-        row: source row of the patch centre (real-valued).
-        col: source column of the patch centre (real-valued).
-        patch_size: ``ws``, the side of the square patch.
-        params: warp parameters, ``None`` for a plain cut-out.
-
-    Returns:
-        float64 ``(2, 3)`` matrix ``M`` with ``[u, v] = M @ [x, y, 1]``.
-    """
-    m = np.array([[1.0, 0.0, -float(col)], [0.0, 1.0, -float(row)], [0.0, 0.0, 1.0]])
-    if params is not None:
-        c, s = math.cos(params.phi), math.sin(params.phi)
-        m = np.array([[1.0, 0.0, params.tx], [0.0, 1.0, params.ty], [0.0, 0.0, 1.0]]) @ m
-        m = np.array([[params.sx, 0.0, 0.0], [0.0, params.sy, 0.0], [0.0, 0.0, 1.0]]) @ m
-        m = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) @ m
-        m = np.array([[1.0, params.shear, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ m
-    half = (patch_size - 1) / 2.0
-    m = np.array([[1.0, 0.0, half], [0.0, 1.0, half], [0.0, 0.0, 1.0]]) @ m
-    return m[:2]
-
-
-def patch_inverse_transform(
-    row: float, col: float, patch_size: int, params: WarpParams | None = None
-) -> np.ndarray:
-    """The inverse of :func:`patch_transform` (patch -> source), in closed form.
-
-    With ``A = shear · rotate · scale``: ``source = A⁻¹ (patch - (ws-1)/2) + (col - tx, row - ty)``.
-
-    Args:
-        row: source row of the patch centre.
-        col: source column of the patch centre.
-        patch_size: side of the square patch.
-        params: warp parameters, ``None`` for a plain cut-out.
-
-    Returns:
-        float64 ``(2, 3)`` matrix, as ``cv2.warpAffine`` takes it with ``WARP_INVERSE_MAP``.
-    """
-    half = (patch_size - 1) / 2.0
-    if params is None:
-        return np.array([[1.0, 0.0, float(col) - half], [0.0, 1.0, float(row) - half]])
-    c, s = math.cos(params.phi), math.sin(params.phi)
-    k, sx, sy = params.shear, params.sx, params.sy
-    # A = [[1, k], [0, 1]] @ [[c, s], [-s, c]] @ diag(sx, sy)
-    a, b = (c - k * s) * sx, (s + k * c) * sy
-    cc, d = -s * sx, c * sy
-    det = a * d - b * cc
-    ia, ib, ic, id_ = d / det, -b / det, -cc / det, a / det
-    ox, oy = float(col) - params.tx, float(row) - params.ty
-    return np.array([[ia, ib, ox - half * (ia + ib)], [ic, id_, oy - half * (ic + id_)]])
-
-
-def _warp(image: np.ndarray, inverse: np.ndarray, patch_size: int) -> np.ndarray:
-    out = cv2.warpAffine(image, inverse, (patch_size, patch_size), flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
-                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    return out[None] if out.ndim == 2 else np.ascontiguousarray(np.moveaxis(out, -1, 0))
-
-
-def _check_hwc(image: np.ndarray, name: str) -> None:
-    if not isinstance(image, np.ndarray) or image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] > 4):
-        shape = getattr(image, "shape", None)
-        raise ValueError(f"{name}: expected an (H, W) or (H, W, C) numpy array with C <= 4, got shape {shape}")
-
-
-def extract_patch(
-    image: np.ndarray, row: float, col: float, patch_size: int, params: WarpParams | None = None
-) -> np.ndarray:
-    """Cut one patch out of an image through :func:`patch_transform`, bicubic with zero fill.
-
-    Args:
-        image: ``(H, W)`` or ``(H, W, C)`` float32 array (OpenCV layout).
-        row: source row of the patch centre.
-        col: source column of the patch centre.
-        patch_size: side of the square patch.
-        params: warp and photometric parameters; ``None`` for a plain cut-out.
-
-    Returns:
-        ``(C, patch_size, patch_size)`` float32.
-    """
-    _check_hwc(image, "image")
-    if patch_size < 1:
-        raise ValueError(f"patch_size: expected >= 1, got {patch_size}")
-    inverse = patch_inverse_transform(row, col, patch_size, params)
-    patch = _warp(np.asarray(image, dtype=np.float32), inverse, patch_size)
-    if params is not None:
-        patch = patch * np.float32(params.contrast) + np.float32(params.brightness)
-    return patch.astype(np.float32, copy=False)
-
-
-def patch_source_window(
-    inverse: np.ndarray, patch_size: int, height: int, width: int, margin: int = 3
-) -> tuple[int, int, int, int]:
-    """Source rows/columns a patch reads: the bounding box of its corners, widened for the bicubic taps.
-
-    Args:
-        inverse: ``(2, 3)`` patch -> source matrix (the inverse of :func:`patch_transform`).
-        patch_size: side of the patch.
-        height: source image height.
-        width: source image width.
-        margin: extra pixels on each side (bicubic reads ``floor(x) - 1 .. floor(x) + 2``).
-
-    Returns:
-        ``(r0, r1, c0, c1)``, half-open and clipped to the image; empty when the patch lies outside it.
-    """
-    e = float(patch_size - 1)
-    corners = np.array([[0.0, 0.0, 1.0], [e, 0.0, 1.0], [0.0, e, 1.0], [e, e, 1.0]]) @ inverse.T
-    x0, y0 = np.floor(corners.min(axis=0)) - margin
-    x1, y1 = np.ceil(corners.max(axis=0)) + margin + 1
-    r0, r1 = int(min(max(y0, 0), height)), int(min(max(y1, 0), height))
-    c0, c1 = int(min(max(x0, 0), width)), int(min(max(x1, 0), width))
-    return r0, r1, c0, c1
-
-
-# --------------------------------------------------------------------------------------------------------------
-# Dataset and sampler
-# --------------------------------------------------------------------------------------------------------------
+__all__ = [
+    "EpochShuffleSampler",
+    "PatchAugmentation",
+    "PatchPairDataset",
+    "WarpParams",
+    "extract_patch",
+    "patch_inverse_transform",
+    "patch_source_window",
+    "patch_transform",
+    "sample_warp_params",
+]
 
 _INHERITED_HANDLES: list[h5py.File] = []
 
@@ -526,7 +227,7 @@ class PatchPairDataset(Dataset):
         p = self.patch_size
         inverse = patch_inverse_transform(row, col, p, params)
         if self.in_memory:
-            patch = _warp(self._pair(k, view)[side], inverse, p)
+            patch = warp_patch(self._pair(k, view)[side], inverse, p)
         else:
             _, height, width = (int(v) for v in self.image_sizes[k])
             r0, r1, c0, c1 = patch_source_window(inverse, p, height, width)
@@ -537,7 +238,7 @@ class PatchPairDataset(Dataset):
                 shifted = inverse.copy()
                 shifted[0, 2] -= c0
                 shifted[1, 2] -= r0
-                patch = _warp(self._hwc(data), shifted, p)
+                patch = warp_patch(self._hwc(data), shifted, p)
         if params is not None:
             patch = patch * np.float32(params.contrast) + np.float32(params.brightness)
         return patch.astype(np.float32, copy=False)
@@ -605,45 +306,3 @@ class PatchPairDataset(Dataset):
             params.update((right_p or WarpParams()).as_dict("right_"))
             item["params"] = params
         return item
-
-
-class EpochShuffleSampler(DistributedSampler):
-    """A :class:`~torch.utils.data.DistributedSampler` that yields ``(epoch, index)`` pairs.
-
-    The pairs let :class:`PatchPairDataset` key its random numbers on the epoch in any worker process. Being a
-    ``DistributedSampler``, Lightning keeps it under DDP (it would replace a plain sampler) and calls
-    :meth:`set_epoch` every epoch; the shuffled order is ``torch.randperm`` seeded with ``seed + epoch``, split
-    across ranks.
-
-    Args:
-        dataset: the dataset (only its length is used).
-        num_replicas: number of processes; ``None``: the initialised process group's world size, else 1.
-        rank: this process's rank; ``None``: from the process group, else 0.
-        shuffle: shuffle every epoch.
-        seed: shuffle seed.
-        drop_last: drop the tail instead of padding every rank to the same length.
-    """
-
-    def __init__(
-        self,
-        dataset: Dataset,
-        num_replicas: int | None = None,
-        rank: int | None = None,
-        shuffle: bool = True,
-        seed: int = 0,
-        drop_last: bool = False,
-    ) -> None:
-        """See the class docstring."""
-        distributed = torch.distributed.is_available() and torch.distributed.is_initialized()
-        if num_replicas is None:
-            num_replicas = torch.distributed.get_world_size() if distributed else 1
-        if rank is None:
-            rank = torch.distributed.get_rank() if distributed else 0
-        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed,
-                         drop_last=drop_last)
-
-    def __iter__(self) -> Iterator[tuple[int, int]]:  # type: ignore[override]
-        """Yield ``(epoch, index)`` for this rank's share of the (shuffled) indices."""
-        epoch = int(self.epoch)
-        for index in super().__iter__():
-            yield (epoch, int(index))
