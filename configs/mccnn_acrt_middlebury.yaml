@@ -33,30 +33,12 @@ model:
     val_threshold: 1.0
     val_mask: valid
 data:
-  class_path: stereo_lightning.data.PatchPairDataModule
+  class_path: stereo_lightning.data.MiddEval3PatchDataModule   # whole images, the Middlebury augmentation preset
   init_args:
-    dataset: middeval3
     root: data/MiddEval3       # the folder holding trainingH/ (override with --data.root)
-    dataset_options: {resolution: H}
+    resolution: H
     channels: 1
-    augmentation:              # Middlebury values of the reference code (resmatch: neg_high 6 for every mode)
-      pos: 0.5
-      neg_low: 1.5
-      neg_high: 18.0
-      rotate: 28.0
-      scale: 0.8
-      hscale: 0.8
-      trans: 0.0
-      hshear: 0.1
-      brightness: 1.3
-      contrast: 1.1
-      d_vtrans: 1.0
-      d_rotate: 3.0
-      d_hscale: 0.9
-      d_hshear: 0.3
-      d_brightness: 0.7
-      d_contrast: 1.1
-      d_exp: 0.2                # other exposure / lighting for the right patches; used where the data have
-      d_light: 0.2              # them (Middlebury2014Dataset variant "lightings")
+    augmentation:
+      neg_high: 18.0           # MC-CNN accurate; the other fields keep the Middlebury preset (neg_high 6)
     batch_size: 64
     num_workers: 2

@@ -37,10 +37,12 @@ model:
     val_threshold: 2.0
     val_mask: valid
 data:
-  class_path: stereo_lightning.data.PatchPairDataModule
+  class_path: stereo_lightning.data.SyntheticPatchDataModule
   init_args:
-    dataset: synthetic
-    dataset_options: {num_pairs: 40, height: 128, width: 224, max_disp: 40}
+    num_pairs: 40
+    height: 128
+    width: 224
+    max_disp: 40
     extra_manifests: [../shared/realdata/scenes.json]
     extra_exclude: Middlebury
     channels: 1

@@ -34,12 +34,10 @@ model:
     val_threshold: 3.0
     val_mask: nonocc
 data:
-  class_path: stereo_lightning.data.PatchPairDataModule
+  class_path: stereo_lightning.data.Kitti2015PatchDataModule   # crop_bottom 350 and the KITTI augmentation by default
   init_args:
-    dataset: kitti2015
     root: data/kitti2015          # the folder holding training/ (override with --data.root)
     channels: 3
-    crop_bottom: 350           # bottom 350 rows, as the reference preprocessing
     batch_size: 64             # positions: 64 x (positive + negative) = the paper's 128 examples
     num_workers: 2
-    max_val_pairs: 40          # the 40 validation images of the seeded 80/20 split; lower it to bound CPU time
+    max_val_pairs: 40          # the 40 validation images of the seeded split; lower it to bound CPU time

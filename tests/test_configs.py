@@ -6,6 +6,7 @@ the fixture manifest with ``--output_dir``, exactly as documented in their heade
 
 from __future__ import annotations
 
+import importlib
 import json
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from tests.data import fixtures
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 CONFIGS = sorted(CONFIG_DIR.glob("*.yaml"))
+ALL_CONFIGS = CONFIGS + sorted((CONFIG_DIR / "pipeline").glob("*.yaml"))
 
 TREES = {
     "kitti2012": fixtures.make_kitti2012_tree,
@@ -45,7 +47,7 @@ def test_config_fast_dev_run(config: Path, tmp_path: Path, monkeypatch: pytest.M
     data = spec["data"]["init_args"]
     args = ["fit", "--config", str(config), "--trainer.fast_dev_run=true", "--trainer.accelerator=cpu",
             "--trainer.enable_progress_bar=false", "--data.num_workers=0"]
-    name = data.get("dataset", "synthetic")
+    name = dataset_name(spec["data"])
     if name in TREES:
         root = TREES[name](tmp_path / name)
         args.append(f"--data.root={root}")
@@ -55,6 +57,66 @@ def test_config_fast_dev_run(config: Path, tmp_path: Path, monkeypatch: pytest.M
     cli = main(args)
     assert cli.trainer.state.finished
     assert "val/bad" in cli.trainer.callback_metrics
+
+
+def dataset_name(data: dict) -> str:
+    """Registry name of a config's dataset: the data module class's ``dataset_name`` (or its ``dataset`` argument)."""
+    if "dataset" in data.get("init_args", {}):
+        return str(data["init_args"]["dataset"])
+    module, _, name = data["class_path"].rpartition(".")
+    return str(getattr(getattr(importlib.import_module(module), name), "dataset_name", "synthetic"))
+
+
+def printed_config(config: Path, capsys: pytest.CaptureFixture[str]) -> dict:
+    """The YAML that ``fit --config <config> --print_config`` prints."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "--config", str(config), "--print_config"])
+    assert exit_info.value.code in (0, None)
+    return yaml.safe_load(capsys.readouterr().out)
+
+
+def untyped_dicts(printed: dict, key: str) -> list[str]:
+    """Where ``key`` occurs in the data / model sections of a printed config (at any depth)."""
+    found: list[str] = []
+
+    def walk(node: object, where: str) -> None:
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if k == key:
+                    found.append(f"{where}.{k}")
+                walk(v, f"{where}.{k}")
+        elif isinstance(node, list):
+            for i, v in enumerate(node):
+                walk(v, f"{where}[{i}]")
+
+    walk({k: printed.get(k) for k in ("data", "model")}, "")
+    return found
+
+
+@pytest.mark.parametrize("config", ALL_CONFIGS, ids=[f"{c.parent.name}/{c.stem}" for c in ALL_CONFIGS])
+def test_print_config_shows_no_dataset_options(config: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Datasets are chosen by data module class with typed options: no ``dataset_options`` dict is left."""
+    printed = printed_config(config, capsys)
+    assert "class_path" in printed["data"] and "init_args" in printed["data"]
+    assert untyped_dicts(printed, "dataset_options") == []
+
+
+@pytest.mark.xfail(strict=False, reason="the pipeline is injected as a typed StereoPipeline in a parallel change")
+@pytest.mark.parametrize("config", ALL_CONFIGS, ids=[f"{c.parent.name}/{c.stem}" for c in ALL_CONFIGS])
+def test_print_config_shows_no_pipeline_options(config: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The pipeline is an injected class: no untyped ``pipeline_options`` dict is left."""
+    assert untyped_dicts(printed_config(config, capsys), "pipeline_options") == []
+
+
+def test_middlebury_configs_share_the_preset() -> None:
+    """The Middlebury augmentation is the data module's default, not a block copied into each config."""
+    from stereo_lightning.data import MiddEval3PatchDataModule, PatchAugmentation
+
+    for name in ("middlebury_mcnn.yaml", "mccnn_fast_middlebury.yaml", "mccnn_acrt_middlebury.yaml"):
+        data = yaml.safe_load((CONFIG_DIR / name).read_text())["data"]
+        assert data["class_path"].endswith("MiddEval3PatchDataModule")
+        assert set(data["init_args"].get("augmentation", {})) <= {"neg_high"}
+    assert MiddEval3PatchDataModule(root="x").augmentation == PatchAugmentation.middlebury()
 
 
 def fixtures_ids(name: str, root: Path) -> list[str]:

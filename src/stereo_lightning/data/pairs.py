@@ -6,7 +6,9 @@
 * ``folder``: pairs found in a folder (:func:`scan_pair_folder`, layouts below);
 * ``manifest``: a ``scenes.json`` file (:class:`~stereo_lightning.data.datasets.ManifestDataset`), with ``include``
   / ``exclude`` regexes;
-* ``dataset`` + ``root`` (+ ``split``): a registered dataset (:func:`~stereo_lightning.data.registry.make_dataset`).
+* ``dataset`` + ``root`` (+ ``split``): a registered dataset (:func:`~stereo_lightning.data.registry.make_dataset`);
+  with typed dataset options, the benchmark subclasses of :class:`DatasetPairDataModule`
+  (:mod:`stereo_lightning.data.datamodules.benchmarks`, e.g. ``Kitti2015PairDataModule(root, subset="testing")``).
 
 Folder layouts, tried in this order::
 
@@ -34,7 +36,7 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import torch
 from lightning.pytorch import LightningDataModule
@@ -44,7 +46,14 @@ from stereo_lightning.data.datasets.base import image_to_tensor
 from stereo_lightning.data.transforms import BottomCrop, HalfResolution
 from stereo_lightning.io import read_image, read_middlebury_calib
 
-__all__ = ["ImagePairDataset", "PairRecord", "StereoPairDataModule", "downscale_sample", "scan_pair_folder"]
+__all__ = [
+    "DatasetPairDataModule",
+    "ImagePairDataset",
+    "PairRecord",
+    "StereoPairDataModule",
+    "downscale_sample",
+    "scan_pair_folder",
+]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".pbm", ".bmp", ".tif", ".tiff", ".webp")
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -283,7 +292,6 @@ class StereoPairDataModule(LightningDataModule):
         root: the dataset root.
         split: ``all``, ``train`` or ``val`` part of a registered dataset's split.
         ids: explicit sample ids (manifest and registered datasets).
-        dataset_options: more keyword arguments of the dataset class (e.g. ``{"subset": "testing"}``).
         max_disp: exclusive disparity bound overriding every pair's (required for pairs without a ``calib.txt``).
         channels: image channels of the samples (3 RGB or 1 gray); the task converts to its network's.
         crop_bottom: keep only the bottom rows of every image (KITTI: 350, as the reference code); the task pastes
@@ -307,7 +315,6 @@ class StereoPairDataModule(LightningDataModule):
         root: str | None = None,
         split: Literal["all", "train", "val"] = "all",
         ids: list[str] | None = None,
-        dataset_options: dict[str, Any] | None = None,
         max_disp: int | None = None,
         channels: Literal[1, 3] = 3,
         crop_bottom: int | None = None,
@@ -343,7 +350,6 @@ class StereoPairDataModule(LightningDataModule):
         self.left, self.right, self.folder, self.manifest = left, right, folder, manifest
         self.include, self.exclude = include, exclude
         self.dataset, self.root, self.split, self.ids = dataset, root, split, ids
-        self.dataset_options = dict(dataset_options or {})
         self.max_disp = max_disp
         self.channels = int(channels)
         self.crop_bottom = crop_bottom
@@ -370,9 +376,9 @@ class StereoPairDataModule(LightningDataModule):
             if not path.is_file():
                 raise FileNotFoundError(f"StereoPairDataModule: manifest {path} not found")
             return make_dataset("manifest", str(path), include=self.include, exclude=self.exclude, ids=self.ids,
-                                channels=self.channels, **self.dataset_options)
+                                channels=self.channels)
         assert self.dataset is not None
-        options = {"split": self.split, "ids": self.ids, "channels": self.channels, **self.dataset_options}
+        options = {"split": self.split, "ids": self.ids, "channels": self.channels}
         return make_dataset(self.dataset, self.root, **options)
 
     @property
@@ -403,3 +409,49 @@ class StereoPairDataModule(LightningDataModule):
     def val_dataloader(self) -> DataLoader:
         """One pair per batch (needs ground truth)."""
         return self._loader()
+
+
+class DatasetPairDataModule(StereoPairDataModule):
+    """Whole pairs of one benchmark dataset (base of the ``<Benchmark>PairDataModule`` classes).
+
+    Subclasses set :attr:`dataset_class` / :attr:`dataset_name` and return their typed options from
+    :meth:`dataset_kwargs`.
+
+    Args:
+        root: the dataset root.
+        split: ``all``, ``train`` or ``val`` part of the dataset's seeded split.
+        ids: explicit sample ids (override ``split``).
+        max_disp: exclusive disparity bound overriding every pair's.
+        channels: image channels of the samples (3 RGB or 1 gray).
+        crop_bottom: keep only the bottom rows of every image.
+        downscale: 1, or 2 to run at half resolution.
+        num_workers: data loader workers.
+    """
+
+    dataset_class: ClassVar[type[Dataset] | None] = None
+    dataset_name: ClassVar[str] = "dataset"
+
+    def __init__(
+        self,
+        root: str,
+        split: Literal["all", "train", "val"] = "all",
+        ids: list[str] | None = None,
+        max_disp: int | None = None,
+        channels: Literal[1, 3] = 3,
+        crop_bottom: int | None = None,
+        downscale: Literal[1, 2] = 1,
+        num_workers: int = 0,
+    ) -> None:
+        super().__init__(dataset=self.dataset_name, root=root, split=split, ids=ids, max_disp=max_disp,
+                         channels=channels, crop_bottom=crop_bottom, downscale=downscale, num_workers=num_workers)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """The dataset's own constructor arguments (subclasses return their typed ``__init__`` options)."""
+        return {}
+
+    def build_dataset(self) -> Dataset:
+        """The benchmark dataset with this module's split, ids, channels and options."""
+        if self.dataset_class is None:
+            raise TypeError(f"{type(self).__name__}: no dataset_class; use a benchmark pair data module")
+        return self.dataset_class(self.root, split=self.split, ids=self.ids, channels=self.channels,  # type: ignore[call-arg]
+                                  **self.dataset_kwargs())

@@ -1,7 +1,8 @@
 """Dataset names used on the command line and in configs, with their per-dataset defaults.
 
-This is the one place that maps a name such as ``"kitti2015"`` to its dataset class and to the values the
-MC-CNN / λ-ResMatch recipes use for it (patch-sampling preset, bottom crop). Dataset classes are imported only
+This is the one place that maps a name such as ``"kitti2015"`` (the ``--dataset`` flag of the tools) to its
+dataset class and to its data modules, whose class attributes hold the values the MC-CNN / λ-ResMatch recipes use
+for it (patch-sampling preset, bottom crop). Configs name the data module class itself. Classes are imported only
 when a name is resolved, so importing this module is cheap.
 
 A name that is not registered but contains a dot is read as an import path, ``"package.module.ClassName"`` or
@@ -18,42 +19,61 @@ from typing import TYPE_CHECKING, Any, Literal
 if TYPE_CHECKING:
     from torch.utils.data import Dataset
 
-    from stereo_lightning.data.patches import PatchAugmentation
+    from stereo_lightning.data.augmentation import PatchAugmentation
 
+#: Patch-sampling presets (the same names as :data:`stereo_lightning.data.datamodules.patch.AugmentationPreset`).
 AugmentationPreset = Literal["kitti", "middlebury"]
 
 
 @dataclass(frozen=True)
 class DatasetEntry:
-    """Defaults of one registered dataset.
+    """One registered dataset.
+
+    Its defaults live on its patch data module (class attributes ``augmentation_preset`` and ``bottom_crop`` of
+    :mod:`stereo_lightning.data.datamodules.benchmarks`); :attr:`augmentation` and :attr:`crop_bottom` read them.
 
     Attributes:
         name: registry name (lower case).
         class_name: class exported by :mod:`stereo_lightning.data.datasets`.
-        augmentation: patch-sampling preset (:meth:`PatchAugmentation.kitti` or ``.middlebury``).
-        crop_bottom: rows kept at the bottom of every image when building patches and validating
-            (KITTI: 350, as the reference preprocessing); ``None`` keeps whole images.
+        patch_module: its patch data module in :mod:`stereo_lightning.data.datamodules.benchmarks`.
+        pair_module: its pair data module there (``None``: none; use ``StereoPairDataModule(dataset=...)``).
         needs_root: the constructor needs a ``root`` folder / file.
     """
 
     name: str
     class_name: str
-    augmentation: AugmentationPreset
-    crop_bottom: int | None
+    patch_module: str
+    pair_module: str | None = None
     needs_root: bool = True
+
+    def patch_module_class(self) -> type:
+        """The patch data module class (imports Lightning)."""
+        from stereo_lightning.data.datamodules import benchmarks
+
+        return getattr(benchmarks, self.patch_module)  # type: ignore[no-any-return]
+
+    @property
+    def augmentation(self) -> AugmentationPreset:
+        """Patch-sampling preset (:meth:`PatchAugmentation.kitti` or ``.middlebury``)."""
+        return self.patch_module_class().augmentation_preset  # type: ignore[no-any-return]
+
+    @property
+    def crop_bottom(self) -> int | None:
+        """Rows kept at the bottom of every image for patches and validation (KITTI: 350); ``None``: all."""
+        return self.patch_module_class().bottom_crop  # type: ignore[no-any-return]
 
 
 _ENTRIES: tuple[DatasetEntry, ...] = (
-    DatasetEntry("kitti2012", "Kitti2012Dataset", "kitti", 350),
-    DatasetEntry("kitti2015", "Kitti2015Dataset", "kitti", 350),
-    DatasetEntry("middeval3", "MiddEval3Dataset", "middlebury", None),
-    DatasetEntry("middlebury2014", "Middlebury2014Dataset", "middlebury", None),
-    DatasetEntry("middlebury_legacy", "MiddleburyLegacyDataset", "middlebury", None),
-    # ETH3D is not part of the paper; its small indoor/outdoor disparities are closest to Middlebury.
-    DatasetEntry("eth3d", "ETH3DDataset", "middlebury", None),
-    # A manifest mixes families; the Middlebury preset (smaller offsets) is the safer default for it.
-    DatasetEntry("manifest", "ManifestDataset", "middlebury", None),
-    DatasetEntry("synthetic", "SyntheticStereoDataset", "kitti", None, needs_root=False),
+    DatasetEntry("kitti2012", "Kitti2012Dataset", "Kitti2012PatchDataModule", "Kitti2012PairDataModule"),
+    DatasetEntry("kitti2015", "Kitti2015Dataset", "Kitti2015PatchDataModule", "Kitti2015PairDataModule"),
+    DatasetEntry("middeval3", "MiddEval3Dataset", "MiddEval3PatchDataModule", "MiddEval3PairDataModule"),
+    DatasetEntry("middlebury2014", "Middlebury2014Dataset", "Middlebury2014PatchDataModule",
+                 "Middlebury2014PairDataModule"),
+    DatasetEntry("middlebury_legacy", "MiddleburyLegacyDataset", "MiddleburyLegacyPatchDataModule",
+                 "MiddleburyLegacyPairDataModule"),
+    DatasetEntry("eth3d", "ETH3DDataset", "ETH3DPatchDataModule", "ETH3DPairDataModule"),
+    DatasetEntry("manifest", "ManifestDataset", "ManifestPatchDataModule"),
+    DatasetEntry("synthetic", "SyntheticStereoDataset", "SyntheticPatchDataModule", needs_root=False),
 )
 
 #: Registered datasets by name.
@@ -142,9 +162,7 @@ def default_crop_bottom(name: str) -> int | None:
 
 def default_augmentation(name: str) -> PatchAugmentation:
     """The patch-sampling preset of ``name`` (KITTI or Middlebury values; import paths get the KITTI preset)."""
-    from stereo_lightning.data.patches import PatchAugmentation
+    from stereo_lightning.data.datamodules.patch import preset_augmentation
 
     entry = get_entry(name)
-    if entry is not None and entry.augmentation == "middlebury":
-        return PatchAugmentation.middlebury()
-    return PatchAugmentation.kitti()
+    return preset_augmentation(entry.augmentation if entry is not None else "kitti")

@@ -1,9 +1,10 @@
-"""Lightning data modules.
+"""Patch training data modules: the typed base :class:`PatchDataModule` and the name-based :class:`PatchPairDataModule`.
 
-:class:`PatchPairDataModule` trains a matching-cost network on MC-CNN patch pairs and validates it on full
-images. Every constructor argument is a plain typed value, so LightningCLI exposes them as ``--data.<name>``
-(and ``--data.augmentation.rotate`` etc. for the :class:`~stereo_lightning.data.patches.PatchAugmentation`
-fields).
+:class:`PatchDataModule` trains a matching-cost network on MC-CNN patch pairs and validates it on full images. A
+subclass per benchmark (:mod:`stereo_lightning.data.datamodules.benchmarks`) fixes the dataset class and its
+defaults as class attributes (TorchGeo style) and adds the dataset's own options as typed ``__init__`` arguments,
+so LightningCLI exposes and checks every value as ``--data.<name>`` (and ``--data.augmentation.rotate`` etc. for the
+:class:`~stereo_lightning.data.augmentation.PatchAugmentation` fields) and ``--print_config`` shows them all.
 """
 
 from __future__ import annotations
@@ -13,20 +14,29 @@ import re
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, Literal
 
 import torch
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset, Subset
 
+from stereo_lightning.data.augmentation import PatchAugmentation
+from stereo_lightning.data.checks import (
+    check_channels,
+    check_crop_size,
+    check_fraction,
+    check_min,
+    check_optional_min,
+)
 from stereo_lightning.data.patch_builder import (
     build_patch_file,
     patch_file_fingerprint,
     patch_file_status,
     read_patch_file_info,
 )
-from stereo_lightning.data.patches import EpochShuffleSampler, PatchAugmentation, PatchPairDataset
-from stereo_lightning.data.registry import default_augmentation, default_crop_bottom, get_entry, make_dataset
+from stereo_lightning.data.patches import PatchPairDataset
+from stereo_lightning.data.registry import get_entry, make_dataset
+from stereo_lightning.data.samplers import EpochShuffleSampler
 from stereo_lightning.data.transforms import BottomCrop, CenterCrop, Compose, ToChannels
 
 _RESERVED_OPTIONS = ("split", "ids", "channels", "val_fraction", "split_seed")
@@ -85,7 +95,20 @@ def _dataset_ids(dataset: Dataset) -> list[str]:
     return [str(dataset[i]["id"]) for i in range(len(dataset))]  # type: ignore[arg-type]
 
 
-class PatchPairDataModule(LightningDataModule):
+#: Patch-sampling presets by name (:meth:`PatchAugmentation.kitti` / :meth:`PatchAugmentation.middlebury`).
+AugmentationPreset = Literal["kitti", "middlebury"]
+
+
+def preset_augmentation(preset: AugmentationPreset) -> PatchAugmentation:
+    """The :class:`PatchAugmentation` of a preset name."""
+    if preset == "middlebury":
+        return PatchAugmentation.middlebury()
+    if preset == "kitti":
+        return PatchAugmentation.kitti()
+    raise ValueError(f"augmentation_preset: expected 'kitti' or 'middlebury', got {preset!r}")
+
+
+class PatchDataModule(LightningDataModule):
     """Patch-pair training and full-image validation for matching-cost networks (PIPELINE_SPEC §0, §a).
 
     ``prepare_data`` builds (or reuses) the HDF5 patch file of the training split plus any extra manifests;
@@ -97,11 +120,18 @@ class PatchPairDataModule(LightningDataModule):
     ``batch_size`` counts *positions*: each gives one positive and one negative pair, so the paper's batch of
     128 examples is ``batch_size=64``.
 
+    Subclasses set the class attributes below and pass their dataset's own options through
+    :meth:`dataset_kwargs`.
+
+    Attributes:
+        dataset_class: the :class:`~stereo_lightning.data.datasets.StereoDataset` subclass read.
+        dataset_name: its registry name; names the default patch file ``data/patches/<name>_<fp8>.h5``.
+        augmentation_preset: the :class:`~stereo_lightning.data.augmentation.PatchAugmentation` preset used when
+            ``augmentation`` is ``None``.
+        bottom_crop: the ``crop_bottom`` used when it is ``None`` (KITTI: 350; ``None``: whole images).
+
     Args:
-        dataset: registry name (``kitti2012``, ``kitti2015``, ``middeval3``, ``middlebury2014``,
-            ``middlebury_legacy``, ``eth3d``, ``manifest``, ``synthetic``) or ``"package.module.ClassName"``.
-        root: dataset root (for ``manifest``: the JSON file).
-        dataset_options: extra constructor arguments of the dataset.
+        root: dataset root (for a manifest: the JSON file).
         extra_manifests: manifest files whose pairs (all of them) are added to the training images.
         skip_missing_extra: skip a missing extra manifest with a warning instead of failing.
         extra_exclude: regex on scene id / family passed as ``exclude`` to the extra manifests.
@@ -114,9 +144,9 @@ class PatchPairDataModule(LightningDataModule):
             (``None``: the dataset default, 350 for KITTI; 0: no crop).
         patch_file: HDF5 file (default ``data/patches/<dataset>_<fingerprint8>.h5``, relative to the working
             directory).
-        augmentation: sampling offsets and augmentation (``None``: the dataset's preset). Fields given in a
-            config start from the :class:`~stereo_lightning.data.patches.PatchAugmentation` defaults (the KITTI
-            values), not from the dataset's preset: give every Middlebury value when changing one of them.
+        augmentation: sampling offsets and augmentation (``None``: the ``augmentation_preset``). The benchmark
+            classes default to their preset's values, so a config that changes one field (``neg_high: 18``) keeps
+            the others of the preset.
         patch_size: patch side (9 for MC-CNN KITTI, 11 for MC-CNN Middlebury and λ-ResMatch).
         batch_size: positions per training batch.
         num_workers: DataLoader workers.
@@ -127,11 +157,14 @@ class PatchPairDataModule(LightningDataModule):
         in_memory: workers keep whole images in memory (fast) instead of reading windows from the file.
     """
 
+    dataset_class: ClassVar[type[Dataset] | None] = None
+    dataset_name: ClassVar[str] = "dataset"
+    augmentation_preset: ClassVar[AugmentationPreset] = "kitti"
+    bottom_crop: ClassVar[int | None] = None
+
     def __init__(
         self,
-        dataset: str = "synthetic",
         root: str | None = None,
-        dataset_options: dict[str, Any] | None = None,
         extra_manifests: list[str] | None = None,
         skip_missing_extra: bool = True,
         extra_exclude: str | None = None,
@@ -154,31 +187,18 @@ class PatchPairDataModule(LightningDataModule):
     ) -> None:
         """See the class docstring."""
         super().__init__()
-        get_entry(dataset)  # fail early on an unknown name
-        if channels not in (1, 3):
-            raise ValueError(f"channels: expected 1 or 3, got {channels}")
-        if batch_size < 1:
-            raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
-        if num_workers < 0:
-            raise ValueError(f"num_workers: expected >= 0, got {num_workers}")
-        if patch_size < 1:
-            raise ValueError(f"patch_size: expected >= 1, got {patch_size}")
-        if not 0.0 <= val_fraction < 1.0:
-            raise ValueError(f"val_fraction: expected a value in [0, 1), got {val_fraction}")
-        if max_val_pairs is not None and max_val_pairs < 0:
-            raise ValueError(f"max_val_pairs: expected >= 0 or None, got {max_val_pairs}")
-        if max_disp is not None and max_disp < 1:
-            raise ValueError(f"max_disp: expected >= 1 or None, got {max_disp}")
-        if val_crop is not None and (len(val_crop) != 2 or min(val_crop) < 1):
-            raise ValueError(f"val_crop: expected (H, W) with positive sides, got {val_crop}")
-        if crop_bottom is not None and crop_bottom < 0:
-            raise ValueError(f"crop_bottom: expected >= 0 or None, got {crop_bottom}")
+        check_channels(channels)
+        check_min(batch_size, 1, "batch_size")
+        check_min(num_workers, 0, "num_workers")
+        check_min(patch_size, 1, "patch_size")
+        check_fraction(val_fraction)
+        check_optional_min(max_val_pairs, 0, "max_val_pairs")
+        check_optional_min(max_disp, 1, "max_disp")
+        if val_crop is not None:
+            check_crop_size(val_crop, "val_crop")
+        check_optional_min(crop_bottom, 0, "crop_bottom")
         if augmentation is not None and not isinstance(augmentation, PatchAugmentation):
             raise TypeError(f"augmentation: expected a PatchAugmentation, got {type(augmentation).__name__}")
-        options = dict(dataset_options or {})
-        reserved = sorted(set(options) & set(_RESERVED_OPTIONS))
-        if reserved:
-            raise ValueError(f"dataset_options: {reserved} are set by the data module's own arguments")
         if extra_exclude is not None:
             re.compile(extra_exclude)
         if train_ids is not None and val_ids is not None:
@@ -189,9 +209,7 @@ class PatchPairDataModule(LightningDataModule):
         self.save_hyperparameters(ignore=["augmentation"])
         self.hparams["augmentation"] = None if augmentation is None else dataclasses.asdict(augmentation)
 
-        self.dataset_name = dataset
         self.root = root
-        self.dataset_options = options
         self.extra_manifests = list(extra_manifests or [])
         self.skip_missing_extra = skip_missing_extra
         self.extra_exclude = extra_exclude
@@ -200,10 +218,10 @@ class PatchPairDataModule(LightningDataModule):
         self.val_fraction = val_fraction
         self.split_seed = split_seed
         self.channels = channels
-        default_crop = default_crop_bottom(dataset) if crop_bottom is None else crop_bottom
+        default_crop = self.default_crop_bottom() if crop_bottom is None else crop_bottom
         self.crop_bottom: int | None = default_crop if default_crop else None
         self._patch_file = patch_file
-        self.augmentation = augmentation if augmentation is not None else default_augmentation(dataset)
+        self.augmentation = augmentation if augmentation is not None else self.default_augmentation()
         self.patch_size = int(patch_size)
         self.batch_size = int(batch_size)
         self.num_workers = int(num_workers)
@@ -222,9 +240,28 @@ class PatchPairDataModule(LightningDataModule):
 
     # -- datasets ----------------------------------------------------------------------------------------------
 
-    def _make(self, split: str, ids: list[str] | None = None) -> Dataset:
-        return make_dataset(self.dataset_name, self.root, split=split, ids=ids, channels=self.channels,
-                            val_fraction=self.val_fraction, split_seed=self.split_seed, **self.dataset_options)
+    def default_crop_bottom(self) -> int | None:
+        """The bottom crop used when ``crop_bottom`` is ``None`` (the class's :attr:`bottom_crop`)."""
+        return self.bottom_crop
+
+    def default_augmentation(self) -> PatchAugmentation:
+        """The augmentation used when ``augmentation`` is ``None`` (the class's :attr:`augmentation_preset`)."""
+        return preset_augmentation(self.augmentation_preset)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """The dataset's own constructor arguments (subclasses return their typed ``__init__`` options)."""
+        return {}
+
+    def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset:
+        """The main dataset with this module's channels and split options (``ids`` override ``split``)."""
+        if self.dataset_class is None:
+            raise TypeError(f"{type(self).__name__}: no dataset_class; use a benchmark data module")
+        return self.dataset_class(self.root, split=split, ids=ids, channels=self.channels,  # type: ignore[call-arg]
+                                  val_fraction=self.val_fraction, split_seed=self.split_seed,
+                                  **self.dataset_kwargs())
+
+    def _make(self, split: Literal["all", "train", "val"], ids: list[str] | None = None) -> Dataset:
+        return self.make_dataset(split, ids)
 
     def split_datasets(self) -> tuple[Dataset, Dataset]:
         """The main dataset's ``(train, val)`` datasets (created once)."""
@@ -389,10 +426,70 @@ class PatchPairDataModule(LightningDataModule):
         return self._max_disp
 
 
+class PatchPairDataModule(PatchDataModule):
+    """:class:`PatchDataModule` of a dataset given by its registry name and a dict of options.
+
+    The programmatic form (and the one of the ``build-patches`` tool); configs use the benchmark classes of
+    :mod:`stereo_lightning.data.datamodules.benchmarks`, whose options are typed and shown by ``--print_config``.
+
+    Args:
+        dataset: registry name (``kitti2012``, ``kitti2015``, ``middeval3``, ``middlebury2014``,
+            ``middlebury_legacy``, ``eth3d``, ``manifest``, ``synthetic``) or ``"package.module.ClassName"``.
+        root: dataset root (for ``manifest``: the JSON file).
+        dataset_options: extra constructor arguments of the dataset.
+        **kwargs: the :class:`PatchDataModule` arguments.
+    """
+
+    def __init__(
+        self,
+        dataset: str = "synthetic",
+        root: str | None = None,
+        dataset_options: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        """See the class docstring."""
+        get_entry(dataset)  # fail early on an unknown name
+        options = dict(dataset_options or {})
+        reserved = sorted(set(options) & set(_RESERVED_OPTIONS))
+        if reserved:
+            raise ValueError(f"dataset_options: {reserved} are set by the data module's own arguments")
+        self.dataset_name = dataset  # type: ignore[misc]  # the instance's name shadows the class attribute
+        self.dataset_options = options
+        super().__init__(root, **kwargs)
+
+    def default_crop_bottom(self) -> int | None:
+        """The registry's bottom crop of the dataset name."""
+        from stereo_lightning.data.registry import default_crop_bottom
+
+        return default_crop_bottom(self.dataset_name)
+
+    def default_augmentation(self) -> PatchAugmentation:
+        """The registry's augmentation preset of the dataset name."""
+        from stereo_lightning.data.registry import default_augmentation
+
+        return default_augmentation(self.dataset_name)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """The ``dataset_options`` given."""
+        return dict(self.dataset_options)
+
+    def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset:
+        """The dataset resolved through the registry (``None`` options dropped, as :func:`make_dataset`)."""
+        return make_dataset(self.dataset_name, self.root, split=split, ids=ids, channels=self.channels,
+                            val_fraction=self.val_fraction, split_seed=self.split_seed, **self.dataset_options)
+
+
 def default_patch_path(dataset: str, fingerprint: str, folder: str | Path = "data/patches") -> Path:
     """``<folder>/<dataset>_<fingerprint[:8]>.h5``, with the dataset name made file-system safe."""
     safe = re.sub(r"[^A-Za-z0-9_-]+", "_", dataset).strip("_") or "dataset"
     return Path(folder) / f"{safe}_{fingerprint[:8]}.h5"
 
 
-__all__ = ["PatchPairDataModule", "ValidationPairs", "default_patch_path"]
+__all__ = [
+    "AugmentationPreset",
+    "PatchDataModule",
+    "PatchPairDataModule",
+    "ValidationPairs",
+    "default_patch_path",
+    "preset_augmentation",
+]

@@ -1,0 +1,458 @@
+"""One data module per benchmark: its dataset class and defaults as class attributes, its options typed.
+
+A config selects the dataset by the data module's ``class_path``, and ``--print_config`` shows every effective
+value (bottom crop, augmentation fields, dataset options)::
+
+    data:
+      class_path: stereo_lightning.data.MiddEval3PatchDataModule
+      init_args:
+        root: data/MiddEval3
+        resolution: H
+        augmentation: {neg_high: 18.0}     # the other fields keep the Middlebury preset
+
+``<Benchmark>PatchDataModule`` classes train on patch pairs (:class:`~stereo_lightning.data.datamodules.patch.
+PatchDataModule`); ``<Benchmark>PairDataModule`` classes serve whole pairs for ``test`` / ``predict``
+(:class:`~stereo_lightning.data.pairs.DatasetPairDataModule`). Options shared by every benchmark are the base
+classes' arguments (``--data.root``, ``--data.channels``, ...).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Literal
+
+from stereo_lightning.data.augmentation import PatchAugmentation
+from stereo_lightning.data.datamodules.patch import AugmentationPreset, PatchDataModule
+from stereo_lightning.data.datasets import (
+    ETH3DDataset,
+    Kitti2012Dataset,
+    Kitti2015Dataset,
+    ManifestDataset,
+    MiddEval3Dataset,
+    Middlebury2014Dataset,
+    MiddleburyLegacyDataset,
+    SyntheticStereoDataset,
+)
+from stereo_lightning.data.datasets.kitti import KITTI_NUM_VAL
+from stereo_lightning.data.pairs import DatasetPairDataModule
+
+__all__ = [
+    "ETH3DPairDataModule",
+    "ETH3DPatchDataModule",
+    "Kitti2012PairDataModule",
+    "Kitti2012PatchDataModule",
+    "Kitti2015PairDataModule",
+    "Kitti2015PatchDataModule",
+    "ManifestPatchDataModule",
+    "MiddEval3PairDataModule",
+    "MiddEval3PatchDataModule",
+    "Middlebury2014PairDataModule",
+    "Middlebury2014PatchDataModule",
+    "MiddleburyLegacyPairDataModule",
+    "MiddleburyLegacyPatchDataModule",
+    "SyntheticPatchDataModule",
+]
+
+#: Defaults of the ``augmentation`` arguments (never modified: configs build new instances).
+KITTI_AUGMENTATION = PatchAugmentation.kitti()
+MIDDLEBURY_AUGMENTATION = PatchAugmentation.middlebury()
+
+Year = Literal[2001, 2003, 2005, 2006]
+
+
+# ----------------------------------------------------------------------------------------------- patch training
+class _KittiPatchDataModule(PatchDataModule):
+    """KITTI defaults: bottom 350 rows, KITTI augmentation, 40 validation frames (see the subclasses)."""
+
+    augmentation_preset: ClassVar[AugmentationPreset] = "kitti"
+    bottom_crop: ClassVar[int | None] = 350
+
+    def __init__(
+        self,
+        root: str,
+        *,
+        ground_truth: Literal["all", "noc"] = "all",
+        num_val: int | None = KITTI_NUM_VAL,
+        crop_bottom: int | None = 350,
+        augmentation: PatchAugmentation = KITTI_AUGMENTATION,
+        **kwargs: Any,
+    ) -> None:
+        self.ground_truth = ground_truth
+        self.num_val = num_val
+        super().__init__(root, crop_bottom=crop_bottom, augmentation=augmentation, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """``ground_truth`` and ``num_val``."""
+        return {"ground_truth": self.ground_truth, "num_val": self.num_val}
+
+
+class Kitti2012PatchDataModule(_KittiPatchDataModule):
+    """Patch training on KITTI 2012 (:class:`~stereo_lightning.data.datasets.Kitti2012Dataset`).
+
+    Args:
+        root: the folder holding ``training/``.
+        gray_source: read the gray ``image_0/1`` views also for ``channels=3``.
+        ground_truth: ``all`` (``disp_occ``) or ``noc`` (``disp_noc``) as ``disp``.
+        num_val: validation frames of the seeded split (40 as the reference; ``None``: ``val_fraction``).
+        crop_bottom: bottom rows kept (350, the reference preprocessing; 0: whole images).
+        augmentation: the KITTI preset by default.
+        **kwargs: the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+    """
+
+    dataset_class = Kitti2012Dataset
+    dataset_name: ClassVar[str] = "kitti2012"
+
+    def __init__(self, root: str, *, gray_source: bool = False, **kwargs: Any) -> None:
+        self.gray_source = bool(gray_source)
+        super().__init__(root, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """``gray_source``, ``ground_truth`` and ``num_val``."""
+        return {**super().dataset_kwargs(), "gray_source": self.gray_source}
+
+
+class Kitti2015PatchDataModule(_KittiPatchDataModule):
+    """Patch training on KITTI 2015 (:class:`~stereo_lightning.data.datasets.Kitti2015Dataset`).
+
+    Args:
+        root: the folder holding ``training/``.
+        **kwargs: ``ground_truth``, ``num_val``, ``crop_bottom``, ``augmentation`` (as
+            :class:`Kitti2012PatchDataModule`) and the
+            :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+    """
+
+    dataset_class = Kitti2015Dataset
+    dataset_name: ClassVar[str] = "kitti2015"
+
+    def __init__(self, root: str, **kwargs: Any) -> None:
+        super().__init__(root, **kwargs)
+
+
+class _MiddleburyPatchDataModule(PatchDataModule):
+    """Middlebury defaults: whole images, Middlebury augmentation (``neg_high`` 6; MC-CNN accurate uses 18)."""
+
+    augmentation_preset: ClassVar[AugmentationPreset] = "middlebury"
+
+    def __init__(self, root: str, *, augmentation: PatchAugmentation = MIDDLEBURY_AUGMENTATION, **kwargs: Any) -> None:
+        super().__init__(root, augmentation=augmentation, **kwargs)
+
+
+class MiddEval3PatchDataModule(_MiddleburyPatchDataModule):
+    """Patch training on MiddEval3 (:class:`~stereo_lightning.data.datasets.MiddEval3Dataset`).
+
+    Args:
+        root: the ``MiddEval3`` folder (holding ``trainingH/``).
+        resolution: ``Q``, ``H`` (the reference code's) or ``F``.
+        **kwargs: ``augmentation`` (the Middlebury preset by default) and the
+            :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+    """
+
+    dataset_class = MiddEval3Dataset
+    dataset_name: ClassVar[str] = "middeval3"
+
+    def __init__(self, root: str, *, resolution: Literal["Q", "H", "F"] = "H", **kwargs: Any) -> None:
+        self.resolution = resolution
+        super().__init__(root, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """``resolution``."""
+        return {"resolution": self.resolution}
+
+
+class Middlebury2014PatchDataModule(_MiddleburyPatchDataModule):
+    """Patch training on the Middlebury 2014 scenes (:class:`~stereo_lightning.data.datasets.Middlebury2014Dataset`).
+
+    Args:
+        root: the folder holding the ``<Scene>-<calibration>`` folders.
+        calibration: ``imperfect`` (the reference's) or ``perfect``.
+        half_size: the reference's half-resolution preprocessing.
+        variant: right image / lighting variant (``lightings`` samples other exposures and lightings, with
+            ``augmentation.d_exp`` / ``d_light``).
+        **kwargs: ``augmentation`` and the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+    """
+
+    dataset_class = Middlebury2014Dataset
+    dataset_name: ClassVar[str] = "middlebury2014"
+
+    def __init__(
+        self,
+        root: str,
+        *,
+        calibration: Literal["imperfect", "perfect"] = "imperfect",
+        half_size: bool = True,
+        variant: str = "default",
+        **kwargs: Any,
+    ) -> None:
+        self.calibration, self.half_size, self.variant = calibration, bool(half_size), variant
+        super().__init__(root, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """``calibration``, ``half_size`` and ``variant``."""
+        return {"calibration": self.calibration, "half_size": self.half_size, "variant": self.variant}
+
+
+class MiddleburyLegacyPatchDataModule(_MiddleburyPatchDataModule):
+    """Patch training on Middlebury 2001-2006 scenes (:class:`~stereo_lightning.data.datasets.MiddleburyLegacyDataset`).
+
+    Args:
+        root: the folder holding one year's scene folders.
+        year: 2001, 2003, 2005 or 2006.
+        disp_scale: ground-truth divisor for every scene (``None``: the per-year rule).
+        lr_check: derive ``nonocc`` from a left-right check when there is no mask file.
+        **kwargs: ``augmentation`` and the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+    """
+
+    dataset_class = MiddleburyLegacyDataset
+    dataset_name: ClassVar[str] = "middlebury_legacy"
+
+    def __init__(
+        self, root: str, *, year: Year, disp_scale: float | None = None, lr_check: bool = True, **kwargs: Any
+    ) -> None:
+        self.year, self.disp_scale, self.lr_check = int(year), disp_scale, bool(lr_check)
+        super().__init__(root, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """``year``, ``disp_scale`` and ``lr_check``."""
+        return {"year": self.year, "disp_scale": self.disp_scale, "lr_check": self.lr_check}
+
+
+class ETH3DPatchDataModule(_MiddleburyPatchDataModule):
+    """Patch training on ETH3D two-view (:class:`~stereo_lightning.data.datasets.ETH3DDataset`).
+
+    ETH3D is not part of the paper; its small disparities are closest to Middlebury, whose preset it uses.
+
+    Args:
+        root: the ETH3D folder.
+        **kwargs: ``augmentation`` and the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+    """
+
+    dataset_class = ETH3DDataset
+    dataset_name: ClassVar[str] = "eth3d"
+
+    def __init__(self, root: str, **kwargs: Any) -> None:
+        super().__init__(root, **kwargs)
+
+
+class ManifestPatchDataModule(_MiddleburyPatchDataModule):
+    """Patch training on the pairs of a ``scenes.json`` manifest (:class:`~stereo_lightning.data.datasets.ManifestDataset`).
+
+    A manifest mixes families; the Middlebury preset (smaller offsets) is the safer default for it.
+
+    Args:
+        root: the manifest file.
+        include: regex on scene id / family to keep.
+        exclude: regex on scene id / family to drop.
+        **kwargs: ``augmentation`` and the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+    """
+
+    dataset_class = ManifestDataset
+    dataset_name: ClassVar[str] = "manifest"
+
+    def __init__(self, root: str, *, include: str | None = None, exclude: str | None = None, **kwargs: Any) -> None:
+        self.include, self.exclude = include, exclude
+        super().__init__(root, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """``include`` and ``exclude``."""
+        return {"include": self.include, "exclude": self.exclude}
+
+
+class SyntheticPatchDataModule(PatchDataModule):
+    """Patch training on procedural pairs (:class:`~stereo_lightning.data.datasets.SyntheticStereoDataset`).
+
+    Args:
+        num_pairs: number of pairs.
+        height: image height.
+        width: image width.
+        max_disp: exclusive disparity bound of the pairs (and so of validation).
+        scene_seed: seed of the generated scenes (``seed`` seeds the sampling).
+        noise_std: Gaussian noise of both views.
+        photometric: largest relative gain change of the right view.
+        augmentation: the KITTI preset by default.
+        **kwargs: the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments (no ``root``).
+    """
+
+    dataset_class = SyntheticStereoDataset
+    dataset_name: ClassVar[str] = "synthetic"
+    augmentation_preset: ClassVar[AugmentationPreset] = "kitti"
+
+    def __init__(
+        self,
+        num_pairs: int = 16,
+        height: int = 96,
+        width: int = 160,
+        max_disp: int = 32,
+        scene_seed: int = 0,
+        *,
+        noise_std: float = 0.01,
+        photometric: float = 0.05,
+        augmentation: PatchAugmentation = KITTI_AUGMENTATION,
+        **kwargs: Any,
+    ) -> None:
+        self.num_pairs, self.height, self.width, self.scene_max_disp = num_pairs, height, width, max_disp
+        self.scene_seed, self.noise_std, self.photometric = scene_seed, noise_std, photometric
+        super().__init__(None, augmentation=augmentation, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """The scene options."""
+        return {"num_pairs": self.num_pairs, "height": self.height, "width": self.width,
+                "max_disp": self.scene_max_disp, "seed": self.scene_seed, "noise_std": self.noise_std,
+                "photometric": self.photometric}
+
+
+# ---------------------------------------------------------------------------------------------- whole pairs
+class _KittiPairDataModule(DatasetPairDataModule):
+    """KITTI pair options (see the subclasses)."""
+
+    def __init__(
+        self,
+        root: str,
+        *,
+        subset: Literal["training", "testing"] = "training",
+        ground_truth: Literal["all", "noc"] = "all",
+        num_val: int | None = KITTI_NUM_VAL,
+        **kwargs: Any,
+    ) -> None:
+        self.subset, self.ground_truth, self.num_val = subset, ground_truth, num_val
+        super().__init__(root, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """``subset``, ``ground_truth`` and ``num_val``."""
+        return {"subset": self.subset, "ground_truth": self.ground_truth, "num_val": self.num_val}
+
+
+class Kitti2012PairDataModule(_KittiPairDataModule):
+    """KITTI 2012 pairs for ``test`` / ``predict``.
+
+    Args:
+        root: the folder holding ``training/`` / ``testing/``.
+        gray_source: read the gray ``image_0/1`` views also for ``channels=3``.
+        **kwargs: ``subset`` (``training`` / ``testing``), ``ground_truth``, ``num_val`` and the
+            :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
+    """
+
+    dataset_class = Kitti2012Dataset
+    dataset_name: ClassVar[str] = "kitti2012"
+
+    def __init__(self, root: str, *, gray_source: bool = False, **kwargs: Any) -> None:
+        self.gray_source = bool(gray_source)
+        super().__init__(root, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """The KITTI options and ``gray_source``."""
+        return {**super().dataset_kwargs(), "gray_source": self.gray_source}
+
+
+class Kitti2015PairDataModule(_KittiPairDataModule):
+    """KITTI 2015 pairs for ``test`` / ``predict``.
+
+    Args:
+        root: the folder holding ``training/`` / ``testing/``.
+        **kwargs: ``subset``, ``ground_truth``, ``num_val`` and the
+            :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
+    """
+
+    dataset_class = Kitti2015Dataset
+    dataset_name: ClassVar[str] = "kitti2015"
+
+    def __init__(self, root: str, **kwargs: Any) -> None:
+        super().__init__(root, **kwargs)
+
+
+class MiddEval3PairDataModule(DatasetPairDataModule):
+    """MiddEval3 pairs for ``test`` / ``predict``.
+
+    Args:
+        root: the ``MiddEval3`` folder.
+        resolution: ``Q``, ``H`` or ``F``.
+        subset: ``training`` (ground truth) or ``test``.
+        **kwargs: the :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
+    """
+
+    dataset_class = MiddEval3Dataset
+    dataset_name: ClassVar[str] = "middeval3"
+
+    def __init__(
+        self,
+        root: str,
+        *,
+        resolution: Literal["Q", "H", "F"] = "H",
+        subset: Literal["training", "test"] = "training",
+        **kwargs: Any,
+    ) -> None:
+        self.resolution, self.subset = resolution, subset
+        super().__init__(root, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """``resolution`` and ``subset``."""
+        return {"resolution": self.resolution, "subset": self.subset}
+
+
+class Middlebury2014PairDataModule(DatasetPairDataModule):
+    """Middlebury 2014 pairs for ``test`` / ``predict``.
+
+    Args:
+        root: the folder holding the ``<Scene>-<calibration>`` folders.
+        calibration: ``imperfect`` or ``perfect``.
+        half_size: the reference's half-resolution preprocessing.
+        variant: right image / lighting variant.
+        **kwargs: the :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
+    """
+
+    dataset_class = Middlebury2014Dataset
+    dataset_name: ClassVar[str] = "middlebury2014"
+
+    def __init__(
+        self,
+        root: str,
+        *,
+        calibration: Literal["imperfect", "perfect"] = "imperfect",
+        half_size: bool = True,
+        variant: str = "default",
+        **kwargs: Any,
+    ) -> None:
+        self.calibration, self.half_size, self.variant = calibration, bool(half_size), variant
+        super().__init__(root, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """``calibration``, ``half_size`` and ``variant``."""
+        return {"calibration": self.calibration, "half_size": self.half_size, "variant": self.variant}
+
+
+class MiddleburyLegacyPairDataModule(DatasetPairDataModule):
+    """Middlebury 2001-2006 pairs for ``test`` / ``predict``.
+
+    Args:
+        root: the folder holding one year's scene folders.
+        year: 2001, 2003, 2005 or 2006.
+        disp_scale: ground-truth divisor (``None``: the per-year rule).
+        lr_check: derive ``nonocc`` from a left-right check when there is no mask file.
+        **kwargs: the :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
+    """
+
+    dataset_class = MiddleburyLegacyDataset
+    dataset_name: ClassVar[str] = "middlebury_legacy"
+
+    def __init__(
+        self, root: str, *, year: Year, disp_scale: float | None = None, lr_check: bool = True, **kwargs: Any
+    ) -> None:
+        self.year, self.disp_scale, self.lr_check = int(year), disp_scale, bool(lr_check)
+        super().__init__(root, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """``year``, ``disp_scale`` and ``lr_check``."""
+        return {"year": self.year, "disp_scale": self.disp_scale, "lr_check": self.lr_check}
+
+
+class ETH3DPairDataModule(DatasetPairDataModule):
+    """ETH3D two-view pairs for ``test`` / ``predict``.
+
+    Args:
+        root: the ETH3D folder.
+        **kwargs: the :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
+    """
+
+    dataset_class = ETH3DDataset
+    dataset_name: ClassVar[str] = "eth3d"
+
+    def __init__(self, root: str, **kwargs: Any) -> None:
+        super().__init__(root, **kwargs)
