@@ -231,3 +231,43 @@ def test_build_patches_tool(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cap
     assert explicit == str(tmp_path / "x.h5") and read_patch_file_info(explicit)["channels"] == 3
     with pytest.raises(ValueError, match="split"):
         build_patches("synthetic", dataset_options=SMALL, split="test", progress=False)  # type: ignore[arg-type]
+
+
+# ------------------------------------------------------------------------------------------ benchmark modules
+
+
+def test_benchmark_modules_match_the_registry_and_the_named_module(tmp_path: Path) -> None:
+    from stereo_lightning.data import datamodules as dms
+    from stereo_lightning.data.registry import DATASETS
+
+    for entry in DATASETS.values():
+        cls = getattr(dms, entry.patch_module)
+        assert cls.dataset_name == entry.name and cls.dataset_class.__name__ == entry.class_name
+        if entry.pair_module is not None:
+            assert getattr(dms, entry.pair_module).dataset_class is cls.dataset_class
+    kitti = dms.Kitti2015PatchDataModule(root="x")
+    assert kitti.crop_bottom == 350 and kitti.augmentation == PatchAugmentation.kitti()
+    assert dms.Kitti2015PatchDataModule(root="x", crop_bottom=0).crop_bottom is None
+    assert dms.MiddEval3PatchDataModule(root="x").augmentation == PatchAugmentation.middlebury()
+    # the typed module builds the same datasets, patch file name and fingerprint as the named one
+    typed = dms.SyntheticPatchDataModule(**SMALL, patch_file=str(tmp_path / "p.h5"), batch_size=8, val_fraction=0.34)
+    named = small_module(tmp_path)
+    assert typed.fingerprint == named.fingerprint
+    assert typed.split_datasets()[1].ids == named.split_datasets()[1].ids
+    typed._patch_file = named._patch_file = None
+    assert typed.patch_path == named.patch_path
+    assert typed.max_disp == named.max_disp == 12
+    assert json.dumps(dict(typed.hparams))  # plain values only (weights_only checkpoints)
+
+
+def test_benchmark_pair_modules(tmp_path: Path) -> None:
+    from stereo_lightning.data import Kitti2015PairDataModule, StereoPairDataModule
+    from tests.data import fixtures
+
+    root = fixtures.make_kitti2015_tree(tmp_path / "k15")
+    typed = Kitti2015PairDataModule(str(root), split="all", ground_truth="noc")
+    named = StereoPairDataModule(dataset="kitti2015", root=str(root), split="all")
+    assert typed.pairs.ids == named.pairs.ids
+    a, b = typed.pairs[0], named.pairs[0]
+    assert torch.equal(a["left"], b["left"]) and torch.equal(a["valid"], a["nonocc"])
+    assert not torch.equal(b["valid"], b["nonocc"])  # "all" ground truth by default
