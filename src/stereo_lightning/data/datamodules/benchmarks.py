@@ -59,12 +59,9 @@ MIDDLEBURY_AUGMENTATION = PatchAugmentation.middlebury()
 Year = Literal[2001, 2003, 2005, 2006]
 
 
-# ----------------------------------------------------------------------------------------------- patch training
-class _KittiPatchDataModule(PatchDataModule):
-    """KITTI defaults: bottom 350 rows, KITTI augmentation, 40 validation frames (see the subclasses)."""
-
-    augmentation_preset: ClassVar[AugmentationPreset] = "kitti"
-    bottom_crop: ClassVar[int | None] = 350
+# -------------------------------------------------------------------------------- dataset options (shared)
+class _KittiOptions:
+    """KITTI options shared by the patch and pair modules."""
 
     def __init__(
         self,
@@ -72,32 +69,18 @@ class _KittiPatchDataModule(PatchDataModule):
         *,
         ground_truth: Literal["all", "noc"] = "all",
         num_val: int | None = KITTI_NUM_VAL,
-        crop_bottom: int | None = 350,
-        augmentation: PatchAugmentation = KITTI_AUGMENTATION,
         **kwargs: Any,
     ) -> None:
-        self.ground_truth = ground_truth
-        self.num_val = num_val
-        super().__init__(root, crop_bottom=crop_bottom, augmentation=augmentation, **kwargs)
+        self.ground_truth, self.num_val = ground_truth, num_val
+        super().__init__(root, **kwargs)  # type: ignore[call-arg]
 
     def dataset_kwargs(self) -> dict[str, Any]:
-        """``ground_truth`` and ``num_val``."""
-        return {"ground_truth": self.ground_truth, "num_val": self.num_val}
+        """``ground_truth`` and ``num_val`` (plus the next class's options)."""
+        return {**super().dataset_kwargs(), "ground_truth": self.ground_truth,  # type: ignore[misc]
+                "num_val": self.num_val}
 
 
-class Kitti2012PatchDataModule(_KittiPatchDataModule):
-    """Patch training on KITTI 2012 (:class:`~stereo_lightning.data.datasets.Kitti2012Dataset`).
-
-    Args:
-        root: the folder holding ``training/``.
-        gray_source: read the gray ``image_0/1`` views also for ``channels=3``.
-        ground_truth: ``all`` (``disp_occ``) or ``noc`` (``disp_noc``) as ``disp``.
-        num_val: validation frames of the seeded split (40 as the reference; ``None``: ``val_fraction``).
-        crop_bottom: bottom rows kept (350, the reference preprocessing; 0: whole images).
-        augmentation: the KITTI preset by default.
-        **kwargs: the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
-    """
-
+class _Kitti2012Options(_KittiOptions):
     dataset_class = Kitti2012Dataset
     dataset_name: ClassVar[str] = "kitti2012"
 
@@ -106,70 +89,29 @@ class Kitti2012PatchDataModule(_KittiPatchDataModule):
         super().__init__(root, **kwargs)
 
     def dataset_kwargs(self) -> dict[str, Any]:
-        """``gray_source``, ``ground_truth`` and ``num_val``."""
+        """The KITTI options and ``gray_source``."""
         return {**super().dataset_kwargs(), "gray_source": self.gray_source}
 
 
-class Kitti2015PatchDataModule(_KittiPatchDataModule):
-    """Patch training on KITTI 2015 (:class:`~stereo_lightning.data.datasets.Kitti2015Dataset`).
-
-    Args:
-        root: the folder holding ``training/``.
-        **kwargs: ``ground_truth``, ``num_val``, ``crop_bottom``, ``augmentation`` (as
-            :class:`Kitti2012PatchDataModule`) and the
-            :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
-    """
-
+class _Kitti2015Options(_KittiOptions):
     dataset_class = Kitti2015Dataset
     dataset_name: ClassVar[str] = "kitti2015"
 
-    def __init__(self, root: str, **kwargs: Any) -> None:
-        super().__init__(root, **kwargs)
 
-
-class _MiddleburyPatchDataModule(PatchDataModule):
-    """Middlebury defaults: whole images, Middlebury augmentation (``neg_high`` 6; MC-CNN accurate uses 18)."""
-
-    augmentation_preset: ClassVar[AugmentationPreset] = "middlebury"
-
-    def __init__(self, root: str, *, augmentation: PatchAugmentation = MIDDLEBURY_AUGMENTATION, **kwargs: Any) -> None:
-        super().__init__(root, augmentation=augmentation, **kwargs)
-
-
-class MiddEval3PatchDataModule(_MiddleburyPatchDataModule):
-    """Patch training on MiddEval3 (:class:`~stereo_lightning.data.datasets.MiddEval3Dataset`).
-
-    Args:
-        root: the ``MiddEval3`` folder (holding ``trainingH/``).
-        resolution: ``Q``, ``H`` (the reference code's) or ``F``.
-        **kwargs: ``augmentation`` (the Middlebury preset by default) and the
-            :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
-    """
-
+class _MiddEval3Options:
     dataset_class = MiddEval3Dataset
     dataset_name: ClassVar[str] = "middeval3"
 
     def __init__(self, root: str, *, resolution: Literal["Q", "H", "F"] = "H", **kwargs: Any) -> None:
         self.resolution = resolution
-        super().__init__(root, **kwargs)
+        super().__init__(root, **kwargs)  # type: ignore[call-arg]
 
     def dataset_kwargs(self) -> dict[str, Any]:
-        """``resolution``."""
-        return {"resolution": self.resolution}
+        """``resolution`` (plus the next class's options)."""
+        return {**super().dataset_kwargs(), "resolution": self.resolution}  # type: ignore[misc]
 
 
-class Middlebury2014PatchDataModule(_MiddleburyPatchDataModule):
-    """Patch training on the Middlebury 2014 scenes (:class:`~stereo_lightning.data.datasets.Middlebury2014Dataset`).
-
-    Args:
-        root: the folder holding the ``<Scene>-<calibration>`` folders.
-        calibration: ``imperfect`` (the reference's) or ``perfect``.
-        half_size: the reference's half-resolution preprocessing.
-        variant: right image / lighting variant (``lightings`` samples other exposures and lightings, with
-            ``augmentation.d_exp`` / ``d_light``).
-        **kwargs: ``augmentation`` and the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
-    """
-
+class _Middlebury2014Options:
     dataset_class = Middlebury2014Dataset
     dataset_name: ClassVar[str] = "middlebury2014"
 
@@ -183,24 +125,15 @@ class Middlebury2014PatchDataModule(_MiddleburyPatchDataModule):
         **kwargs: Any,
     ) -> None:
         self.calibration, self.half_size, self.variant = calibration, bool(half_size), variant
-        super().__init__(root, **kwargs)
+        super().__init__(root, **kwargs)  # type: ignore[call-arg]
 
     def dataset_kwargs(self) -> dict[str, Any]:
         """``calibration``, ``half_size`` and ``variant``."""
-        return {"calibration": self.calibration, "half_size": self.half_size, "variant": self.variant}
+        return {**super().dataset_kwargs(), "calibration": self.calibration,  # type: ignore[misc]
+                "half_size": self.half_size, "variant": self.variant}
 
 
-class MiddleburyLegacyPatchDataModule(_MiddleburyPatchDataModule):
-    """Patch training on Middlebury 2001-2006 scenes (:class:`~stereo_lightning.data.datasets.MiddleburyLegacyDataset`).
-
-    Args:
-        root: the folder holding one year's scene folders.
-        year: 2001, 2003, 2005 or 2006.
-        disp_scale: ground-truth divisor for every scene (``None``: the per-year rule).
-        lr_check: derive ``nonocc`` from a left-right check when there is no mask file.
-        **kwargs: ``augmentation`` and the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
-    """
-
+class _MiddleburyLegacyOptions:
     dataset_class = MiddleburyLegacyDataset
     dataset_name: ClassVar[str] = "middlebury_legacy"
 
@@ -208,28 +141,121 @@ class MiddleburyLegacyPatchDataModule(_MiddleburyPatchDataModule):
         self, root: str, *, year: Year, disp_scale: float | None = None, lr_check: bool = True, **kwargs: Any
     ) -> None:
         self.year, self.disp_scale, self.lr_check = int(year), disp_scale, bool(lr_check)
-        super().__init__(root, **kwargs)
+        super().__init__(root, **kwargs)  # type: ignore[call-arg]
 
     def dataset_kwargs(self) -> dict[str, Any]:
         """``year``, ``disp_scale`` and ``lr_check``."""
-        return {"year": self.year, "disp_scale": self.disp_scale, "lr_check": self.lr_check}
+        return {**super().dataset_kwargs(), "year": self.year,  # type: ignore[misc]
+                "disp_scale": self.disp_scale, "lr_check": self.lr_check}
 
 
-class ETH3DPatchDataModule(_MiddleburyPatchDataModule):
+class _ETH3DOptions:
+    dataset_class = ETH3DDataset
+    dataset_name: ClassVar[str] = "eth3d"
+
+
+# ----------------------------------------------------------------------------------------------- patch training
+class _KittiPatchDataModule(PatchDataModule):
+    """KITTI patch defaults: bottom 350 rows, KITTI augmentation."""
+
+    augmentation_preset: ClassVar[AugmentationPreset] = "kitti"
+    bottom_crop: ClassVar[int | None] = 350
+
+    def __init__(
+        self,
+        root: str,
+        *,
+        crop_bottom: int | None = 350,
+        augmentation: PatchAugmentation = KITTI_AUGMENTATION,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(root, crop_bottom=crop_bottom, augmentation=augmentation, **kwargs)
+
+
+class _MiddleburyPatchDataModule(PatchDataModule):
+    """Middlebury patch defaults: whole images, Middlebury augmentation (``neg_high`` 6; MC-CNN accurate: 18)."""
+
+    augmentation_preset: ClassVar[AugmentationPreset] = "middlebury"
+
+    def __init__(self, root: str, *, augmentation: PatchAugmentation = MIDDLEBURY_AUGMENTATION, **kwargs: Any) -> None:
+        super().__init__(root, augmentation=augmentation, **kwargs)
+
+
+class Kitti2012PatchDataModule(_Kitti2012Options, _KittiPatchDataModule):
+    """Patch training on KITTI 2012 (:class:`~stereo_lightning.data.datasets.Kitti2012Dataset`).
+
+    Args:
+        root: the folder holding ``training/``.
+        gray_source: read the gray ``image_0/1`` views also for ``channels=3``.
+        ground_truth: ``all`` (``disp_occ``) or ``noc`` (``disp_noc``) as ``disp``.
+        num_val: validation frames of the seeded split (40 as the reference; ``None``: ``val_fraction``).
+        crop_bottom: bottom rows kept (350, the reference preprocessing; 0: whole images).
+        augmentation: the KITTI preset by default.
+        **kwargs: the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+    """
+
+
+class Kitti2015PatchDataModule(_Kitti2015Options, _KittiPatchDataModule):
+    """Patch training on KITTI 2015 (:class:`~stereo_lightning.data.datasets.Kitti2015Dataset`).
+
+    Args:
+        root: the folder holding ``training/``.
+        ground_truth: ``all`` (``disp_occ_0``) or ``noc`` (``disp_noc_0``) as ``disp``.
+        num_val: validation frames of the seeded split (40 as the reference; ``None``: ``val_fraction``).
+        crop_bottom: bottom rows kept (350, the reference preprocessing; 0: whole images).
+        augmentation: the KITTI preset by default.
+        **kwargs: the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+    """
+
+
+class MiddEval3PatchDataModule(_MiddEval3Options, _MiddleburyPatchDataModule):
+    """Patch training on MiddEval3 (:class:`~stereo_lightning.data.datasets.MiddEval3Dataset`).
+
+    Args:
+        root: the ``MiddEval3`` folder (holding ``trainingH/``).
+        resolution: ``Q``, ``H`` (the reference code's) or ``F``.
+        augmentation: the Middlebury preset by default.
+        **kwargs: the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+    """
+
+
+class Middlebury2014PatchDataModule(_Middlebury2014Options, _MiddleburyPatchDataModule):
+    """Patch training on the Middlebury 2014 scenes (:class:`~stereo_lightning.data.datasets.Middlebury2014Dataset`).
+
+    Args:
+        root: the folder holding the ``<Scene>-<calibration>`` folders.
+        calibration: ``imperfect`` (the reference's) or ``perfect``.
+        half_size: the reference's half-resolution preprocessing.
+        variant: right image / lighting variant (``lightings`` samples other exposures and lightings, with
+            ``augmentation.d_exp`` / ``d_light``).
+        augmentation: the Middlebury preset by default.
+        **kwargs: the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+    """
+
+
+class MiddleburyLegacyPatchDataModule(_MiddleburyLegacyOptions, _MiddleburyPatchDataModule):
+    """Patch training on Middlebury 2001-2006 scenes (:class:`~stereo_lightning.data.datasets.MiddleburyLegacyDataset`).
+
+    Args:
+        root: the folder holding one year's scene folders.
+        year: 2001, 2003, 2005 or 2006.
+        disp_scale: ground-truth divisor for every scene (``None``: the per-year rule).
+        lr_check: derive ``nonocc`` from a left-right check when there is no mask file.
+        augmentation: the Middlebury preset by default.
+        **kwargs: the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+    """
+
+
+class ETH3DPatchDataModule(_ETH3DOptions, _MiddleburyPatchDataModule):
     """Patch training on ETH3D two-view (:class:`~stereo_lightning.data.datasets.ETH3DDataset`).
 
     ETH3D is not part of the paper; its small disparities are closest to Middlebury, whose preset it uses.
 
     Args:
         root: the ETH3D folder.
-        **kwargs: ``augmentation`` and the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
+        augmentation: the Middlebury preset by default.
+        **kwargs: the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
     """
-
-    dataset_class = ETH3DDataset
-    dataset_name: ClassVar[str] = "eth3d"
-
-    def __init__(self, root: str, **kwargs: Any) -> None:
-        super().__init__(root, **kwargs)
 
 
 class ManifestPatchDataModule(_MiddleburyPatchDataModule):
@@ -301,64 +327,43 @@ class SyntheticPatchDataModule(PatchDataModule):
 
 # ---------------------------------------------------------------------------------------------- whole pairs
 class _KittiPairDataModule(DatasetPairDataModule):
-    """KITTI pair options (see the subclasses)."""
+    """KITTI pairs: ``subset`` picks ``training`` or ``testing`` (no ground truth, for submissions)."""
 
-    def __init__(
-        self,
-        root: str,
-        *,
-        subset: Literal["training", "testing"] = "training",
-        ground_truth: Literal["all", "noc"] = "all",
-        num_val: int | None = KITTI_NUM_VAL,
-        **kwargs: Any,
-    ) -> None:
-        self.subset, self.ground_truth, self.num_val = subset, ground_truth, num_val
+    def __init__(self, root: str, *, subset: Literal["training", "testing"] = "training", **kwargs: Any) -> None:
+        self.subset = subset
         super().__init__(root, **kwargs)
 
     def dataset_kwargs(self) -> dict[str, Any]:
-        """``subset``, ``ground_truth`` and ``num_val``."""
-        return {"subset": self.subset, "ground_truth": self.ground_truth, "num_val": self.num_val}
+        """``subset``."""
+        return {"subset": self.subset}
 
 
-class Kitti2012PairDataModule(_KittiPairDataModule):
+class Kitti2012PairDataModule(_Kitti2012Options, _KittiPairDataModule):
     """KITTI 2012 pairs for ``test`` / ``predict``.
 
     Args:
         root: the folder holding ``training/`` / ``testing/``.
         gray_source: read the gray ``image_0/1`` views also for ``channels=3``.
-        **kwargs: ``subset`` (``training`` / ``testing``), ``ground_truth``, ``num_val`` and the
-            :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
+        ground_truth: ``all`` or ``noc`` as ``disp``.
+        num_val: validation frames of the seeded split.
+        subset: ``training`` or ``testing``.
+        **kwargs: the :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
     """
 
-    dataset_class = Kitti2012Dataset
-    dataset_name: ClassVar[str] = "kitti2012"
 
-    def __init__(self, root: str, *, gray_source: bool = False, **kwargs: Any) -> None:
-        self.gray_source = bool(gray_source)
-        super().__init__(root, **kwargs)
-
-    def dataset_kwargs(self) -> dict[str, Any]:
-        """The KITTI options and ``gray_source``."""
-        return {**super().dataset_kwargs(), "gray_source": self.gray_source}
-
-
-class Kitti2015PairDataModule(_KittiPairDataModule):
+class Kitti2015PairDataModule(_Kitti2015Options, _KittiPairDataModule):
     """KITTI 2015 pairs for ``test`` / ``predict``.
 
     Args:
         root: the folder holding ``training/`` / ``testing/``.
-        **kwargs: ``subset``, ``ground_truth``, ``num_val`` and the
-            :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
+        ground_truth: ``all`` or ``noc`` as ``disp``.
+        num_val: validation frames of the seeded split.
+        subset: ``training`` or ``testing``.
+        **kwargs: the :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
     """
 
-    dataset_class = Kitti2015Dataset
-    dataset_name: ClassVar[str] = "kitti2015"
 
-    def __init__(self, root: str, **kwargs: Any) -> None:
-        super().__init__(root, **kwargs)
-
-
-class MiddEval3PairDataModule(DatasetPairDataModule):
+class MiddEval3PairDataModule(_MiddEval3Options, DatasetPairDataModule):
     """MiddEval3 pairs for ``test`` / ``predict``.
 
     Args:
@@ -368,26 +373,16 @@ class MiddEval3PairDataModule(DatasetPairDataModule):
         **kwargs: the :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
     """
 
-    dataset_class = MiddEval3Dataset
-    dataset_name: ClassVar[str] = "middeval3"
-
-    def __init__(
-        self,
-        root: str,
-        *,
-        resolution: Literal["Q", "H", "F"] = "H",
-        subset: Literal["training", "test"] = "training",
-        **kwargs: Any,
-    ) -> None:
-        self.resolution, self.subset = resolution, subset
+    def __init__(self, root: str, *, subset: Literal["training", "test"] = "training", **kwargs: Any) -> None:
+        self.subset = subset
         super().__init__(root, **kwargs)
 
     def dataset_kwargs(self) -> dict[str, Any]:
         """``resolution`` and ``subset``."""
-        return {"resolution": self.resolution, "subset": self.subset}
+        return {**super().dataset_kwargs(), "subset": self.subset}
 
 
-class Middlebury2014PairDataModule(DatasetPairDataModule):
+class Middlebury2014PairDataModule(_Middlebury2014Options, DatasetPairDataModule):
     """Middlebury 2014 pairs for ``test`` / ``predict``.
 
     Args:
@@ -398,27 +393,8 @@ class Middlebury2014PairDataModule(DatasetPairDataModule):
         **kwargs: the :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
     """
 
-    dataset_class = Middlebury2014Dataset
-    dataset_name: ClassVar[str] = "middlebury2014"
 
-    def __init__(
-        self,
-        root: str,
-        *,
-        calibration: Literal["imperfect", "perfect"] = "imperfect",
-        half_size: bool = True,
-        variant: str = "default",
-        **kwargs: Any,
-    ) -> None:
-        self.calibration, self.half_size, self.variant = calibration, bool(half_size), variant
-        super().__init__(root, **kwargs)
-
-    def dataset_kwargs(self) -> dict[str, Any]:
-        """``calibration``, ``half_size`` and ``variant``."""
-        return {"calibration": self.calibration, "half_size": self.half_size, "variant": self.variant}
-
-
-class MiddleburyLegacyPairDataModule(DatasetPairDataModule):
+class MiddleburyLegacyPairDataModule(_MiddleburyLegacyOptions, DatasetPairDataModule):
     """Middlebury 2001-2006 pairs for ``test`` / ``predict``.
 
     Args:
@@ -429,30 +405,11 @@ class MiddleburyLegacyPairDataModule(DatasetPairDataModule):
         **kwargs: the :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
     """
 
-    dataset_class = MiddleburyLegacyDataset
-    dataset_name: ClassVar[str] = "middlebury_legacy"
 
-    def __init__(
-        self, root: str, *, year: Year, disp_scale: float | None = None, lr_check: bool = True, **kwargs: Any
-    ) -> None:
-        self.year, self.disp_scale, self.lr_check = int(year), disp_scale, bool(lr_check)
-        super().__init__(root, **kwargs)
-
-    def dataset_kwargs(self) -> dict[str, Any]:
-        """``year``, ``disp_scale`` and ``lr_check``."""
-        return {"year": self.year, "disp_scale": self.disp_scale, "lr_check": self.lr_check}
-
-
-class ETH3DPairDataModule(DatasetPairDataModule):
+class ETH3DPairDataModule(_ETH3DOptions, DatasetPairDataModule):
     """ETH3D two-view pairs for ``test`` / ``predict``.
 
     Args:
         root: the ETH3D folder.
         **kwargs: the :class:`~stereo_lightning.data.pairs.DatasetPairDataModule` arguments.
     """
-
-    dataset_class = ETH3DDataset
-    dataset_name: ClassVar[str] = "eth3d"
-
-    def __init__(self, root: str, **kwargs: Any) -> None:
-        super().__init__(root, **kwargs)
