@@ -44,7 +44,6 @@ def test_config_fast_dev_run(config: Path, tmp_path: Path, monkeypatch: pytest.M
     if spec["model"]["class_path"].endswith("PipelineTask"):
         run_predict_config(config, spec, tmp_path)
         return
-    data = spec["data"]["init_args"]
     args = ["fit", "--config", str(config), "--trainer.fast_dev_run=true", "--trainer.accelerator=cpu",
             "--trainer.enable_progress_bar=false", "--data.num_workers=0"]
     name = dataset_name(spec["data"])

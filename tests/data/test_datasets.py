@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
+from stereo_lightning.data.datamodules import ValidationPairs
 from stereo_lightning.data.datasets import (
     DatasetLayoutError,
     ETH3DDataset,
@@ -33,7 +34,6 @@ from stereo_lightning.data.datasets.middlebury import (
     downsample_image_half,
     left_right_consistency,
 )
-from stereo_lightning.data.datamodules import ValidationPairs
 from stereo_lightning.data.patch_builder import build_patch_file
 from stereo_lightning.data.patches import PatchAugmentation, PatchPairDataset
 from stereo_lightning.data.splits import num_val_items, select_split, split_indices

@@ -127,7 +127,7 @@ def get_dataset_class(name: str) -> type:
     if cls is None:
         raise ImportError(f"dataset {name!r}: {module_name} has no attribute {class_name!r}")
     if not isinstance(cls, type):
-        raise ImportError(f"dataset {name!r}: {module_name}.{class_name} is not a class")
+        raise ImportError(f"dataset {name!r}: {module_name}.{class_name} is not a class")  # noqa: TRY004 - a bad import path
     return cls
 
 

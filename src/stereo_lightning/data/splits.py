@@ -41,7 +41,7 @@ def num_val_items(n: int, val_fraction: float = 0.2, num_val: int | None = None)
         return int(num_val)
     if not 0.0 <= val_fraction <= 1.0:
         raise ValueError(f"val_fraction must be in [0, 1], got {val_fraction}")
-    return min(n, int(math.floor(val_fraction * n + 0.5)))
+    return min(n, math.floor(val_fraction * n + 0.5))
 
 
 def split_indices(

@@ -19,7 +19,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, TypedDict
 
 import numpy as np
 import torch
@@ -29,12 +29,39 @@ from torch.utils.data import Dataset
 from stereo_lightning.data.checks import check_image_pair, check_sample_shapes
 from stereo_lightning.data.splits import select_split
 from stereo_lightning.data.transforms import to_channels
-from stereo_lightning.io import read_gray8, read_image
+from stereo_lightning.io import read_disparity, read_gray8, read_image
 from stereo_lightning.types import StereoSample
 
-__all__ = ["DatasetLayoutError", "SceneRecord", "StereoDataset", "gt_fields", "image_to_tensor", "read_nonocc_mask"]
+try:  # Python 3.11+
+    from typing import Unpack
+except ImportError:  # pragma: no cover - Python 3.10
+    from typing_extensions import Unpack
+
+__all__ = [
+    "DatasetLayoutError",
+    "DatasetOptions",
+    "SceneRecord",
+    "StereoDataset",
+    "Unpack",
+    "gt_fields",
+    "image_to_tensor",
+    "read_nonocc_mask",
+    "read_pfm_ground_truth",
+]
 
 Transform = Callable[[StereoSample], StereoSample]
+
+
+class DatasetOptions(TypedDict, total=False):
+    """Keyword arguments every dataset forwards to :class:`StereoDataset` (see its ``Args``)."""
+
+    split: Literal["all", "train", "val"]
+    ids: Sequence[str] | None
+    channels: Literal[1, 3]
+    val_fraction: float
+    split_seed: int
+    num_val: int | None
+    transform: Transform | None
 
 
 class DatasetLayoutError(ValueError):
@@ -113,6 +140,24 @@ def gt_fields(
     if disp_right is not None:
         out["disp_right"] = torch.from_numpy(np.ascontiguousarray(disp_right, dtype=np.float32)).unsqueeze(0)
     return out
+
+
+def read_pfm_ground_truth(files: Mapping[str, Path]) -> dict[str, Tensor]:
+    """The ground truth of a MiddEval3 / ETH3D style scene (:func:`gt_fields`); ``{}`` without ``files["disp"]``.
+
+    ``disp`` (and the optional ``disp_right``) are PFM files with ``inf`` where there is no ground truth; the
+    optional ``mask`` is read with :func:`read_nonocc_mask`.
+    """
+    if "disp" not in files:
+        return {}
+    disp, valid = read_disparity(files["disp"], "pfm", invalid="inf")
+    nonocc = read_nonocc_mask(files["mask"], disp.shape) if "mask" in files else None
+    disp_right = None
+    if "disp_right" in files:
+        disp_right, _ = read_disparity(files["disp_right"], "pfm", invalid="inf")
+        if disp_right.shape != disp.shape:
+            raise ValueError(f"{files['disp_right']}: shape {disp_right.shape} differs from {disp.shape}")
+    return gt_fields(disp, valid, nonocc, disp_right)
 
 
 class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]

@@ -3,15 +3,21 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import torch
 from torch import Tensor
 
-from stereo_lightning.data.datasets.base import SceneRecord, StereoDataset, Transform, gt_fields, read_nonocc_mask
-from stereo_lightning.io import read_disparity, read_middlebury_calib
+from stereo_lightning.data.datasets.base import (
+    DatasetOptions,
+    SceneRecord,
+    StereoDataset,
+    Unpack,
+    read_pfm_ground_truth,
+)
+from stereo_lightning.io import read_middlebury_calib
 
 __all__ = ["ETH3DDataset"]
 
@@ -46,20 +52,14 @@ class ETH3DDataset(StereoDataset):
     def __init__(
         self,
         root: str | Path,
-        split: Literal["all", "train", "val"] = "all",
-        ids: Sequence[str] | None = None,
-        channels: Literal[1, 3] = 3,
-        val_fraction: float = 0.2,
-        split_seed: int = 42,
         *,
         max_disp: int | None = None,
-        num_val: int | None = None,
-        transform: Transform | None = None,
+        **kwargs: Unpack[DatasetOptions],
     ) -> None:
         if max_disp is not None and max_disp <= 0:
             raise ValueError(f"ETH3DDataset: max_disp must be positive, got {max_disp}")
         self.max_disp_override = None if max_disp is None else int(max_disp)
-        super().__init__(root, split, ids, channels, val_fraction, split_seed, num_val=num_val, transform=transform)
+        super().__init__(root, **kwargs)
 
     def _options(self) -> dict[str, Any]:
         return {**super()._options(), "max_disp": self.max_disp_override}
@@ -96,18 +96,13 @@ class ETH3DDataset(StereoDataset):
         return records
 
     def _read_disparity(self, record: SceneRecord) -> dict[str, Tensor]:
-        files = record.files
-        if "disp" not in files:
-            return {}
-        disp, valid = read_disparity(files["disp"], "pfm", invalid="inf")
-        nonocc = read_nonocc_mask(files["mask"], disp.shape) if "mask" in files else None
-        return gt_fields(disp, valid, nonocc)
+        return read_pfm_ground_truth(record.files)
 
     def _max_disp(self, record: SceneRecord, gt: Mapping[str, Tensor]) -> int:
         if record.max_disp is not None:
             return int(record.max_disp)
         if "disp" in gt and bool(gt["valid"].any()):
-            return int(math.ceil(float(torch.max(gt["disp"])))) + 1
+            return math.ceil(float(torch.max(gt["disp"]))) + 1
         raise ValueError(
             f"ETH3DDataset: scene {record.id!r} has neither calib ndisp nor ground truth; pass max_disp"
         )

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
 import torch
 from torch import Tensor
 
-from stereo_lightning.data.datasets.base import SceneRecord, StereoDataset, Transform, gt_fields
+from stereo_lightning.data.datasets.base import DatasetOptions, SceneRecord, StereoDataset, Unpack, gt_fields
 from stereo_lightning.io import read_gray8, read_kitti_disparity
 
 __all__ = ["Kitti2012Dataset", "Kitti2015Dataset"]
@@ -32,17 +31,12 @@ class _KittiDataset(StereoDataset):
     def __init__(
         self,
         root: str | Path,
-        split: Literal["all", "train", "val"] = "all",
-        ids: Sequence[str] | None = None,
-        channels: Literal[1, 3] = 3,
-        val_fraction: float = 0.2,
-        split_seed: int = 42,
         *,
         subset: Literal["training", "testing"] = "training",
         num_val: int | None = KITTI_NUM_VAL,
         max_disp: int = KITTI_MAX_DISP,
         ground_truth: Literal["all", "noc"] = "all",
-        transform: Transform | None = None,
+        **kwargs: Unpack[DatasetOptions],
     ) -> None:
         if subset not in ("training", "testing"):
             raise ValueError(f"{type(self).__name__}: subset must be 'training' or 'testing', got {subset!r}")
@@ -54,9 +48,7 @@ class _KittiDataset(StereoDataset):
         self.subset = subset
         self.max_disp = int(max_disp)
         self._kitti_num_val = num_val
-        super().__init__(
-            root, split, ids, channels, val_fraction, split_seed, num_val=None, transform=transform
-        )
+        super().__init__(root, num_val=None, **kwargs)
 
     def _default_num_val(self) -> int | None:
         return self._kitti_num_val
@@ -176,24 +168,16 @@ class Kitti2012Dataset(_KittiDataset):
     def __init__(
         self,
         root: str | Path,
-        split: Literal["all", "train", "val"] = "all",
-        ids: Sequence[str] | None = None,
-        channels: Literal[1, 3] = 3,
-        val_fraction: float = 0.2,
-        split_seed: int = 42,
-        gray_source: bool = False,
         *,
+        gray_source: bool = False,
         subset: Literal["training", "testing"] = "training",
         num_val: int | None = KITTI_NUM_VAL,
         max_disp: int = KITTI_MAX_DISP,
         ground_truth: Literal["all", "noc"] = "all",
-        transform: Transform | None = None,
+        **kwargs: Unpack[DatasetOptions],
     ) -> None:
         self.gray_source = bool(gray_source)
-        super().__init__(
-            root, split, ids, channels, val_fraction, split_seed,
-            subset=subset, num_val=num_val, max_disp=max_disp, ground_truth=ground_truth, transform=transform,
-        )
+        super().__init__(root, subset=subset, num_val=num_val, max_disp=max_disp, ground_truth=ground_truth, **kwargs)
 
     def _options(self) -> dict[str, Any]:
         return {**super()._options(), "gray_source": self.gray_source}

@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from torch import Tensor
 
-from stereo_lightning.data.datasets.base import SceneRecord, StereoDataset, Transform, gt_fields
+from stereo_lightning.data.datasets.base import DatasetOptions, SceneRecord, StereoDataset, Unpack, gt_fields
 from stereo_lightning.io import read_disparity, read_gray8
 from stereo_lightning.types import StereoSample
 
@@ -60,16 +60,10 @@ class ManifestDataset(StereoDataset):
     def __init__(
         self,
         root: str | Path,
-        split: Literal["all", "train", "val"] = "all",
-        ids: Sequence[str] | None = None,
-        channels: Literal[1, 3] = 3,
-        val_fraction: float = 0.2,
-        split_seed: int = 42,
+        *,
         include: str | None = None,
         exclude: str | None = None,
-        *,
-        num_val: int | None = None,
-        transform: Transform | None = None,
+        **kwargs: Unpack[DatasetOptions],
     ) -> None:
         self.include = include
         self.exclude = exclude
@@ -78,7 +72,7 @@ class ManifestDataset(StereoDataset):
             self._exclude_re = None if exclude is None else re.compile(exclude)
         except re.error as err:
             raise ValueError(f"ManifestDataset: bad include/exclude regex: {err}") from err
-        super().__init__(root, split, ids, channels, val_fraction, split_seed, num_val=num_val, transform=transform)
+        super().__init__(root, **kwargs)
 
     def _options(self) -> dict[str, Any]:
         return {**super()._options(), "include": self.include, "exclude": self.exclude}
@@ -187,9 +181,7 @@ class ManifestDataset(StereoDataset):
     def _keep(self, sid: str, family: str) -> bool:
         if self._include_re is not None and not (self._include_re.search(sid) or self._include_re.search(family)):
             return False
-        if self._exclude_re is not None and (self._exclude_re.search(sid) or self._exclude_re.search(family)):
-            return False
-        return True
+        return not (self._exclude_re is not None and (self._exclude_re.search(sid) or self._exclude_re.search(family)))
 
     # ------------------------------------------------------------------------------- reading
     def _read_disparity(self, record: SceneRecord) -> dict[str, Tensor]:

@@ -13,12 +13,14 @@ import torch
 from torch import Tensor
 
 from stereo_lightning.data.datasets.base import (
+    DatasetOptions,
     SceneRecord,
     StereoDataset,
-    Transform,
+    Unpack,
     gt_fields,
     image_to_tensor,
     read_nonocc_mask,
+    read_pfm_ground_truth,
 )
 from stereo_lightning.data.transforms import half_disparity, half_image_array, half_nonocc
 from stereo_lightning.io import read_disparity, read_gray8, read_image, read_middlebury_calib
@@ -146,16 +148,10 @@ class MiddEval3Dataset(StereoDataset):
     def __init__(
         self,
         root: str | Path,
-        split: Split = "all",
-        ids: Sequence[str] | None = None,
-        channels: Literal[1, 3] = 3,
-        val_fraction: float = 0.2,
-        split_seed: int = 42,
+        *,
         resolution: Literal["Q", "H", "F"] = "H",
         subset: Literal["training", "test"] = "training",
-        *,
-        num_val: int | None = None,
-        transform: Transform | None = None,
+        **kwargs: Unpack[DatasetOptions],
     ) -> None:
         if resolution not in ("Q", "H", "F"):
             raise ValueError(f"MiddEval3Dataset: resolution must be 'Q', 'H' or 'F', got {resolution!r}")
@@ -163,7 +159,7 @@ class MiddEval3Dataset(StereoDataset):
             raise ValueError(f"MiddEval3Dataset: subset must be 'training' or 'test', got {subset!r}")
         self.resolution = resolution
         self.subset = subset
-        super().__init__(root, split, ids, channels, val_fraction, split_seed, num_val=num_val, transform=transform)
+        super().__init__(root, **kwargs)
 
     def _options(self) -> dict[str, Any]:
         return {**super()._options(), "resolution": self.resolution, "subset": self.subset}
@@ -191,17 +187,7 @@ class MiddEval3Dataset(StereoDataset):
         return records
 
     def _read_disparity(self, record: SceneRecord) -> dict[str, Tensor]:
-        files = record.files
-        if "disp" not in files:
-            return {}
-        disp, valid = read_disparity(files["disp"], "pfm", invalid="inf")
-        nonocc = read_nonocc_mask(files["mask"], disp.shape) if "mask" in files else None
-        disp_right = None
-        if "disp_right" in files:
-            disp_right, _ = read_disparity(files["disp_right"], "pfm", invalid="inf")
-            if disp_right.shape != disp.shape:
-                raise ValueError(f"{files['disp_right']}: shape {disp_right.shape} differs from {disp.shape}")
-        return gt_fields(disp, valid, nonocc, disp_right)
+        return read_pfm_ground_truth(record.files)
 
 
 # --------------------------------------------------------------------------------------------
@@ -256,17 +242,11 @@ class Middlebury2014Dataset(StereoDataset):
     def __init__(
         self,
         root: str | Path,
-        split: Split = "all",
-        ids: Sequence[str] | None = None,
-        channels: Literal[1, 3] = 3,
-        val_fraction: float = 0.2,
-        split_seed: int = 42,
+        *,
         calibration: Literal["imperfect", "perfect"] = "imperfect",
         half_size: bool = True,
         variant: str = "default",
-        *,
-        num_val: int | None = None,
-        transform: Transform | None = None,
+        **kwargs: Unpack[DatasetOptions],
     ) -> None:
         if calibration not in ("imperfect", "perfect"):
             raise ValueError(
@@ -282,7 +262,7 @@ class Middlebury2014Dataset(StereoDataset):
         self.variant = variant
         #: With ``variant="lightings"``: read the ambient pairs into ``sample["lightings"]`` (validation turns it off).
         self.with_lightings = True
-        super().__init__(root, split, ids, channels, val_fraction, split_seed, num_val=num_val, transform=transform)
+        super().__init__(root, **kwargs)
 
     def _options(self) -> dict[str, Any]:
         return {
@@ -330,7 +310,7 @@ class Middlebury2014Dataset(StereoDataset):
                 if (folder / name).is_file():
                     common[role] = folder / name
             ndisp = int(read_middlebury_calib(common["calib"])["ndisp"])
-            max_disp = int(math.ceil(ndisp / 2)) if self.half_size else ndisp
+            max_disp = math.ceil(ndisp / 2) if self.half_size else ndisp
             variants = self._variants(folder)
             if self.variant == "lightings":
                 records.append(self._lightings_record(scene, folder, variants, common, max_disp))
@@ -467,17 +447,11 @@ class MiddleburyLegacyDataset(StereoDataset):
         self,
         root: str | Path,
         year: Literal[2001, 2003, 2005, 2006],
-        split: Split = "all",
-        ids: Sequence[str] | None = None,
-        channels: Literal[1, 3] = 3,
-        val_fraction: float = 0.2,
-        split_seed: int = 42,
-        disp_scale: float | None = None,
         *,
+        disp_scale: float | None = None,
         max_disp: int | None = None,
         lr_check: bool = True,
-        num_val: int | None = None,
-        transform: Transform | None = None,
+        **kwargs: Unpack[DatasetOptions],
     ) -> None:
         if int(year) not in (2001, 2003, 2005, 2006):
             raise ValueError(f"MiddleburyLegacyDataset: year must be 2001, 2003, 2005 or 2006, got {year!r}")
@@ -489,7 +463,7 @@ class MiddleburyLegacyDataset(StereoDataset):
         self.disp_scale = None if disp_scale is None else float(disp_scale)
         self.max_disp_override = None if max_disp is None else int(max_disp)
         self.lr_check = bool(lr_check)
-        super().__init__(root, split, ids, channels, val_fraction, split_seed, num_val=num_val, transform=transform)
+        super().__init__(root, **kwargs)
 
     def _options(self) -> dict[str, Any]:
         return {
@@ -552,7 +526,7 @@ class MiddleburyLegacyDataset(StereoDataset):
             files, scale = found
             if self.disp_scale is not None:
                 scale = self.disp_scale
-            max_disp = self.max_disp_override or int(math.ceil(256.0 / scale))
+            max_disp = self.max_disp_override or math.ceil(256.0 / scale)
             records.append(SceneRecord(id=folder.name, files=files, max_disp=max_disp, meta={"scale": scale}))
         if not records:
             raise self._layout_error(f"no Middlebury {self.year} scene folders found in {self.root}")

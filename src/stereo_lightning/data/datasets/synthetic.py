@@ -26,12 +26,19 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import cv2
 import numpy as np
 
-from stereo_lightning.data.datasets.base import SceneRecord, StereoDataset, Transform, gt_fields, image_to_tensor
+from stereo_lightning.data.datasets.base import (
+    DatasetOptions,
+    SceneRecord,
+    StereoDataset,
+    Unpack,
+    gt_fields,
+    image_to_tensor,
+)
 from stereo_lightning.types import StereoSample
 
 __all__ = ["SyntheticStereoDataset", "render_synthetic_pair"]
@@ -340,16 +347,10 @@ class SyntheticStereoDataset(StereoDataset):
         width: int = 160,
         max_disp: int = 32,
         seed: int = 0,
-        split: Literal["all", "train", "val"] = "all",
-        ids: Sequence[str] | None = None,
-        channels: Literal[1, 3] = 3,
-        val_fraction: float = 0.2,
-        split_seed: int = 42,
         *,
         noise_std: float = 0.01,
         photometric: float = 0.05,
-        num_val: int | None = None,
-        transform: Transform | None = None,
+        **kwargs: Unpack[DatasetOptions],
     ) -> None:
         if root is not None:
             raise ValueError(f"SyntheticStereoDataset: root must be None (pairs are generated), got {root!r}")
@@ -365,7 +366,7 @@ class SyntheticStereoDataset(StereoDataset):
         self.seed = int(seed)
         self.noise_std = float(noise_std)
         self.photometric = float(photometric)
-        super().__init__(None, split, ids, channels, val_fraction, split_seed, num_val=num_val, transform=transform)
+        super().__init__(None, **kwargs)
 
     def _options(self) -> dict[str, Any]:
         return {
