@@ -20,6 +20,7 @@ if TYPE_CHECKING:
     from torch.utils.data import Dataset
 
     from stereo_lightning.data.augmentation import PatchAugmentation
+    from stereo_lightning.data.datamodules.patch import PatchDataModule
 
 #: Patch-sampling presets (the same names as :data:`stereo_lightning.data.datamodules.patch.AugmentationPreset`).
 AugmentationPreset = Literal["kitti", "middlebury"]
@@ -46,7 +47,7 @@ class DatasetEntry:
     pair_module: str | None = None
     needs_root: bool = True
 
-    def patch_module_class(self) -> type:
+    def patch_module_class(self) -> type[PatchDataModule]:
         """The patch data module class (imports Lightning)."""
         from stereo_lightning.data.datamodules import benchmarks
 
@@ -55,12 +56,12 @@ class DatasetEntry:
     @property
     def augmentation(self) -> AugmentationPreset:
         """Patch-sampling preset (:meth:`PatchAugmentation.kitti` or ``.middlebury``)."""
-        return self.patch_module_class().augmentation_preset  # type: ignore[no-any-return]
+        return self.patch_module_class().augmentation_preset
 
     @property
     def crop_bottom(self) -> int | None:
         """Rows kept at the bottom of every image for patches and validation (KITTI: 350); ``None``: all."""
-        return self.patch_module_class().bottom_crop  # type: ignore[no-any-return]
+        return self.patch_module_class().bottom_crop
 
 
 _ENTRIES: tuple[DatasetEntry, ...] = (

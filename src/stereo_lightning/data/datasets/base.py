@@ -41,6 +41,7 @@ __all__ = [
     "DatasetLayoutError",
     "DatasetOptions",
     "SceneRecord",
+    "SplitOptions",
     "StereoDataset",
     "Unpack",
     "gt_fields",
@@ -52,16 +53,21 @@ __all__ = [
 Transform = Callable[[StereoSample], StereoSample]
 
 
-class DatasetOptions(TypedDict, total=False):
-    """Keyword arguments every dataset forwards to :class:`StereoDataset` (see its ``Args``)."""
+class SplitOptions(TypedDict, total=False):
+    """Keyword arguments every dataset forwards to :class:`StereoDataset` (see its ``Args``), but ``num_val``."""
 
     split: Literal["all", "train", "val"]
     ids: Sequence[str] | None
     channels: Literal[1, 3]
     val_fraction: float
     split_seed: int
-    num_val: int | None
     transform: Transform | None
+
+
+class DatasetOptions(SplitOptions, total=False):
+    """:class:`SplitOptions` and ``num_val``: what a dataset without its own ``num_val`` default forwards."""
+
+    num_val: int | None
 
 
 class DatasetLayoutError(ValueError):

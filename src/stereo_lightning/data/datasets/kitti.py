@@ -8,7 +8,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor
 
-from stereo_lightning.data.datasets.base import DatasetOptions, SceneRecord, StereoDataset, Unpack, gt_fields
+from stereo_lightning.data.datasets.base import SceneRecord, SplitOptions, StereoDataset, Unpack, gt_fields
 from stereo_lightning.io import read_gray8, read_kitti_disparity
 
 __all__ = ["Kitti2012Dataset", "Kitti2015Dataset"]
@@ -36,7 +36,7 @@ class _KittiDataset(StereoDataset):
         num_val: int | None = KITTI_NUM_VAL,
         max_disp: int = KITTI_MAX_DISP,
         ground_truth: Literal["all", "noc"] = "all",
-        **kwargs: Unpack[DatasetOptions],
+        **kwargs: Unpack[SplitOptions],
     ) -> None:
         if subset not in ("training", "testing"):
             raise ValueError(f"{type(self).__name__}: subset must be 'training' or 'testing', got {subset!r}")
@@ -174,7 +174,7 @@ class Kitti2012Dataset(_KittiDataset):
         num_val: int | None = KITTI_NUM_VAL,
         max_disp: int = KITTI_MAX_DISP,
         ground_truth: Literal["all", "noc"] = "all",
-        **kwargs: Unpack[DatasetOptions],
+        **kwargs: Unpack[SplitOptions],
     ) -> None:
         self.gray_source = bool(gray_source)
         super().__init__(root, subset=subset, num_val=num_val, max_disp=max_disp, ground_truth=ground_truth, **kwargs)
