@@ -1,8 +1,10 @@
 """Datasets, paired transforms, patch files, patch-pair sampling and data modules.
 
 The names below are imported on first access, so that ``import stereo_lightning.data.datasets`` does not pull
-in Lightning. Dataset classes (``Kitti2015Dataset``, ``SyntheticStereoDataset``, ...) are importable from here
-as well; they come from :mod:`stereo_lightning.data.datasets`.
+in Lightning. Dataset classes (``Kitti2015Dataset``, ``SyntheticStereoDataset``, ...) and the benchmark data
+modules (``Kitti2015PatchDataModule``, ``MiddEval3PairDataModule``, ...) are importable from here as well; they come
+from :mod:`stereo_lightning.data.datasets` and :mod:`stereo_lightning.data.datamodules`, so a config can name
+``stereo_lightning.data.Kitti2015PatchDataModule``.
 """
 
 from __future__ import annotations
@@ -12,25 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from stereo_lightning.data.augmentation import PatchAugmentation
-    from stereo_lightning.data.datamodules import (
-        ETH3DPairDataModule,
-        ETH3DPatchDataModule,
-        Kitti2012PairDataModule,
-        Kitti2012PatchDataModule,
-        Kitti2015PairDataModule,
-        Kitti2015PatchDataModule,
-        ManifestPatchDataModule,
-        MiddEval3PairDataModule,
-        MiddEval3PatchDataModule,
-        Middlebury2014PairDataModule,
-        Middlebury2014PatchDataModule,
-        MiddleburyLegacyPairDataModule,
-        MiddleburyLegacyPatchDataModule,
-        PatchDataModule,
-        PatchPairDataModule,
-        SyntheticPatchDataModule,
-        ValidationPairs,
-    )
+    from stereo_lightning.data.datamodules import PatchDataModule, PatchPairDataModule, ValidationPairs
     from stereo_lightning.data.pairs import (
         DatasetPairDataModule,
         ImagePairDataset,
@@ -45,27 +29,13 @@ if TYPE_CHECKING:
 _DATAMODULES = "stereo_lightning.data.datamodules"
 _EXPORTS = {
     "DatasetPairDataModule": "stereo_lightning.data.pairs",
-    "ETH3DPairDataModule": _DATAMODULES,
-    "ETH3DPatchDataModule": _DATAMODULES,
     "EpochShuffleSampler": "stereo_lightning.data.samplers",
     "ImagePairDataset": "stereo_lightning.data.pairs",
-    "Kitti2012PairDataModule": _DATAMODULES,
-    "Kitti2012PatchDataModule": _DATAMODULES,
-    "Kitti2015PairDataModule": _DATAMODULES,
-    "Kitti2015PatchDataModule": _DATAMODULES,
-    "ManifestPatchDataModule": _DATAMODULES,
-    "MiddEval3PairDataModule": _DATAMODULES,
-    "MiddEval3PatchDataModule": _DATAMODULES,
-    "Middlebury2014PairDataModule": _DATAMODULES,
-    "Middlebury2014PatchDataModule": _DATAMODULES,
-    "MiddleburyLegacyPairDataModule": _DATAMODULES,
-    "MiddleburyLegacyPatchDataModule": _DATAMODULES,
     "PatchAugmentation": "stereo_lightning.data.augmentation",
     "PatchDataModule": _DATAMODULES,
     "PatchPairDataModule": _DATAMODULES,
     "PatchPairDataset": "stereo_lightning.data.patches",
     "StereoPairDataModule": "stereo_lightning.data.pairs",
-    "SyntheticPatchDataModule": _DATAMODULES,
     "ValidationPairs": _DATAMODULES,
     "build_patch_file": "stereo_lightning.data.patch_builder",
     "dataset_names": "stereo_lightning.data.registry",
@@ -75,29 +45,15 @@ _EXPORTS = {
     "scan_pair_folder": "stereo_lightning.data.pairs",
 }
 
-__all__ = [  # resolved lazily by __getattr__
+__all__ = [  # resolved lazily by __getattr__, as are the benchmark data modules and the dataset classes
     "DatasetPairDataModule",
-    "ETH3DPairDataModule",
-    "ETH3DPatchDataModule",
     "EpochShuffleSampler",
     "ImagePairDataset",
-    "Kitti2012PairDataModule",
-    "Kitti2012PatchDataModule",
-    "Kitti2015PairDataModule",
-    "Kitti2015PatchDataModule",
-    "ManifestPatchDataModule",
-    "MiddEval3PairDataModule",
-    "MiddEval3PatchDataModule",
-    "Middlebury2014PairDataModule",
-    "Middlebury2014PatchDataModule",
-    "MiddleburyLegacyPairDataModule",
-    "MiddleburyLegacyPatchDataModule",
     "PatchAugmentation",
     "PatchDataModule",
     "PatchPairDataModule",
     "PatchPairDataset",
     "StereoPairDataModule",
-    "SyntheticPatchDataModule",
     "ValidationPairs",
     "build_patch_file",
     "dataset_names",
@@ -107,15 +63,19 @@ __all__ = [  # resolved lazily by __getattr__
     "scan_pair_folder",
 ]
 
+#: Name suffix -> the package that defines those classes (``Kitti2015PatchDataModule``, ``Kitti2015Dataset``, ...).
+_BY_SUFFIX = (("DataModule", _DATAMODULES), ("Dataset", "stereo_lightning.data.datasets"))
+
 
 def __getattr__(name: str) -> Any:
     module = _EXPORTS.get(name)
     if module is not None:
         return getattr(importlib.import_module(module), name)
-    if name.endswith("Dataset") and not name.startswith("_"):
-        datasets = importlib.import_module("stereo_lightning.data.datasets")
-        if hasattr(datasets, name):
-            return getattr(datasets, name)
+    for suffix, package in _BY_SUFFIX:
+        if name.endswith(suffix) and not name.startswith("_"):
+            found = importlib.import_module(package)
+            if hasattr(found, name):
+                return getattr(found, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

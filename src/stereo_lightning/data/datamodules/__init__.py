@@ -9,50 +9,10 @@
 
 from __future__ import annotations
 
-from stereo_lightning.data.datamodules.benchmarks import (
-    ETH3DPairDataModule,
-    ETH3DPatchDataModule,
-    Kitti2012PairDataModule,
-    Kitti2012PatchDataModule,
-    Kitti2015PairDataModule,
-    Kitti2015PatchDataModule,
-    ManifestPatchDataModule,
-    MiddEval3PairDataModule,
-    MiddEval3PatchDataModule,
-    Middlebury2014PairDataModule,
-    Middlebury2014PatchDataModule,
-    MiddleburyLegacyPairDataModule,
-    MiddleburyLegacyPatchDataModule,
-    SyntheticPatchDataModule,
-)
-from stereo_lightning.data.datamodules.patch import (
-    AugmentationPreset,
-    PatchDataModule,
-    PatchPairDataModule,
-    ValidationPairs,
-    default_patch_path,
-    preset_augmentation,
-)
+from stereo_lightning.data.datamodules import benchmarks, patch
+from stereo_lightning.data.datamodules.benchmarks import *
+from stereo_lightning.data.datamodules.patch import *
 
-__all__ = [
-    "AugmentationPreset",
-    "ETH3DPairDataModule",
-    "ETH3DPatchDataModule",
-    "Kitti2012PairDataModule",
-    "Kitti2012PatchDataModule",
-    "Kitti2015PairDataModule",
-    "Kitti2015PatchDataModule",
-    "ManifestPatchDataModule",
-    "MiddEval3PairDataModule",
-    "MiddEval3PatchDataModule",
-    "Middlebury2014PairDataModule",
-    "Middlebury2014PatchDataModule",
-    "MiddleburyLegacyPairDataModule",
-    "MiddleburyLegacyPatchDataModule",
-    "PatchDataModule",
-    "PatchPairDataModule",
-    "SyntheticPatchDataModule",
-    "ValidationPairs",
-    "default_patch_path",
-    "preset_augmentation",
-]
+__all__: list[str] = []
+__all__ += benchmarks.__all__
+__all__ += patch.__all__
