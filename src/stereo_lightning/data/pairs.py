@@ -351,7 +351,7 @@ class StereoPairDataModule(LightningDataModule):
         self.include, self.exclude = include, exclude
         self.dataset, self.root, self.split, self.ids = dataset, root, split, ids
         self.max_disp = max_disp
-        self.channels = int(channels)
+        self.channels: Literal[1, 3] = channels
         self.crop_bottom = crop_bottom
         self.downscale = int(downscale)
         self.num_workers = int(num_workers)
@@ -365,7 +365,7 @@ class StereoPairDataModule(LightningDataModule):
             for path in paths:
                 if not path.is_file():
                     raise FileNotFoundError(f"StereoPairDataModule: image {path} not found")
-            return ImagePairDataset([PairRecord(_safe_id(paths[0].stem), *paths)], self.channels, self.max_disp)
+            return ImagePairDataset([PairRecord(_safe_id(paths[0].stem), paths[0], paths[1])], self.channels, self.max_disp)
         if self.source == "folder":
             assert self.folder is not None
             return ImagePairDataset(scan_pair_folder(self.folder), self.channels, self.max_disp)

@@ -241,7 +241,7 @@ def _as_dataset_list(datasets: Dataset | Sequence[Dataset]) -> list[Dataset]:
 
 
 def _crops_per_dataset(crop_bottom: int | None | Sequence[int | None], n: int) -> list[int | None]:
-    crops = list(crop_bottom) if isinstance(crop_bottom, (list, tuple)) else [crop_bottom] * n
+    crops: list[Any] = list(crop_bottom) if isinstance(crop_bottom, (list, tuple)) else [crop_bottom] * n
     if len(crops) != n:
         raise ValueError(f"crop_bottom: expected one value per dataset ({n}), got {len(crops)}")
     out: list[int | None] = []
@@ -436,7 +436,7 @@ def build_patch_file(
     # pid plus host: two nodes building onto a shared file system never write the same temporary file
     host = re.sub(r"[^A-Za-z0-9]+", "", socket.gethostname())[:32]
     tmp = out.with_suffix(f".tmp-{os.getpid()}{'-' + host if host else ''}.h5")
-    total = sum(len(ds) for ds in items)  # type: ignore[arg-type]
+    total = sum(len(ds) for ds in items)  # type: ignore[arg-type,misc]
     from tqdm import tqdm  # a dependency of lightning
 
     try:
