@@ -6,7 +6,9 @@
 * ``folder``: pairs found in a folder (:func:`scan_pair_folder`, layouts below);
 * ``manifest``: a ``scenes.json`` file (:class:`~stereo_lightning.data.datasets.ManifestDataset`), with ``include``
   / ``exclude`` regexes;
-* ``dataset`` + ``root`` (+ ``split``): a registered dataset (:func:`~stereo_lightning.data.registry.make_dataset`).
+* ``dataset`` + ``root`` (+ ``split``): a registered dataset (:func:`~stereo_lightning.data.registry.make_dataset`);
+  with typed dataset options, the benchmark subclasses of :class:`DatasetPairDataModule`
+  (:mod:`stereo_lightning.data.datamodules.benchmarks`, e.g. ``Kitti2015PairDataModule(root, subset="testing")``).
 
 Folder layouts, tried in this order::
 
@@ -22,31 +24,36 @@ Items are :class:`~stereo_lightning.types.StereoSample` dicts with ``channels`` 
 them to what its network expects), plus ``orig_size`` (``(2,)`` int64, the image size on disk), ``crop_top`` (rows
 removed at the top by ``crop_bottom``) and ``downscale`` (1 or 2). With ``downscale=2`` the images are halved
 (2×2 area average), ``max_disp`` becomes ``ceil(D / 2)`` and the ground truth is halved the way the Middlebury
-preprocessing does (disparities / 2, then the second-smallest valid value of each 2×2 block); the full-resolution
+preprocessing does (:class:`~stereo_lightning.data.transforms.HalfResolution`: disparities / 2, then the
+second-smallest valid value of each 2×2 block; non-occluded where all four full-size pixels are); the full-resolution
 ground truth stays in ``full_disp`` / ``full_valid`` / ``full_nonocc`` so a task can score the upsampled result at
 full resolution. Batches hold one pair (images differ in size).
 """
 
 from __future__ import annotations
 
-import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
-import cv2
-import numpy as np
 import torch
 from lightning.pytorch import LightningDataModule
-from torch import Tensor
 from torch.utils.data import DataLoader, Dataset
 
 from stereo_lightning.data.datasets.base import image_to_tensor
+from stereo_lightning.data.transforms import BottomCrop, HalfResolution
 from stereo_lightning.io import read_image, read_middlebury_calib
 
-__all__ = ["ImagePairDataset", "PairRecord", "StereoPairDataModule", "downscale_sample", "scan_pair_folder"]
+__all__ = [
+    "DatasetPairDataModule",
+    "ImagePairDataset",
+    "PairRecord",
+    "StereoPairDataModule",
+    "downscale_sample",
+    "scan_pair_folder",
+]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".pbm", ".bmp", ".tif", ".tiff", ".webp")
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -220,32 +227,6 @@ class ImagePairDataset(Dataset):  # type: ignore[type-arg]
         return {"id": rec.id, "left": left, "right": right, "max_disp": int(max_disp)}
 
 
-# ---------------------------------------------------------------------------------------------------- transforms
-def _half_image(image: Tensor) -> Tensor:
-    """``(C, H, W)`` -> ``(C, H // 2, W // 2)`` with 2×2 area averaging."""
-    c, h, w = image.shape
-    if h < 2 or w < 2:
-        raise ValueError(f"downscale: image of size {(h, w)} is too small to halve")
-    array = image.permute(1, 2, 0).numpy()
-    half = cv2.resize(array[: h - h % 2, : w - w % 2], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
-    half = half.reshape(h // 2, w // 2, c)
-    return torch.from_numpy(np.ascontiguousarray(half)).permute(2, 0, 1).contiguous()
-
-
-def _half_disparity(disp: Tensor, valid: Tensor, nonocc: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Middlebury half-size ground truth: ``disp / 2``, then the 2nd-smallest valid value of each 2×2 block."""
-    h, w = disp.shape[-2:]
-    h2, w2 = h // 2, w // 2
-    d = torch.where(valid, disp[0] / 2, torch.tensor(float("inf")))[: 2 * h2, : 2 * w2]
-    blocks = d.reshape(h2, 2, w2, 2).permute(0, 2, 1, 3).reshape(h2, w2, 4)
-    second = blocks.sort(dim=-1).values[..., 1]
-    half_valid = torch.isfinite(second)
-    noc = nonocc[: 2 * h2, : 2 * w2].reshape(h2, 2, w2, 2).permute(0, 2, 1, 3).reshape(h2, w2, 4)
-    half_nonocc = (noc.sum(dim=-1) >= 2) & half_valid
-    half_disp = torch.where(half_valid, second, torch.zeros_like(second)).unsqueeze(0)
-    return half_disp, half_valid, half_nonocc
-
-
 def downscale_sample(sample: Mapping[str, Any]) -> dict[str, Any]:
     """Halve a sample (images, ``max_disp``, ground truth), keeping the full-resolution ground truth.
 
@@ -253,30 +234,11 @@ def downscale_sample(sample: Mapping[str, Any]) -> dict[str, Any]:
         sample: a :class:`~stereo_lightning.types.StereoSample`.
 
     Returns:
-        A new dict: half-size ``left``/``right``, ``max_disp = ceil(D / 2)``, half-size ``disp``/``valid``/``nonocc``
-        (module docstring) and ``full_disp``/``full_valid``/``full_nonocc`` when the sample has ground truth.
+        A new dict (:class:`~stereo_lightning.data.transforms.HalfResolution`): half-size ``left``/``right``,
+        ``max_disp = ceil(D / 2)``, half-size ``disp``/``valid``/``nonocc`` and ``full_disp``/``full_valid``/
+        ``full_nonocc`` when the sample has ground truth.
     """
-    out = dict(sample)
-    out["left"], out["right"] = _half_image(sample["left"]), _half_image(sample["right"])
-    out["max_disp"] = int(math.ceil(int(sample["max_disp"]) / 2))
-    out.pop("disp_right", None)
-    if "disp" in sample:
-        out["full_disp"], out["full_valid"], out["full_nonocc"] = sample["disp"], sample["valid"], sample["nonocc"]
-        out["disp"], out["valid"], out["nonocc"] = _half_disparity(sample["disp"], sample["valid"], sample["nonocc"])
-    return out
-
-
-def _crop_top(sample: dict[str, Any], keep: int) -> dict[str, Any]:
-    height = int(sample["left"].shape[-2])
-    top = max(0, height - keep)
-    if top == 0:
-        return sample
-    out = dict(sample)
-    for key, value in sample.items():
-        if isinstance(value, Tensor) and value.dim() >= 2 and value.shape[-2] == height and key != "orig_size":
-            out[key] = value[..., top:, :]
-    out["crop_top"] = top
-    return out
+    return HalfResolution(keep_full=True)(sample)
 
 
 class _PreparedPairs(Dataset):  # type: ignore[type-arg]
@@ -308,7 +270,9 @@ class _PreparedPairs(Dataset):  # type: ignore[type-arg]
         if self.max_disp is not None:
             sample["max_disp"] = int(self.max_disp)
         if self.crop_bottom is not None:
-            sample = _crop_top(sample, self.crop_bottom)
+            crop = BottomCrop(self.crop_bottom)
+            sample = crop(sample)
+            sample["crop_top"] = crop.top(height)
         if self.downscale == 2:
             sample = downscale_sample(sample)
         return sample
@@ -328,7 +292,6 @@ class StereoPairDataModule(LightningDataModule):
         root: the dataset root.
         split: ``all``, ``train`` or ``val`` part of a registered dataset's split.
         ids: explicit sample ids (manifest and registered datasets).
-        dataset_options: more keyword arguments of the dataset class (e.g. ``{"subset": "testing"}``).
         max_disp: exclusive disparity bound overriding every pair's (required for pairs without a ``calib.txt``).
         channels: image channels of the samples (3 RGB or 1 gray); the task converts to its network's.
         crop_bottom: keep only the bottom rows of every image (KITTI: 350, as the reference code); the task pastes
@@ -352,7 +315,6 @@ class StereoPairDataModule(LightningDataModule):
         root: str | None = None,
         split: Literal["all", "train", "val"] = "all",
         ids: list[str] | None = None,
-        dataset_options: dict[str, Any] | None = None,
         max_disp: int | None = None,
         channels: Literal[1, 3] = 3,
         crop_bottom: int | None = None,
@@ -388,9 +350,8 @@ class StereoPairDataModule(LightningDataModule):
         self.left, self.right, self.folder, self.manifest = left, right, folder, manifest
         self.include, self.exclude = include, exclude
         self.dataset, self.root, self.split, self.ids = dataset, root, split, ids
-        self.dataset_options = dict(dataset_options or {})
         self.max_disp = max_disp
-        self.channels = int(channels)
+        self.channels: Literal[1, 3] = channels
         self.crop_bottom = crop_bottom
         self.downscale = int(downscale)
         self.num_workers = int(num_workers)
@@ -404,7 +365,7 @@ class StereoPairDataModule(LightningDataModule):
             for path in paths:
                 if not path.is_file():
                     raise FileNotFoundError(f"StereoPairDataModule: image {path} not found")
-            return ImagePairDataset([PairRecord(_safe_id(paths[0].stem), *paths)], self.channels, self.max_disp)
+            return ImagePairDataset([PairRecord(_safe_id(paths[0].stem), paths[0], paths[1])], self.channels, self.max_disp)
         if self.source == "folder":
             assert self.folder is not None
             return ImagePairDataset(scan_pair_folder(self.folder), self.channels, self.max_disp)
@@ -415,9 +376,9 @@ class StereoPairDataModule(LightningDataModule):
             if not path.is_file():
                 raise FileNotFoundError(f"StereoPairDataModule: manifest {path} not found")
             return make_dataset("manifest", str(path), include=self.include, exclude=self.exclude, ids=self.ids,
-                                channels=self.channels, **self.dataset_options)
+                                channels=self.channels)
         assert self.dataset is not None
-        options = {"split": self.split, "ids": self.ids, "channels": self.channels, **self.dataset_options}
+        options = {"split": self.split, "ids": self.ids, "channels": self.channels}
         return make_dataset(self.dataset, self.root, **options)
 
     @property
@@ -448,3 +409,49 @@ class StereoPairDataModule(LightningDataModule):
     def val_dataloader(self) -> DataLoader:
         """One pair per batch (needs ground truth)."""
         return self._loader()
+
+
+class DatasetPairDataModule(StereoPairDataModule):
+    """Whole pairs of one benchmark dataset (base of the ``<Benchmark>PairDataModule`` classes).
+
+    Subclasses set :attr:`dataset_class` / :attr:`dataset_name` and return their typed options from
+    :meth:`dataset_kwargs`.
+
+    Args:
+        root: the dataset root.
+        split: ``all``, ``train`` or ``val`` part of the dataset's seeded split.
+        ids: explicit sample ids (override ``split``).
+        max_disp: exclusive disparity bound overriding every pair's.
+        channels: image channels of the samples (3 RGB or 1 gray).
+        crop_bottom: keep only the bottom rows of every image.
+        downscale: 1, or 2 to run at half resolution.
+        num_workers: data loader workers.
+    """
+
+    dataset_class: ClassVar[type[Dataset] | None] = None
+    dataset_name: ClassVar[str] = "dataset"
+
+    def __init__(
+        self,
+        root: str,
+        split: Literal["all", "train", "val"] = "all",
+        ids: list[str] | None = None,
+        max_disp: int | None = None,
+        channels: Literal[1, 3] = 3,
+        crop_bottom: int | None = None,
+        downscale: Literal[1, 2] = 1,
+        num_workers: int = 0,
+    ) -> None:
+        super().__init__(dataset=self.dataset_name, root=root, split=split, ids=ids, max_disp=max_disp,
+                         channels=channels, crop_bottom=crop_bottom, downscale=downscale, num_workers=num_workers)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """The dataset's own constructor arguments (subclasses return their typed ``__init__`` options)."""
+        return {}
+
+    def build_dataset(self) -> Dataset:
+        """The benchmark dataset with this module's split, ids, channels and options."""
+        if self.dataset_class is None:
+            raise TypeError(f"{type(self).__name__}: no dataset_class; use a benchmark pair data module")
+        return self.dataset_class(self.root, split=self.split, ids=self.ids, channels=self.channels,  # type: ignore[call-arg]
+                                  **self.dataset_kwargs())
