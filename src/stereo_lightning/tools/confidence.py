@@ -35,6 +35,8 @@ from stereo_lightning.metrics.confidence import (
     sparsification_auc_optimal,
     sparsification_curve,
 )
+from stereo_lightning.models.loading import PretrainedName
+from stereo_lightning.postprocess.runner import network_input
 
 log = logging.getLogger(__name__)
 
@@ -183,16 +185,6 @@ def _log_tensorboard(folder: str | Path, summary: Mapping[str, Mapping[str, Any]
         writer.close()
 
 
-def _network_inputs(network: Any, image: Tensor) -> Tensor:
-    """``(1, C, H, W)`` image in ``[0, 1]`` -> the network's channel count, normalised image by image."""
-    from stereo_lightning.data.transforms import normalize_image, to_gray
-
-    x = image.unsqueeze(0) if image.dim() == 3 else image
-    x = x.to(next(network.parameters()).device)
-    x = to_gray(x) if network.in_channels == 1 else x.expand(-1, network.in_channels, -1, -1)
-    return normalize_image(x)
-
-
 def evaluate_pair(
     network: Any,
     pipeline: Any,
@@ -222,8 +214,8 @@ def evaluate_pair(
     start = time.perf_counter()
     max_disp = int(sample["max_disp"])
     with torch.inference_mode():
-        left = _network_inputs(network, sample["left"])
-        right = _network_inputs(network, sample["right"])
+        left = network_input(network, sample["left"][None])
+        right = network_input(network, sample["right"][None])
         cost_left, cost_right = network.cost_volume(left, right, max_disp)
         arms = pipeline.arms(left, right)
         post_right = pipeline.select(cost_right, 1, left, right, arms)[0]
@@ -248,7 +240,7 @@ def confidence(
     manifest: str | None = "../shared/realdata/scenes.json",
     include: str | None = "Middlebury",
     exclude: str | None = None,
-    pretrained: str | None = "mccnn_fast_mb",
+    pretrained: PretrainedName | None = "mccnn_fast_mb",
     checkpoint: str | None = None,
     preset: str = "middlebury_fast",
     gdn_checkpoint: str | None = None,
@@ -281,12 +273,14 @@ def confidence(
     from tqdm import tqdm
 
     from stereo_lightning.data.pairs import StereoPairDataModule
+    from stereo_lightning.io import write_image
+    from stereo_lightning.models.loading import build_network
     from stereo_lightning.postprocess.pipeline import StereoPipeline
-    from stereo_lightning.tasks.pipeline import PipelineTask, write_rows_json
+    from stereo_lightning.reporting import write_rows_json, write_text
 
     if pretrained is not None and checkpoint is not None:
         pretrained = None
-    network = PipelineTask._build_network(None, checkpoint, pretrained, None).eval()
+    network = build_network(None, checkpoint, pretrained, None, owner="confidence").eval()
     pipeline = StereoPipeline.preset(preset)
     gdn = None
     if gdn_checkpoint is not None:
@@ -314,9 +308,7 @@ def confidence(
     if output_dir is not None:
         folder = Path(output_dir)
         write_rows_json(folder / "confidence.json", {"pairs": rows, "summary": summary})
-        from stereo_lightning.io import _atomic_write_bytes, write_image
-
-        _atomic_write_bytes(folder / "confidence.md", (table + "\n").encode())
+        write_text(folder / "confidence.md", table + "\n")
         picture = curves_picture(summary, fractions, f"sparsification, {len(rows)} pairs")
         write_image(folder / "sparsification.png", picture)
         if tensorboard:
