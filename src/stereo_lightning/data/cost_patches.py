@@ -20,7 +20,7 @@ and one *shard* file per image in ``<name>.parts-<fp12>/`` (the data the virtual
 
     /volume   float16 (H, W, D) chunked (CHUNK_ROWS, CHUNK_COLS, D), compressed
     /samples  float32 (n, 4)
-    attrs: fingerprint, index, id, max_disp, num_dropped, complete
+    attrs: fingerprint, index, id, max_disp, num_dropped, rank (of the writer), complete
 
 **Layout.** ``(H, W, D)`` with ``(8, 8, D)`` chunks: a 9×9×D window touches at most 3×3 chunks whose D
 values are contiguous. ``benchmarks/bench_cost_patches.py`` measures it against ``(D, H, W)`` / ``(D, 16, 16)``
@@ -265,6 +265,7 @@ def image_shard(
     scene_id: str,
     num_dropped: int = 0,
     compression: str | None = "lzf",
+    rank: int = 0,
 ) -> None:
     """Write the shard of one image atomically (temporary file, fsync, rename).
 
@@ -277,6 +278,7 @@ def image_shard(
         scene_id: the sample's id.
         num_dropped: ground-truth pixels left out for ``d > D - 1``.
         compression: ``"lzf"``, ``"gzip"`` or ``None``.
+        rank: global rank of the writing process (stored for bookkeeping).
     """
     if compression not in COMPRESSIONS:
         raise ValueError(f"compression: expected 'lzf', 'gzip' or None, got {compression!r}")
@@ -290,7 +292,8 @@ def image_shard(
                              compression=compression)
             f.create_dataset("samples", data=np.asarray(samples, np.float32).reshape(-1, 4))
             f.attrs.update({"fingerprint": fingerprint, "index": int(index), "id": str(scene_id),
-                            "max_disp": int(d), "num_dropped": int(num_dropped), "format_version": FORMAT_VERSION})
+                            "max_disp": int(d), "num_dropped": int(num_dropped), "format_version": FORMAT_VERSION,
+                            "rank": int(rank)})
             f.flush()
             f.attrs["complete"] = True
         _commit(tmp, path)

@@ -151,7 +151,8 @@ class CostVolumeExportTask(pl.LightningModule):
         samples, dropped = image_samples(sample, num_disp, k, what)
         volume = aggregated_left_cost(self.network, self.pipeline, left, right, num_disp, dtype=self.compute_dtype)
         image_shard(shard_path(self.parts, k), volume.cpu().numpy(), samples, fingerprint=self.fingerprint,
-                    index=k, scene_id=str(sample.get("id", k)), num_dropped=dropped, compression=self.compression)
+                    index=k, scene_id=str(sample.get("id", k)), num_dropped=dropped, compression=self.compression,
+                    rank=self.global_rank)
         return {"index": k, "samples": int(samples.shape[0]), "seconds": time.perf_counter() - start}
 
 
