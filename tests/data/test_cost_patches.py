@@ -363,3 +363,20 @@ def test_load_matching_network_sources(tmp_path: Path) -> None:
     pytest.importorskip("mc_cnn")
     fast = load_matching_network("mccnn_fast_mb")
     assert type(fast).__name__ == "MCCNNFast" and not fast.training
+
+
+def test_build_cost_patches_command_with_a_pretrained_name(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("mc_cnn")
+    from jsonargparse import CLI
+
+    from stereo_lightning.tools.build_cost_patches import build_cost_patches
+
+    args = ["--matching", "mccnn_fast_mb", "--dataset", "synthetic", "--preset", "middlebury_fast",
+            "--split", "all", "--dataset_options", '{"num_pairs": 2, "height": 32, "width": 48, "max_disp": 16}',
+            "--cache_dir", str(tmp_path), "--accelerator", "cpu", "--progress", "false"]
+    out = Path(CLI(build_cost_patches, as_positional=False, args=args))
+    assert out.parent == tmp_path and out.name.startswith("synthetic_")
+    info = read_cost_patch_info(out)
+    assert info["num_images"] == 2 and info["num_disp"] == 16
+    assert info["source"]["network"] == cost_patches.network_fingerprint(load_matching_network("mccnn_fast_mb"))
+    assert "2 images" in capsys.readouterr().out
