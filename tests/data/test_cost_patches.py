@@ -14,6 +14,7 @@ import h5py
 import numpy as np
 import pytest
 import torch
+from lightning.pytorch import LightningModule, Trainer
 from torch.utils.data import DataLoader, Dataset
 
 from stereo_lightning.data import cost_patches
@@ -36,6 +37,7 @@ from stereo_lightning.data.cost_patches import (
     shard_path,
 )
 from stereo_lightning.data.datasets.synthetic import SyntheticStereoDataset
+from stereo_lightning.data.patches import EpochShuffleSampler
 from stereo_lightning.models.matching.mccnn import MCCNNFast
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 from stereo_lightning.tasks.cost_volume_export import build_cost_patch_file, load_matching_network
@@ -253,7 +255,7 @@ def _run_script(tmp_path: Path, body: str, timeout: float = 240) -> subprocess.C
         torch.set_num_threads(1)
     """) + textwrap.dedent(body))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO / "src")}
-    return subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True,
+    return subprocess.run([sys.executable, str(script)], check=False, cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -304,10 +306,10 @@ def test_two_process_ddp_writes_per_rank_shards_and_rank0_joins_them(tmp_path: P
 
 
 def _datamodule(tmp_path: Path, **kwargs: Any) -> CostPatchDataModule:
-    defaults: dict[str, Any] = dict(matching=_net(), train_dataset=_data(), pipeline=_pipe(),
-                                    val_dataset=_data(num_pairs=1, seed=9), num_disp=16, batch_size=64,
-                                    cache_dir=str(tmp_path / "cache"), return_position=True, progress=False,
-                                    build_accelerator="cpu")
+    defaults: dict[str, Any] = {"matching": _net(), "train_dataset": _data(), "pipeline": _pipe(),
+                                "val_dataset": _data(num_pairs=1, seed=9), "num_disp": 16, "batch_size": 64,
+                                "cache_dir": str(tmp_path / "cache"), "return_position": True, "progress": False,
+                                "build_accelerator": "cpu"}
     defaults.update(kwargs)
     return CostPatchDataModule(**defaults)
 
@@ -380,3 +382,39 @@ def test_build_cost_patches_command_with_a_pretrained_name(tmp_path: Path, capsy
     assert info["num_images"] == 2 and info["num_disp"] == 16
     assert info["source"]["network"] == cost_patches.network_fingerprint(load_matching_network("mccnn_fast_mb"))
     assert "2 images" in capsys.readouterr().out
+
+
+class _Recorder(LightningModule):
+    """Consumes cost-patch batches and records the samples seen in each epoch."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.zeros(()))
+        self.seen: dict[int, list[tuple[int, int, int]]] = {}
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        rows = [(int(k), int(r), int(c)) for k, (r, c) in zip(batch["image"], batch["pos"])]
+        self.seen.setdefault(self.current_epoch, []).extend(rows)
+        return (self.weight * batch["cost"].mean()) ** 2
+
+    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
+        assert batch["left"].dim() == 4 and batch["disp"].shape[0] == 1
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        return torch.optim.SGD(self.parameters(), lr=0.1)
+
+
+def test_fit_builds_the_file_in_prepare_data_and_lightning_drives_the_epoch_shuffle(tmp_path: Path) -> None:
+    dm = _datamodule(tmp_path, batch_size=256)
+    model = _Recorder()
+    trainer = Trainer(accelerator="cpu", devices=1, max_epochs=2, logger=False, enable_checkpointing=False,
+                      enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0)
+    trainer.fit(model, datamodule=dm)
+    assert cost_patch_file_status(dm.cost_patch_path, dm.fingerprint) == "current"
+    with h5py.File(dm.cost_patch_path, "r") as f:
+        table = sorted(tuple(int(v) for v in row[:3]) for row in f["samples"][()])
+    assert sorted(model.seen[0]) == table and sorted(model.seen[1]) == table and model.seen[0] != model.seen[1]
+    # Under DDP every rank takes its share of the same shuffled order.
+    assert dm.train_set is not None
+    shares = [list(EpochShuffleSampler(dm.train_set, num_replicas=2, rank=r, seed=0)) for r in (0, 1)]
+    assert sorted(i for share in shares for _, i in share)[: len(dm.train_set)] == list(range(len(dm.train_set)))

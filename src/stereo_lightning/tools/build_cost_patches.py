@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from typing import Any, Literal
 
-_DTYPES = {"float32": None, "bfloat16": "bfloat16", "float16": "float16"}
+_DTYPES = ("float32", "bfloat16", "float16")
 
 
 def build_cost_patches(
@@ -90,15 +90,15 @@ def build_cost_patches(
     crop = default_crop_bottom(dataset) if crop_bottom is None else crop_bottom
     dm = CostPatchDataModule(matching, images, pipeline, cost_patches=output, cache_dir=cache_dir,
                              crop_bottom=crop or None, max_disp=max_disp, compression=compression)
-    compute = getattr(torch, _DTYPES[dtype]) if _DTYPES[dtype] else None
+    compute = None if dtype == "float32" else getattr(torch, dtype)
     out = build_cost_patch_file(dm.network, pipeline, images, dm.cost_patch_path, max_disp=max_disp,
                                 crop_bottom=crop or None, compression=compression, dtype=compute, force=force,
                                 accelerator=accelerator, devices=devices, num_nodes=num_nodes, strategy=strategy,
                                 num_workers=num_workers, progress=progress)
-    from lightning.pytorch.utilities.rank_zero import rank_zero_only
+    from lightning.fabric.utilities.rank_zero import rank_zero_only
 
     info = read_cost_patch_info(out)
-    if rank_zero_only.rank != 0:
+    if getattr(rank_zero_only, "rank", 0) != 0:
         return str(out)
     size_mb = (os.path.getsize(out) + sum(p.stat().st_size for p in out.parent.glob(
         f"{out.stem}.parts-{info['fingerprint'][:12]}/*.h5"))) / 2**20
