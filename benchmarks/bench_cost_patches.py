@@ -40,6 +40,7 @@ from typing import Any
 import h5py
 import numpy as np
 import torch
+from bench_postprocess import _rss_peak_reset, _status_kb  # same folder: run as benchmarks/bench_cost_patches.py
 
 from stereo_lightning.data.cost_patch_datamodule import CostPatchDataset
 from stereo_lightning.data.cost_patches import read_cost_patch_info, shard_dir, shard_path
@@ -51,23 +52,6 @@ from stereo_lightning.tasks.cost_volume_export import build_cost_patch_file
 
 SIZES = {"quick": (64, 160, 32, "kitti2015_fast"), "middlebury": (500, 700, 128, "middlebury_fast"),
          "kitti": (375, 1242, 228, "kitti2015_fast")}
-
-
-def _status_kb(key: str) -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith(key + ":"):
-                return float(line.split()[1])
-    return float("nan")
-
-
-def _reset_peak() -> bool:
-    try:
-        with open("/proc/self/clear_refs", "w") as f:
-            f.write("5")
-        return True
-    except OSError:
-        return False
 
 
 def _network() -> tuple[torch.nn.Module, str]:
@@ -89,7 +73,7 @@ def bench_build(name: str, network: torch.nn.Module, workdir: Path) -> dict[str,
     start = time.perf_counter()
     data[0]  # the pair is procedural: its rendering, part of every build below, is timed on its own
     render_s = time.perf_counter() - start
-    can_reset = _reset_peak()
+    can_reset = _rss_peak_reset()
     base = _status_kb("VmRSS")
     start = time.perf_counter()
     build_cost_patch_file(network, pipeline, data, path, accelerator="cpu", progress=False)
