@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import subprocess
@@ -418,3 +419,35 @@ def test_fit_builds_the_file_in_prepare_data_and_lightning_drives_the_epoch_shuf
     assert dm.train_set is not None
     shares = [list(EpochShuffleSampler(dm.train_set, num_replicas=2, rank=r, seed=0)) for r in (0, 1)]
     assert sorted(i for share in shares for _, i in share)[: len(dm.train_set)] == list(range(len(dm.train_set)))
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(sys.platform != "linux", reason="gloo DDP test written for Linux")
+def test_two_process_ddp_fit_builds_once_and_splits_each_epoch(tmp_path: Path) -> None:
+    proc = _run_script(tmp_path, f"""
+        import json
+        from pathlib import Path
+        from lightning.pytorch import Trainer
+        from tests.data.test_cost_patches import _Recorder, _datamodule
+        dm = _datamodule(Path({str(tmp_path)!r}), batch_size=256)
+        model = _Recorder()
+        trainer = Trainer(accelerator="cpu", devices=2, strategy="ddp", max_epochs=2, logger=False,
+                          enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                          num_sanity_val_steps=0)
+        trainer.fit(model, datamodule=dm)
+        Path(f"seen{{trainer.global_rank}}.json").write_text(json.dumps({{"path": str(dm.cost_patch_path),
+                                                                         "seen": model.seen}}))
+    """)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ranks = [json.loads((tmp_path / f"seen{r}.json").read_text()) for r in (0, 1)]
+    path = Path(ranks[0]["path"])
+    assert ranks[1]["path"] == str(path) and cost_patch_file_status(path) == "current"
+    with h5py.File(path, "r") as f:
+        table = sorted(tuple(int(v) for v in row[:3]) for row in f["samples"][()])
+    for epoch in ("0", "1"):
+        shares = [[tuple(s) for s in r["seen"][epoch]] for r in ranks]
+        assert len(shares[0]) == len(shares[1]) == (len(table) + 1) // 2
+        assert set(shares[0]) | set(shares[1]) == set(table)
+        if len(table) % 2 == 0:
+            assert sorted(shares[0] + shares[1]) == table  # disjoint shares, nothing repeated
+    assert ranks[0]["seen"]["0"] != ranks[0]["seen"]["1"]
