@@ -22,9 +22,10 @@ and one *shard* file per image in ``<name>.parts-<fp12>/`` (the data the virtual
     /samples  float32 (n, 4)
     attrs: fingerprint, index, id, max_disp, num_dropped, rank (of the writer), complete
 
-**Layout.** ``(H, W, D)`` with ``(8, 8, D)`` chunks: a 9×9×D window touches at most 3×3 chunks whose D
+**Layout.** ``(H, W, D)`` with ``(8, 8, D)`` chunks, lzf: a 9×9×D window touches at most 3×3 chunks whose D
 values are contiguous. ``benchmarks/bench_cost_patches.py`` measures it against ``(D, H, W)`` / ``(D, 16, 16)``
-chunks and other sizes (numbers in :data:`CHUNKS`).
+chunks, other sizes, gzip and no compression (numbers at :data:`CHUNKS`): it reads the most windows per second
+of the compressed layouts, and gzip saves 12 % of the size at a tenth of the read rate.
 
 **Atomicity and resumption.** Each shard is written to a temporary name, synced and renamed, so a shard that
 exists is complete; a killed build resumes from the shards already there (same fingerprint). An HDF5 file that
@@ -92,9 +93,11 @@ __all__ = [
 FORMAT_VERSION = 1
 #: Stored value of disparities beyond an image's D (``1 - tanh(+inf)``; see the module docstring).
 PAD_VALUE = 0.0
-#: Chunk rows and columns of the ``(H, W, D)`` volumes. Measured with bench_cost_patches.py on a KITTI-size
-#: volume (375x1242, D = 228, lzf): see that script's output and docs; ``(8, 8, D)`` was the fastest random
-#: 9x9xD window read of the layouts tried at a file size within a few percent of the best.
+#: Chunk rows and columns of the ``(H, W, D)`` volumes. bench_cost_patches.py on a KITTI-size volume (375 x 1242,
+#: D = 228, float16, 2 shared cores), 3000 random 9x9xD windows per second and size relative to the raw data:
+#: (H, W, D) in (8, 8, D) chunks, lzf: 10.6k/s, 0.92; (D, 8, 8): 8.3k/s; (D, 16, 16): 3.2k/s; (16, 16, D):
+#: 3.7k/s; (4, 4, D): 8.4k/s; gzip: 0.81 of the size at 0.3-0.5k/s; uncompressed: 19k/s at 1.01. A real
+#: KITTI 2012 volume (000070, MC-CNN fast) stores at 0.78 of raw with lzf.
 CHUNKS = (8, 8)
 #: Compressions accepted by the builder.
 COMPRESSIONS = ("lzf", "gzip", None)
