@@ -342,6 +342,7 @@ def join_shards(
 
     Raises:
         FileNotFoundError: a shard is missing or belongs to another build.
+        ValueError: no image has a training sample.
     """
     out = Path(path)
     parts = shard_dir(out, fingerprint)
@@ -354,6 +355,9 @@ def join_shards(
             infos.append((f["volume"].shape, int(f["samples"].shape[0]), str(f.attrs["id"]),
                           int(f.attrs["num_dropped"])))
     offsets = np.concatenate([[0], np.cumsum([n for _, n, _, _ in infos])]).astype(np.int64)
+    if offsets[-1] == 0:
+        raise ValueError(f"{out}: the {num_images} images give no training sample (no non-occluded ground-truth "
+                         "pixel survives the visibility filters and d <= D - 1)")
     tmp = _temporary(out)
     try:
         with h5py.File(tmp, "w") as f:

@@ -210,6 +210,8 @@ def build_cost_patch_file(
         return out
     parts = shard_dir(out, fingerprint)
     num_images = len(dataset)  # type: ignore[arg-type]
+    if num_images == 0:
+        raise ValueError(f"dataset: {type(dataset).__name__} is empty; nothing to build {out} from")
     trainer = pl.Trainer(accelerator=accelerator, devices=devices, num_nodes=num_nodes, strategy=strategy,
                          logger=False, enable_checkpointing=False, enable_progress_bar=progress,
                          enable_model_summary=False, inference_mode=True)
