@@ -283,11 +283,12 @@ def test_two_process_ddp_writes_per_rank_shards_and_rank0_joins_them(tmp_path: P
         out = build_cost_patch_file(_net(), _pipe(), _data(num_pairs=5), {str(path)!r}, accelerator="cpu",
                                     devices=2, strategy="ddp", progress=False)
         import torch.distributed as dist
-        print("RANK", dist.get_rank(), dist.get_world_size(), out.is_file())
+        from pathlib import Path
+        Path(f"rank{{dist.get_rank()}}.txt").write_text(f"{{dist.get_world_size()}} {{out.is_file()}}")
     """)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert sorted(line for line in proc.stdout.splitlines() if line.startswith("RANK")) == [
-        "RANK 0 2 True", "RANK 1 2 True"]
+    # Both ranks return once the joined file exists.
+    assert [(tmp_path / f"rank{r}.txt").read_text() for r in (0, 1)] == ["2 True", "2 True"]
     info = read_cost_patch_info(path)
     assert info["num_images"] == 5
     parts = shard_dir(path, info["fingerprint"])
@@ -363,6 +364,14 @@ def test_load_matching_network_sources(tmp_path: Path) -> None:
     assert load_matching_network(net) is net
     with pytest.raises(FileNotFoundError, match="neither a pretrained name"):
         load_matching_network(str(tmp_path / "missing.ckpt"))
+    # A MatchingCostTask checkpoint without a recorded configuration, loaded into an injected architecture.
+    from stereo_lightning.losses import HingeLoss
+    from stereo_lightning.tasks import MatchingCostTask
+
+    torch.save({"state_dict": MatchingCostTask(network=net, loss=HingeLoss()).state_dict(),
+                "pytorch-lightning_version": "2.6"}, tmp_path / "net.ckpt")
+    loaded = load_matching_network(str(tmp_path / "net.ckpt"), MCCNNFast(in_channels=1, num_layers=2, num_features=8))
+    assert cost_patches.network_fingerprint(loaded) == cost_patches.network_fingerprint(net)
     pytest.importorskip("mc_cnn")
     fast = load_matching_network("mccnn_fast_mb")
     assert type(fast).__name__ == "MCCNNFast" and not fast.training

@@ -194,6 +194,8 @@ class CostPatchDataModule(pl.LightningDataModule):
             ``build-cost-patches`` command to build on several devices).
         pin_memory: pin the training batches.
         progress: show a progress bar while building.
+        matching_network: the architecture for a checkpoint that does not record its own (its weights are
+            replaced by the checkpoint's).
     """
 
     def __init__(
@@ -216,6 +218,7 @@ class CostPatchDataModule(pl.LightningDataModule):
         build_accelerator: str = "auto",
         pin_memory: bool = False,
         progress: bool = True,
+        matching_network: MatchingNetwork | None = None,
     ) -> None:
         super().__init__()
         if not isinstance(pipeline, StereoPipeline):
@@ -230,6 +233,7 @@ class CostPatchDataModule(pl.LightningDataModule):
             if ds is not None and not (hasattr(ds, "__getitem__") and hasattr(ds, "__len__")):
                 raise TypeError(f"{name}: expected a map-style dataset of StereoSample dicts, got {type(ds).__name__}")
         self.matching = matching
+        self.matching_network = matching_network
         self.train_images = train_dataset
         self.val_images = val_dataset
         self.pipeline = pipeline
@@ -257,7 +261,7 @@ class CostPatchDataModule(pl.LightningDataModule):
         if self._network is None:
             from stereo_lightning.tasks.cost_volume_export import load_matching_network
 
-            self._network = load_matching_network(self.matching)
+            self._network = load_matching_network(self.matching, self.matching_network)
         return self._network
 
     @property

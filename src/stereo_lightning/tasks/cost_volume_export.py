@@ -44,12 +44,19 @@ __all__ = ["CostVolumeExportTask", "PendingImages", "build_cost_patch_file", "lo
 PRETRAINED_NAMES = ("mccnn_fast_mb", "mccnn_acrt_mb")
 
 
-def load_matching_network(source: str | os.PathLike[str] | MatchingNetwork) -> MatchingNetwork:
+def load_matching_network(
+    source: str | os.PathLike[str] | MatchingNetwork, network: MatchingNetwork | None = None
+) -> MatchingNetwork:
     """A matching network from a checkpoint path or a pretrained name (``mccnn_fast_mb``, ``mccnn_acrt_mb``).
 
+    This is the one place that turns a matching-cost source into a network; it defers to
+    :class:`~stereo_lightning.tasks.pipeline.PipelineTask`, which knows the checkpoint formats.
+
     Args:
-        source: a :class:`~stereo_lightning.tasks.MatchingCostTask` (or pipeline) checkpoint, a pretrained name,
-            or a network instance (returned as is).
+        source: a :class:`~stereo_lightning.tasks.MatchingCostTask` checkpoint, a pretrained name, or a network
+            instance (returned as is).
+        network: an architecture to load the weights into, for checkpoints that do not record theirs (``None``:
+            built from the checkpoint's own configuration).
 
     Returns:
         The network in eval mode.
@@ -58,15 +65,17 @@ def load_matching_network(source: str | os.PathLike[str] | MatchingNetwork) -> M
         FileNotFoundError: ``source`` is neither a pretrained name nor an existing file.
     """
     if isinstance(source, MatchingNetwork):
+        if network is not None:
+            raise ValueError("matching_network: give an architecture only with a checkpoint path or pretrained name")
         return source
-    from stereo_lightning.tasks.pipeline import PipelineTask  # the one place that knows checkpoint formats
+    from stereo_lightning.tasks.pipeline import PipelineTask
 
     name = str(source)
     if name in PRETRAINED_NAMES:
-        return PipelineTask._build_network(None, None, name, None).eval()
+        return PipelineTask._build_network(network, None, name, None).eval()
     if not Path(name).is_file():
         raise FileNotFoundError(f"matching: {name!r} is neither a pretrained name {PRETRAINED_NAMES} nor a file")
-    return PipelineTask._build_network(None, name, None, None).eval()
+    return PipelineTask._build_network(network, name, None, None).eval()
 
 
 class PendingImages(Dataset):
