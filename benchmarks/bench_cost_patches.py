@@ -8,9 +8,11 @@ Sizes (``H x W``, ``D``), one synthetic pair each (:class:`~stereo_lightning.dat
 
 The matching network is MC-CNN fast with the CNES Middlebury weights when the ``mc_cnn`` package is installed
 (:func:`~stereo_lightning.models.pretrained.load_mccnn_pretrained`), else a randomly initialised MC-CNN fast of
-the same shape (printed). Each build goes through
+the same shape (printed). On a shared machine the wall time varies with the load; the process CPU time is printed beside it.
+Each build goes through
 :func:`~stereo_lightning.tasks.cost_volume_export.build_cost_patch_file` (Lightning's predict loop, one device)
-into a temporary directory. Peak memory is the resident-memory high-water mark of the build (``VmHWM`` after a
+into a temporary directory, after a small warm-up build (the first build of a process also loads the native
+CBCA/SGM kernels and sets Lightning up: seconds that are paid once, not per image). Peak memory is the resident-memory high-water mark of the build (``VmHWM`` after a
 reset through ``/proc/self/clear_refs``) above the resident memory before it, minus one float32 volume
 (``H * W * D * 4`` bytes): the target is <= 1 GiB.
 
@@ -75,15 +77,15 @@ def bench_build(name: str, network: torch.nn.Module, workdir: Path) -> dict[str,
     render_s = time.perf_counter() - start
     can_reset = _rss_peak_reset()
     base = _status_kb("VmRSS")
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     build_cost_patch_file(network, pipeline, data, path, accelerator="cpu", progress=False)
-    seconds = time.perf_counter() - start
+    seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
     peak_mib = (_status_kb("VmHWM") - base) / 1024 if can_reset else float("nan")
     info = read_cost_patch_info(path)
     shard = shard_path(shard_dir(path, info["fingerprint"]), 0)
     volume_mib = height * width * num_disp * 4 / 2**20
     return {"size": name, "height": height, "width": width, "num_disp": num_disp, "preset": preset,
-            "build_s": seconds, "render_s": render_s, "shard_mib": shard.stat().st_size / 2**20, "joined_mib": path.stat().st_size / 2**20,
+            "build_s": seconds, "cpu_s": cpu_seconds, "render_s": render_s, "shard_mib": shard.stat().st_size / 2**20, "joined_mib": path.stat().st_size / 2**20,
             "fp16_raw_mib": volume_mib / 2, "volume_fp32_mib": volume_mib, "peak_mib": peak_mib,
             "peak_above_volume_mib": peak_mib - volume_mib, "samples": info["num_samples"], "path": str(path),
             "shard": str(shard)}
@@ -157,13 +159,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                                "dataset": []}
     with tempfile.TemporaryDirectory(prefix="bench_cost_patches_") as tmp:
         work = Path(tmp)
-        print("| size | H x W | D | build s/image (of which rendering the pair) | shard MiB/image (fp16 raw) | "
-              "peak MiB | above one fp32 volume MiB |")
-        print("|---|---|---|---|---|---|---|")
+        if not args.quick:  # the first build of a process also loads the native kernels and sets Lightning up
+            warm = bench_build("quick", network, work / "warmup") if (work / "warmup").mkdir() is None else {}
+            results["warmup_s"] = warm["build_s"]
+            print(f"warm-up build (64 x 160, D = 32, first of the process): {warm['build_s']:.2f} s")
+        print("| size | H x W | D | build s/image (of which rendering the pair) | process CPU s | "
+              "shard MiB/image (fp16 raw) | peak MiB | above one fp32 volume MiB |")
+        print("|---|---|---|---|---|---|---|---|")
         for name in sizes:
             r = bench_build(name, network, work)
             results["builds"].append(r)
-            print(f"| {name} | {r['height']} x {r['width']} | {r['num_disp']} | {r['build_s']:.2f} ({r['render_s']:.2f}) | "
+            print(f"| {name} | {r['height']} x {r['width']} | {r['num_disp']} | {r['build_s']:.2f} ({r['render_s']:.2f}) | {r['cpu_s']:.1f} | "
                   f"{r['shard_mib']:.1f} ({r['fp16_raw_mib']:.1f}) | {r['peak_mib']:.0f} | "
                   f"{r['peak_above_volume_mib']:.0f} |", flush=True)
         last = results["builds"][-1]
