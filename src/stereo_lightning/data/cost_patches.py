@@ -65,7 +65,7 @@ from stereo_lightning.data.patch_builder import (
     dataset_fingerprint,
     training_positions,
 )
-from stereo_lightning.data.transforms import normalize_image, to_gray
+from stereo_lightning.postprocess.runner import network_input
 
 if TYPE_CHECKING:
     from stereo_lightning.models.matching.base import MatchingNetwork
@@ -163,17 +163,12 @@ def cost_patch_fingerprint(
 # --------------------------------------------------------------------------------------------------------------
 
 
-def _network_input(image: Tensor, in_channels: int, device: torch.device, what: str) -> Tensor:
-    """``(C, H, W)`` image in [0, 1] -> ``(1, in_channels, H, W)`` normalised (the MC-CNN preprocessing)."""
+def check_image(image: Tensor, what: str) -> Tensor:
+    """``image`` as a float ``(C, H, W)`` tensor with one or three channels, or a ``ValueError`` naming it."""
     x = torch.as_tensor(image).float()
     if x.dim() != 3 or x.shape[0] not in (1, 3):
         raise ValueError(f"{what}: expected a (C, H, W) image with C in (1, 3), got shape {tuple(x.shape)}")
-    x = x[None].to(device)
-    if in_channels == 1:
-        x = to_gray(x)
-    elif x.shape[1] == 1:
-        x = x.expand(-1, in_channels, -1, -1)
-    return normalize_image(x)
+    return x
 
 
 def aggregated_left_cost(
@@ -198,10 +193,9 @@ def aggregated_left_cost(
     Returns:
         ``(H, W, D)`` float16 tensor on the network's device.
     """
-    device = next(network.parameters()).device
     with torch.inference_mode():
-        lt = _network_input(left, network.in_channels, device, "left")
-        rt = _network_input(right, network.in_channels, device, "right")
+        lt = network_input(network, check_image(left, "left")[None])
+        rt = network_input(network, check_image(right, "right")[None])
         if lt.shape != rt.shape:
             raise ValueError(f"left {tuple(lt.shape)} and right {tuple(rt.shape)} images differ in shape")
         cost_left, cost_right = network.cost_volume(lt, rt, int(max_disp), dtype=dtype)

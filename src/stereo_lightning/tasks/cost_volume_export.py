@@ -35,13 +35,11 @@ from stereo_lightning.data.cost_patches import (
     shard_path,
     shard_status,
 )
+from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 
 __all__ = ["CostVolumeExportTask", "PendingImages", "build_cost_patch_file", "load_matching_network"]
-
-#: Pretrained names accepted by :func:`load_matching_network`.
-PRETRAINED_NAMES = ("mccnn_fast_mb", "mccnn_acrt_mb")
 
 
 def load_matching_network(
@@ -68,14 +66,12 @@ def load_matching_network(
         if network is not None:
             raise ValueError("matching_network: give an architecture only with a checkpoint path or pretrained name")
         return source
-    from stereo_lightning.tasks.pipeline import PipelineTask
-
     name = str(source)
     if name in PRETRAINED_NAMES:
-        return PipelineTask._build_network(network, None, name, None).eval()
+        return build_network(network, None, name, None, owner="matching").eval()  # type: ignore[arg-type]
     if not Path(name).is_file():
         raise FileNotFoundError(f"matching: {name!r} is neither a pretrained name {PRETRAINED_NAMES} nor a file")
-    return PipelineTask._build_network(network, name, None, None).eval()
+    return build_network(network, name, None, None, owner="matching").eval()
 
 
 class PendingImages(Dataset):

@@ -36,10 +36,11 @@ def build_cost_patches(
 ) -> str:
     """Compute the left volumes after CBCA + SGM + CBCA of a dataset split and write the cost-patch file.
 
-    With the default ``output`` the file is the one :class:`~stereo_lightning.data.cost_patch_datamodule.CostPatchDataModule`
-    uses for the same matching source, preset and training images, so training reuses it. With several
-    ``devices`` (``strategy=ddp``) or nodes, the images are split across ranks; each rank writes its own shards
-    and rank 0 joins them. An interrupted run resumes from the images already written.
+    With the default ``output`` the file is the one
+    :class:`~stereo_lightning.data.cost_patch_datamodule.CostPatchDataModule` uses for the same matching source,
+    preset and training images, so training reuses it. With several ``devices`` (``strategy=ddp``) or nodes, the
+    images are split across ranks; each rank writes its own shards and rank 0 joins them. An interrupted run
+    resumes from the images already written.
 
     Args:
         matching: a matching-cost checkpoint or a pretrained name (``mccnn_fast_mb``, ``mccnn_acrt_mb``).
