@@ -1,0 +1,213 @@
+r"""Loss of the Global Disparity Network: weighted NLL on the scores + BCE of the reflective confidence.
+
+With :math:`y_0` the real-valued, 0-indexed ground-truth disparity of a training patch (PIPELINE_SPEC §b):
+
+* **Weighted NLL** :math:`-\sum_i w_i(y_0) \log p_i`, averaged over the batch.
+
+  - ``target_weights="code"`` (default, reference ``MulClassNLLCriterion``): with :math:`k = \lfloor y_0 \rfloor`,
+    the weights :math:`\{1, 4, 10, 10, 4, 1\} / 30` on the classes :math:`k-2, \dots, k+3`; classes outside
+    :math:`[0, D)` are dropped and the remaining weights are **not** renormalised. Any even-length sequence of
+    weights can be given instead (divided by its sum, centred the same way: classes :math:`k-h+1 \dots k+h`).
+  - ``target_weights="paper"`` (paper §4.1): every class :math:`i` with :math:`|i - y_0| \le 1` weighs
+    :math:`\lambda_1 = 0.65`, :math:`1 < |i - y_0| \le 2` weighs :math:`\lambda_2 = 0.25`,
+    :math:`2 < |i - y_0| \le 3` weighs :math:`\lambda_3 = 0.1` (``ring_weights``), clipped at the borders, not
+    renormalised. The paper prints the log-probability as :math:`\log(e^{-y_i} / \sum_j e^{y_j})`, a sign typo
+    for the log-softmax :math:`\log(e^{y_i} / \sum_j e^{y_j})` that the code (and this module) uses.
+
+  The reference prints the NLL additionally divided by ``D``; its gradient (and this value) is the batch mean.
+* **Reflective label** :math:`t = [\,|\arg\max_i p_i - y_0| \le \tau\,]` with :math:`\tau` = ``label_threshold``
+  (1 in the code; the paper says "less than one pixel"), recomputed on every call without gradient.
+* **Loss** ``nll_weight · NLL + confidence_weight · BCE(confidence, t)`` (0.85 / 0.15), the BCE computed from the
+  confidence *logit* (numerically stable) and averaged over the batch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = [
+    "CODE_TARGET_WEIGHTS",
+    "PAPER_RING_WEIGHTS",
+    "ReflectiveLoss",
+    "reflective_labels",
+    "weighted_nll",
+]
+
+#: The reference code's target weights on classes ``k-2 ... k+3`` (divided by their sum, 30).
+CODE_TARGET_WEIGHTS: tuple[float, ...] = (1.0, 4.0, 10.0, 10.0, 4.0, 1.0)
+#: The paper's per-class weights λ1, λ2, λ3 for ``|i - y0|`` in ``[0, 1]``, ``(1, 2]``, ``(2, 3]``.
+PAPER_RING_WEIGHTS: tuple[float, ...] = (0.65, 0.25, 0.1)
+
+
+def _check_pair(log_prob: Tensor, target: Tensor, fn: str) -> None:
+    if not isinstance(log_prob, Tensor) or log_prob.dim() != 2 or min(log_prob.shape) == 0:
+        shape = tuple(log_prob.shape) if isinstance(log_prob, Tensor) else type(log_prob).__name__
+        raise ValueError(f"{fn}: log_prob must be a non-empty (B, D) tensor, got {shape}")
+    if not isinstance(target, Tensor) or tuple(target.shape) != (log_prob.shape[0],):
+        shape = tuple(target.shape) if isinstance(target, Tensor) else type(target).__name__
+        raise ValueError(f"{fn}: target must be (B,) = ({log_prob.shape[0]},) real-valued 0-indexed disparities, "
+                         f"got {shape}")
+    if not target.is_floating_point():
+        raise TypeError(f"{fn}: target must be a floating point tensor of disparities, got {target.dtype}")
+
+
+def _window_weights(
+    target: Tensor, num_disp: int, target_weights: Literal["code", "paper"] | Sequence[float],
+    ring_weights: Sequence[float],
+) -> tuple[Tensor, Tensor]:
+    """Class indices ``(B, K)`` (clamped into range) and their weights ``(B, K)`` (0 where out of range)."""
+    y0 = target.detach().to(torch.float32)
+    k = torch.floor(y0).to(torch.long)
+    if isinstance(target_weights, str) and target_weights == "paper":
+        rings = torch.as_tensor(tuple(ring_weights), dtype=torch.float32, device=y0.device)
+        reach = len(ring_weights)
+        offsets = torch.arange(-reach, reach + 1, device=y0.device)
+        classes = k[:, None] + offsets
+        dist = (classes.to(torch.float32) - y0[:, None]).abs()
+        ring = torch.ceil(dist).clamp(min=1).to(torch.long) - 1  # |i - y0| in (r - 1, r] -> ring r - 1 (0 in [0, 1])
+        weights = torch.where(ring < reach, rings[ring.clamp(max=reach - 1)], torch.zeros_like(dist))
+    else:
+        seq = CODE_TARGET_WEIGHTS if isinstance(target_weights, str) else tuple(float(w) for w in target_weights)
+        w = torch.as_tensor(seq, dtype=torch.float32, device=y0.device)
+        w = w / w.sum()
+        half = len(seq) // 2
+        offsets = torch.arange(-half + 1, half + 1, device=y0.device)
+        classes = k[:, None] + offsets
+        weights = w.expand(classes.shape[0], -1)
+    inside = (classes >= 0) & (classes < num_disp)
+    return classes.clamp(0, num_disp - 1), weights * inside
+
+
+def weighted_nll(
+    log_prob: Tensor,
+    target: Tensor,
+    target_weights: Literal["code", "paper"] | Sequence[float] = "code",
+    ring_weights: Sequence[float] = PAPER_RING_WEIGHTS,
+) -> Tensor:
+    r"""Batch mean of :math:`-\sum_i w_i(y_0) \log p_i` (the module docstring defines the weights).
+
+    Args:
+        log_prob: ``(B, D)`` log-probabilities.
+        target: ``(B,)`` real-valued, 0-indexed ground-truth disparities.
+        target_weights: ``"code"`` (default), ``"paper"`` or an even-length weight sequence (normalised by its sum).
+        ring_weights: the paper's λ1, λ2, ... for ``target_weights="paper"``.
+
+    Returns:
+        Scalar loss (float32).
+    """
+    _check_pair(log_prob, target, "weighted_nll")
+    classes, weights = _window_weights(target, log_prob.shape[1], target_weights, ring_weights)
+    picked = log_prob.float().gather(1, classes)
+    return -(picked * weights).sum(dim=1).mean()
+
+
+def reflective_labels(log_prob: Tensor, target: Tensor, threshold: float = 1.0) -> Tensor:
+    """Reflective confidence targets ``t = float(|argmax log_prob - target| <= threshold)``, without gradient.
+
+    Args:
+        log_prob: ``(B, D)`` log-probabilities (or scores: only the argmax is used).
+        target: ``(B,)`` real-valued, 0-indexed ground-truth disparities.
+        threshold: the correctness threshold in pixels (1 in the code).
+
+    Returns:
+        ``(B,)`` float32 tensor of 0 / 1.
+    """
+    _check_pair(log_prob, target, "reflective_labels")
+    return (_argmax_error(log_prob, target) <= threshold).to(torch.float32)
+
+
+def _argmax_error(log_prob: Tensor, target: Tensor) -> Tensor:
+    """``|argmax log_prob - target|`` per sample, float32, without gradient."""
+    with torch.no_grad():
+        return (log_prob.argmax(dim=1).to(torch.float32) - target.float()).abs()
+
+
+class ReflectiveLoss(nn.Module):
+    """``nll_weight · weighted NLL + confidence_weight · BCE(confidence, reflective label)`` (module docstring).
+
+    Args:
+        nll_weight: weight of the weighted NLL (0.85, code and paper).
+        confidence_weight: weight of the confidence BCE (0.15, code and paper).
+        target_weights: ``"code"`` (default, {1,4,10,10,4,1}/30 on ``k-2 ... k+3``), ``"paper"`` (the λ rings) or
+            an even-length sequence of weights (e.g. ``[1, 4, 10, 10, 4, 1]``, normalised by its sum).
+        ring_weights: λ1, λ2, λ3 of the paper option (0.65, 0.25, 0.1).
+        label_threshold: τ of the reflective label ``|argmax - y0| <= τ`` (code 1; the paper's "less than one
+            pixel" differs only for exact ties, which real-valued targets make negligible).
+        check_target: verify that the targets are finite and in ``[0, D)`` (a device sync on GPUs).
+
+    ``forward(outputs, target)`` takes the network's output dict (``"log_prob"`` ``(B, D)`` and
+    ``"confidence_logit"`` ``(B,)``) and the ``(B,)`` real-valued 0-indexed disparities, and returns ``"loss"``
+    (with gradient) and the detached terms ``"nll"``, ``"bce"``, ``"label_rate"`` (fraction of positive reflective
+    labels), ``"accuracy_1px"`` and ``"accuracy_3px"`` (fraction with ``|argmax - y0| <= 1`` / ``<= 3``).
+    """
+
+    def __init__(
+        self,
+        nll_weight: float = 0.85,
+        confidence_weight: float = 0.15,
+        target_weights: Literal["code", "paper"] | Sequence[float] = "code",
+        ring_weights: Sequence[float] = PAPER_RING_WEIGHTS,
+        label_threshold: float = 1.0,
+        check_target: bool = True,
+    ) -> None:
+        super().__init__()
+        if isinstance(target_weights, str):
+            if target_weights not in ("code", "paper"):
+                raise ValueError(f"ReflectiveLoss: target_weights must be 'code', 'paper' or a sequence of weights, "
+                                 f"got {target_weights!r}")
+            self.target_weights: Literal["code", "paper"] | tuple[float, ...] = target_weights
+        else:
+            seq = tuple(float(w) for w in target_weights)
+            if len(seq) == 0 or len(seq) % 2 or min(seq) < 0 or sum(seq) <= 0:
+                raise ValueError(f"ReflectiveLoss: target_weights must have an even, non-zero number of "
+                                 f"non-negative entries with a positive sum, got {list(seq)}")
+            self.target_weights = seq
+        rings = tuple(float(w) for w in ring_weights)
+        if len(rings) == 0 or min(rings) < 0:
+            raise ValueError(f"ReflectiveLoss: ring_weights must be non-negative weights, got {list(rings)}")
+        if label_threshold < 0:
+            raise ValueError(f"ReflectiveLoss: label_threshold must be >= 0, got {label_threshold}")
+        self.ring_weights = rings
+        self.nll_weight = float(nll_weight)
+        self.confidence_weight = float(confidence_weight)
+        self.label_threshold = float(label_threshold)
+        self.check_target = bool(check_target)
+
+    def extra_repr(self) -> str:
+        """Show the hyperparameters."""
+        return (f"nll_weight={self.nll_weight}, confidence_weight={self.confidence_weight}, "
+                f"target_weights={self.target_weights!r}, label_threshold={self.label_threshold}")
+
+    def forward(self, outputs: Mapping[str, Tensor], target: Tensor) -> dict[str, Tensor]:
+        """Return ``{"loss", "nll", "bce", "label_rate", "accuracy_1px", "accuracy_3px"}`` (class docstring)."""
+        missing = {"log_prob", "confidence_logit"} - set(outputs)
+        if missing:
+            raise ValueError(f"ReflectiveLoss: outputs lacks {sorted(missing)} (the GlobalDisparityNetwork output "
+                             f"dict), got keys {sorted(outputs)}")
+        log_prob, logit = outputs["log_prob"], outputs["confidence_logit"]
+        _check_pair(log_prob, target, "ReflectiveLoss")
+        if tuple(logit.shape) != (log_prob.shape[0],):
+            raise ValueError(f"ReflectiveLoss: confidence_logit must be ({log_prob.shape[0]},), "
+                             f"got {tuple(logit.shape)}")
+        num_disp = log_prob.shape[1]
+        if self.check_target and not bool(((target >= 0) & (target < num_disp)).all()):
+            raise ValueError(f"ReflectiveLoss: target disparities must be finite and in [0, D={num_disp}), got "
+                             f"min {target.min().item()}, max {target.max().item()}")
+        nll = weighted_nll(log_prob, target, self.target_weights, self.ring_weights)
+        error = _argmax_error(log_prob, target)
+        label = (error <= self.label_threshold).to(torch.float32)
+        bce = F.binary_cross_entropy_with_logits(logit.float(), label)
+        loss = self.nll_weight * nll + self.confidence_weight * bce
+        return {
+            "loss": loss,
+            "nll": nll.detach(),
+            "bce": bce.detach(),
+            "label_rate": label.mean(),
+            "accuracy_1px": (error <= 1).float().mean(),
+            "accuracy_3px": (error <= 3).float().mean(),
+        }

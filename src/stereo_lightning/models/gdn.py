@@ -1,0 +1,471 @@
+r"""The Global Disparity Network (GDN) with a reflective confidence head (PIPELINE_SPEC §b "GDN reflective").
+
+The network reads a window of the post-aggregation (CBCA + SGM + CBCA) cost volume after the transform
+:math:`x = 1 - \tanh(C)` and scores every disparity of its centre pixel::
+
+    x (D, 9, 9) -> conv3x3 D->D, ReLU -> conv3x3 D->2D, ReLU -> conv3x3 2D->2D, ReLU -> conv3x3 2D->D, ReLU
+                -> FC1 (1x1, D->D), ReLU -> FC2, ReLU -> FC3 (no ReLU by default)  = scores y (D)
+    log_prob   = log_softmax(y)                                   (disparity = argmax)
+    confidence = sigmoid(FC5(ReLU(FC4(y))))     FC4: D->D, FC5: D->1 (fed the raw scores; gradient reaches the trunk)
+
+**Two modes, one set of weights.** In training (:meth:`GlobalDisparityNetwork.forward`) the four 3×3 convolutions
+are unpadded, so a 9×9 patch shrinks to 1×1. At test time (:meth:`GlobalDisparityNetwork.forward_dense`,
+:meth:`GlobalDisparityNetwork.select`) the network runs fully convolutionally over a whole ``(B, D, H, W)``
+volume, every 3×3 convolution zero-padded by one and the FC layers applied per pixel, as the reference code does
+(``border="pad"``). Near the image border that differs from the training patches, which are cut from the volume
+with zeros outside the image: ``border="extend"`` instead extends the *input* by zeros and keeps the intermediate
+features outside the image, which reproduces the patch-mode output at every pixel.
+
+**Tiling.** The dense mode processes bands of ``tile_rows`` output rows; each band reads 4 extra input rows above
+and below (the receptive field of the four stacked 3×3 convolutions) and shrinks by one row per convolution, so the
+result equals the untiled run (to float rounding) while the activation memory is bounded by the band. The default
+band height fits :data:`DEFAULT_MEMORY_BUDGET`.
+
+**Precision.** ``precision="auto"`` computes the convolutions and FC layers in bfloat16 where the device runs it
+natively (:func:`native_bf16`: CPUs with AVX512-BF16 or AMX through oneDNN, CUDA GPUs with bf16 tensor cores), in
+float32 elsewhere; parameters stay float32 (gradients flow through the casts), log-softmax and sigmoid run in
+float32, and every output is float32. ``precision="fp32"`` forces float32.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from stereo_lightning.models.layers import conv2d, torch7_init_
+
+__all__ = [
+    "DEFAULT_MEMORY_BUDGET",
+    "OUT_OF_RANGE_COST",
+    "BorderMode",
+    "GlobalDisparityNetwork",
+    "Precision",
+    "cost_to_gdn_input",
+    "native_bf16",
+    "pad_disparity_planes",
+]
+
+Precision = Literal["auto", "bf16", "fp32"]
+"""Compute precision: ``auto`` = bfloat16 where the device runs it natively, else float32."""
+
+BorderMode = Literal["pad", "extend"]
+"""Dense-mode border handling: ``pad`` zero-pads every 3×3 convolution (reference test network); ``extend``
+extends the input by zeros, which reproduces the training patches (zero outside the image) at every pixel."""
+
+#: Cost of a disparity plane that the volume does not have (``d >= D_volume``): the invalid-entry value of the cost
+#: volumes (``invalid_value = 1``, the maximum matching cost, :mod:`stereo_lightning.postprocess.cost_volume`).
+#: In the network's input space this is ``1 - tanh(1) ≈ 0.2384``.
+OUT_OF_RANGE_COST = 1.0
+
+#: Activation memory (bytes) that the automatic band height of the dense mode aims at.
+DEFAULT_MEMORY_BUDGET = 512 * 2**20
+
+_CONV_CHANNELS = ((1, 1), (1, 2), (2, 2), (2, 1))  # (in, out) multiples of D of the four 3x3 convolutions
+_HALO = len(_CONV_CHANNELS)  # one row / column of context per 3x3 convolution
+
+
+@functools.cache
+def _cpu_native_bf16() -> bool:
+    if not torch.backends.mkldnn.is_available():
+        return False
+    probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    cpu = getattr(torch, "cpu", None)
+    for name in probes:
+        probe = getattr(cpu, name, None)
+        if probe is not None:
+            try:
+                if bool(probe()):
+                    return True
+            except RuntimeError:  # a build without the probe compiled in
+                pass
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as fh:
+            flags = fh.read()
+    except OSError:
+        return False
+    return " avx512_bf16" in flags or " amx_bf16" in flags
+
+
+def native_bf16(device: torch.device | str) -> bool:
+    """Whether ``device`` computes bfloat16 convolutions natively (fast), not by emulation.
+
+    CPU: oneDNN is available and the CPU has AVX512-BF16 or AMX-BF16 (torch's CPU capability probes, else the
+    ``/proc/cpuinfo`` flags). CUDA: ``torch.cuda.is_bf16_supported(including_emulation=False)`` (compute
+    capability 8.0 and later). Other devices: ``False``.
+
+    Args:
+        device: the device the network runs on.
+    """
+    dev = torch.device(device)
+    if dev.type == "cpu":
+        return _cpu_native_bf16()
+    if dev.type == "cuda":
+        try:
+            return bool(torch.cuda.is_bf16_supported(including_emulation=False))
+        except TypeError:  # older signature without including_emulation
+            return bool(torch.cuda.is_bf16_supported())
+    return False
+
+
+def pad_disparity_planes(x: Tensor, num_disp: int, value: float, *, name: str = "x") -> Tensor:
+    """Extend ``x`` along dim 1 to ``num_disp`` planes filled with ``value``.
+
+    Args:
+        x: ``(B, D_x, ...)`` tensor with ``D_x <= num_disp``.
+        num_disp: number of planes of the result.
+        value: fill value of the added planes.
+        name: what ``x`` is, for the error message.
+
+    Returns:
+        ``x`` itself when ``D_x == num_disp``, else a new ``(B, num_disp, ...)`` tensor.
+
+    Raises:
+        ValueError: if ``x`` has more than ``num_disp`` planes.
+    """
+    planes = x.shape[1]
+    if planes > num_disp:
+        raise ValueError(
+            f"{name} has {planes} disparity planes but the Global Disparity Network scores num_disp={num_disp}: "
+            f"a volume with more disparities than the network was trained for cannot be processed"
+        )
+    if planes == num_disp:
+        return x
+    shape = (x.shape[0], num_disp - planes, *x.shape[2:])
+    return torch.cat([x, x.new_full(shape, value)], dim=1)
+
+
+def cost_to_gdn_input(
+    cost: Tensor, num_disp: int | None = None, pad_cost: float = OUT_OF_RANGE_COST, *, name: str = "cost"
+) -> Tensor:
+    r"""The network input :math:`1 - \tanh(C)` of a cost volume, padded to ``num_disp`` planes.
+
+    Planes ``d >= D_volume`` get the input value of the cost ``pad_cost`` (default :data:`OUT_OF_RANGE_COST`:
+    ``1 - tanh(1)``), so a volume with a smaller disparity range looks to the network like one whose extra
+    disparities are all invalid entries.
+
+    Args:
+        cost: ``(B, D_volume, ...)`` post-aggregation cost volume (lower is better).
+        num_disp: planes of the result (``None``: keep ``D_volume``).
+        pad_cost: cost of the added planes.
+        name: what ``cost`` is, for the error message.
+
+    Returns:
+        ``(B, num_disp, ...)`` float tensor (the dtype of ``cost``).
+
+    Raises:
+        ValueError: if ``cost`` has more than ``num_disp`` planes.
+    """
+    x = 1.0 - torch.tanh(cost)
+    if num_disp is None:
+        return x
+    return pad_disparity_planes(x, num_disp, 1.0 - math.tanh(pad_cost), name=name)
+
+
+def _check_positive(value: int, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"GlobalDisparityNetwork: {name} must be a positive int, got {value!r}")
+    return value
+
+
+def _zero_outside(t: Tensor, top: int, bottom: int, side: int) -> Tensor:
+    """Zero ``top`` / ``bottom`` rows and ``side`` columns on both sides (positions outside the image)."""
+    if top <= 0 and bottom <= 0 and side <= 0:
+        return t
+    if torch.is_grad_enabled():
+        t = t.clone()  # the ReLU that produced ``t`` keeps it for its backward pass
+    if top > 0:
+        t[:, :, :top] = 0
+    if bottom > 0:
+        t[:, :, t.shape[2] - bottom:] = 0
+    if side > 0:
+        t[:, :, :, :side] = 0
+        t[:, :, :, t.shape[3] - side:] = 0
+    return t
+
+
+class GlobalDisparityNetwork(nn.Module):
+    r"""The GDN "reflective" network (PIPELINE_SPEC §b; reference ``gdn-models/ref.lua``).
+
+    Layers (``D = num_disp``): four 3×3 convolutions D→D→2D→2D→D, each followed by a ReLU and **without bias**;
+    FC1–FC3, 1×1 convolutions D→D (ReLU after FC1 and FC2; after FC3 only with ``relu_after_fc3``); the
+    log-softmax head over the FC3 scores and the confidence head FC4 (D→D, linear) + ReLU + FC5 (D→1, linear) +
+    sigmoid on the raw FC3 scores. Parameter count: :math:`85D^2 + 2D + 1` (:math:`+3D` with ``fc_bias``).
+
+    Initialisation (reference ``network.lua``): every convolution weight, the 3×3 ones and the 1×1 FC1–FC3, is
+    drawn from :math:`\mathcal N(0, \sqrt{2 / (k^2 n_{out})})` (``k = 1`` for FC1–FC3, which the reference builds as
+    1×1 ``SpatialConvolution`` and therefore initialises and strips of their biases like every convolution); FC4
+    and FC5 are linear layers: Torch-7 default weights :math:`U(\pm 1/\sqrt{\text{fan\_in}})` and zero biases.
+
+    Args:
+        num_disp: ``D``, the number of disparities scored (input channels; 228 for KITTI).
+        relu_after_fc3: apply a ReLU to the FC3 scores. Code default ``False``; the paper's figure has a ReLU
+            after every layer (PIPELINE_SPEC §h item 8).
+        fc_bias: give FC1–FC3 biases (initialised at 0). Code default ``False`` (cuDNN ≥ v4 builds drop every
+            convolution bias, 1×1 included); ``True`` is the pre-v4 behaviour.
+        precision: ``"auto"`` (bfloat16 where :func:`native_bf16`, else float32), ``"bf16"`` or ``"fp32"``.
+        channels_last: run the dense mode in the channels-last layout (``None``: on CPU and CUDA, where oneDNN /
+            cuDNN convolutions are faster in it). The 9×9 training patches always run channels-first (measured
+            ~10 % faster on this CPU).
+        tile_rows: output rows per band of the dense mode (``None``: sized to ``memory_budget``).
+        memory_budget: activation bytes the automatic band height aims at.
+
+    Attributes:
+        patch_size: 9, the training window (receptive field).
+        num_disp: ``D``.
+    """
+
+    patch_size: int = 2 * _HALO + 1
+
+    def __init__(
+        self,
+        num_disp: int,
+        *,
+        relu_after_fc3: bool = False,
+        fc_bias: bool = False,
+        precision: Precision = "auto",
+        channels_last: bool | None = None,
+        tile_rows: int | None = None,
+        memory_budget: int = DEFAULT_MEMORY_BUDGET,
+    ) -> None:
+        super().__init__()
+        self.num_disp = _check_positive(num_disp, "num_disp")
+        if precision not in ("auto", "bf16", "fp32"):
+            raise ValueError(f"GlobalDisparityNetwork: precision must be 'auto', 'bf16' or 'fp32', got {precision!r}")
+        self.precision: Precision = precision
+        self.relu_after_fc3 = bool(relu_after_fc3)
+        self.channels_last = channels_last
+        self.tile_rows = None if tile_rows is None else _check_positive(tile_rows, "tile_rows")
+        self.memory_budget = _check_positive(memory_budget, "memory_budget")
+        d = self.num_disp
+        self.convs = nn.ModuleList(nn.Conv2d(a * d, b * d, 3, bias=False) for a, b in _CONV_CHANNELS)
+        self.fc = nn.ModuleList(nn.Conv2d(d, d, 1, bias=fc_bias) for _ in range(3))
+        self.conf_hidden = nn.Linear(d, d)  # FC4
+        self.conf_out = nn.Linear(d, 1)  # FC5
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Re-initialise every parameter as described in the class docstring."""
+        with torch.no_grad():
+            for conv in (*self.convs, *self.fc):
+                k = conv.kernel_size[0] * conv.kernel_size[1]
+                conv.weight.normal_(0.0, math.sqrt(2.0 / (k * conv.out_channels)))
+                if conv.bias is not None:
+                    conv.bias.zero_()
+            for lin in (self.conf_hidden, self.conf_out):
+                torch7_init_(lin)
+                lin.bias.zero_()
+
+    def extra_repr(self) -> str:
+        """Show the options."""
+        return (f"num_disp={self.num_disp}, relu_after_fc3={self.relu_after_fc3}, precision={self.precision!r}, "
+                f"tile_rows={self.tile_rows}")
+
+    # ------------------------------------------------------------------ helpers
+    def compute_dtype(self, device: torch.device | str) -> torch.dtype:
+        """The dtype of the convolutions and FC layers on ``device`` under :attr:`precision`."""
+        if self.precision == "bf16" or (self.precision == "auto" and native_bf16(device)):
+            return torch.bfloat16
+        return torch.float32
+
+    def flops_per_sample(self) -> int:
+        """Multiply-add FLOPs (2 per MAC) of one 9×9 training patch, forward only."""
+        d, total, size = self.num_disp, 0, self.patch_size
+        for a, b in _CONV_CHANNELS:
+            size -= 2
+            total += 2 * 9 * a * d * b * d * size * size
+        return total + self._head_flops()
+
+    def flops_per_pixel(self) -> int:
+        """Multiply-add FLOPs (2 per MAC) per output pixel of the dense (fully convolutional) forward."""
+        d = self.num_disp
+        return sum(2 * 9 * a * d * b * d for a, b in _CONV_CHANNELS) + self._head_flops()
+
+    def _head_flops(self) -> int:
+        d = self.num_disp
+        return 2 * (3 * d * d + d * d + d)
+
+    def _head(self, feat: Tensor) -> tuple[Tensor, Tensor]:
+        """FC1–FC5 on ``(N, D)`` trunk features -> float32 ``(scores (N, D), confidence logit (N,))``."""
+        d, h = self.num_disp, feat
+        for i, fc in enumerate(self.fc):
+            bias = fc.bias.to(h.dtype) if fc.bias is not None else None
+            h = F.linear(h, fc.weight.view(d, d).to(h.dtype), bias)
+            if i < 2 or self.relu_after_fc3:
+                h = F.relu(h)
+        scores = h
+        hid = F.relu(F.linear(scores, self.conf_hidden.weight.to(h.dtype), self.conf_hidden.bias.to(h.dtype)))
+        logit = F.linear(hid, self.conf_out.weight.to(h.dtype), self.conf_out.bias.to(h.dtype))
+        return scores.float(), logit.squeeze(-1).float()
+
+    def _check_input(self, x: Tensor, fn: str) -> None:
+        if not isinstance(x, Tensor):
+            raise TypeError(f"GlobalDisparityNetwork.{fn}: x must be a torch.Tensor, got {type(x).__name__}")
+        if x.dim() != 4 or x.shape[1] != self.num_disp:
+            raise ValueError(f"GlobalDisparityNetwork.{fn}: x must be (B, num_disp={self.num_disp}, H, W), "
+                             f"got shape {tuple(x.shape)}")
+        if not x.is_floating_point():
+            raise TypeError(f"GlobalDisparityNetwork.{fn}: x must be a floating point tensor, got {x.dtype}")
+        if min(x.shape) == 0:
+            raise ValueError(f"GlobalDisparityNetwork.{fn}: x must not be empty, got shape {tuple(x.shape)}")
+
+    # ------------------------------------------------------------------ training (patch) mode
+    def forward(self, x: Tensor) -> dict[str, Tensor]:
+        """Score the centre pixel of each 9×9 patch (unpadded convolutions, 9×9 -> 1×1).
+
+        Args:
+            x: ``(B, D, 9, 9)`` patches of ``1 - tanh(C)``, zero outside the image.
+
+        Returns:
+            float32 tensors: ``"log_prob"`` ``(B, D)`` (log-softmax of the scores), ``"scores"`` ``(B, D)`` (FC3),
+            ``"confidence"`` ``(B,)`` (the sigmoid probability) and ``"confidence_logit"`` ``(B,)`` (its logit,
+            for a numerically stable BCE).
+        """
+        self._check_input(x, "forward")
+        if x.shape[-2:] != (self.patch_size, self.patch_size):
+            raise ValueError(f"GlobalDisparityNetwork.forward: x must be (B, D, {self.patch_size}, "
+                             f"{self.patch_size}) patches, got shape {tuple(x.shape)}; use forward_dense for volumes")
+        h = x.to(self.compute_dtype(x.device))
+        for conv in self.convs:
+            h = conv2d(conv, h, 0, relu=True)
+        scores, logit = self._head(h.flatten(1))
+        return {"log_prob": F.log_softmax(scores, dim=1), "scores": scores,
+                "confidence": torch.sigmoid(logit), "confidence_logit": logit}
+
+    # ------------------------------------------------------------------ dense (fully convolutional) mode
+    def auto_tile_rows(self, batch: int, width: int, dtype: torch.dtype) -> int:
+        """Band height whose activations fit :attr:`memory_budget`.
+
+        Per output row and batch element a band holds at most the input, two 2D-channel activations and the
+        float32 head tensors (scores, log-probabilities and their temporaries, ~3 × D floats per pixel).
+        """
+        item = torch.empty((), dtype=dtype).element_size()
+        d, w = self.num_disp, width + 2 * _HALO
+        per_row = batch * w * d * (5 * item + 3 * 4)
+        return max(1, self.memory_budget // per_row - 2 * _HALO)
+
+    def _dense_bands(
+        self,
+        x: Tensor,
+        consume: Callable[[int, int, Tensor, Tensor], None],
+        *,
+        tile_rows: int | None,
+        border: BorderMode,
+        input_transform: Callable[[Tensor], Tensor] | None,
+        fn: str,
+    ) -> None:
+        """Run the dense network band by band, calling ``consume(r0, r1, scores, logit)`` per band.
+
+        ``scores`` is float32 ``(B, r1 - r0, W, D)`` and ``logit`` ``(B, r1 - r0, W)``.
+        """
+        if border not in ("pad", "extend"):
+            raise ValueError(f"GlobalDisparityNetwork.{fn}: border must be 'pad' or 'extend', got {border!r}")
+        if input_transform is None:
+            self._check_input(x, fn)
+        elif x.dim() != 4 or min(x.shape) == 0:
+            raise ValueError(f"GlobalDisparityNetwork.{fn}: the volume must be a non-empty (B, D, H, W) tensor, "
+                             f"got shape {tuple(x.shape)}")
+        batch, _, height, width = x.shape
+        device = x.device
+        dtype = self.compute_dtype(device)
+        cl = self.channels_last if self.channels_last is not None else device.type in ("cpu", "cuda")
+        rows = tile_rows if tile_rows is not None else self.tile_rows
+        if rows is None:
+            rows = self.auto_tile_rows(batch, width, dtype)
+        rows = _check_positive(rows, "tile_rows")
+        halo, d = _HALO, self.num_disp
+        for r0 in range(0, height, rows):
+            r1 = min(height, r0 + rows)
+            a, b = max(0, r0 - halo), min(height, r1 + halo)
+            band = x[:, :, a:b]
+            if input_transform is not None:
+                band = input_transform(band)
+                if band.dim() != 4 or band.shape[1] != d:
+                    raise ValueError(f"GlobalDisparityNetwork.{fn}: input_transform must return "
+                                     f"(B, num_disp={d}, rows, W), got shape {tuple(band.shape)}")
+            # Rows r0 - halo ... r1 + halo and columns -halo ... W + halo; outside the image the input is zero.
+            band = F.pad(band.to(dtype), (halo, halo, halo - (r0 - a), halo - (b - r1)))
+            if cl:
+                band = band.contiguous(memory_format=torch.channels_last)
+            for i, conv in enumerate(self.convs):
+                band = conv2d(conv, band, 0, channels_last=cl, relu=True)
+                margin = halo - 1 - i  # rows r0 - margin ... r1 + margin, columns -margin ... W + margin
+                if border == "pad":
+                    # The reference network zero-pads every convolution: features outside the image are zero.
+                    band = _zero_outside(band, margin - r0, r1 + margin - height, margin)
+            feat = band.permute(0, 2, 3, 1)  # (B, r1 - r0, W, D), a view in channels-last
+            scores, logit = self._head(feat.reshape(-1, d))
+            consume(r0, r1, scores.view(batch, r1 - r0, width, d), logit.view(batch, r1 - r0, width))
+
+    def forward_dense(
+        self,
+        x: Tensor,
+        *,
+        tile_rows: int | None = None,
+        border: BorderMode = "pad",
+        input_transform: Callable[[Tensor], Tensor] | None = None,
+    ) -> dict[str, Tensor]:
+        """Run the network fully convolutionally on a whole volume (test mode; the FC layers act per pixel).
+
+        Args:
+            x: ``(B, D, H, W)`` volume of ``1 - tanh(C)`` (or any volume that ``input_transform`` turns into one).
+            tile_rows: output rows per band (default :attr:`tile_rows`, else :meth:`auto_tile_rows`); the result
+                does not depend on it.
+            border: ``"pad"`` (every convolution zero-padded by one, the reference) or ``"extend"`` (zeros outside
+                the image in the input only: the training patches' view of the border); see :data:`BorderMode`.
+            input_transform: applied to each band of rows of ``x`` before the network, e.g.
+                :func:`cost_to_gdn_input` to feed raw costs without materialising the transformed volume; must
+                return ``(B, num_disp, rows, W)``.
+
+        Returns:
+            float32 tensors: ``"log_prob"`` ``(B, D, H, W)``, ``"confidence"`` ``(B, 1, H, W)`` and
+            ``"confidence_logit"`` ``(B, 1, H, W)``.
+        """
+        batch, _, height, width = x.shape if x.dim() == 4 else (0, 0, 0, 0)
+        log_prob = torch.empty(batch, self.num_disp, height, width, device=x.device)
+        logits = torch.empty(batch, 1, height, width, device=x.device)
+
+        def consume(r0: int, r1: int, scores: Tensor, logit: Tensor) -> None:
+            log_prob[:, :, r0:r1] = F.log_softmax(scores, dim=-1).permute(0, 3, 1, 2)
+            logits[:, 0, r0:r1] = logit
+
+        self._dense_bands(x, consume, tile_rows=tile_rows, border=border, input_transform=input_transform,
+                          fn="forward_dense")
+        return {"log_prob": log_prob, "confidence": torch.sigmoid(logits), "confidence_logit": logits}
+
+    def select(
+        self,
+        x: Tensor,
+        *,
+        tile_rows: int | None = None,
+        border: BorderMode = "pad",
+        input_transform: Callable[[Tensor], Tensor] | None = None,
+    ) -> dict[str, Tensor]:
+        """Dense forward reduced per pixel, without storing the ``(B, D, H, W)`` log-probabilities.
+
+        Arguments as :meth:`forward_dense`.
+
+        Returns:
+            float32 ``(B, 1, H, W)`` tensors: ``"disp"`` (argmax of the log-probabilities, the first one on ties),
+            ``"confidence"`` (the sigmoid output), ``"confidence_logit"`` and ``"prob"`` (the maximum softmax
+            probability, the PROB confidence measure).
+        """
+        batch, _, height, width = x.shape if x.dim() == 4 else (0, 0, 0, 0)
+        out = {k: torch.empty(batch, 1, height, width, device=x.device)
+               for k in ("disp", "confidence_logit", "prob")}
+
+        def consume(r0: int, r1: int, scores: Tensor, logit: Tensor) -> None:
+            best = scores.amax(dim=-1)
+            out["disp"][:, 0, r0:r1] = scores.argmax(dim=-1).to(torch.float32)
+            out["prob"][:, 0, r0:r1] = torch.exp(best - torch.logsumexp(scores, dim=-1))
+            out["confidence_logit"][:, 0, r0:r1] = logit
+
+        self._dense_bands(x, consume, tile_rows=tile_rows, border=border, input_transform=input_transform,
+                          fn="select")
+        out["confidence"] = torch.sigmoid(out["confidence_logit"])
+        return out

@@ -1,0 +1,116 @@
+r"""Disparity selection by the Global Disparity Network (PIPELINE_SPEC §d "Disparity step").
+
+:class:`GDNSelector` replaces winner-takes-all in :class:`~stereo_lightning.postprocess.pipeline.StereoPipeline`:
+it feeds the post-aggregation volume (after CBCA + SGM + CBCA) as :math:`1 - \tanh(C)` to a trained
+:class:`~stereo_lightning.models.gdn.GlobalDisparityNetwork`, fully convolutionally and band by band
+(:meth:`~stereo_lightning.models.gdn.GlobalDisparityNetwork.select`), and returns disparity = argmax of the
+log-probabilities and confidence = the network's sigmoid output. The pipeline calls it once per view, so both
+views go through the network. Sub-pixel enhancement stays on the post-SGM volume (the pipeline's job).
+
+A volume with fewer disparity planes than the network's ``num_disp`` is extended with planes of the out-of-range
+cost ``pad_cost`` (default :data:`~stereo_lightning.models.gdn.OUT_OF_RANGE_COST` = 1, the invalid-entry value of
+:mod:`stereo_lightning.postprocess.cost_volume`; network input ``1 - tanh(1)``); the transform and the padding
+happen per band, so no transformed copy of the whole volume is made. A volume with more planes is an error.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from stereo_lightning.models.gdn import OUT_OF_RANGE_COST, BorderMode, GlobalDisparityNetwork, cost_to_gdn_input
+from stereo_lightning.postprocess.cbca import _check_cost
+from stereo_lightning.postprocess.disparity import DisparitySelector
+
+__all__ = ["GDNSelector"]
+
+
+class GDNSelector(DisparitySelector):
+    """Disparity = argmax of the GDN's log-probabilities, confidence = its sigmoid output.
+
+    Args:
+        network: a trained :class:`~stereo_lightning.models.gdn.GlobalDisparityNetwork` (put in eval mode here).
+        pad_cost: cost of the planes added to a volume with fewer than ``network.num_disp`` disparities.
+        tile_rows: output rows per band (``None``: the network's setting, else sized to its memory budget).
+        border: ``"pad"`` (reference: every convolution zero-padded) or ``"extend"`` (zeros outside the image in
+            the input only, as the training patches are cut); see :data:`~stereo_lightning.models.gdn.BorderMode`.
+
+    Attributes:
+        last_prob: after each call, the ``(B, 1, H, W)`` maximum softmax probability of the selected disparity
+            (the PROB confidence measure), or ``None`` before the first call.
+    """
+
+    def __init__(
+        self,
+        network: GlobalDisparityNetwork,
+        *,
+        pad_cost: float = OUT_OF_RANGE_COST,
+        tile_rows: int | None = None,
+        border: BorderMode = "pad",
+    ) -> None:
+        super().__init__()
+        if not isinstance(network, GlobalDisparityNetwork):
+            raise TypeError(f"GDNSelector: network must be a GlobalDisparityNetwork, got {type(network).__name__}")
+        if border not in ("pad", "extend"):
+            raise ValueError(f"GDNSelector: border must be 'pad' or 'extend', got {border!r}")
+        if tile_rows is not None and (isinstance(tile_rows, bool) or not isinstance(tile_rows, int) or tile_rows < 1):
+            raise ValueError(f"GDNSelector: tile_rows must be a positive int or None, got {tile_rows!r}")
+        self.network = network.eval()
+        self.pad_cost = float(pad_cost)
+        self.tile_rows = tile_rows
+        self.border: BorderMode = border
+        self.last_prob: Tensor | None = None
+
+    @classmethod
+    def from_network(cls, network: GlobalDisparityNetwork, **options: Any) -> GDNSelector:
+        """A selector around an existing (trained) network; ``options`` are the constructor's keyword arguments."""
+        return cls(network, **options)
+
+    @property
+    def num_disp(self) -> int:
+        """The number of disparities the network scores."""
+        return self.network.num_disp
+
+    def train(self, mode: bool = True) -> GDNSelector:
+        """Keep the network in eval mode (the selector is an inference step)."""
+        super().train(mode)
+        self.network.eval()
+        return self
+
+    def forward_all(self, cost: Tensor) -> dict[str, Tensor]:
+        """Every per-pixel output of the network on a post-aggregation volume.
+
+        Args:
+            cost: ``(B, D_volume, H, W)`` post-CBCA/SGM cost volume, lower is better, ``D_volume <= num_disp``.
+
+        Returns:
+            float32 ``(B, 1, H, W)`` tensors on ``cost``'s device: ``"disp"`` (argmax, in ``[0, num_disp)``),
+            ``"confidence"`` (sigmoid), ``"confidence_logit"`` and ``"prob"`` (maximum softmax probability).
+
+        Raises:
+            ValueError: if ``cost`` is not ``(B, D, H, W)`` or has more planes than ``num_disp``.
+        """
+        _check_cost(cost, "GDNSelector")
+        if cost.shape[1] > self.num_disp:
+            raise ValueError(
+                f"GDNSelector: the cost volume has {cost.shape[1]} disparity planes but the network scores "
+                f"num_disp={self.num_disp}: use a network trained for at least {cost.shape[1]} disparities "
+                f"(or a smaller max_disp)"
+            )
+        param = next(self.network.parameters())
+        transform = functools.partial(cost_to_gdn_input, num_disp=self.num_disp, pad_cost=self.pad_cost,
+                                      name="GDNSelector cost")
+        with torch.inference_mode():
+            out = self.network.select(cost.to(param.device), tile_rows=self.tile_rows, border=self.border,
+                                      input_transform=transform)
+        out = {k: v.to(cost.device) for k, v in out.items()}
+        self.last_prob = out["prob"]
+        return out
+
+    def forward(self, cost: Tensor) -> tuple[Tensor, Tensor | None]:
+        """Return ``(disp, confidence)``, both ``(B, 1, H, W)`` float32 (see :meth:`forward_all`)."""
+        out = self.forward_all(cost)
+        return out["disp"], out["confidence"]
