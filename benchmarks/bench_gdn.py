@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"# GDN benchmark: torch {torch.__version__}, {platform.processor() or platform.machine()}, "
           f"{torch.get_num_threads()} threads (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}), "
           f"native bf16: {native_bf16('cpu')}")
-    print("\n## Training (forward + backward + SGD step, batch %d, 9x9xD patches)\n" % args.batch)
+    print(f"\n## Training (forward + backward + SGD step, batch {args.batch}, 9x9xD patches)\n")
     print("| D | precision | samples/s | GFLOP/s (3 x fwd) | MFLOP/sample (fwd+bwd) |")
     print("|---|---|---|---|---|")
     for d in args.disps:

@@ -243,8 +243,8 @@ class GlobalDisparityNetwork(nn.Module):
         self.tile_rows = None if tile_rows is None else _check_positive(tile_rows, "tile_rows")
         self.memory_budget = _check_positive(memory_budget, "memory_budget")
         d = self.num_disp
-        self.convs = nn.ModuleList(nn.Conv2d(a * d, b * d, 3, bias=False) for a, b in _CONV_CHANNELS)
-        self.fc = nn.ModuleList(nn.Conv2d(d, d, 1, bias=fc_bias) for _ in range(3))
+        self.convs: nn.ModuleList = nn.ModuleList(nn.Conv2d(a * d, b * d, 3, bias=False) for a, b in _CONV_CHANNELS)
+        self.fc: nn.ModuleList = nn.ModuleList(nn.Conv2d(d, d, 1, bias=fc_bias) for _ in range(3))
         self.conf_hidden = nn.Linear(d, d)  # FC4
         self.conf_out = nn.Linear(d, 1)  # FC5
         self.reset_parameters()
@@ -252,7 +252,7 @@ class GlobalDisparityNetwork(nn.Module):
     def reset_parameters(self) -> None:
         """Re-initialise every parameter as described in the class docstring."""
         with torch.no_grad():
-            for conv in (*self.convs, *self.fc):
+            for conv in (*self._layers(self.convs), *self._layers(self.fc)):
                 k = conv.kernel_size[0] * conv.kernel_size[1]
                 conv.weight.normal_(0.0, math.sqrt(2.0 / (k * conv.out_channels)))
                 if conv.bias is not None:
@@ -290,10 +290,13 @@ class GlobalDisparityNetwork(nn.Module):
         d = self.num_disp
         return 2 * (3 * d * d + d * d + d)
 
+    def _layers(self, group: nn.ModuleList) -> list[nn.Conv2d]:
+        return [m for m in group if isinstance(m, nn.Conv2d)]
+
     def _head(self, feat: Tensor) -> tuple[Tensor, Tensor]:
         """FC1–FC5 on ``(N, D)`` trunk features -> float32 ``(scores (N, D), confidence logit (N,))``."""
         d, h = self.num_disp, feat
-        for i, fc in enumerate(self.fc):
+        for i, fc in enumerate(self._layers(self.fc)):
             bias = fc.bias.to(h.dtype) if fc.bias is not None else None
             h = F.linear(h, fc.weight.view(d, d).to(h.dtype), bias)
             if i < 2 or self.relu_after_fc3:
@@ -331,7 +334,7 @@ class GlobalDisparityNetwork(nn.Module):
             raise ValueError(f"GlobalDisparityNetwork.forward: x must be (B, D, {self.patch_size}, "
                              f"{self.patch_size}) patches, got shape {tuple(x.shape)}; use forward_dense for volumes")
         h = x.to(self.compute_dtype(x.device))
-        for conv in self.convs:
+        for conv in self._layers(self.convs):
             h = conv2d(conv, h, 0, relu=True)
         scores, logit = self._head(h.flatten(1))
         return {"log_prob": F.log_softmax(scores, dim=1), "scores": scores,
@@ -392,7 +395,7 @@ class GlobalDisparityNetwork(nn.Module):
             band = F.pad(band.to(dtype), (halo, halo, halo - (r0 - a), halo - (b - r1)))
             if cl:
                 band = band.contiguous(memory_format=torch.channels_last)
-            for i, conv in enumerate(self.convs):
+            for i, conv in enumerate(self._layers(self.convs)):
                 band = conv2d(conv, band, 0, channels_last=cl, relu=True)
                 margin = halo - 1 - i  # rows r0 - margin ... r1 + margin, columns -margin ... W + margin
                 if border == "pad":
@@ -445,23 +448,36 @@ class GlobalDisparityNetwork(nn.Module):
         tile_rows: int | None = None,
         border: BorderMode = "pad",
         input_transform: Callable[[Tensor], Tensor] | None = None,
+        max_disp: int | None = None,
     ) -> dict[str, Tensor]:
         """Dense forward reduced per pixel, without storing the ``(B, D, H, W)`` log-probabilities.
 
-        Arguments as :meth:`forward_dense`.
+        Args:
+            x: as :meth:`forward_dense`.
+            tile_rows: as :meth:`forward_dense`.
+            border: as :meth:`forward_dense`.
+            input_transform: as :meth:`forward_dense`.
+            max_disp: only disparities ``< max_disp`` compete in the argmax (``None``: all ``num_disp``), e.g. the
+                planes a padded volume really has; the softmax still runs over all ``num_disp`` scores.
 
         Returns:
             float32 ``(B, 1, H, W)`` tensors: ``"disp"`` (argmax of the log-probabilities, the first one on ties),
-            ``"confidence"`` (the sigmoid output), ``"confidence_logit"`` and ``"prob"`` (the maximum softmax
-            probability, the PROB confidence measure).
+            ``"confidence"`` (the sigmoid output), ``"confidence_logit"`` and ``"prob"`` (the softmax probability
+            of the selected disparity, the PROB confidence measure).
         """
+        if max_disp is not None and (isinstance(max_disp, bool) or not isinstance(max_disp, int)
+                                     or not 1 <= max_disp <= self.num_disp):
+            raise ValueError(f"GlobalDisparityNetwork.select: max_disp must be an int in [1, num_disp="
+                             f"{self.num_disp}], got {max_disp!r}")
+        limit = self.num_disp if max_disp is None else max_disp
         batch, _, height, width = x.shape if x.dim() == 4 else (0, 0, 0, 0)
         out = {k: torch.empty(batch, 1, height, width, device=x.device)
                for k in ("disp", "confidence_logit", "prob")}
 
         def consume(r0: int, r1: int, scores: Tensor, logit: Tensor) -> None:
-            best = scores.amax(dim=-1)
-            out["disp"][:, 0, r0:r1] = scores.argmax(dim=-1).to(torch.float32)
+            candidates = scores[..., :limit]
+            best = candidates.amax(dim=-1)
+            out["disp"][:, 0, r0:r1] = candidates.argmax(dim=-1).to(torch.float32)
             out["prob"][:, 0, r0:r1] = torch.exp(best - torch.logsumexp(scores, dim=-1))
             out["confidence_logit"][:, 0, r0:r1] = logit
 

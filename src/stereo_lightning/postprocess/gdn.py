@@ -37,6 +37,8 @@ class GDNSelector(DisparitySelector):
         tile_rows: output rows per band (``None``: the network's setting, else sized to its memory budget).
         border: ``"pad"`` (reference: every convolution zero-padded) or ``"extend"`` (zeros outside the image in
             the input only, as the training patches are cut); see :data:`~stereo_lightning.models.gdn.BorderMode`.
+        restrict_to_volume: take the argmax over the volume's own planes only, so that ``disp < D_volume`` even
+            where the network would favour a padded plane (``False``: over all ``num_disp``).
 
     Attributes:
         last_prob: after each call, the ``(B, 1, H, W)`` maximum softmax probability of the selected disparity
@@ -50,6 +52,7 @@ class GDNSelector(DisparitySelector):
         pad_cost: float = OUT_OF_RANGE_COST,
         tile_rows: int | None = None,
         border: BorderMode = "pad",
+        restrict_to_volume: bool = True,
     ) -> None:
         super().__init__()
         if not isinstance(network, GlobalDisparityNetwork):
@@ -62,6 +65,7 @@ class GDNSelector(DisparitySelector):
         self.pad_cost = float(pad_cost)
         self.tile_rows = tile_rows
         self.border: BorderMode = border
+        self.restrict_to_volume = bool(restrict_to_volume)
         self.last_prob: Tensor | None = None
 
     @classmethod
@@ -87,8 +91,9 @@ class GDNSelector(DisparitySelector):
             cost: ``(B, D_volume, H, W)`` post-CBCA/SGM cost volume, lower is better, ``D_volume <= num_disp``.
 
         Returns:
-            float32 ``(B, 1, H, W)`` tensors on ``cost``'s device: ``"disp"`` (argmax, in ``[0, num_disp)``),
-            ``"confidence"`` (sigmoid), ``"confidence_logit"`` and ``"prob"`` (maximum softmax probability).
+            float32 ``(B, 1, H, W)`` tensors on ``cost``'s device: ``"disp"`` (argmax, in ``[0, D_volume)`` with
+            ``restrict_to_volume``, else ``[0, num_disp)``),
+            ``"confidence"`` (sigmoid), ``"confidence_logit"`` and ``"prob"`` (softmax probability of ``disp``).
 
         Raises:
             ValueError: if ``cost`` is not ``(B, D, H, W)`` or has more planes than ``num_disp``.
@@ -105,7 +110,8 @@ class GDNSelector(DisparitySelector):
                                       name="GDNSelector cost")
         with torch.inference_mode():
             out = self.network.select(cost.to(param.device), tile_rows=self.tile_rows, border=self.border,
-                                      input_transform=transform)
+                                      input_transform=transform,
+                                      max_disp=cost.shape[1] if self.restrict_to_volume else None)
         out = {k: v.to(cost.device) for k, v in out.items()}
         self.last_prob = out["prob"]
         return out
