@@ -15,6 +15,7 @@ from stereo_lightning.models.gdn import (
     cost_to_gdn_input,
     native_bf16,
     pad_disparity_planes,
+    write_gdn_input,
 )
 
 D = 16
@@ -196,13 +197,13 @@ def test_tiling_equals_untiled_reference(channels_last: bool) -> None:
         torch.testing.assert_close(out["confidence"], torch.sigmoid(out["confidence_logit"]))
 
 
-def test_select_matches_forward_dense_and_input_transform() -> None:
+def test_select_matches_forward_dense_and_input_writer() -> None:
     net = make_net(D, tile_rows=5)
     cost = torch.randn(1, D - 3, 12, 9)
     x = cost_to_gdn_input(cost, D)
     full = net.forward_dense(x)
     with torch.inference_mode():
-        sel = net.select(cost, input_transform=lambda band: cost_to_gdn_input(band, D), tile_rows=2)
+        sel = net.select(cost, input_writer=write_gdn_input, tile_rows=2)
     assert set(sel) == {"disp", "confidence", "confidence_logit", "prob"}
     assert all(v.shape == (1, 1, 12, 9) and v.dtype == torch.float32 for v in sel.values())
     torch.testing.assert_close(sel["disp"], full["log_prob"].argmax(1, keepdim=True).float())
@@ -230,6 +231,14 @@ def test_pad_disparity_planes() -> None:
         pad_disparity_planes(torch.rand(1, 6, 2, 2), 4, 0.0)
     c = cost_to_gdn_input(torch.zeros(1, 2, 1, 1), 3)
     torch.testing.assert_close(c.flatten(), torch.tensor([1.0, 1.0, 1 - math.tanh(1.0)]))
+    with pytest.raises(ValueError, match=r"3 disparity planes.*num_disp=2"):
+        cost_to_gdn_input(torch.zeros(1, 3, 1, 1), 2)
+    # written into a strided bfloat16 view, 1 - tanh is formed in float32 first (small inputs keep their precision)
+    cost = torch.linspace(-1, 6, 40).view(1, 5, 2, 4)
+    out = torch.zeros(1, 2, 4, 7, dtype=torch.bfloat16).permute(0, 3, 1, 2)
+    write_gdn_input(cost, out, pad_cost=2.0)
+    torch.testing.assert_close(out[:, :5].float(), (1 - torch.tanh(cost)).bfloat16().float())
+    assert bool((out[:, 5:] == torch.tensor(1 - math.tanh(2.0)).bfloat16()).all())
 
 
 # ---------------------------------------------------------------------------------------------- precision

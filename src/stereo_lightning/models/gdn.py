@@ -46,13 +46,19 @@ __all__ = [
     "BorderMode",
     "GlobalDisparityNetwork",
     "Precision",
+    "InputWriter",
     "cost_to_gdn_input",
+    "write_gdn_input",
     "native_bf16",
     "pad_disparity_planes",
 ]
 
 Precision = Literal["auto", "bf16", "fp32"]
 """Compute precision: ``auto`` = bfloat16 where the device runs it natively, else float32."""
+
+InputWriter = Callable[[Tensor, Tensor], None]
+"""``writer(rows_of_volume, out)``: write the network input of a band of rows into the ``(B, D, rows, W)`` view
+``out`` (see :meth:`GlobalDisparityNetwork.forward_dense`)."""
 
 BorderMode = Literal["pad", "extend"]
 """Dense-mode border handling: ``pad`` zero-pads every 3×3 convolution (reference test network); ``extend``
@@ -140,31 +146,59 @@ def pad_disparity_planes(x: Tensor, num_disp: int, value: float, *, name: str = 
     return torch.cat([x, x.new_full(shape, value)], dim=1)
 
 
+def write_gdn_input(cost: Tensor, out: Tensor, pad_cost: float = OUT_OF_RANGE_COST, *, name: str = "cost") -> None:
+    r"""Write the network input :math:`1 - \tanh(C)` of ``cost`` into ``out``, padding the extra planes.
+
+    ``out[:, :D_volume] = 1 - tanh(cost)`` and ``out[:, D_volume:] = 1 - tanh(pad_cost)``: planes the volume lacks
+    look like planes of invalid entries (default :data:`OUT_OF_RANGE_COST`, the invalid-entry value of the cost
+    volumes: input ``1 - tanh(1) ≈ 0.2384``). ``out`` may be a strided view of another dtype (e.g. a band of a
+    channels-last bfloat16 buffer).
+
+    Args:
+        cost: ``(B, D_volume, ...)`` post-aggregation cost volume (lower is better).
+        out: ``(B, num_disp, ...)`` destination with ``num_disp >= D_volume``.
+        pad_cost: cost of the added planes.
+        name: what ``cost`` is, for the error message.
+
+    Raises:
+        ValueError: if ``cost`` has more planes than ``out`` or the other dimensions differ.
+    """
+    planes, num_disp = cost.shape[1], out.shape[1]
+    if planes > num_disp:
+        raise ValueError(
+            f"{name} has {planes} disparity planes but the Global Disparity Network scores num_disp={num_disp}: "
+            f"a volume with more disparities than the network was trained for cannot be processed"
+        )
+    if cost.shape[0] != out.shape[0] or cost.shape[2:] != out.shape[2:]:
+        raise ValueError(f"write_gdn_input: {name} {tuple(cost.shape)} does not fit out {tuple(out.shape)}")
+    # 1 - tanh in float32 before any rounding to out's dtype: near C >> 1 the input is small and a rounded
+    # tanh would lose its relative precision.
+    tanh = torch.tanh(cost.float())
+    torch.sub(tanh.new_ones(()), tanh, out=out[:, :planes])
+    if planes < num_disp:
+        out[:, planes:] = 1.0 - math.tanh(pad_cost)
+
+
 def cost_to_gdn_input(
     cost: Tensor, num_disp: int | None = None, pad_cost: float = OUT_OF_RANGE_COST, *, name: str = "cost"
 ) -> Tensor:
-    r"""The network input :math:`1 - \tanh(C)` of a cost volume, padded to ``num_disp`` planes.
-
-    Planes ``d >= D_volume`` get the input value of the cost ``pad_cost`` (default :data:`OUT_OF_RANGE_COST`:
-    ``1 - tanh(1)``), so a volume with a smaller disparity range looks to the network like one whose extra
-    disparities are all invalid entries.
+    r"""The network input :math:`1 - \tanh(C)` of a cost volume, padded to ``num_disp`` planes (a new tensor).
 
     Args:
         cost: ``(B, D_volume, ...)`` post-aggregation cost volume (lower is better).
         num_disp: planes of the result (``None``: keep ``D_volume``).
-        pad_cost: cost of the added planes.
+        pad_cost: cost of the added planes (see :func:`write_gdn_input`).
         name: what ``cost`` is, for the error message.
 
     Returns:
-        ``(B, num_disp, ...)`` float tensor (the dtype of ``cost``).
+        ``(B, num_disp, ...)`` tensor of ``cost``'s dtype.
 
     Raises:
         ValueError: if ``cost`` has more than ``num_disp`` planes.
     """
-    x = 1.0 - torch.tanh(cost)
-    if num_disp is None:
-        return x
-    return pad_disparity_planes(x, num_disp, 1.0 - math.tanh(pad_cost), name=name)
+    out = cost.new_empty((cost.shape[0], num_disp or cost.shape[1], *cost.shape[2:]))
+    write_gdn_input(cost, out, pad_cost, name=name)
+    return out
 
 
 def _check_positive(value: int, name: str) -> int:
@@ -293,18 +327,17 @@ class GlobalDisparityNetwork(nn.Module):
     def _layers(self, group: nn.ModuleList) -> list[nn.Conv2d]:
         return [m for m in group if isinstance(m, nn.Conv2d)]
 
-    def _head(self, feat: Tensor) -> tuple[Tensor, Tensor]:
-        """FC1–FC5 on ``(N, D)`` trunk features -> float32 ``(scores (N, D), confidence logit (N,))``."""
-        d, h = self.num_disp, feat
+    def _scores(self, h: Tensor, channels_last: bool) -> Tensor:
+        """FC1–FC3 as 1×1 convolutions on ``(B, D, h, w)`` trunk features -> scores, same layout and dtype."""
         for i, fc in enumerate(self._layers(self.fc)):
-            bias = fc.bias.to(h.dtype) if fc.bias is not None else None
-            h = F.linear(h, fc.weight.view(d, d).to(h.dtype), bias)
-            if i < 2 or self.relu_after_fc3:
-                h = F.relu(h)
-        scores = h
-        hid = F.relu(F.linear(scores, self.conf_hidden.weight.to(h.dtype), self.conf_hidden.bias.to(h.dtype)))
-        logit = F.linear(hid, self.conf_out.weight.to(h.dtype), self.conf_out.bias.to(h.dtype))
-        return scores.float(), logit.squeeze(-1).float()
+            h = conv2d(fc, h, 0, channels_last=channels_last, relu=i < 2 or self.relu_after_fc3)
+        return h
+
+    def _confidence_logit(self, scores: Tensor) -> Tensor:
+        """FC4 + ReLU + FC5 on ``(N, D)`` scores -> float32 ``(N,)`` logits."""
+        dtype = scores.dtype
+        hidden = F.relu(F.linear(scores, self.conf_hidden.weight.to(dtype), self.conf_hidden.bias.to(dtype)))
+        return F.linear(hidden, self.conf_out.weight.to(dtype), self.conf_out.bias.to(dtype)).squeeze(-1).float()
 
     def _check_input(self, x: Tensor, fn: str) -> None:
         if not isinstance(x, Tensor):
@@ -336,7 +369,9 @@ class GlobalDisparityNetwork(nn.Module):
         h = x.to(self.compute_dtype(x.device))
         for conv in self._layers(self.convs):
             h = conv2d(conv, h, 0, relu=True)
-        scores, logit = self._head(h.flatten(1))
+        scores = self._scores(h, False).flatten(1)
+        logit = self._confidence_logit(scores)
+        scores = scores.float()
         return {"log_prob": F.log_softmax(scores, dim=1), "scores": scores,
                 "confidence": torch.sigmoid(logit), "confidence_logit": logit}
 
@@ -359,16 +394,17 @@ class GlobalDisparityNetwork(nn.Module):
         *,
         tile_rows: int | None,
         border: BorderMode,
-        input_transform: Callable[[Tensor], Tensor] | None,
+        input_writer: InputWriter | None,
         fn: str,
     ) -> None:
         """Run the dense network band by band, calling ``consume(r0, r1, scores, logit)`` per band.
 
-        ``scores`` is float32 ``(B, r1 - r0, W, D)`` and ``logit`` ``(B, r1 - r0, W)``.
+        ``scores`` is ``(B * (r1 - r0) * W, D)`` in the compute dtype (pixels in row-major order) and ``logit``
+        float32 ``(B * (r1 - r0) * W,)``.
         """
         if border not in ("pad", "extend"):
             raise ValueError(f"GlobalDisparityNetwork.{fn}: border must be 'pad' or 'extend', got {border!r}")
-        if input_transform is None:
+        if input_writer is None:
             self._check_input(x, fn)
         elif x.dim() != 4 or min(x.shape) == 0:
             raise ValueError(f"GlobalDisparityNetwork.{fn}: the volume must be a non-empty (B, D, H, W) tensor, "
@@ -385,25 +421,25 @@ class GlobalDisparityNetwork(nn.Module):
         for r0 in range(0, height, rows):
             r1 = min(height, r0 + rows)
             a, b = max(0, r0 - halo), min(height, r1 + halo)
-            band = x[:, :, a:b]
-            if input_transform is not None:
-                band = input_transform(band)
-                if band.dim() != 4 or band.shape[1] != d:
-                    raise ValueError(f"GlobalDisparityNetwork.{fn}: input_transform must return "
-                                     f"(B, num_disp={d}, rows, W), got shape {tuple(band.shape)}")
-            # Rows r0 - halo ... r1 + halo and columns -halo ... W + halo; outside the image the input is zero.
-            band = F.pad(band.to(dtype), (halo, halo, halo - (r0 - a), halo - (b - r1)))
-            if cl:
-                band = band.contiguous(memory_format=torch.channels_last)
+            # Rows r0 - halo ... r1 + halo and columns -halo ... W + halo, zero outside the image, written straight
+            # into a channels-last buffer in the compute dtype (one pass over the band).
+            buf = torch.zeros(batch, r1 - r0 + 2 * halo, width + 2 * halo, d, dtype=dtype, device=device)
+            band = buf.permute(0, 3, 1, 2)
+            inside = band[:, :, halo - (r0 - a): halo - (r0 - a) + (b - a), halo: halo + width]
+            if input_writer is None:
+                inside.copy_(x[:, :, a:b])
+            else:
+                input_writer(x[:, :, a:b], inside)
+            if not cl:
+                band = band.contiguous()
             for i, conv in enumerate(self._layers(self.convs)):
                 band = conv2d(conv, band, 0, channels_last=cl, relu=True)
                 margin = halo - 1 - i  # rows r0 - margin ... r1 + margin, columns -margin ... W + margin
                 if border == "pad":
                     # The reference network zero-pads every convolution: features outside the image are zero.
                     band = _zero_outside(band, margin - r0, r1 + margin - height, margin)
-            feat = band.permute(0, 2, 3, 1)  # (B, r1 - r0, W, D), a view in channels-last
-            scores, logit = self._head(feat.reshape(-1, d))
-            consume(r0, r1, scores.view(batch, r1 - r0, width, d), logit.view(batch, r1 - r0, width))
+            scores = self._scores(band, cl).permute(0, 2, 3, 1).reshape(-1, d)  # a view in channels-last
+            consume(r0, r1, scores, self._confidence_logit(scores))
 
     def forward_dense(
         self,
@@ -411,19 +447,19 @@ class GlobalDisparityNetwork(nn.Module):
         *,
         tile_rows: int | None = None,
         border: BorderMode = "pad",
-        input_transform: Callable[[Tensor], Tensor] | None = None,
+        input_writer: InputWriter | None = None,
     ) -> dict[str, Tensor]:
         """Run the network fully convolutionally on a whole volume (test mode; the FC layers act per pixel).
 
         Args:
-            x: ``(B, D, H, W)`` volume of ``1 - tanh(C)`` (or any volume that ``input_transform`` turns into one).
+            x: ``(B, D, H, W)`` volume of ``1 - tanh(C)`` (or any volume that ``input_writer`` turns into one).
             tile_rows: output rows per band (default :attr:`tile_rows`, else :meth:`auto_tile_rows`); the result
                 does not depend on it.
             border: ``"pad"`` (every convolution zero-padded by one, the reference) or ``"extend"`` (zeros outside
                 the image in the input only: the training patches' view of the border); see :data:`BorderMode`.
-            input_transform: applied to each band of rows of ``x`` before the network, e.g.
-                :func:`cost_to_gdn_input` to feed raw costs without materialising the transformed volume; must
-                return ``(B, num_disp, rows, W)``.
+            input_writer: ``writer(rows_of_x, out)`` writes the network input of a band of rows of ``x`` into
+                ``out``, a ``(B, num_disp, rows, W)`` strided view of the band buffer (default ``out.copy_``), e.g.
+                :func:`write_gdn_input` to feed raw costs without materialising the transformed volume.
 
         Returns:
             float32 tensors: ``"log_prob"`` ``(B, D, H, W)``, ``"confidence"`` ``(B, 1, H, W)`` and
@@ -434,10 +470,11 @@ class GlobalDisparityNetwork(nn.Module):
         logits = torch.empty(batch, 1, height, width, device=x.device)
 
         def consume(r0: int, r1: int, scores: Tensor, logit: Tensor) -> None:
-            log_prob[:, :, r0:r1] = F.log_softmax(scores, dim=-1).permute(0, 3, 1, 2)
-            logits[:, 0, r0:r1] = logit
+            shape = (batch, r1 - r0, width)
+            log_prob[:, :, r0:r1] = F.log_softmax(scores.float(), dim=-1).view(*shape, -1).permute(0, 3, 1, 2)
+            logits[:, 0, r0:r1] = logit.view(shape)
 
-        self._dense_bands(x, consume, tile_rows=tile_rows, border=border, input_transform=input_transform,
+        self._dense_bands(x, consume, tile_rows=tile_rows, border=border, input_writer=input_writer,
                           fn="forward_dense")
         return {"log_prob": log_prob, "confidence": torch.sigmoid(logits), "confidence_logit": logits}
 
@@ -447,7 +484,7 @@ class GlobalDisparityNetwork(nn.Module):
         *,
         tile_rows: int | None = None,
         border: BorderMode = "pad",
-        input_transform: Callable[[Tensor], Tensor] | None = None,
+        input_writer: InputWriter | None = None,
         max_disp: int | None = None,
     ) -> dict[str, Tensor]:
         """Dense forward reduced per pixel, without storing the ``(B, D, H, W)`` log-probabilities.
@@ -456,7 +493,7 @@ class GlobalDisparityNetwork(nn.Module):
             x: as :meth:`forward_dense`.
             tile_rows: as :meth:`forward_dense`.
             border: as :meth:`forward_dense`.
-            input_transform: as :meth:`forward_dense`.
+            input_writer: as :meth:`forward_dense`.
             max_disp: only disparities ``< max_disp`` compete in the argmax (``None``: all ``num_disp``), e.g. the
                 planes a padded volume really has; the softmax still runs over all ``num_disp`` scores.
 
@@ -475,13 +512,17 @@ class GlobalDisparityNetwork(nn.Module):
                for k in ("disp", "confidence_logit", "prob")}
 
         def consume(r0: int, r1: int, scores: Tensor, logit: Tensor) -> None:
-            candidates = scores[..., :limit]
-            best = candidates.amax(dim=-1)
-            out["disp"][:, 0, r0:r1] = candidates.argmax(dim=-1).to(torch.float32)
-            out["prob"][:, 0, r0:r1] = torch.exp(best - torch.logsumexp(scores, dim=-1))
-            out["confidence_logit"][:, 0, r0:r1] = logit
+            shape = (batch, r1 - r0, width)
+            top = scores.amax(dim=-1, keepdim=True)
+            candidates = scores[:, :limit]
+            best = candidates.amax(dim=-1) if limit < self.num_disp else top[:, 0]
+            # p(disp) = exp(s_disp - top) / sum_d exp(s_d - top): exponentials in the compute dtype, float32 sum
+            denominator = torch.sub(scores, top).exp_().sum(dim=-1, dtype=torch.float32)
+            out["disp"][:, 0, r0:r1] = candidates.argmax(dim=-1).view(shape).to(torch.float32)
+            out["prob"][:, 0, r0:r1] = (torch.exp((best - top[:, 0]).float()) / denominator).view(shape)
+            out["confidence_logit"][:, 0, r0:r1] = logit.view(shape)
 
-        self._dense_bands(x, consume, tile_rows=tile_rows, border=border, input_transform=input_transform,
+        self._dense_bands(x, consume, tile_rows=tile_rows, border=border, input_writer=input_writer,
                           fn="select")
         out["confidence"] = torch.sigmoid(out["confidence_logit"])
         return out

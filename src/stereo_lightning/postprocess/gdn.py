@@ -21,7 +21,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from stereo_lightning.models.gdn import OUT_OF_RANGE_COST, BorderMode, GlobalDisparityNetwork, cost_to_gdn_input
+from stereo_lightning.models.gdn import OUT_OF_RANGE_COST, BorderMode, GlobalDisparityNetwork, write_gdn_input
 from stereo_lightning.postprocess.cbca import _check_cost
 from stereo_lightning.postprocess.disparity import DisparitySelector
 
@@ -106,11 +106,10 @@ class GDNSelector(DisparitySelector):
                 f"(or a smaller max_disp)"
             )
         param = next(self.network.parameters())
-        transform = functools.partial(cost_to_gdn_input, num_disp=self.num_disp, pad_cost=self.pad_cost,
-                                      name="GDNSelector cost")
+        writer = functools.partial(write_gdn_input, pad_cost=self.pad_cost, name="GDNSelector cost")
         with torch.inference_mode():
             out = self.network.select(cost.to(param.device), tile_rows=self.tile_rows, border=self.border,
-                                      input_transform=transform,
+                                      input_writer=writer,
                                       max_disp=cost.shape[1] if self.restrict_to_volume else None)
         out = {k: v.to(cost.device) for k, v in out.items()}
         self.last_prob = out["prob"]
