@@ -38,19 +38,19 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from stereo_lightning.models.layers import conv2d, torch7_init_
+from stereo_lightning.models.layers import _fused_conv_relu, conv2d, torch7_init_
 
 __all__ = [
     "DEFAULT_MEMORY_BUDGET",
     "OUT_OF_RANGE_COST",
     "BorderMode",
     "GlobalDisparityNetwork",
-    "Precision",
     "InputWriter",
+    "Precision",
     "cost_to_gdn_input",
-    "write_gdn_input",
     "native_bf16",
     "pad_disparity_planes",
+    "write_gdn_input",
 ]
 
 Precision = Literal["auto", "bf16", "fp32"]
@@ -214,13 +214,29 @@ def _zero_outside(t: Tensor, top: int, bottom: int, side: int) -> Tensor:
     if torch.is_grad_enabled():
         t = t.clone()  # the ReLU that produced ``t`` keeps it for its backward pass
     if top > 0:
-        t[:, :, :top] = 0
+        t[:, :, :top].zero_()
     if bottom > 0:
-        t[:, :, t.shape[2] - bottom:] = 0
+        t[:, :, t.shape[2] - bottom:].zero_()
     if side > 0:
-        t[:, :, :, :side] = 0
-        t[:, :, :, t.shape[3] - side:] = 0
+        t[:, :, :, :side].zero_()
+        t[:, :, :, t.shape[3] - side:].zero_()
     return t
+
+
+_Layer = tuple[Tensor, "Tensor | None", bool]  # (4-D weight, bias, ReLU after)
+
+
+def _apply_layer(x: Tensor, layer: _Layer, channels_last: bool) -> Tensor:
+    """One prepared unpadded convolution (weights already in ``x``'s dtype and layout), ReLU'd if asked."""
+    weight, bias, relu = layer
+    if relu and channels_last and x.device.type == "cpu" and not torch.is_grad_enabled():
+        y = _fused_conv_relu(x, weight, bias, 0)  # the ReLU as a oneDNN post-op
+        if y is not None and y.is_contiguous(memory_format=torch.channels_last):
+            return y
+    y = F.conv2d(x, weight, bias)
+    if channels_last and not y.is_contiguous(memory_format=torch.channels_last):
+        y = y.contiguous(memory_format=torch.channels_last)
+    return F.relu(y, inplace=not torch.is_grad_enabled()) if relu else y
 
 
 class GlobalDisparityNetwork(nn.Module):
@@ -327,6 +343,21 @@ class GlobalDisparityNetwork(nn.Module):
     def _layers(self, group: nn.ModuleList) -> list[nn.Conv2d]:
         return [m for m in group if isinstance(m, nn.Conv2d)]
 
+    def _prepared(self, dtype: torch.dtype, channels_last: bool) -> tuple[list[_Layer], list[_Layer], list[_Layer]]:
+        """Every layer as a 4-D weight in ``dtype`` (and layout), cast once per dense call: trunk, FC1–3, FC4–5."""
+        fmt = torch.channels_last if channels_last else torch.contiguous_format
+
+        def prep(weight: Tensor, bias: Tensor | None, relu: bool) -> _Layer:
+            w = weight.detach().to(dtype)
+            w = (w if w.dim() == 4 else w[:, :, None, None]).contiguous(memory_format=fmt)
+            return w, (bias.detach().to(dtype) if bias is not None else None), relu
+
+        trunk = [prep(c.weight, None, True) for c in self._layers(self.convs)]
+        fcs = [prep(f.weight, f.bias, i < 2 or self.relu_after_fc3) for i, f in enumerate(self._layers(self.fc))]
+        head = [prep(self.conf_hidden.weight, self.conf_hidden.bias, True),
+                prep(self.conf_out.weight, self.conf_out.bias, False)]
+        return trunk, fcs, head
+
     def _scores(self, h: Tensor, channels_last: bool) -> Tensor:
         """FC1–FC3 as 1×1 convolutions on ``(B, D, h, w)`` trunk features -> scores, same layout and dtype."""
         for i, fc in enumerate(self._layers(self.fc)):
@@ -418,6 +449,7 @@ class GlobalDisparityNetwork(nn.Module):
             rows = self.auto_tile_rows(batch, width, dtype)
         rows = _check_positive(rows, "tile_rows")
         halo, d = _HALO, self.num_disp
+        trunk, fcs, head = self._prepared(dtype, cl)
         for r0 in range(0, height, rows):
             r1 = min(height, r0 + rows)
             a, b = max(0, r0 - halo), min(height, r1 + halo)
@@ -432,14 +464,21 @@ class GlobalDisparityNetwork(nn.Module):
                 input_writer(x[:, :, a:b], inside)
             if not cl:
                 band = band.contiguous()
-            for i, conv in enumerate(self._layers(self.convs)):
-                band = conv2d(conv, band, 0, channels_last=cl, relu=True)
+            for i, layer in enumerate(trunk):
+                band = _apply_layer(band, layer, cl)
                 margin = halo - 1 - i  # rows r0 - margin ... r1 + margin, columns -margin ... W + margin
                 if border == "pad":
                     # The reference network zero-pads every convolution: features outside the image are zero.
                     band = _zero_outside(band, margin - r0, r1 + margin - height, margin)
-            scores = self._scores(band, cl).permute(0, 2, 3, 1).reshape(-1, d)  # a view in channels-last
-            consume(r0, r1, scores, self._confidence_logit(scores))
+            for layer in fcs:
+                band = _apply_layer(band, layer, cl)
+            logit = band
+            for layer in head:
+                logit = _apply_layer(logit, layer, cl)
+            if not cl:
+                band = band.contiguous(memory_format=torch.channels_last)
+            scores = band.permute(0, 2, 3, 1).reshape(-1, d)  # a view in channels-last
+            consume(r0, r1, scores, logit.reshape(-1).float())
 
     def forward_dense(
         self,
@@ -513,13 +552,16 @@ class GlobalDisparityNetwork(nn.Module):
 
         def consume(r0: int, r1: int, scores: Tensor, logit: Tensor) -> None:
             shape = (batch, r1 - r0, width)
-            top = scores.amax(dim=-1, keepdim=True)
-            candidates = scores[:, :limit]
-            best = candidates.amax(dim=-1) if limit < self.num_disp else top[:, 0]
+            if limit < self.num_disp:
+                best, index = scores[:, :limit].max(dim=-1)  # the first maximum on ties
+                top = scores.amax(dim=-1)
+            else:
+                best, index = scores.max(dim=-1)
+                top = best
             # p(disp) = exp(s_disp - top) / sum_d exp(s_d - top): exponentials in the compute dtype, float32 sum
-            denominator = torch.sub(scores, top).exp_().sum(dim=-1, dtype=torch.float32)
-            out["disp"][:, 0, r0:r1] = candidates.argmax(dim=-1).view(shape).to(torch.float32)
-            out["prob"][:, 0, r0:r1] = (torch.exp((best - top[:, 0]).float()) / denominator).view(shape)
+            denominator = torch.sub(scores, top[:, None]).exp_().sum(dim=-1, dtype=torch.float32)
+            out["disp"][:, 0, r0:r1] = index.view(shape).to(torch.float32)
+            out["prob"][:, 0, r0:r1] = (torch.exp((best - top).float()) / denominator).view(shape)
             out["confidence_logit"][:, 0, r0:r1] = logit.view(shape)
 
         self._dense_bands(x, consume, tile_rows=tile_rows, border=border, input_writer=input_writer,
