@@ -145,3 +145,41 @@ def test_invalid_inputs() -> None:
         ReflectiveLoss(target_weights=[1, 2, 3])
     with pytest.raises(ValueError, match="target_weights"):
         ReflectiveLoss(target_weights="rings")  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------------------------- calibration
+# (the calibration helpers of the reflective confidence; metrics/calibration.py)
+def test_calibration_bins_against_loop() -> None:
+    from stereo_lightning.metrics.calibration import (
+        CalibrationBins,
+        calibration_bins,
+        expected_calibration_error,
+        reliability_diagram,
+    )
+
+    g = torch.Generator().manual_seed(0)
+    conf = torch.rand(500, generator=g)
+    conf[:3] = torch.tensor([0.0, 1.0, 0.5])
+    correct = torch.rand(500, generator=g) < conf
+    bins = calibration_bins(conf, correct, 5)
+    for m in range(5):
+        members = [i for i in range(500) if min(int(float(conf[i]) * 5), 4) == m]
+        assert bins["count"][m] == len(members)
+        assert bins["correct"][m] == sum(bool(correct[i]) for i in members)
+        torch.testing.assert_close(bins["confidence"][m], torch.tensor(sum(float(conf[i]) for i in members),
+                                                                       dtype=torch.float64))
+    diagram = reliability_diagram(bins)
+    torch.testing.assert_close(diagram["edges"], torch.linspace(0, 1, 6, dtype=torch.float64))
+    ece = sum(float(bins["count"][m]) / 500 * abs(float(diagram["accuracy"][m] - diagram["mean_confidence"][m]))
+              for m in range(5))
+    torch.testing.assert_close(expected_calibration_error(bins), torch.tensor(ece, dtype=torch.float64))
+    metric = CalibrationBins(5)
+    metric.update(conf[:200], correct[:200])
+    metric.update(conf[200:], correct[200:])
+    out = metric.compute()
+    torch.testing.assert_close(out["count"], bins["count"])
+    torch.testing.assert_close(out["ece"], torch.tensor(ece, dtype=torch.float64))
+    empty = reliability_diagram(calibration_bins(torch.tensor([0.05]), torch.tensor([True]), 4))
+    assert torch.isnan(empty["accuracy"][1:]).all() and empty["accuracy"][0] == 1
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        calibration_bins(torch.tensor([1.5]), torch.tensor([True]))

@@ -558,8 +558,9 @@ class GlobalDisparityNetwork(nn.Module):
             else:
                 best, index = scores.max(dim=-1)
                 top = best
-            # p(disp) = exp(s_disp - top) / sum_d exp(s_d - top): exponentials in the compute dtype, float32 sum
-            denominator = torch.sub(scores, top[:, None]).exp_().sum(dim=-1, dtype=torch.float32)
+            # p(disp) = exp(s_disp - top) / sum_d exp(s_d - top), in the compute dtype (the sum accumulates in
+            # float32 either way; in bfloat16 the result is rounded to 0.4 %, enough for a confidence ranking)
+            denominator = torch.sub(scores, top[:, None]).exp_().sum(dim=-1).float()
             out["disp"][:, 0, r0:r1] = index.view(shape).to(torch.float32)
             out["prob"][:, 0, r0:r1] = (torch.exp((best - top).float()) / denominator).view(shape)
             out["confidence_logit"][:, 0, r0:r1] = logit.view(shape)
