@@ -13,8 +13,10 @@ Prints markdown tables:
   channels-last 3×3 convolution at ``2D -> 2D`` channels measured on the same machine (the ceiling the network
   can approach), and the ratio of the two.
 
-Times are the best of ``--repeats`` runs after a warm-up. On a shared machine, run it twice: the spread of the two
-runs is the noise.
+Times are the best of ``--repeats`` runs after a warm-up. The CPU/wall column is the process CPU time of that run
+over its wall time: about the thread count on an idle machine; a smaller value means other processes competed for
+the cores (CPU time / threads then estimates the idle-machine time). On a shared machine, run it twice: the spread
+of the two runs is the noise.
 
 Examples::
 
@@ -40,14 +42,14 @@ from stereo_lightning.postprocess.gdn import GDNSelector
 PRECISIONS = {"fp32": "fp32", "bf16": "bf16"}
 
 
-def _best(fn: Callable[[], object], repeats: int, warmup: int = 1) -> float:
-    for _ in range(warmup):
-        fn()
-    best = float("inf")
+def _best(fn: Callable[[], object], repeats: int, warmup: Callable[[], object] | None = None) -> tuple[float, float]:
+    """``(wall, cpu)`` seconds of the fastest of ``repeats`` runs of ``fn`` after one ``warmup`` (default ``fn``)."""
+    (warmup or fn)()
+    best = (float("inf"), float("inf"))
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, (time.perf_counter() - t0, time.process_time() - c0))
     return best
 
 
@@ -67,9 +69,9 @@ def train_row(num_disp: int, precision: str, batch: int, steps: int, repeats: in
             loss.backward()
             opt.step()
 
-    seconds = _best(run, repeats) / steps
-    rate = batch / seconds
-    return {"samples_s": rate, "gflops": 3 * net.flops_per_sample() * rate / 1e9}
+    wall, cpu = _best(run, repeats)
+    rate = batch * steps / wall
+    return {"samples_s": rate, "gflops": 3 * net.flops_per_sample() * rate / 1e9, "cpu_ratio": cpu / wall}
 
 
 def conv_rate(channels: int, width: int, dtype: torch.dtype, rows: int = 64, repeats: int = 3) -> float:
@@ -77,7 +79,7 @@ def conv_rate(channels: int, width: int, dtype: torch.dtype, rows: int = 64, rep
     x = torch.rand(1, channels, rows + 2, width + 2, dtype=dtype).contiguous(memory_format=torch.channels_last)
     w = (torch.randn(channels, channels, 3, 3) * 0.02).to(dtype).contiguous(memory_format=torch.channels_last)
     with torch.inference_mode():
-        seconds = _best(lambda: F.conv2d(x, w), repeats)
+        seconds, _ = _best(lambda: F.conv2d(x, w), repeats)
     return 2 * 9 * channels * channels * rows * width / seconds / 1e9
 
 
@@ -92,10 +94,10 @@ def infer_row(num_disp: int, height: int, width: int, precision: str, repeats: i
         for cost in views:
             selector(cost)
 
-    seconds = _best(run, repeats)
+    seconds, cpu = _best(run, repeats, warmup=lambda: selector(views[0][:, :, :16]))
     flops = 2 * net.flops_per_pixel() * height * width
     return {"seconds": seconds, "gflops": flops / seconds / 1e9, "tflop_per_view": flops / 2e12,
-            "tile_rows": float(net.auto_tile_rows(1, width, net.compute_dtype("cpu")))}
+            "cpu_ratio": cpu / seconds, "tile_rows": float(min(height, net.auto_tile_rows(1, width, net.compute_dtype("cpu"))))}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -120,17 +122,19 @@ def main(argv: list[str] | None = None) -> None:
           f"{torch.get_num_threads()} threads (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}), "
           f"native bf16: {native_bf16('cpu')}")
     print(f"\n## Training (forward + backward + SGD step, batch {args.batch}, 9x9xD patches)\n")
-    print("| D | precision | samples/s | GFLOP/s (3 x fwd) | MFLOP/sample (fwd+bwd) |")
-    print("|---|---|---|---|---|")
+    print("| D | precision | samples/s | GFLOP/s (3 x fwd) | MFLOP/sample (fwd+bwd) | CPU/wall |")
+    print("|---|---|---|---|---|---|")
     for d in args.disps:
         for prec in args.precisions:
             row = train_row(d, prec, args.batch, args.steps, args.repeats)
             mflop = 3 * GlobalDisparityNetwork(d).flops_per_sample() / 1e6
-            print(f"| {d} | {prec} | {row['samples_s']:.0f} | {row['gflops']:.0f} | {mflop:.1f} |", flush=True)
+            print(f"| {d} | {prec} | {row['samples_s']:.0f} | {row['gflops']:.0f} | {mflop:.1f} | "
+                  f"{row['cpu_ratio']:.2f} |", flush=True)
 
     print("\n## Inference, both views (fully convolutional, tiled over rows)\n")
-    print("| volume | D | precision | s (both views) | TFLOP/view | GFLOP/s | 3x3 conv 2D->2D GFLOP/s | ratio |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| volume | D | precision | s (both views) | TFLOP/view | GFLOP/s | 3x3 conv 2D->2D GFLOP/s | ratio | "
+          "CPU/wall | band rows |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     cases = [("Middlebury half", *args.mb, p) for p in args.precisions]
     cases += [("KITTI", *args.kitti, "bf16")] + ([("KITTI", *args.kitti, "fp32")] if args.kitti_fp32 else [])
     for name, h, w, d, prec in cases:
@@ -139,7 +143,8 @@ def main(argv: list[str] | None = None) -> None:
             else torch.float32
         peak = conv_rate(2 * d, w, dtype)
         print(f"| {name} {w}x{h} | {d} | {prec} | {row['seconds']:.2f} | {row['tflop_per_view']:.2f} | "
-              f"{row['gflops']:.0f} | {peak:.0f} | {row['gflops'] / peak:.0%} |", flush=True)
+              f"{row['gflops']:.0f} | {peak:.0f} | {row['gflops'] / peak:.0%} | {row['cpu_ratio']:.2f} | "
+              f"{row['tile_rows']:.0f} |", flush=True)
 
 
 if __name__ == "__main__":
