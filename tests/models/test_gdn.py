@@ -269,3 +269,13 @@ def test_bf16_close_to_fp32() -> None:
     # training in bf16 still yields float32 gradients on the float32 parameters
     ReflectiveLoss()(bf16(x), torch.rand(64) * 31)["loss"].backward()
     assert bf16.convs[0].weight.grad is not None and bf16.convs[0].weight.grad.dtype == torch.float32
+
+
+def test_half_precision_patches_are_accepted() -> None:
+    # cost-patch files store 1 - tanh(C) in float16
+    net = make_net(D)
+    x = torch.rand(6, D, 9, 9)
+    out, out_half = net(x), net(x.half())
+    assert all(v.dtype == torch.float32 for v in out_half.values())
+    torch.testing.assert_close(out_half["log_prob"], net(x.half().float())["log_prob"])
+    assert (out_half["log_prob"] - out["log_prob"]).abs().max() < 1e-2
