@@ -259,9 +259,10 @@ class GlobalDisparityNetwork(nn.Module):
         fc_bias: give FC1–FC3 biases (initialised at 0). Code default ``False`` (cuDNN ≥ v4 builds drop every
             convolution bias, 1×1 included); ``True`` is the pre-v4 behaviour.
         precision: ``"auto"`` (bfloat16 where :func:`native_bf16`, else float32), ``"bf16"`` or ``"fp32"``.
-        channels_last: run the dense mode in the channels-last layout (``None``: on CPU and CUDA, where oneDNN /
-            cuDNN convolutions are faster in it). The 9×9 training patches always run channels-first (measured
-            ~10 % faster on this CPU).
+        channels_last: run the dense mode in the channels-last layout (``None``: on CPU, where the oneDNN
+            convolutions are several times faster in it, and on CUDA, the tensor-core layout of cuDNN; the CUDA
+            choice is not measured here). The 9×9 training patches always run channels-first (measured ~10 %
+            faster on an AMX CPU).
         tile_rows: output rows per band of the dense mode (``None``: sized to ``memory_budget``).
         memory_budget: activation bytes the automatic band height aims at.
 
