@@ -279,3 +279,18 @@ def test_half_precision_patches_are_accepted() -> None:
     assert all(v.dtype == torch.float32 for v in out_half.values())
     torch.testing.assert_close(out_half["log_prob"], net(x.half().float())["log_prob"])
     assert (out_half["log_prob"] - out["log_prob"]).abs().max() < 1e-2
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_tiling_in_inference_mode(precision: str) -> None:
+    # under inference mode the CPU path fuses the ReLUs into the convolutions; the bands must still agree
+    net = make_net(D, precision=precision)
+    volume = torch.rand(1, D, 13, 11)
+    scores, logit = reference_forward(net, volume, padding=1)
+    tol = 1e-5 if precision == "fp32" else 3e-2
+    with torch.inference_mode():
+        outs = [net.select(volume, tile_rows=rows) for rows in (2, 5, 13)]
+    for out in outs:
+        torch.testing.assert_close(out["confidence_logit"][:, 0], logit, rtol=tol, atol=tol)
+        agree = (out["disp"] == scores.argmax(1, keepdim=True).float()).float().mean()
+        assert agree == 1 if precision == "fp32" else agree > 0.9
