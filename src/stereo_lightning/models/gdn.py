@@ -239,6 +239,18 @@ def _apply_layer(x: Tensor, layer: _Layer, channels_last: bool) -> Tensor:
     return F.relu(y, inplace=not torch.is_grad_enabled()) if relu else y
 
 
+def _pixel_linear(x: Tensor, layer: _Layer) -> Tensor:
+    """A prepared 1×1 layer as a GEMM on the ``(pixels, C)`` view of ``x`` -> ``(pixels, C_out)``.
+
+    Faster than a 1×1 convolution for the unfused FC3 and for FC5 (one output channel) on CPU.
+    """
+    weight, bias, relu = layer
+    rows = x.permute(0, 2, 3, 1).reshape(-1, x.shape[1])  # a view when x is channels-last
+    matrix = weight.reshape(weight.shape[0], -1)
+    y = torch.mm(rows, matrix.t()) if bias is None else torch.addmm(bias, rows, matrix.t())
+    return y.relu_() if relu else y
+
+
 class GlobalDisparityNetwork(nn.Module):
     r"""The GDN "reflective" network (PIPELINE_SPEC §b; reference ``gdn-models/ref.lua``).
 
@@ -471,14 +483,11 @@ class GlobalDisparityNetwork(nn.Module):
                 if border == "pad":
                     # The reference network zero-pads every convolution: features outside the image are zero.
                     band = _zero_outside(band, margin - r0, r1 + margin - height, margin)
-            for layer in fcs:
+            for layer in fcs[:2]:
                 band = _apply_layer(band, layer, cl)
-            logit = band
-            for layer in head:
-                logit = _apply_layer(logit, layer, cl)
-            if not cl:
-                band = band.contiguous(memory_format=torch.channels_last)
-            scores = band.permute(0, 2, 3, 1).reshape(-1, d)  # a view in channels-last
+            scores = _pixel_linear(band, fcs[2])  # FC3 as a GEMM on the (pixels, D) view
+            hidden = _apply_layer(scores.view(batch, r1 - r0, width, d).permute(0, 3, 1, 2), head[0], cl)  # FC4
+            logit = _pixel_linear(hidden, head[1])  # FC5, a matrix-vector product
             consume(r0, r1, scores, logit.reshape(-1).float())
 
     def forward_dense(
