@@ -294,3 +294,18 @@ def test_tiling_in_inference_mode(precision: str) -> None:
         torch.testing.assert_close(out["confidence_logit"][:, 0], logit, rtol=tol, atol=tol)
         agree = (out["disp"] == scores.argmax(1, keepdim=True).float()).float().mean()
         assert agree == 1 if precision == "fp32" else agree > 0.9
+
+
+def test_dense_options_relu_after_fc3_and_fc_bias() -> None:
+    net = make_net(D, relu_after_fc3=True, fc_bias=True)
+    with torch.no_grad():
+        for fc in net.fc:
+            fc.bias.uniform_(-0.5, 0.5)
+        net.conf_out.bias.fill_(0.3)
+    volume = torch.rand(1, D, 8, 9)
+    scores, logit = reference_forward(net, volume, padding=1)
+    for grad in (True, False):
+        with torch.set_grad_enabled(grad):
+            out = net.forward_dense(volume, tile_rows=3)
+        torch.testing.assert_close(out["log_prob"], F.log_softmax(scores, 1), rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(out["confidence_logit"][:, 0], logit, rtol=1e-5, atol=1e-5)
