@@ -41,7 +41,7 @@ class GDNSelector(DisparitySelector):
             where the network would favour a padded plane (``False``: over all ``num_disp``).
 
     Attributes:
-        last_prob: after each call, the ``(B, 1, H, W)`` maximum softmax probability of the selected disparity
+        last_prob: after each call, the ``(B, 1, H, W)`` softmax probability of the selected disparity
             (the PROB confidence measure), or ``None`` before the first call.
     """
 
