@@ -230,7 +230,7 @@ def test_pad_disparity_planes() -> None:
     with pytest.raises(ValueError, match=r"6 disparity planes.*num_disp=4"):
         pad_disparity_planes(torch.rand(1, 6, 2, 2), 4, 0.0)
     c = cost_to_gdn_input(torch.zeros(1, 2, 1, 1), 3)
-    torch.testing.assert_close(c.flatten(), torch.tensor([1.0, 1.0, 1 - math.tanh(1.0)]))
+    torch.testing.assert_close(c.flatten(), torch.tensor([1.0, 1.0, 0.0]))
     with pytest.raises(ValueError, match=r"3 disparity planes.*num_disp=2"):
         cost_to_gdn_input(torch.zeros(1, 3, 1, 1), 2)
     # written into a strided bfloat16 view, 1 - tanh is formed in float32 first (small inputs keep their precision)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import pytest
 import torch
 
@@ -44,7 +42,7 @@ def test_fewer_planes_are_padded_with_the_out_of_range_cost() -> None:
     disp_full, conf_full = sel(padded)
     torch.testing.assert_close(disp, disp_full)
     torch.testing.assert_close(conf, conf_full)
-    x = torch.cat([1 - torch.tanh(cost), torch.full((1, 5, 9, 11), 1 - math.tanh(1.0))], dim=1)
+    x = torch.cat([1 - torch.tanh(cost), torch.full((1, 5, 9, 11), 0.0)], dim=1)
     torch.testing.assert_close(conf, sel.network.forward_dense(x)["confidence"], rtol=1e-5, atol=1e-6)
     other = make_selector(pad_cost=3.0)
     assert not torch.allclose(other(cost)[1], conf)
@@ -92,7 +90,7 @@ def test_argmax_stays_inside_the_volume_planes() -> None:
         net.fc[2].weight.zero_()
         net.fc[2].weight[D - 1, :, 0, 0] = 1.0
     cost = torch.randn(1, D - 6, 7, 9)
-    x = torch.cat([1 - torch.tanh(cost), torch.full((1, 6, 7, 9), 1 - math.tanh(1.0))], dim=1)
+    x = torch.cat([1 - torch.tanh(cost), torch.full((1, 6, 7, 9), 0.0)], dim=1)
     dense = net.forward_dense(x)["log_prob"]
     restricted = GDNSelector(net).forward_all(cost)
     free = GDNSelector(net, restrict_to_volume=False).forward_all(cost)

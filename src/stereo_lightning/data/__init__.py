@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from stereo_lightning.data.augmentation import PatchAugmentation
+    from stereo_lightning.data.cost_patch_datamodule import CostPatchDataModule, CostPatchDataset
     from stereo_lightning.data.datamodules import PatchDataModule, PatchPairDataModule, ValidationPairs
     from stereo_lightning.data.pairs import (
         DatasetPairDataModule,
@@ -28,6 +29,8 @@ if TYPE_CHECKING:
 
 _DATAMODULES = "stereo_lightning.data.datamodules"
 _EXPORTS = {
+    "CostPatchDataModule": "stereo_lightning.data.cost_patch_datamodule",
+    "CostPatchDataset": "stereo_lightning.data.cost_patch_datamodule",
     "DatasetPairDataModule": "stereo_lightning.data.pairs",
     "EpochShuffleSampler": "stereo_lightning.data.samplers",
     "ImagePairDataset": "stereo_lightning.data.pairs",
@@ -46,6 +49,8 @@ _EXPORTS = {
 }
 
 __all__ = [  # resolved lazily by __getattr__, as are the benchmark data modules and the dataset classes
+    "CostPatchDataModule",
+    "CostPatchDataset",
     "DatasetPairDataModule",
     "EpochShuffleSampler",
     "ImagePairDataset",

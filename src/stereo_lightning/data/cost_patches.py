@@ -1,4 +1,4 @@
-"""Cost-patch files: the post-SGM left cost volumes that the Global Disparity Network trains on (PIPELINE_SPEC §e).
+"""Cost-patch files: the post-SGM left cost volumes that the Global Disparity Network trains on (Shaked & Wolf, CVPR 2017, §4.1).
 
 For each training image the matching network's left volume ``C`` goes through the pipeline's CBCA + SGM + CBCA
 (not the refinement); the file stores ``1 - tanh(C)`` in float16, so high values are good matches and the
@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import re
 import socket
@@ -65,6 +66,7 @@ from stereo_lightning.data.patch_builder import (
     dataset_fingerprint,
     training_positions,
 )
+from stereo_lightning.models.gdn import OUT_OF_RANGE_COST
 from stereo_lightning.postprocess.runner import network_input
 
 if TYPE_CHECKING:
@@ -91,8 +93,9 @@ __all__ = [
 
 #: Bumped whenever the layout or the content changes, so that old files are rebuilt.
 FORMAT_VERSION = 1
-#: Stored value of disparities beyond an image's D (``1 - tanh(+inf)``; see the module docstring).
-PAD_VALUE = 0.0
+#: Stored value of disparities beyond an image's D (``1 - tanh(+inf)``; see the module docstring), the input
+#: the GDN selector gives the planes a volume lacks at test time.
+PAD_VALUE = 1.0 - math.tanh(OUT_OF_RANGE_COST)
 #: Chunk rows and columns of the ``(H, W, D)`` volumes. bench_cost_patches.py on a KITTI-size volume (375 x 1242,
 #: D = 228, float16, 2 shared cores), 3000 random 9x9xD windows per second and size relative to the raw data:
 #: (H, W, D) in (8, 8, D) chunks, lzf: 10.6k/s, 0.92; (D, 8, 8): 8.3k/s; (D, 16, 16): 3.2k/s; (16, 16, D):
@@ -207,7 +210,7 @@ def aggregated_left_cost(
 
 
 def image_samples(sample: Mapping[str, Any], num_disp: int, image_index: int, what: str) -> tuple[np.ndarray, int]:
-    """Training samples of one image: the patch-training positions (PIPELINE_SPEC §e: "the MCN list").
+    """Training samples of one image: the patch-training positions (the matching network's training list, Shaked & Wolf §4.1).
 
     :func:`~stereo_lightning.data.patch_builder.training_positions` on ``nonocc`` (``valid`` if absent), then
     only ``d <= num_disp - 1`` (a GDN class must exist for the target).

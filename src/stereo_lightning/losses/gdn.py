@@ -1,6 +1,6 @@
 r"""Loss of the Global Disparity Network: weighted NLL on the scores + BCE of the reflective confidence.
 
-With :math:`y_0` the real-valued, 0-indexed ground-truth disparity of a training patch (PIPELINE_SPEC §b):
+With :math:`y_0` the real-valued, 0-indexed ground-truth disparity of a training patch (Shaked & Wolf, CVPR 2017, §4.1):
 
 * **Weighted NLL** :math:`-\sum_i w_i(y_0) \log p_i`, averaged over the batch.
 

@@ -4,9 +4,10 @@ The package re-exports the public names (``__all__``) of :mod:`~stereo_lightning
 :mod:`~stereo_lightning.metrics.disparity` and :mod:`~stereo_lightning.metrics.confidence`.
 """
 
-from stereo_lightning.metrics import confidence, disparity, functional
+from stereo_lightning.metrics import calibration, confidence, disparity, functional
+from stereo_lightning.metrics.calibration import *
 from stereo_lightning.metrics.confidence import *
 from stereo_lightning.metrics.disparity import *
 from stereo_lightning.metrics.functional import *
 
-__all__ = [*functional.__all__, *disparity.__all__, *confidence.__all__]
+__all__ = [*functional.__all__, *disparity.__all__, *confidence.__all__, *calibration.__all__]

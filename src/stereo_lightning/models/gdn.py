@@ -1,4 +1,4 @@
-r"""The Global Disparity Network (GDN) with a reflective confidence head (PIPELINE_SPEC §b "GDN reflective").
+r"""The Global Disparity Network (GDN) with a reflective confidence head (Shaked & Wolf, CVPR 2017, §4).
 
 The network reads a window of the post-aggregation (CBCA + SGM + CBCA) cost volume after the transform
 :math:`x = 1 - \tanh(C)` and scores every disparity of its centre pixel::
@@ -64,10 +64,12 @@ BorderMode = Literal["pad", "extend"]
 """Dense-mode border handling: ``pad`` zero-pads every 3×3 convolution (reference test network); ``extend``
 extends the input by zeros, which reproduces the training patches (zero outside the image) at every pixel."""
 
-#: Cost of a disparity plane that the volume does not have (``d >= D_volume``): the invalid-entry value of the cost
-#: volumes (``invalid_value = 1``, the maximum matching cost, :mod:`stereo_lightning.postprocess.cost_volume`).
-#: In the network's input space this is ``1 - tanh(1) ≈ 0.2384``.
-OUT_OF_RANGE_COST = 1.0
+#: Cost of a disparity plane that the volume does not have (``d >= D_volume``): an infinitely bad match, network
+#: input ``1 - tanh(inf) = 0``, the value no real entry reaches and the zero fill outside the image. The raw
+#: invalid-entry cost 1 of :mod:`stereo_lightning.postprocess.cost_volume` has no fixed meaning after SGM, which
+#: adds its path penalties to it. The cost-patch files pad with the same value
+#: (:data:`stereo_lightning.data.cost_patches.PAD_VALUE`), so training and inference agree.
+OUT_OF_RANGE_COST = math.inf
 
 #: Activation memory (bytes) that the automatic band height of the dense mode aims at.
 DEFAULT_MEMORY_BUDGET = 512 * 2**20
@@ -150,8 +152,7 @@ def write_gdn_input(cost: Tensor, out: Tensor, pad_cost: float = OUT_OF_RANGE_CO
     r"""Write the network input :math:`1 - \tanh(C)` of ``cost`` into ``out``, padding the extra planes.
 
     ``out[:, :D_volume] = 1 - tanh(cost)`` and ``out[:, D_volume:] = 1 - tanh(pad_cost)``: planes the volume lacks
-    look like planes of invalid entries (default :data:`OUT_OF_RANGE_COST`, the invalid-entry value of the cost
-    volumes: input ``1 - tanh(1) ≈ 0.2384``). ``out`` may be a strided view of another dtype (e.g. a band of a
+    look like planes of impossible matches (default :data:`OUT_OF_RANGE_COST`: input 0). ``out`` may be a strided view of another dtype (e.g. a band of a
     channels-last bfloat16 buffer).
 
     Args:
@@ -252,23 +253,23 @@ def _pixel_linear(x: Tensor, layer: _Layer) -> Tensor:
 
 
 class GlobalDisparityNetwork(nn.Module):
-    r"""The GDN "reflective" network (PIPELINE_SPEC §b; reference ``gdn-models/ref.lua``).
+    r"""The GDN "reflective" network (Shaked & Wolf, CVPR 2017, §4.1 and Fig. 4, as in the authors' implementation).
 
     Layers (``D = num_disp``): four 3×3 convolutions D→D→2D→2D→D, each followed by a ReLU and **without bias**;
-    FC1–FC3, 1×1 convolutions D→D (ReLU after FC1 and FC2; after FC3 only with ``relu_after_fc3``); the
+    FC1-FC3, 1×1 convolutions D→D (ReLU after FC1 and FC2; after FC3 only with ``relu_after_fc3``); the
     log-softmax head over the FC3 scores and the confidence head FC4 (D→D, linear) + ReLU + FC5 (D→1, linear) +
     sigmoid on the raw FC3 scores. Parameter count: :math:`85D^2 + 2D + 1` (:math:`+3D` with ``fc_bias``).
 
-    Initialisation (reference ``network.lua``): every convolution weight, the 3×3 ones and the 1×1 FC1–FC3, is
-    drawn from :math:`\mathcal N(0, \sqrt{2 / (k^2 n_{out})})` (``k = 1`` for FC1–FC3, which the reference builds as
+    Initialisation (the authors' implementation): every convolution weight, the 3×3 ones and the 1×1 FC1-FC3, is
+    drawn from :math:`\mathcal N(0, \sqrt{2 / (k^2 n_{out})})` (``k = 1`` for FC1-FC3, which the reference builds as
     1×1 ``SpatialConvolution`` and therefore initialises and strips of their biases like every convolution); FC4
     and FC5 are linear layers: Torch-7 default weights :math:`U(\pm 1/\sqrt{\text{fan\_in}})` and zero biases.
 
     Args:
         num_disp: ``D``, the number of disparities scored (input channels; 228 for KITTI).
         relu_after_fc3: apply a ReLU to the FC3 scores. Code default ``False``; the paper's figure has a ReLU
-            after every layer (PIPELINE_SPEC §h item 8).
-        fc_bias: give FC1–FC3 biases (initialised at 0). Code default ``False`` (cuDNN ≥ v4 builds drop every
+            after every layer; the authors' code has none.
+        fc_bias: give FC1-FC3 biases (initialised at 0). Code default ``False`` (cuDNN ≥ v4 builds drop every
             convolution bias, 1×1 included); ``True`` is the pre-v4 behaviour.
         precision: ``"auto"`` (bfloat16 where :func:`native_bf16`, else float32), ``"bf16"`` or ``"fp32"``.
         channels_last: run the dense mode in the channels-last layout (``None``: on CPU, where the oneDNN
@@ -357,7 +358,7 @@ class GlobalDisparityNetwork(nn.Module):
         return [m for m in group if isinstance(m, nn.Conv2d)]
 
     def _prepared(self, dtype: torch.dtype, channels_last: bool) -> tuple[list[_Layer], list[_Layer], list[_Layer]]:
-        """Every layer as a 4-D weight in ``dtype`` (and layout), cast once per dense call: trunk, FC1–3, FC4–5."""
+        """Every layer as a 4-D weight in ``dtype`` (and layout), cast once per dense call: trunk, FC1-3, FC4-5."""
         fmt = torch.channels_last if channels_last else torch.contiguous_format
 
         def prep(weight: Tensor, bias: Tensor | None, relu: bool) -> _Layer:
@@ -372,7 +373,7 @@ class GlobalDisparityNetwork(nn.Module):
         return trunk, fcs, head
 
     def _scores(self, h: Tensor, channels_last: bool) -> Tensor:
-        """FC1–FC3 as 1×1 convolutions on ``(B, D, h, w)`` trunk features -> scores, same layout and dtype."""
+        """FC1-FC3 as 1×1 convolutions on ``(B, D, h, w)`` trunk features -> scores, same layout and dtype."""
         for i, fc in enumerate(self._layers(self.fc)):
             h = conv2d(fc, h, 0, channels_last=channels_last, relu=i < 2 or self.relu_after_fc3)
         return h

@@ -32,6 +32,7 @@ from stereo_lightning.postprocess.disparity import (
     subpixel_refinement,
     winner_takes_all,
 )
+from stereo_lightning.postprocess.gdn import GDNSelector
 from stereo_lightning.postprocess.memory import MemoryBudgetError, available_memory, estimate_pipeline_memory
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 from stereo_lightning.postprocess.presets import PRESET_NAMES, PRESETS, preset_parameters
@@ -48,6 +49,7 @@ __all__ = [
     "STAGES",
     "CrossBasedAggregation",
     "DisparitySelector",
+    "GDNSelector",
     "GatedGaussianFilter",
     "LeftRightCheck",
     "MedianFilter",

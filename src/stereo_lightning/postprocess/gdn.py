@@ -1,4 +1,4 @@
-r"""Disparity selection by the Global Disparity Network (PIPELINE_SPEC §d "Disparity step").
+r"""Disparity selection by the Global Disparity Network (Shaked & Wolf, CVPR 2017, §4-5).
 
 :class:`GDNSelector` replaces winner-takes-all in :class:`~stereo_lightning.postprocess.pipeline.StereoPipeline`:
 it feeds the post-aggregation volume (after CBCA + SGM + CBCA) as :math:`1 - \tanh(C)` to a trained
@@ -8,8 +8,8 @@ log-probabilities and confidence = the network's sigmoid output. The pipeline ca
 views go through the network. Sub-pixel enhancement stays on the post-SGM volume (the pipeline's job).
 
 A volume with fewer disparity planes than the network's ``num_disp`` is extended with planes of the out-of-range
-cost ``pad_cost`` (default :data:`~stereo_lightning.models.gdn.OUT_OF_RANGE_COST` = 1, the invalid-entry value of
-:mod:`stereo_lightning.postprocess.cost_volume`; network input ``1 - tanh(1)``); the transform and the padding
+cost ``pad_cost`` (default :data:`~stereo_lightning.models.gdn.OUT_OF_RANGE_COST`, an infinitely bad match: network
+input 0, as in the cost-patch files the network trains on); the transform and the padding
 happen per band, so no transformed copy of the whole volume is made. A volume with more planes is an error.
 """
 
@@ -21,8 +21,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from stereo_lightning.checks import check_cost_volume
 from stereo_lightning.models.gdn import OUT_OF_RANGE_COST, BorderMode, GlobalDisparityNetwork, write_gdn_input
-from stereo_lightning.postprocess.cbca import _check_cost
 from stereo_lightning.postprocess.disparity import DisparitySelector
 
 __all__ = ["GDNSelector"]
@@ -98,7 +98,7 @@ class GDNSelector(DisparitySelector):
         Raises:
             ValueError: if ``cost`` is not ``(B, D, H, W)`` or has more planes than ``num_disp``.
         """
-        _check_cost(cost, "GDNSelector")
+        check_cost_volume(cost, "GDNSelector")
         if cost.shape[1] > self.num_disp:
             raise ValueError(
                 f"GDNSelector: the cost volume has {cost.shape[1]} disparity planes but the network scores "
