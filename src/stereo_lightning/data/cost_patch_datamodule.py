@@ -34,10 +34,12 @@ from torch.utils.data import DataLoader, Dataset
 
 from stereo_lightning.data.cost_patches import PAD_VALUE, cost_patch_fingerprint, read_cost_patch_info
 from stereo_lightning.data.patches import EpochShuffleSampler
+from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 
-__all__ = ["CostPatchDataModule", "CostPatchDataset", "cut_window", "default_cost_patch_path"]
+__all__ = ["CostPatchDataModule", "CostPatchDataset", "CostVolumeDataset", "check_num_disp", "cut_window",
+           "default_cost_patch_path"]
 
 #: Chunk cache per open file: a few hundred (8, 8, 228) float16 chunks, so neighbouring windows of a batch and
 #: the 3x3 chunks of one window stay decompressed.
@@ -102,13 +104,7 @@ class CostPatchDataset(Dataset):
         self.ids: list[str] = info["ids"]
         self.max_disp: np.ndarray = info["max_disp"]
         self.fingerprint: str = info["fingerprint"]
-        too_many = [k for k, d in enumerate(self.max_disp) if int(d) > self.num_disp]
-        if too_many:
-            k = too_many[0]
-            raise ValueError(f"{self.path}: scene {self.ids[k]!r} (image {k}) has a volume of {int(self.max_disp[k])} "
-                             f"disparities, more than num_disp={self.num_disp}"
-                             + (f" ({len(too_many) - 1} more such scenes)" if len(too_many) > 1 else "")
-                             + "; raise num_disp or build the file with max_disp <= num_disp")
+        check_num_disp(self.path, self.ids, self.max_disp, self.num_disp)
         self._num_samples: int = info["num_samples"]
         self._samples: np.ndarray | None = None
         self._file: h5py.File | None = None
@@ -161,6 +157,71 @@ class CostPatchDataset(Dataset):
         if self.return_position:
             item["image"] = torch.tensor(k, dtype=torch.int64)
             item["pos"] = torch.tensor([row, col], dtype=torch.int64)
+        return item
+
+
+def check_num_disp(path: str, ids: list[str], max_disp: np.ndarray, num_disp: int) -> None:
+    """Raise a ``ValueError`` naming the first scene of ``path`` whose volume has more than ``num_disp`` planes."""
+    too_many = [k for k, d in enumerate(max_disp) if int(d) > num_disp]
+    if too_many:
+        k = too_many[0]
+        raise ValueError(f"{path}: scene {ids[k]!r} (image {k}) has a volume of {int(max_disp[k])} "
+                         f"disparities, more than num_disp={num_disp}"
+                         + (f" ({len(too_many) - 1} more such scenes)" if len(too_many) > 1 else "")
+                         + "; raise num_disp or build the file with max_disp <= num_disp")
+
+
+class CostVolumeDataset(Dataset):
+    """Whole volumes of a cost-patch file with the ground truth of their pairs: GDN validation on full images.
+
+    Item ``k`` is ``{"id", "max_disp", "cost": (num_disp, H, W) float32 (1 - tanh(C), padded with
+    PAD_VALUE beyond the volume's planes), "disp": (1, H, W), "valid", "nonocc": (H, W), "left": (C, H, W)}``,
+    the pair's fields cropped as the volume was (``crop_bottom``).
+
+    Args:
+        path: a complete cost-patch file built from ``images``.
+        images: the :class:`~stereo_lightning.types.StereoSample` dataset the file was built from.
+        num_disp: ``D`` of the GDN.
+        crop_bottom: the bottom rows the volumes were computed on (``None``: whole images).
+
+    Raises:
+        ValueError: the file and ``images`` disagree (count or ids), or a volume has more than ``num_disp`` planes.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], images: Dataset, num_disp: int,
+                 crop_bottom: int | None = None) -> None:
+        self.path = str(Path(path))
+        info = read_cost_patch_info(self.path)
+        self.ids: list[str] = info["ids"]
+        self.max_disp: np.ndarray = info["max_disp"]
+        self.num_disp = int(num_disp)
+        if len(images) != len(self.ids):  # type: ignore[arg-type]
+            raise ValueError(f"{self.path}: holds {len(self.ids)} volumes but the validation dataset has "
+                             f"{len(images)} pairs")  # type: ignore[arg-type]
+        check_num_disp(self.path, self.ids, self.max_disp, self.num_disp)
+        self.images = images
+        self.crop = BottomCrop(crop_bottom or None)
+
+    def __len__(self) -> int:
+        """Number of validation pairs."""
+        return len(self.ids)
+
+    def __getitem__(self, k: int) -> dict[str, Any]:
+        """The padded volume and the cropped ground truth of pair ``k``."""
+        sample = self.crop(self.images[k])
+        if str(sample["id"]) != self.ids[k]:
+            raise ValueError(f"{self.path}: volume {k} is scene {self.ids[k]!r} but the dataset gives "
+                             f"{sample['id']!r}; rebuild the file")
+        with h5py.File(self.path, "r") as f:
+            volume = np.asarray(f[f"volumes/{k}"][()], dtype=np.float32)  # (H, W, D_k)
+        height, width, planes = volume.shape
+        cost = np.full((self.num_disp, height, width), PAD_VALUE, dtype=np.float32)
+        cost[:planes] = volume.transpose(2, 0, 1)
+        item: dict[str, Any] = {"id": self.ids[k], "max_disp": int(self.max_disp[k]), "cost": torch.from_numpy(cost),
+                                "left": sample["left"]}
+        for key in ("disp", "valid", "nonocc"):
+            if key in sample:
+                item[key] = sample[key]
         return item
 
 

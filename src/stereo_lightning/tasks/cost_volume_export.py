@@ -35,6 +35,7 @@ from stereo_lightning.data.cost_patches import (
     shard_path,
     shard_status,
 )
+from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.pipeline import StereoPipeline
@@ -144,12 +145,9 @@ class CostVolumeExportTask(pl.LightningModule):
         what = f"image {k} ({sample.get('id', '?')!r})" if isinstance(sample, dict) else f"image {k}"
         if not isinstance(sample, dict) or "left" not in sample or "right" not in sample:
             raise ValueError(f"{what}: expected a StereoSample dict with 'left' and 'right'")
-        left, right = torch.as_tensor(sample["left"]), torch.as_tensor(sample["right"])
-        if self.crop_bottom is not None and self.crop_bottom < left.shape[-2]:
-            top = left.shape[-2] - self.crop_bottom
-            left, right = left[:, top:], right[:, top:]
-            sample = {**sample, **{key: torch.as_tensor(sample[key])[..., top:, :]
-                                   for key in ("disp", "nonocc", "valid") if key in sample}}
+        sample = BottomCrop(self.crop_bottom)({**sample, "left": torch.as_tensor(sample["left"]),
+                                               "right": torch.as_tensor(sample["right"])})
+        left, right = sample["left"], sample["right"]
         num_disp = int(self.max_disp if self.max_disp is not None else sample.get("max_disp", 0))
         if num_disp < 1:
             raise ValueError(f"{what}: no max_disp in the sample and none given")
