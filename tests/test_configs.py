@@ -100,7 +100,6 @@ def test_print_config_shows_no_dataset_options(config: Path, capsys: pytest.Capt
     assert untyped_dicts(printed, "dataset_options") == []
 
 
-@pytest.mark.xfail(strict=False, reason="the pipeline is injected as a typed StereoPipeline in a parallel change")
 @pytest.mark.parametrize("config", ALL_CONFIGS, ids=[f"{c.parent.name}/{c.stem}" for c in ALL_CONFIGS])
 def test_print_config_shows_no_pipeline_options(config: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The pipeline is an injected class: no untyped ``pipeline_options`` dict is left."""

@@ -4,7 +4,7 @@
 #   stereo-lightning test --config configs/pipeline/kitti2012_fast.yaml \
 #       --model.checkpoint <ckpt> --data.root <root>
 #   stereo-lightning predict --config configs/pipeline/kitti2012_fast.yaml \
-#       --model.checkpoint <ckpt> --data.root <root> --data.split all --data.dataset_options '{subset: testing}' \
+#       --model.checkpoint <ckpt> --data.root <root> --data.split all --data.subset testing \
 #       --output_dir <dir>        # writes <dir>/disp_0/<frame>_10.png
 # A checkpoint saved outside the CLI does not record its architecture: add it with --model.network
 # (e.g. --model.network stereo_lightning.models.MCCNNFast --model.network.num_layers 4).
@@ -44,9 +44,8 @@ model:
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]
 data:
-  class_path: stereo_lightning.data.StereoPairDataModule
+  class_path: stereo_lightning.data.Kitti2012PairDataModule
   init_args:
-    dataset: kitti2012
     root: data/KITTI2012
     split: val
     channels: 3

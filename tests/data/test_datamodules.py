@@ -1,35 +1,29 @@
-"""Tests for the dataset registry, PatchPairDataModule and the build-patches tool."""
+"""Tests for the dataset registry, the patch data modules and the build-patches tool."""
 
 from __future__ import annotations
 
 import json
 import warnings
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
 from lightning.pytorch import LightningModule, Trainer
 
-from stereo_lightning.data.datamodules import PatchPairDataModule, default_patch_path
+from stereo_lightning.data.datamodules import Kitti2015PatchDataModule, SyntheticPatchDataModule, default_patch_path
 from stereo_lightning.data.patch_builder import patch_file_status, read_patch_file_info
 from stereo_lightning.data.patches import EpochShuffleSampler, PatchAugmentation, PatchPairDataset
-from stereo_lightning.data.registry import (
-    dataset_names,
-    default_augmentation,
-    default_crop_bottom,
-    get_dataset_class,
-    make_dataset,
-)
+from stereo_lightning.data.registry import dataset_names, get_dataset_class, make_dataset, patch_module_class
 from stereo_lightning.tools.build_patches import build_patches
 
 SMALL = {"num_pairs": 6, "height": 32, "width": 64, "max_disp": 12}
 
 
-def small_module(tmp_path: Path, **kwargs: object) -> PatchPairDataModule:
-    options = {"dataset": "synthetic", "dataset_options": SMALL, "patch_file": str(tmp_path / "p.h5"),
-               "batch_size": 8, "val_fraction": 0.34}
+def small_module(tmp_path: Path, **kwargs: Any) -> SyntheticPatchDataModule:
+    options: dict[str, Any] = {"patch_file": str(tmp_path / "p.h5"), "batch_size": 8, "val_fraction": 0.34}
     options.update(kwargs)
-    return PatchPairDataModule(**options)  # type: ignore[arg-type]
+    return SyntheticPatchDataModule(**{**SMALL, **options})
 
 
 # ------------------------------------------------------------------------------------------------- registry
@@ -38,10 +32,13 @@ def small_module(tmp_path: Path, **kwargs: object) -> PatchPairDataModule:
 def test_registry_names_and_defaults() -> None:
     assert dataset_names() == ["kitti2012", "kitti2015", "middeval3", "middlebury2014", "middlebury_legacy",
                                "eth3d", "manifest", "synthetic"]
-    assert default_crop_bottom("kitti2015") == 350 and default_crop_bottom("KITTI2012") == 350
-    assert default_crop_bottom("middeval3") is None
-    assert default_augmentation("kitti2012") == PatchAugmentation.kitti()
-    assert default_augmentation("middlebury2014") == PatchAugmentation.middlebury()
+    assert patch_module_class("kitti2015").bottom_crop == 350 and patch_module_class("KITTI2012").bottom_crop == 350
+    assert patch_module_class("middeval3").bottom_crop is None
+    assert patch_module_class("kitti2012").augmentation_preset == "kitti"
+    assert patch_module_class("middlebury2014").augmentation_preset == "middlebury"
+    assert patch_module_class("stereo_lightning.data.SyntheticPatchDataModule") is SyntheticPatchDataModule
+    with pytest.raises(ValueError, match="PatchDataModule subclass"):
+        patch_module_class("stereo_lightning.data.patches:PatchPairDataset")
     assert get_dataset_class("synthetic").__name__ == "SyntheticStereoDataset"
     assert get_dataset_class("stereo_lightning.data.patches.PatchPairDataset") is PatchPairDataset
     assert get_dataset_class("stereo_lightning.data.patches:PatchPairDataset") is PatchPairDataset
@@ -79,7 +76,7 @@ def test_prepare_setup_and_loaders(tmp_path: Path) -> None:
     assert sample["left"].min() >= 0 and sample["left"].max() <= 1  # as the dataset gives them
     assert sample["id"] == [val.ids[0]]
     assert dm.max_disp == 12
-    assert small_module(tmp_path, max_disp=40).max_disp == 40
+    assert Kitti2015PatchDataModule(root="x", max_disp=40).max_disp == 40  # the override, no dataset read
 
 
 def test_crops_and_colour(tmp_path: Path) -> None:
@@ -95,20 +92,17 @@ def test_crops_and_colour(tmp_path: Path) -> None:
     # bottom 20 rows (12..31), then the centre 16 of them (14..29) and columns 12..51
     assert torch.equal(sample["left"], full["left"][:, 14:30, 12:52])
     assert torch.equal(sample["disp"], full["disp"][:, 14:30, 12:52])
-    # KITTI's default crop
-    assert PatchPairDataModule(dataset="kitti2015", root="x").crop_bottom == 350
-    assert PatchPairDataModule(dataset="kitti2015", root="x", crop_bottom=0).crop_bottom is None
 
 
 def test_default_patch_path_tracks_the_fingerprint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
-    dm = PatchPairDataModule(dataset_options=SMALL)
+    dm = SyntheticPatchDataModule(**SMALL)
     path = dm.patch_path
     assert path == default_patch_path("synthetic", dm.fingerprint)
     assert path.parent == Path("data/patches") and path.name.startswith("synthetic_") and path.suffix == ".h5"
-    other = PatchPairDataModule(dataset_options=SMALL, channels=3)
+    other = SyntheticPatchDataModule(**SMALL, channels=3)
     assert other.patch_path != path
-    assert PatchPairDataModule(dataset_options=SMALL).patch_path == path
+    assert SyntheticPatchDataModule(**SMALL).patch_path == path
     assert default_patch_path("pkg.mod:Cls", "abcdef0123").name == "pkg_mod_Cls_abcdef01.h5"
 
 
@@ -126,15 +120,13 @@ def test_explicit_ids(tmp_path: Path) -> None:
 
 def test_bad_arguments() -> None:
     with pytest.raises(ValueError, match="channels"):
-        PatchPairDataModule(channels=2)
+        SyntheticPatchDataModule(channels=2)
     with pytest.raises(ValueError, match="unknown name"):
-        PatchPairDataModule(dataset="nope")
-    with pytest.raises(ValueError, match="dataset_options"):
-        PatchPairDataModule(dataset_options={"split": "val"})
+        patch_module_class("nope")
     with pytest.raises(ValueError, match="val_crop"):
-        PatchPairDataModule(val_crop=(0, 4))
+        SyntheticPatchDataModule(val_crop=(0, 4))
     with pytest.raises(ValueError, match="batch_size"):
-        PatchPairDataModule(batch_size=0)
+        Kitti2015PatchDataModule(root="x", batch_size=0)
 
 
 def test_extra_manifests(tmp_path: Path) -> None:
@@ -220,17 +212,18 @@ def test_fit_with_lightning_gives_new_augmentation_each_epoch(tmp_path: Path) ->
 
 def test_build_patches_tool(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
     monkeypatch.chdir(tmp_path)
-    out = build_patches("synthetic", dataset_options=SMALL, progress=False)
+    out = build_patches("synthetic", progress=False, **SMALL)
     assert "training positions" in capsys.readouterr().out
-    dm = PatchPairDataModule(dataset_options=SMALL)
+    dm = SyntheticPatchDataModule(**SMALL)
     assert Path(out) == dm.patch_path and patch_file_status(out, dm.fingerprint) == "current"
-    val = build_patches("synthetic", dataset_options=SMALL, split="val", progress=False)
+    val = build_patches("synthetic", split="val", progress=False, **SMALL)
     assert val != out and read_patch_file_info(val)["ids"] == dm.split_datasets()[1].ids
-    explicit = build_patches("synthetic", dataset_options=SMALL, output=str(tmp_path / "x.h5"), channels=3,
-                             progress=False)
+    explicit = build_patches("synthetic", output=str(tmp_path / "x.h5"), channels=3, progress=False, **SMALL)
     assert explicit == str(tmp_path / "x.h5") and read_patch_file_info(explicit)["channels"] == 3
     with pytest.raises(ValueError, match="split"):
-        build_patches("synthetic", dataset_options=SMALL, split="test", progress=False)  # type: ignore[arg-type]
+        build_patches("synthetic", split="test", progress=False, **SMALL)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="resolution"):
+        build_patches("synthetic", progress=False, resolution="Q")  # not an option of the synthetic pairs
 
 
 # ------------------------------------------------------------------------------------------ benchmark modules
@@ -249,14 +242,11 @@ def test_benchmark_modules_match_the_registry_and_the_named_module(tmp_path: Pat
     assert kitti.crop_bottom == 350 and kitti.augmentation == PatchAugmentation.kitti()
     assert dms.Kitti2015PatchDataModule(root="x", crop_bottom=0).crop_bottom is None
     assert dms.MiddEval3PatchDataModule(root="x").augmentation == PatchAugmentation.middlebury()
-    # the typed module builds the same datasets, patch file name and fingerprint as the named one
-    typed = dms.SyntheticPatchDataModule(**SMALL, patch_file=str(tmp_path / "p.h5"), batch_size=8, val_fraction=0.34)
-    named = small_module(tmp_path)
-    assert typed.fingerprint == named.fingerprint
-    assert typed.split_datasets()[1].ids == named.split_datasets()[1].ids
-    typed._patch_file = named._patch_file = None
-    assert typed.patch_path == named.patch_path
-    assert typed.max_disp == named.max_disp == 12
+    # the typed module builds the dataset the registry name gives for the same options
+    typed = small_module(tmp_path)
+    named = make_dataset("synthetic", None, split="val", val_fraction=0.34, channels=1, **SMALL)
+    assert typed.split_datasets()[1].ids == named.ids
+    assert typed.max_disp == 12
     assert json.dumps(dict(typed.hparams))  # plain values only (weights_only checkpoints)
 
 

@@ -11,7 +11,6 @@ from stereo_lightning.postprocess.cbca import CrossBasedAggregation, cross_arms,
 from stereo_lightning.postprocess.disparity import winner_takes_all
 from tests.postprocess.reference import cbca_reference, cross_arms_reference
 
-CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 NATIVE = pytest.mark.skipif(not native.available(),
                             reason=f"native CPU kernels unavailable: {native.unavailable_reason()}")
 #: Both implementations are checked against the same plain-loop reference.
@@ -214,7 +213,6 @@ def test_errors_name_the_argument() -> None:
 
 
 @pytest.mark.gpu
-@CUDA
 @pytest.mark.parametrize("direction", [-1, 1])
 def test_cuda_matches_cpu(direction: int) -> None:
     g = torch.Generator().manual_seed(7)

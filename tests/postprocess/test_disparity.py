@@ -27,7 +27,6 @@ from stereo_lightning.postprocess.disparity import (
 )
 from tests.postprocess import reference as ref
 
-CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 
 SHAPES = [(1, 5, 6, 7), (2, 6, 7, 9), (1, 8, 9, 11), (2, 7, 8, 10)]
 
@@ -282,7 +281,6 @@ def test_errors_name_the_argument() -> None:
 
 
 @pytest.mark.gpu
-@CUDA
 def test_cuda_matches_cpu() -> None:
     shape = (2, 12, 20, 30)
     g = torch.Generator().manual_seed(21)

@@ -18,7 +18,6 @@ from stereo_lightning.postprocess import (
     winner_takes_all,
 )
 
-CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 OFF = {"sgm": False, "left_right_check": False, "interpolate": False, "subpixel": False, "median": False,
        "bilateral": False}
 
@@ -307,7 +306,7 @@ def test_run_network_input_errors() -> None:
         pipe.run_network(rgb_net, torch.rand(1, 2, 8, 9), torch.rand(1, 2, 8, 9), 4)
 
 
-@CUDA
+@pytest.mark.gpu
 def test_pipeline_runs_on_cuda_like_on_cpu() -> None:
     left, right = shifted_texture(12, 30, 3)
     net = tiny_network()

@@ -15,7 +15,6 @@ from stereo_lightning.postprocess.disparity import winner_takes_all
 from stereo_lightning.postprocess.sgm import SemiGlobalMatching, semi_global_matching
 from tests.postprocess.reference import sgm_reference
 
-CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 NATIVE = pytest.mark.skipif(not native.available(),
                             reason=f"native CPU kernels unavailable: {native.unavailable_reason()}")
 #: Both implementations are checked against the same plain-loop reference.
@@ -183,7 +182,6 @@ def test_errors_name_the_argument() -> None:
 
 
 @pytest.mark.gpu
-@CUDA
 @pytest.mark.parametrize("direction", [-1, 1])
 def test_cuda_matches_cpu(direction: int) -> None:
     cost, left, right = random_case((2, 16, 24, 40), 20)

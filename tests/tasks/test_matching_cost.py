@@ -10,7 +10,7 @@ import torch
 from lightning.pytorch import Trainer, seed_everything
 
 from stereo_lightning.cli import main
-from stereo_lightning.data import PatchPairDataModule
+from stereo_lightning.data import SyntheticPatchDataModule
 from stereo_lightning.data.patches import PatchAugmentation
 from stereo_lightning.losses import HingeLoss
 from stereo_lightning.models import LambdaResMatch, MCCNNFast
@@ -19,10 +19,9 @@ from stereo_lightning.tasks import MatchingCostTask
 SYNTH = {"num_pairs": 6, "height": 48, "width": 96, "max_disp": 16}
 
 
-def _datamodule(tmp_path: Path, **kwargs) -> PatchPairDataModule:
+def _datamodule(tmp_path: Path, **kwargs) -> SyntheticPatchDataModule:
     defaults = dict(
-        dataset="synthetic",
-        dataset_options=SYNTH,
+        **SYNTH,
         patch_file=str(tmp_path / "patches.h5"),
         batch_size=32,
         max_val_pairs=1,
@@ -30,7 +29,7 @@ def _datamodule(tmp_path: Path, **kwargs) -> PatchPairDataModule:
         patch_size=9,
     )
     defaults.update(kwargs)
-    return PatchPairDataModule(**defaults)
+    return SyntheticPatchDataModule(**defaults)
 
 
 def _sgd(params):
@@ -121,10 +120,12 @@ model:
     loss: {class_path: stereo_lightning.losses.HybridLoss}
     val_mask: all
 data:
-  class_path: stereo_lightning.data.PatchPairDataModule
+  class_path: stereo_lightning.data.SyntheticPatchDataModule
   init_args:
-    dataset: synthetic
-    dataset_options: {num_pairs: 5, height: 40, width: 80, max_disp: 12}
+    num_pairs: 5
+    height: 40
+    width: 80
+    max_disp: 12
     batch_size: 16
     max_val_pairs: 1
 """

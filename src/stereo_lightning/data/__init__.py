@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from stereo_lightning.data.augmentation import PatchAugmentation
-    from stereo_lightning.data.datamodules import PatchDataModule, PatchPairDataModule, ValidationPairs
+    from stereo_lightning.data.datamodules import PatchDataModule, ValidationPairs
     from stereo_lightning.data.pairs import (
         DatasetPairDataModule,
         ImagePairDataset,
@@ -33,7 +33,6 @@ _EXPORTS = {
     "ImagePairDataset": "stereo_lightning.data.pairs",
     "PatchAugmentation": "stereo_lightning.data.augmentation",
     "PatchDataModule": _DATAMODULES,
-    "PatchPairDataModule": _DATAMODULES,
     "PatchPairDataset": "stereo_lightning.data.patches",
     "StereoPairDataModule": "stereo_lightning.data.pairs",
     "ValidationPairs": _DATAMODULES,
@@ -51,7 +50,6 @@ __all__ = [  # resolved lazily by __getattr__, as are the benchmark data modules
     "ImagePairDataset",
     "PatchAugmentation",
     "PatchDataModule",
-    "PatchPairDataModule",
     "PatchPairDataset",
     "StereoPairDataModule",
     "ValidationPairs",

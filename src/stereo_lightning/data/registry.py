@@ -14,24 +14,19 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from torch.utils.data import Dataset
 
-    from stereo_lightning.data.augmentation import PatchAugmentation
     from stereo_lightning.data.datamodules.patch import PatchDataModule
-
-#: Patch-sampling presets (the same names as :data:`stereo_lightning.data.datamodules.patch.AugmentationPreset`).
-AugmentationPreset = Literal["kitti", "middlebury"]
-
 
 @dataclass(frozen=True)
 class DatasetEntry:
     """One registered dataset.
 
     Its defaults live on its patch data module (class attributes ``augmentation_preset`` and ``bottom_crop`` of
-    :mod:`stereo_lightning.data.datamodules.benchmarks`); :attr:`augmentation` and :attr:`crop_bottom` read them.
+    :mod:`stereo_lightning.data.datamodules.benchmarks`).
 
     Attributes:
         name: registry name (lower case).
@@ -52,16 +47,6 @@ class DatasetEntry:
         from stereo_lightning.data.datamodules import benchmarks
 
         return getattr(benchmarks, self.patch_module)  # type: ignore[no-any-return]
-
-    @property
-    def augmentation(self) -> AugmentationPreset:
-        """Patch-sampling preset (:meth:`PatchAugmentation.kitti` or ``.middlebury``)."""
-        return self.patch_module_class().augmentation_preset
-
-    @property
-    def crop_bottom(self) -> int | None:
-        """Rows kept at the bottom of every image for patches and validation (KITTI: 350); ``None``: all."""
-        return self.patch_module_class().bottom_crop
 
 
 _ENTRIES: tuple[DatasetEntry, ...] = (
@@ -94,6 +79,20 @@ def get_entry(name: str) -> DatasetEntry | None:
     return entry
 
 
+def _import_class(path: str, what: str) -> type:
+    """The class named by ``"package.module.ClassName"`` or ``"package.module:ClassName"``."""
+    if ":" in path:
+        module_name, class_name = path.split(":", 1)
+    else:
+        module_name, _, class_name = path.rpartition(".")
+    cls = getattr(importlib.import_module(module_name), class_name, None)
+    if cls is None:
+        raise ImportError(f"{what} {path!r}: {module_name} has no attribute {class_name!r}")
+    if not isinstance(cls, type):
+        raise ImportError(f"{what} {path!r}: {module_name}.{class_name} is not a class")
+    return cls
+
+
 def get_dataset_class(name: str) -> type:
     """Resolve a registered name or an import path to the dataset class.
 
@@ -108,28 +107,8 @@ def get_dataset_class(name: str) -> type:
         ImportError: the class cannot be imported.
     """
     entry = get_entry(name)
-    if entry is not None:
-        module_name, class_name = "stereo_lightning.data.datasets", entry.class_name
-    elif ":" in name:
-        module_name, class_name = name.split(":", 1)
-    else:
-        module_name, _, class_name = name.rpartition(".")
-    module = importlib.import_module(module_name)
-    cls = getattr(module, class_name, None)
-    if cls is None and entry is not None:
-        # not re-exported by the package: look in its submodules
-        import pkgutil
-
-        for info in pkgutil.iter_modules(getattr(module, "__path__", [])):
-            sub = importlib.import_module(f"{module_name}.{info.name}")
-            cls = getattr(sub, class_name, None)
-            if cls is not None:
-                break
-    if cls is None:
-        raise ImportError(f"dataset {name!r}: {module_name} has no attribute {class_name!r}")
-    if not isinstance(cls, type):
-        raise ImportError(f"dataset {name!r}: {module_name}.{class_name} is not a class")  # noqa: TRY004 - a bad import path
-    return cls
+    path = f"stereo_lightning.data.datasets.{entry.class_name}" if entry is not None else name
+    return _import_class(path, "dataset")
 
 
 def make_dataset(name: str, root: str | None = None, **kwargs: Any) -> Dataset:
@@ -155,15 +134,25 @@ def make_dataset(name: str, root: str | None = None, **kwargs: Any) -> Dataset:
     return cls(root, **options)
 
 
-def default_crop_bottom(name: str) -> int | None:
-    """Rows kept at the bottom of each image for ``name`` (``None``: whole images; import paths: ``None``)."""
+def patch_module_class(name: str) -> type[PatchDataModule]:
+    """The patch data module of a registered name, or a :class:`PatchDataModule` subclass given by import path.
+
+    Args:
+        name: registry name (``"kitti2015"``: :class:`~stereo_lightning.data.Kitti2015PatchDataModule`) or
+            ``"package.module.ClassName"`` / ``"package.module:ClassName"`` of a patch data module.
+
+    Returns:
+        The class (not an instance).
+
+    Raises:
+        ValueError: unknown name, or an import path that is not a :class:`PatchDataModule` subclass.
+    """
+    from stereo_lightning.data.datamodules.patch import PatchDataModule
+
     entry = get_entry(name)
-    return entry.crop_bottom if entry is not None else None
-
-
-def default_augmentation(name: str) -> PatchAugmentation:
-    """The patch-sampling preset of ``name`` (KITTI or Middlebury values; import paths get the KITTI preset)."""
-    from stereo_lightning.data.datamodules.patch import preset_augmentation
-
-    entry = get_entry(name)
-    return preset_augmentation(entry.augmentation if entry is not None else "kitti")
+    if entry is not None:
+        return entry.patch_module_class()
+    cls = _import_class(name, "data module")
+    if not issubclass(cls, PatchDataModule):
+        raise ValueError(f"dataset {name!r}: expected a registered name or a PatchDataModule subclass, got {cls}")
+    return cls

@@ -18,20 +18,22 @@ def build_patches(
     ids: list[str] | None = None,
     val_fraction: float = 0.2,
     split_seed: int = 42,
-    dataset_options: dict[str, Any] | None = None,
     extra_manifests: list[str] | None = None,
     extra_exclude: str | None = None,
     compression: Literal["lzf", "gzip"] | None = "lzf",
     progress: bool = True,
+    **options: Any,
 ) -> str:
     """Write the normalised images and MC-CNN training positions of a dataset split to one HDF5 file.
 
-    With the default ``split="train"`` the file (name and content) is the one
-    :class:`~stereo_lightning.data.PatchPairDataModule` builds for the same arguments, so training reuses it.
+    The dataset name selects its patch data module (``kitti2015``:
+    :class:`~stereo_lightning.data.Kitti2015PatchDataModule`, ...). With the default ``split="train"`` the file
+    (name and content) is the one that module builds for the same arguments, so training reuses it.
 
     Args:
         dataset: ``kitti2012``, ``kitti2015``, ``middeval3``, ``middlebury2014``, ``middlebury_legacy``,
-            ``eth3d``, ``manifest``, ``synthetic``, or ``package.module.ClassName``.
+            ``eth3d``, ``manifest``, ``synthetic``, or the import path of a
+            :class:`~stereo_lightning.data.PatchDataModule` subclass.
         root: dataset root (for ``manifest``: the JSON file; ``synthetic`` needs none).
         output: the ``.h5`` file (default ``data/patches/<dataset>_<fingerprint8>.h5``).
         channels: 1 (gray) or 3 (RGB).
@@ -41,39 +43,40 @@ def build_patches(
         ids: scene ids to use instead of the split's (for ``train``: the training ids, the rest validates).
         val_fraction: validation fraction of the dataset's seeded split.
         split_seed: seed of that split.
-        dataset_options: extra dataset constructor arguments.
         extra_manifests: manifest files whose pairs are added (``train`` only).
         extra_exclude: regex of scene ids / families to leave out of the extra manifests.
         compression: image compression in the file.
         progress: show a progress bar.
+        **options: the data module's own typed dataset options (``resolution="Q"`` for MiddEval3,
+            ``num_pairs=8`` for the synthetic pairs, ...; Python calls only).
 
     Returns:
         The path of the file.
     """
     import h5py
 
-    from stereo_lightning.data.datamodules import PatchPairDataModule, default_patch_path
+    from stereo_lightning.data.datamodules import default_patch_path
     from stereo_lightning.data.patch_builder import build_patch_file, patch_file_fingerprint
-    from stereo_lightning.data.registry import default_crop_bottom, make_dataset
+    from stereo_lightning.data.registry import get_entry, patch_module_class
 
-    if split == "train":
-        dm = PatchPairDataModule(dataset=dataset, root=root, dataset_options=dataset_options,
-                                 extra_manifests=extra_manifests, extra_exclude=extra_exclude, train_ids=ids,
-                                 val_fraction=val_fraction, split_seed=split_seed, channels=channels,
-                                 crop_bottom=crop_bottom, patch_file=output)
-        datasets, crops = dm.train_datasets(), dm._crops()
-        path = dm.patch_path
-    elif split in ("val", "all"):
-        if extra_manifests:
-            raise ValueError("extra_manifests: only used with split='train'")
-        ds = make_dataset(dataset, root, split="all" if ids is not None else split, ids=ids, channels=channels,
-                          val_fraction=val_fraction, split_seed=split_seed, **(dataset_options or {}))
-        crop = default_crop_bottom(dataset) if crop_bottom is None else crop_bottom
-        datasets, crops = [ds], [crop or None]
-        path = Path(output) if output is not None else default_patch_path(
-            f"{dataset}_{split}", patch_file_fingerprint(datasets, channels=channels, crop_bottom=crops))
-    else:
+    if split not in ("train", "val", "all"):
         raise ValueError(f"split: expected 'train', 'val' or 'all', got {split!r}")
+    if extra_manifests and split != "train":
+        raise ValueError("extra_manifests: only used with split='train'")
+    entry = get_entry(dataset)
+    if entry is None or entry.needs_root:
+        options["root"] = root
+    dm = patch_module_class(dataset)(extra_manifests=extra_manifests, extra_exclude=extra_exclude,
+                                     train_ids=ids if split == "train" else None, val_fraction=val_fraction,
+                                     split_seed=split_seed, channels=channels, crop_bottom=crop_bottom,
+                                     patch_file=output, **options)
+    if split == "train":
+        datasets, crops = dm.train_datasets(), dm.train_crops()
+        path = dm.patch_path
+    else:
+        datasets, crops = [dm.make_dataset("all" if ids is not None else split, ids)], [dm.crop_bottom]
+        path = Path(output) if output is not None else default_patch_path(
+            f"{dm.dataset_name}_{split}", patch_file_fingerprint(datasets, channels=channels, crop_bottom=crops))
     out = build_patch_file(datasets, path, channels=channels, crop_bottom=crops, compression=compression,
                            force=force, progress=progress)
     with h5py.File(out, "r") as f:

@@ -1,7 +1,6 @@
 """Lightning data modules: patch training (one class per benchmark) and whole pairs for test / predict.
 
-* :mod:`~stereo_lightning.data.datamodules.patch`: :class:`PatchDataModule` (typed base), :class:`PatchPairDataModule`
-  (dataset by registry name), :class:`ValidationPairs`;
+* :mod:`~stereo_lightning.data.datamodules.patch`: :class:`PatchDataModule` (typed base), :class:`ValidationPairs`;
 * :mod:`~stereo_lightning.data.datamodules.benchmarks`: ``<Benchmark>PatchDataModule`` and
   ``<Benchmark>PairDataModule`` classes with the benchmark's defaults as class attributes;
 * :class:`~stereo_lightning.data.pairs.StereoPairDataModule`: pairs from files, folders, a manifest or a dataset name.

@@ -1,4 +1,4 @@
-"""Patch training data modules: the typed base :class:`PatchDataModule` and the name-based :class:`PatchPairDataModule`.
+"""Patch training data modules: the typed base :class:`PatchDataModule` and the full-image :class:`ValidationPairs`.
 
 :class:`PatchDataModule` trains a matching-cost network on MC-CNN patch pairs and validates it on full images. A
 subclass per benchmark (:mod:`stereo_lightning.data.datamodules.benchmarks`) fixes the dataset class and its
@@ -35,12 +35,9 @@ from stereo_lightning.data.patch_builder import (
     read_patch_file_info,
 )
 from stereo_lightning.data.patches import PatchPairDataset
-from stereo_lightning.data.registry import get_entry, make_dataset
+from stereo_lightning.data.registry import make_dataset
 from stereo_lightning.data.samplers import EpochShuffleSampler
 from stereo_lightning.data.transforms import BottomCrop, CenterCrop, Compose, ToChannels
-
-_RESERVED_OPTIONS = ("split", "ids", "channels", "val_fraction", "split_seed")
-
 
 class ValidationPairs(Dataset):
     """Full validation pairs of a stereo dataset: a subset, bottom / centre cropped, in the requested channels.
@@ -312,7 +309,8 @@ class PatchDataModule(LightningDataModule):
             self._train_sets = [train, *self._extra_datasets(set(_dataset_ids(val)))]
         return self._train_sets
 
-    def _crops(self) -> list[int | None]:
+    def train_crops(self) -> list[int | None]:
+        """The bottom crop of each of :meth:`train_datasets` (``crop_bottom`` for the main one, none for extras)."""
         return [self.crop_bottom] + [None] * (len(self.train_datasets()) - 1)
 
     @property
@@ -320,7 +318,7 @@ class PatchDataModule(LightningDataModule):
         """Fingerprint of the patch file for the current datasets and options."""
         if self._fingerprint is None:
             self._fingerprint = patch_file_fingerprint(self.train_datasets(), channels=self.channels,
-                                                       crop_bottom=self._crops())
+                                                       crop_bottom=self.train_crops())
         return self._fingerprint
 
     @property
@@ -342,7 +340,7 @@ class PatchDataModule(LightningDataModule):
     def build_patches(self, force: bool = False, progress: bool = True) -> Path:
         """Build (or reuse, unless ``force``) the patch file of :meth:`train_datasets` at :attr:`patch_path`."""
         return build_patch_file(self.train_datasets(), self.patch_path, channels=self.channels,
-                                crop_bottom=self._crops(), force=force, progress=progress)
+                                crop_bottom=self.train_crops(), force=force, progress=progress)
 
     def prepare_data(self) -> None:
         """Build (or reuse) the patch file; Lightning calls this on one process per node before ``setup``."""
@@ -426,59 +424,6 @@ class PatchDataModule(LightningDataModule):
         return self._max_disp
 
 
-class PatchPairDataModule(PatchDataModule):
-    """:class:`PatchDataModule` of a dataset given by its registry name and a dict of options.
-
-    The programmatic form (and the one of the ``build-patches`` tool); configs use the benchmark classes of
-    :mod:`stereo_lightning.data.datamodules.benchmarks`, whose options are typed and shown by ``--print_config``.
-
-    Args:
-        dataset: registry name (``kitti2012``, ``kitti2015``, ``middeval3``, ``middlebury2014``,
-            ``middlebury_legacy``, ``eth3d``, ``manifest``, ``synthetic``) or ``"package.module.ClassName"``.
-        root: dataset root (for ``manifest``: the JSON file).
-        dataset_options: extra constructor arguments of the dataset.
-        **kwargs: the :class:`PatchDataModule` arguments.
-    """
-
-    def __init__(
-        self,
-        dataset: str = "synthetic",
-        root: str | None = None,
-        dataset_options: dict[str, Any] | None = None,
-        **kwargs: Any,
-    ) -> None:
-        """See the class docstring."""
-        get_entry(dataset)  # fail early on an unknown name
-        options = dict(dataset_options or {})
-        reserved = sorted(set(options) & set(_RESERVED_OPTIONS))
-        if reserved:
-            raise ValueError(f"dataset_options: {reserved} are set by the data module's own arguments")
-        self.dataset_name = dataset  # type: ignore[misc]  # the instance's name shadows the class attribute
-        self.dataset_options = options
-        super().__init__(root, **kwargs)
-
-    def default_crop_bottom(self) -> int | None:
-        """The registry's bottom crop of the dataset name."""
-        from stereo_lightning.data.registry import default_crop_bottom
-
-        return default_crop_bottom(self.dataset_name)
-
-    def default_augmentation(self) -> PatchAugmentation:
-        """The registry's augmentation preset of the dataset name."""
-        from stereo_lightning.data.registry import default_augmentation
-
-        return default_augmentation(self.dataset_name)
-
-    def dataset_kwargs(self) -> dict[str, Any]:
-        """The ``dataset_options`` given."""
-        return dict(self.dataset_options)
-
-    def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset:
-        """The dataset resolved through the registry (``None`` options dropped, as :func:`make_dataset`)."""
-        return make_dataset(self.dataset_name, self.root, split=split, ids=ids, channels=self.channels,
-                            val_fraction=self.val_fraction, split_seed=self.split_seed, **self.dataset_options)
-
-
 def default_patch_path(dataset: str, fingerprint: str, folder: str | Path = "data/patches") -> Path:
     """``<folder>/<dataset>_<fingerprint[:8]>.h5``, with the dataset name made file-system safe."""
     safe = re.sub(r"[^A-Za-z0-9_-]+", "_", dataset).strip("_") or "dataset"
@@ -488,7 +433,6 @@ def default_patch_path(dataset: str, fingerprint: str, folder: str | Path = "dat
 __all__ = [
     "AugmentationPreset",
     "PatchDataModule",
-    "PatchPairDataModule",
     "ValidationPairs",
     "default_patch_path",
     "preset_augmentation",
