@@ -11,9 +11,10 @@ Every measurement runs in a fresh subprocess so that ``ru_maxrss`` is the peak o
 (the interpreter and torch account for a few hundred MB of it; the idle baseline is printed too). Times are
 the best of ``--repeats`` runs after a small warm-up; next to each wall time the process CPU time of that
 run is given (about ``threads ×`` the wall time on an idle machine; a much smaller ratio means other processes
-were competing for the cores, and CPU time / threads then estimates the idle-machine wall time). Accurate/hybrid volumes at full size take minutes on a
-CPU: unless ``--accurate-full`` is given they are timed on two small disparity ranges and extrapolated
-linearly in the number of pixel pairs (marked "extrapolated" in the table).
+were competing for the cores, and CPU time / threads then estimates the idle-machine wall time).
+Accurate/hybrid volumes at full size take minutes on a CPU: unless ``--accurate-full`` is given they are timed
+on two small disparity ranges and extrapolated linearly in the number of pixel pairs (marked "extrapolated" in
+the table).
 
 Examples::
 
@@ -118,15 +119,15 @@ def _worker_volume(
         volume(describe(small[0]), describe(small[1]), min(max_disp, 16))
         baseline = _peak_rss_gb()
         desc_times, vol_times, desc_cpu, vol_cpu = [], [], [], []
-        ul = ur = vols = None
+        ul = ur = None
         for _ in range(repeats):
-            del ul, ur, vols
+            del ul, ur  # free the previous run's descriptors before the next
             start, cpu = time.perf_counter(), time.process_time()
             ul, ur = describe(left), describe(right)
             desc_times.append(time.perf_counter() - start)
             desc_cpu.append(time.process_time() - cpu)
             start, cpu = time.perf_counter(), time.process_time()
-            vols = volume(ul, ur, max_disp)
+            volume(ul, ur, max_disp)  # the volume is freed on return; its peak is in ru_maxrss
             vol_times.append(time.perf_counter() - start)
             vol_cpu.append(time.process_time() - cpu)
     return {

@@ -21,7 +21,8 @@ peak allocated memory above the allocation before the pair on CUDA. The table al
 
 Usage::
 
-    python benchmarks/bench_pipeline.py [--cases kitti_fast mb_fast mb_acrt kitti_acrt] [--device cpu|cuda] [--threads N]
+    python benchmarks/bench_pipeline.py [--cases kitti_fast mb_fast mb_acrt kitti_acrt] [--device cpu|cuda] \
+        [--threads N]
         [--quick] [--bf16] [--json results.json]
 """
 
@@ -116,7 +117,10 @@ def load_pair(case: dict[str, Any], quick: bool) -> dict[str, Any]:
     height, width = (64, 160) if quick else case["size"]
     max_disp = 32 if quick else case["max_disp"]
     scene = render_synthetic_pair(height, width, max_disp, seed=1, index=0)
-    to_t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).permute(2, 0, 1)
+
+    def to_t(a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).permute(2, 0, 1)
+
     return {"id": f"synthetic_{height}x{width}", "left": to_t(scene["left"]), "right": to_t(scene["right"]),
             "max_disp": max_disp, "disp": torch.from_numpy(scene["disp"]).float()[None],
             "valid": torch.from_numpy(np.isfinite(scene["disp"]) & (scene["disp"] > 0))}

@@ -52,7 +52,8 @@ from stereo_lightning.postprocess.disparity import (
 from stereo_lightning.postprocess.sgm import semi_global_matching
 
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
-STEPS = ("cross", "cbca", "cbca_torch", "sgm", "sgm_torch", "wta", "lr_check", "occlusion", "mismatch", "subpixel", "median", "bilateral")
+STEPS = ("cross", "cbca", "cbca_torch", "sgm", "sgm_torch", "wta", "lr_check", "occlusion", "mismatch", "subpixel",
+         "median", "bilateral")
 LOW_PRECISION_STEPS = ("cbca", "cbca_torch", "sgm", "sgm_torch")
 
 

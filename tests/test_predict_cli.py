@@ -229,25 +229,25 @@ def test_data_module_errors_name_the_file(tmp_path: Path) -> None:
         StereoPairDataModule(left="a.png")
     with pytest.raises(FileNotFoundError, match="nowhere"):
         StereoPairDataModule(folder=str(tmp_path / "nowhere")).setup("predict")
-    with pytest.raises(FileNotFoundError, match="missing.png"):
+    with pytest.raises(FileNotFoundError, match=r"missing\.png"):
         StereoPairDataModule(left=str(tmp_path / "missing.png"), right=str(tmp_path / "r.png"), max_disp=4).setup()
     write_pair(tmp_path / "l.png", tmp_path / "r.png", right_shape=(8, 12))
-    with pytest.raises(ValueError, match="max_disp of pair 'l'.*unknown"):
+    with pytest.raises(ValueError, match=r"max_disp of pair 'l'.*unknown"):
         StereoPairDataModule(left=str(tmp_path / "l.png"), right=str(tmp_path / "r.png")).setup()
     data = StereoPairDataModule(left=str(tmp_path / "l.png"), right=str(tmp_path / "r.png"), max_disp=4)
     with pytest.raises(ValueError, match=r"l\.png is \(8, 10\) but right .*r\.png is \(8, 12\)"):
         data.pairs[0]
     (tmp_path / "bad.png").write_bytes(b"garbage")
     data = StereoPairDataModule(left=str(tmp_path / "bad.png"), right=str(tmp_path / "r.png"), max_disp=4)
-    with pytest.raises(ValueError, match="bad.png"):
+    with pytest.raises(ValueError, match=r"bad\.png"):
         data.pairs[0]
     lonely = tmp_path / "lonely"
     write_image(lonely / "a_left.png", np.zeros((4, 4)))
-    with pytest.raises(ValueError, match="a_left.png has no partner"):
+    with pytest.raises(ValueError, match=r"a_left\.png has no partner"):
         scan_pair_folder(lonely)
     empty = tmp_path / "empty"
     empty.mkdir()
-    with pytest.raises(ValueError, match="no stereo pairs found in .*empty"):
+    with pytest.raises(ValueError, match=r"no stereo pairs found in .*empty"):
         scan_pair_folder(empty)
 
 

@@ -351,7 +351,7 @@ def make_manifest(root: str | Path) -> Path:
                    "disp": {"path": "files/a_disp.png", "encoding": "png16", "scale": 256.0, "invalid": "zero"},
                    "max_disp": FIXTURE_MAX_DISP, "note": "ignored"})
     s = fixture_scene(61)
-    alpha = np.full(FIXTURE_SHAPE + (1,), 255, dtype=np.uint8)
+    alpha = np.full((*FIXTURE_SHAPE, 1), 255, dtype=np.uint8)
     write_image(files / "b_left.png", np.concatenate([quantize8(s["left"]), alpha], axis=2))
     write_image(files / "b_right.png", np.concatenate([quantize8(s["right"]), alpha], axis=2))
     write_pfm(files / "b_disp.pfm", _pfm_gt(s["disp"], middeval3_valid(1)))

@@ -134,7 +134,7 @@ def test_extra_manifests(tmp_path: Path) -> None:
     dm = small_module(tmp_path, extra_manifests=[missing])
     with pytest.warns(UserWarning, match="not found"):
         assert len(dm.train_datasets()) == 1
-    with pytest.raises(FileNotFoundError, match="missing.json"):
+    with pytest.raises(FileNotFoundError, match=r"missing\.json"):
         small_module(tmp_path, extra_manifests=[missing], skip_missing_extra=False).train_datasets()
 
 

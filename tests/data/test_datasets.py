@@ -317,7 +317,7 @@ def test_legacy_years(trees: dict[str, Path], year: int) -> None:
 
 
 def test_legacy_errors(trees: dict[str, Path], tmp_path: Path) -> None:
-    with pytest.raises(DatasetLayoutError, match="view1.png"):
+    with pytest.raises(DatasetLayoutError, match=r"view1\.png"):
         MiddleburyLegacyDataset(trees["legacy2001"], year=2005)  # wrong year: nothing found, layout shown
     with pytest.raises(ValueError, match="year"):
         MiddleburyLegacyDataset(trees["legacy2001"], year=2004)  # type: ignore[arg-type]
@@ -354,7 +354,7 @@ def test_eth3d(trees: dict[str, Path], tmp_path: Path) -> None:
     split = ETH3DDataset(tmp_path)
     assert split.ids == list(fx.ETH3D_SCENES[:2])
     assert torch.equal(split[1]["disp"], ds[1]["disp"]) and torch.equal(split[1]["nonocc"], ds[1]["nonocc"])
-    with pytest.raises(DatasetLayoutError, match="im0.png"):
+    with pytest.raises(DatasetLayoutError, match=r"im0\.png"):
         ETH3DDataset(tmp_path / "two_view_training_gt")
 
 
@@ -420,10 +420,10 @@ def test_manifest_validation(tmp_path: Path, trees: dict[str, Path], edit, messa
 
 def test_manifest_file_errors(tmp_path: Path, trees: dict[str, Path]) -> None:
     path = _manifest_with(tmp_path, trees, lambda s: s[1].update(left="files/missing.png"))
-    with pytest.raises(FileNotFoundError, match="pfm_b.*missing.png"):
+    with pytest.raises(FileNotFoundError, match=r"pfm_b.*missing\.png"):
         ManifestDataset(path)
     (tmp_path / "broken.json").write_text("{not json")
-    with pytest.raises(ValueError, match="broken.json.*JSON"):
+    with pytest.raises(ValueError, match=r"broken\.json.*JSON"):
         ManifestDataset(tmp_path / "broken.json")
     (tmp_path / "empty.json").write_text('{"scenes": []}')
     with pytest.raises(ValueError, match="empty"):

@@ -177,7 +177,7 @@ def test_patch_transform_is_the_spec_chain() -> None:
     p = WarpParams(sx=0.9, sy=0.8, shear=0.07, phi=0.3, tx=1.5, ty=-0.5)
 
     def h(m: list[list[float]]) -> np.ndarray:
-        return np.array(m + [[0.0, 0.0, 1.0]])
+        return np.array([*m, [0.0, 0.0, 1.0]])
 
     c, s = math.cos(0.3), math.sin(0.3)
     chain = [h([[1, 0, 5], [0, 1, 5]]), h([[1, 0.07, 0], [0, 1, 0]]), h([[c, s, 0], [-s, c, 0]]),
@@ -405,7 +405,7 @@ def test_dataloader_workers_give_the_same_batches(roll_file: Path) -> None:
     serial = _batches(ds, 0, 2)
     parallel = _batches(ds, 2, 2)  # persistent workers: the epoch must reach them through the indices
     for e in range(2):
-        for a, b in zip(serial[e], parallel[e]):
+        for a, b in zip(serial[e], parallel[e], strict=True):
             assert torch.equal(a, b)
     assert not torch.equal(serial[0][0], serial[1][0])
 

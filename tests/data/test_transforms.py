@@ -83,7 +83,8 @@ def test_random_crop_is_seeded_and_consistent() -> None:
     hits = [(t, x) for t in range(6) for x in range(8) if torch.equal(s["left"][:, t:t + 5, x:x + 7], a["left"])]
     assert len(hits) == 1
     t, x = hits[0]
-    assert torch.equal(a["disp"], s["disp"][:, t:t + 5, x:x + 7]) and torch.equal(a["nonocc"], s["nonocc"][t:t + 5, x:x + 7])
+    assert torch.equal(a["disp"], s["disp"][:, t:t + 5, x:x + 7])
+    assert torch.equal(a["nonocc"], s["nonocc"][t:t + 5, x:x + 7])
     assert torch.equal(a["orig_size"], s["orig_size"])  # size entries are never cut
     crops = {RandomCrop((5, 7), torch.Generator().manual_seed(k))(s)["left"][0, 0, 0].item() for k in range(10)}
     assert len(crops) > 1  # the position follows the generator

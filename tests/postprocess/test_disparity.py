@@ -27,7 +27,6 @@ from stereo_lightning.postprocess.disparity import (
 )
 from tests.postprocess import reference as ref
 
-
 SHAPES = [(1, 5, 6, 7), (2, 6, 7, 9), (1, 8, 9, 11), (2, 7, 8, 10)]
 
 

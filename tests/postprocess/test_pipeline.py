@@ -260,7 +260,7 @@ def test_run_network_matches_forward_and_reports_stages() -> None:
                            memory_budget="auto")
     assert out["disp"].shape == (1, 1, 12, 30)
     timings = out["timings"]
-    assert list(timings)[0] == "cost_volume" and timings["total"] >= timings["sgm"] > 0
+    assert next(iter(timings)) == "cost_volume" and timings["total"] >= timings["sgm"] > 0
     assert set(timings) - {"total"} <= set(STAGES)
     assert {"sgm", "selection", "left_right", "interpolation", "subpixel", "median", "bilateral"} <= set(timings)
     starts = [s for s, t in seen if t is None]

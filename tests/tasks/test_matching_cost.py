@@ -66,7 +66,7 @@ def test_short_fit_lowers_loss_and_reloads(tmp_path: Path) -> None:
     reloaded = MatchingCostTask.load_from_checkpoint(
         ckpt, network=MCCNNFast(in_channels=1, num_layers=4, num_features=16), loss=HingeLoss()
     )
-    for p, q in zip(task.network.parameters(), reloaded.network.parameters()):
+    for p, q in zip(task.network.parameters(), reloaded.network.parameters(), strict=True):
         torch.testing.assert_close(p, q)
 
 

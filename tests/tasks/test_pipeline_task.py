@@ -62,8 +62,8 @@ def test_predict_writes_pfms_of_the_image_size(manifest: Path, tmp_path: Path) -
 def test_test_scores_both_masks_and_prints_the_table(manifest: Path, tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
     results = tmp_path / "res" / "pairs.json"
-    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"), results_file=str(results),
-                        num_logged_images=2)
+    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"),
+                        results_file=str(results), num_logged_images=2)
     data = StereoPairDataModule(manifest=str(manifest), exclude="no GT")
     logger = TensorBoardLogger(str(tmp_path), name="tb")
     metrics = trainer(tmp_path, logger=logger).test(task, datamodule=data)[0]
@@ -84,19 +84,20 @@ def test_test_scores_both_masks_and_prints_the_table(manifest: Path, tmp_path: P
 def test_test_needs_ground_truth(manifest: Path, tmp_path: Path) -> None:
     task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"))
     data = StereoPairDataModule(manifest=str(manifest), include="no GT")
-    with pytest.raises(ValueError, match="nogt_e.*has no ground truth"):
+    with pytest.raises(ValueError, match=r"nogt_e.*has no ground truth"):
         trainer(tmp_path).test(task, datamodule=data)
 
 
 def test_full_resolution_scoring_and_restored_prediction_size(manifest: Path, tmp_path: Path) -> None:
-    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"), results_file=str(tmp_path / "r.json"))
+    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"),
+                        results_file=str(tmp_path / "r.json"))
     data = StereoPairDataModule(manifest=str(manifest), include="PFM pairs", downscale=2)
     trainer(tmp_path).test(task, datamodule=data)
     rows = json.loads((tmp_path / "r.json").read_text())
     assert all((r["height"], r["width"]) == fixtures.FIXTURE_SHAPE for r in rows)
     assert all(r["max_disp"] == fixtures.FIXTURE_MAX_DISP // 2 for r in rows)
-    half = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"), full_resolution=False,
-                        results_file=str(tmp_path / "h.json"))
+    half = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"),
+                        full_resolution=False, results_file=str(tmp_path / "h.json"))
     trainer(tmp_path).test(half, datamodule=data)
     rows = json.loads((tmp_path / "h.json").read_text())
     assert all((r["height"], r["width"]) == (8, 16) for r in rows)
@@ -150,15 +151,16 @@ def save_matching_checkpoint(path: Path, network: MCCNNFast) -> Path:
 def test_checkpoint_weights_replace_the_injected_network(tmp_path: Path) -> None:
     trained = tiny_network(seed=1)
     path = save_matching_checkpoint(tmp_path / "mc.ckpt", trained)
-    task = PipelineTask(network=tiny_network(seed=2), checkpoint=str(path), pipeline=StereoPipeline.preset("kitti2015_fast"))
+    task = PipelineTask(network=tiny_network(seed=2), checkpoint=str(path),
+                        pipeline=StereoPipeline.preset("kitti2015_fast"))
     for key, value in trained.state_dict().items():
         assert torch.equal(task.network.state_dict()[key], value)
-    with pytest.raises(ValueError, match="mc.ckpt.*do not fit"):
+    with pytest.raises(ValueError, match=r"mc\.ckpt.*do not fit"):
         PipelineTask(network=MCCNNFast(in_channels=1, num_layers=3, num_features=8), checkpoint=str(path))
-    with pytest.raises(FileNotFoundError, match="missing.ckpt"):
+    with pytest.raises(FileNotFoundError, match=r"missing\.ckpt"):
         PipelineTask(network=tiny_network(), checkpoint=str(tmp_path / "missing.ckpt"))
     (tmp_path / "junk.ckpt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="junk.ckpt is not a readable checkpoint"):
+    with pytest.raises(ValueError, match=r"junk\.ckpt is not a readable checkpoint"):
         PipelineTask(network=tiny_network(), checkpoint=str(tmp_path / "junk.ckpt"))
 
 
@@ -197,7 +199,8 @@ def test_memory_budget_is_enforced_per_pair(manifest: Path, tmp_path: Path) -> N
 def test_pretrained_fast_pipeline_on_a_real_pair(realdata: Path, tmp_path: Path) -> None:
     """MC-CNN fast + the Middlebury fast preset on Middlebury 2001 'bull' (measured: 0.26 % bad-2, SGBM 1.03 %)."""
     pytest.importorskip("mc_cnn")
-    task = PipelineTask(pretrained="mccnn_fast_mb", pipeline=StereoPipeline.preset("middlebury_fast"), results_file=str(tmp_path / "r.json"))
+    task = PipelineTask(pretrained="mccnn_fast_mb", pipeline=StereoPipeline.preset("middlebury_fast"),
+                        results_file=str(tmp_path / "r.json"))
     data = StereoPairDataModule(manifest=str(realdata / "scenes.json"), include="mb2001_bull")
     trainer(tmp_path).test(task, datamodule=data)
     (row,) = json.loads((tmp_path / "r.json").read_text())

@@ -50,7 +50,7 @@ def commit_files(files: Sequence[tuple[Path, Callable[[Path], Any]]]) -> list[Pa
             staged.append((current, target))
             current = None
         mode = 0o666 & ~_umask()
-        for tmp, target in staged:
+        for tmp, _ in staged:
             os.chmod(tmp, mode)  # temporary files are private (0600); outputs get the usual permissions
         for tmp, target in staged:
             os.replace(tmp, target)

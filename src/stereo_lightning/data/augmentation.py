@@ -94,7 +94,8 @@ class PatchAugmentation:
                 raise ValueError(f"PatchAugmentation.{name}: expected a value >= 1, got {getattr(self, name)}")
         for name in ("d_exp", "d_light"):
             if getattr(self, name) > 1:
-                raise ValueError(f"PatchAugmentation.{name}: expected a probability in [0, 1], got {getattr(self, name)}")
+                raise ValueError(
+                    f"PatchAugmentation.{name}: expected a probability in [0, 1], got {getattr(self, name)}")
 
     @classmethod
     def kitti(cls) -> PatchAugmentation:

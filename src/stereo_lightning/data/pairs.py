@@ -365,7 +365,8 @@ class StereoPairDataModule(LightningDataModule):
             for path in paths:
                 if not path.is_file():
                     raise FileNotFoundError(f"StereoPairDataModule: image {path} not found")
-            return ImagePairDataset([PairRecord(_safe_id(paths[0].stem), paths[0], paths[1])], self.channels, self.max_disp)
+            record = PairRecord(_safe_id(paths[0].stem), paths[0], paths[1])
+            return ImagePairDataset([record], self.channels, self.max_disp)
         if self.source == "folder":
             assert self.folder is not None
             return ImagePairDataset(scan_pair_folder(self.folder), self.channels, self.max_disp)

@@ -240,7 +240,7 @@ def _as_dataset_list(datasets: Dataset | Sequence[Dataset]) -> list[Dataset]:
     return items
 
 
-def _crops_per_dataset(crop_bottom: int | None | Sequence[int | None], n: int) -> list[int | None]:
+def _crops_per_dataset(crop_bottom: int | Sequence[int | None] | None, n: int) -> list[int | None]:
     crops: list[Any] = list(crop_bottom) if isinstance(crop_bottom, (list, tuple)) else [crop_bottom] * n
     if len(crops) != n:
         raise ValueError(f"crop_bottom: expected one value per dataset ({n}), got {len(crops)}")
@@ -259,7 +259,7 @@ def patch_file_fingerprint(
     datasets: Dataset | Sequence[Dataset],
     *,
     channels: int = 1,
-    crop_bottom: int | None | Sequence[int | None] = None,
+    crop_bottom: int | Sequence[int | None] | None = None,
 ) -> str:
     """Fingerprint of a patch file built from ``datasets`` with these options (see :func:`build_patch_file`)."""
     items = _as_dataset_list(datasets)
@@ -393,7 +393,7 @@ def build_patch_file(
     path: str | os.PathLike[str],
     *,
     channels: int = 1,
-    crop_bottom: int | None | Sequence[int | None] = None,
+    crop_bottom: int | Sequence[int | None] | None = None,
     compression: str | None = DEFAULT_COMPRESSION,
     force: bool = False,
     progress: bool = True,
@@ -458,7 +458,7 @@ def build_patch_file(
             k = 0
             with tqdm(total=total, disable=not progress, desc=f"patches {out.name}", unit="img",
                       dynamic_ncols=True) as bar:
-                for s, (ds, crop) in enumerate(zip(items, crops)):
+                for s, (ds, crop) in enumerate(zip(items, crops, strict=True)):
                     for i in range(len(ds)):  # type: ignore[arg-type]
                         what = f"datasets[{s}][{i}]"
                         sample = _prepare_sample(ds[i], channels, crop, what)

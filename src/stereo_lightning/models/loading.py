@@ -89,7 +89,7 @@ def network_from_checkpoint(network: MatchingNetwork | None, checkpoint: str | P
     state = content.get("state_dict") if isinstance(content, dict) else None
     if not isinstance(state, dict):
         # A file whose content is wrong: ValueError, like the other unreadable-checkpoint cases.
-        raise ValueError(f"{owner}: {path} has no 'state_dict' (not a Lightning checkpoint)")  # noqa: TRY004
+        raise ValueError(f"{owner}: {path} has no 'state_dict' (not a Lightning checkpoint)")
     weights = {k[len("network."):]: v for k, v in state.items() if k.startswith("network.")}
     if not weights:
         raise ValueError(f"{owner}: {path} holds no 'network.*' weights (not a MatchingCostTask checkpoint)")

@@ -59,7 +59,7 @@ def _check_out(
         )
     if len(out) != 2:
         raise ValueError(f"{fn}: out must be a pair (cost_left, cost_right), got {len(out)} tensors")
-    for name, t in zip(("out[0]", "out[1]"), out):
+    for name, t in zip(("out[0]", "out[1]"), out, strict=True):
         if tuple(t.shape) != shape or t.dtype != torch.float32 or t.device != device or not t.is_contiguous():
             raise ValueError(
                 f"{fn}: {name} must be a contiguous float32 {shape} tensor on {device}, "

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
-from stereo_lightning.data.transforms import normalize_image, to_gray
+from stereo_lightning.data.transforms import normalize_image, to_channels
 from stereo_lightning.postprocess.memory import estimate_pipeline_memory
 
 if TYPE_CHECKING:
@@ -52,14 +52,13 @@ def network_memory_estimate(network: MatchingNetwork, height: int, width: int, m
 def network_input(network: MatchingNetwork, image: Tensor) -> Tensor:
     """A ``(B, C, H, W)`` image in ``[0, 1]`` as the network sees it: its channel count, its device, normalised.
 
+    Colour becomes BT.601 gray for a one-channel network and gray is repeated for a colour one
+    (:func:`~stereo_lightning.data.transforms.to_channels`).
+
     Raises:
-        ValueError: a colour image for a network with another channel count.
+        ValueError: an image with neither 1 nor 3 channels.
     """
     x = image.to(next(network.parameters()).device)
-    if network.in_channels == 1:
-        x = to_gray(x)
-    elif x.shape[1] == 1:
-        x = x.expand(-1, network.in_channels, -1, -1)
-    elif x.shape[1] != network.in_channels:
+    if x.shape[1] not in (1, 3):
         raise ValueError(f"{_FN}: images have {x.shape[1]} channels, the network expects {network.in_channels}")
-    return normalize_image(x)
+    return normalize_image(to_channels(x, network.in_channels))

@@ -167,8 +167,7 @@ class MatchingCostTask(StereoTask):
         self._score(batch, "val")
 
     def test_step(self, batch: dict[str, Any], batch_idx: int) -> dict[str, Any]:
-        """Score one pair like :meth:`validation_step`; returns its row (``id``, ``bad``, ``epe``, ``seconds``)
-        and ``disp``."""
+        """Score one pair like :meth:`validation_step`: its row (``id``, ``bad``, ``epe``, ``seconds``) and ``disp``."""
         return self._score(batch, "test")
 
     def on_validation_epoch_end(self) -> None:

@@ -1,0 +1,1 @@
+"""Command-line tools: ``build-patches``, ``evaluate``, ``quickstart``, ``score`` and ``sgbm``."""

@@ -14,7 +14,7 @@ import torch
 from lightning.pytorch import Callback, LightningModule, Trainer
 from torch.utils.data import DataLoader, Dataset
 
-from stereo_lightning.data.transforms import to_gray
+from stereo_lightning.data.transforms import ToChannels
 from stereo_lightning.io import write_image
 from stereo_lightning.models.loading import network_from_checkpoint
 from stereo_lightning.models.matching.base import MatchingNetwork
@@ -46,11 +46,11 @@ def reinitialised(network: MatchingNetwork, seed: int = 0) -> MatchingNetwork:
 
 
 class _NetworkChannels(Dataset):
-    """The pairs of a dataset with the channel count of the network (BT.601 gray for one-channel networks)."""
+    """The pairs of a dataset in the channel count of the network (:class:`~.data.transforms.ToChannels`)."""
 
     def __init__(self, dataset: Any, in_channels: int) -> None:
         self.dataset = dataset
-        self.in_channels = in_channels
+        self.to_channels = ToChannels(in_channels)
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -59,12 +59,7 @@ class _NetworkChannels(Dataset):
         sample = dict(self.dataset[index])
         if "disp" not in sample:
             raise ValueError(f"pair {sample['id']} has no ground truth; evaluate needs GT")
-        if self.in_channels == 1:
-            sample["left"], sample["right"] = to_gray(sample["left"]), to_gray(sample["right"])
-        elif sample["left"].shape[0] != self.in_channels:
-            raise ValueError(f"pair {sample['id']}: network expects {self.in_channels} channels, image has "
-                             f"{sample['left'].shape[0]}")
-        return sample
+        return self.to_channels(sample)
 
 
 class _PairReport(Callback):

@@ -261,7 +261,7 @@ class ETH3DPatchDataModule(_ETH3DOptions, _MiddleburyPatchDataModule):
 
 
 class ManifestPatchDataModule(_MiddleburyPatchDataModule):
-    """Patch training on the pairs of a ``scenes.json`` manifest (:class:`~stereo_lightning.data.datasets.ManifestDataset`).
+    """Patch training on the pairs of a ``scenes.json`` manifest (:class:`~stereo_lightning.data.ManifestDataset`).
 
     A manifest mixes families; the Middlebury preset (smaller offsets) is the safer default for it.
 

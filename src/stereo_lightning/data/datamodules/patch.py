@@ -39,6 +39,7 @@ from stereo_lightning.data.registry import make_dataset
 from stereo_lightning.data.samplers import EpochShuffleSampler
 from stereo_lightning.data.transforms import BottomCrop, CenterCrop, Compose, ToChannels
 
+
 class ValidationPairs(Dataset):
     """Full validation pairs of a stereo dataset: a subset, bottom / centre cropped, in the requested channels.
 

@@ -360,7 +360,7 @@ class Middlebury2014Dataset(StereoDataset):
         shape = tuple(sample["left"].shape)
         for li, exposures in enumerate(sample.get("lightings", [])):
             for ei, pair in enumerate(exposures):
-                for side, image in zip(("left", "right"), pair):
+                for side, image in zip(("left", "right"), pair, strict=True):
                     if tuple(image.shape) != shape:
                         path = record.meta["lightings"][li][ei][0 if side == "left" else 1]
                         raise ValueError(f"Middlebury2014Dataset sample {record.id!r}: {path} is "

@@ -105,7 +105,7 @@ def _make_texture(rng: np.random.Generator, box: tuple[float, float, float, floa
     gw = int(np.ceil(x1 - x0)) + 2
     gh = int(np.ceil(y1 - y0)) + 2
     total = np.zeros((gh, gw), dtype=np.float32)
-    for cell, weight in zip(_OCTAVES, _OCTAVE_WEIGHTS):
+    for cell, weight in zip(_OCTAVES, _OCTAVE_WEIGHTS, strict=True):
         coarse = rng.random((int(np.ceil(gh / cell)) + 2, int(np.ceil(gw / cell)) + 2), dtype=np.float32)
         # cubic upsampling of the coarse lattice, so the octave is band-limited at ``cell`` px
         up = cv2.resize(coarse, None, fx=cell, fy=cell, interpolation=cv2.INTER_CUBIC)

@@ -2,11 +2,12 @@
 
 The tensor implementations in :mod:`stereo_lightning.postprocess` are the reference and run on every device;
 these kernels are a faster CPU path for the steps whose tensor form is a long chain of small ops (the SGM
-recursion, and CBCA's per-disparity prefix sums). They are built from the C sources next to this file with ``cc -O3 -march=native -fopenmp`` into
-``$STEREO_LIGHTNING_CACHE`` (default ``~/.cache/stereo_lightning``), keyed by the source, the compiler flags and
-the CPU, so a cache shared between machines never runs code built for another CPU. Where no compiler is found,
-the build fails, or ``STEREO_LIGHTNING_NATIVE=0`` is set, :func:`available` is ``False`` and callers use the
-tensor code (``backend="auto"``); asking for ``backend="native"`` then raises with the reason.
+recursion, and CBCA's per-disparity prefix sums). They are built from the C sources next to this file with
+``cc -O3 -march=native -fopenmp`` into ``$STEREO_LIGHTNING_CACHE`` (default ``~/.cache/stereo_lightning``), keyed
+by the source, the compiler flags and the CPU, so a cache shared between machines never runs code built for another
+CPU. Where no compiler is found, the build fails, or ``STEREO_LIGHTNING_NATIVE=0`` is set, :func:`available` is
+``False`` and callers use the tensor code (``backend="auto"``); asking for ``backend="native"`` then raises with
+the reason.
 """
 
 from __future__ import annotations
