@@ -3,7 +3,8 @@
 They exist to check the vectorised kernels of ``stereo_lightning.postprocess.cbca``, ``.sgm`` and ``.disparity`` on
 small inputs and are not used by the pipeline (they are far too slow for real images). Inputs and outputs are
 numpy arrays with the same layouts as the kernels (``cost (B, D, H, W)``, ``image (B, H, W)``,
-``disp (B, 1, H, W)``); label codes are those of ``stereo_lightning.postprocess.disparity`` (0 correct, 1 mismatch, 2 occlusion).
+``disp (B, 1, H, W)``); label codes are those of ``stereo_lightning.postprocess.disparity`` (0 correct,
+1 mismatch, 2 occlusion).
 """
 
 from __future__ import annotations
