@@ -96,7 +96,7 @@ def check_direction(direction: object, fn: str) -> int:
     """
     if isinstance(direction, bool) or direction not in (-1, 1):
         raise ValueError(f"{fn}: direction must be -1 (left volume) or +1 (right volume), got {direction!r}")
-    return int(direction)  # type: ignore[call-overload]
+    return int(direction)
 
 
 def check_tensor(value: object, name: str, fn: str) -> Tensor:

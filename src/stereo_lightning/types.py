@@ -21,13 +21,15 @@ Splits without ground truth leave out ``disp``, ``valid`` and ``nonocc``.
 
 from __future__ import annotations
 
+import sys
 from typing import TypedDict
 
+import torch
 from torch import Tensor
 
-try:  # Python 3.11+
+if sys.version_info >= (3, 11):
     from typing import NotRequired
-except ImportError:  # pragma: no cover - Python 3.10
+else:  # pragma: no cover - Python 3.10
     from typing_extensions import NotRequired
 
 
@@ -43,6 +45,13 @@ class StereoSample(TypedDict):
     nonocc: NotRequired[Tensor]
     disp_right: NotRequired[Tensor]
     lightings: NotRequired[list[list[tuple[Tensor, Tensor]]]]
+
+
+class TensorOptions(TypedDict):
+    """``dtype`` and ``device`` of a tensor factory call (``torch.empty(*size, **options)``)."""
+
+    dtype: torch.dtype
+    device: torch.device
 
 
 #: Cost volumes are ``(B, D, H, W)``, lower is better; ``D = max_disp``.

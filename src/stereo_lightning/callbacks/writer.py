@@ -152,7 +152,8 @@ class DisparityWriter(BasePredictionWriter):
             if not hasattr(pl_module, "return_cost_volume"):
                 raise TypeError(f"DisparityWriter(cost_volume=True): {type(pl_module).__name__} cannot return cost "
                                 "volumes (use PipelineTask)")
-            pl_module.return_cost_volume = True
+            # nn.Module.__setattr__ is annotated for tensors and modules only; this is a plain flag.
+            pl_module.return_cost_volume = True  # type: ignore[assignment]
 
     def files_for(self, prediction: dict[str, Any]) -> list[tuple[Path, Callable[[Path], Any]]]:
         """The ``(target, writer)`` list of one prediction (see the class docstring)."""

@@ -103,6 +103,6 @@ def check_sample_shapes(sample: Mapping[str, Any], where: str, keys: Sequence[st
             raise ValueError(f"{where}: {key} must be (1,{hw[0]},{hw[1]}), got {tuple(sample[key].shape)}")
     for key in ("valid", "nonocc"):
         if key in sample:
-            check_mask(sample[key], hw, where, key)  # type: ignore[arg-type]
+            check_mask(sample[key], hw, where, key)
     if int(sample["max_disp"]) <= 0:
         raise ValueError(f"{where}: max_disp must be positive, got {sample['max_disp']}")

@@ -244,7 +244,7 @@ def downscale_sample(sample: Mapping[str, Any]) -> dict[str, Any]:
 class _PreparedPairs(Dataset):  # type: ignore[type-arg]
     """Applies ``max_disp`` override, bottom crop and downscaling to a dataset's samples."""
 
-    def __init__(self, base: Dataset, max_disp: int | None, crop_bottom: int | None, downscale: int) -> None:
+    def __init__(self, base: Dataset[Any], max_disp: int | None, crop_bottom: int | None, downscale: int) -> None:
         self.base = base
         self.max_disp = max_disp
         self.crop_bottom = crop_bottom
@@ -357,7 +357,7 @@ class StereoPairDataModule(LightningDataModule):
         self.num_workers = int(num_workers)
         self._pairs: _PreparedPairs | None = None
 
-    def build_dataset(self) -> Dataset:
+    def build_dataset(self) -> Dataset[Any]:
         """The dataset of the chosen source, before cropping / downscaling."""
         if self.source == "left/right":
             assert self.left is not None and self.right is not None
@@ -395,19 +395,19 @@ class StereoPairDataModule(LightningDataModule):
             raise ValueError("StereoPairDataModule serves test/validate/predict only; use a training data module")
         _ = self.pairs
 
-    def _loader(self) -> DataLoader:
+    def _loader(self) -> DataLoader[Any]:
         return DataLoader(self.pairs, batch_size=1, shuffle=False, num_workers=self.num_workers,
                           persistent_workers=False)
 
-    def predict_dataloader(self) -> DataLoader:
+    def predict_dataloader(self) -> DataLoader[Any]:
         """One pair per batch."""
         return self._loader()
 
-    def test_dataloader(self) -> DataLoader:
+    def test_dataloader(self) -> DataLoader[Any]:
         """One pair per batch (needs ground truth)."""
         return self._loader()
 
-    def val_dataloader(self) -> DataLoader:
+    def val_dataloader(self) -> DataLoader[Any]:
         """One pair per batch (needs ground truth)."""
         return self._loader()
 
@@ -429,7 +429,7 @@ class DatasetPairDataModule(StereoPairDataModule):
         num_workers: data loader workers.
     """
 
-    dataset_class: ClassVar[type[Dataset] | None] = None
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = None
     dataset_name: ClassVar[str] = "dataset"
 
     def __init__(
@@ -450,7 +450,7 @@ class DatasetPairDataModule(StereoPairDataModule):
         """The dataset's own constructor arguments (subclasses return their typed ``__init__`` options)."""
         return {}
 
-    def build_dataset(self) -> Dataset:
+    def build_dataset(self) -> Dataset[Any]:
         """The benchmark dataset with this module's split, ids, channels and options."""
         if self.dataset_class is None:
             raise TypeError(f"{type(self).__name__}: no dataset_class; use a benchmark pair data module")

@@ -194,7 +194,7 @@ def _hash_value(h: Any, value: Any) -> None:
         h.update(f"V{type(value).__name__}:{value!r}".encode())
 
 
-def dataset_fingerprint(dataset: Dataset) -> str:
+def dataset_fingerprint(dataset: Dataset[Any]) -> str:
     """A string that changes whenever the dataset's content may have changed.
 
     Uses ``dataset.fingerprint()`` (or a ``fingerprint`` string attribute) when there is one, combines the parts
@@ -228,7 +228,7 @@ def dataset_fingerprint(dataset: Dataset) -> str:
     return f"content:{h.hexdigest()}"
 
 
-def _as_dataset_list(datasets: Dataset | Sequence[Dataset]) -> list[Dataset]:
+def _as_dataset_list(datasets: Dataset[Any] | Sequence[Dataset[Any]]) -> list[Dataset[Any]]:
     if isinstance(datasets, Dataset):
         return [datasets]
     items = list(datasets)
@@ -256,7 +256,7 @@ def _crops_per_dataset(crop_bottom: int | Sequence[int | None] | None, n: int) -
 
 
 def patch_file_fingerprint(
-    datasets: Dataset | Sequence[Dataset],
+    datasets: Dataset[Any] | Sequence[Dataset[Any]],
     *,
     channels: int = 1,
     crop_bottom: int | Sequence[int | None] | None = None,
@@ -389,7 +389,7 @@ def _fsync_dir(path: Path) -> None:
 
 
 def build_patch_file(
-    datasets: Dataset | Sequence[Dataset],
+    datasets: Dataset[Any] | Sequence[Dataset[Any]],
     path: str | os.PathLike[str],
     *,
     channels: int = 1,

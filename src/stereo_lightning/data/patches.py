@@ -65,7 +65,7 @@ __all__ = [
 _INHERITED_HANDLES: list[h5py.File] = []
 
 
-class PatchPairDataset(Dataset):
+class PatchPairDataset(Dataset[Any]):
     """Map-style dataset of ``{"left", "pos", "neg"}`` patch triplets read from a patch file.
 
     Items are dicts of float32 tensors ``(C, p, p)`` (``p = patch_size``), plus ``"params"`` (a dict of floats:
@@ -172,8 +172,9 @@ class PatchPairDataset(Dataset):
                 for k in range(self.num_images):
                     views = [(-1, -1)] + [(li, ei) for li, n in enumerate(self.lightings[k]) for ei in range(n)]
                     for view in views:
-                        if (k, *view) not in self._cache:
-                            self._cache[(k, *view)] = self._load_pair(f, k, view)
+                        key = (k, *view)
+                        if key not in self._cache:
+                            self._cache[key] = self._load_pair(f, k, view)
         return self
 
     # -- image access ------------------------------------------------------------------------------------------
@@ -194,11 +195,12 @@ class PatchPairDataset(Dataset):
         return self._hwc(group["left"][()]), self._hwc(group["right"][()])
 
     def _pair(self, k: int, view: tuple[int, int] = (-1, -1)) -> tuple[np.ndarray, np.ndarray]:
-        pair = self._cache.get((k, *view))
+        key = (k, *view)
+        pair = self._cache.get(key)
         if pair is None:
             with h5py.File(self.path, "r") as f:
                 pair = self._load_pair(f, k, view)
-            self._cache[(k, *view)] = pair
+            self._cache[key] = pair
         return pair
 
     def _handle(self) -> h5py.File:

@@ -46,7 +46,7 @@ class DatasetEntry:
         """The patch data module class (imports Lightning)."""
         from stereo_lightning.data.datamodules import benchmarks
 
-        return getattr(benchmarks, self.patch_module)  # type: ignore[no-any-return]
+        return getattr(benchmarks, self.patch_module)
 
 
 _ENTRIES: tuple[DatasetEntry, ...] = (
@@ -111,7 +111,7 @@ def get_dataset_class(name: str) -> type:
     return _import_class(path, "dataset")
 
 
-def make_dataset(name: str, root: str | None = None, **kwargs: Any) -> Dataset:
+def make_dataset(name: str, root: str | None = None, **kwargs: Any) -> Dataset[Any]:
     """Instantiate a dataset by name.
 
     Args:

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import Any
 
 import torch
 from torch.utils.data import Dataset, DistributedSampler
@@ -14,7 +15,7 @@ from torch.utils.data import Dataset, DistributedSampler
 __all__ = ["EpochShuffleSampler"]
 
 
-class EpochShuffleSampler(DistributedSampler):
+class EpochShuffleSampler(DistributedSampler[int]):
     """A :class:`~torch.utils.data.DistributedSampler` that yields ``(epoch, index)`` pairs.
 
     The pairs let :class:`PatchPairDataset` key its random numbers on the epoch in any worker process. Being a
@@ -33,7 +34,7 @@ class EpochShuffleSampler(DistributedSampler):
 
     def __init__(
         self,
-        dataset: Dataset,
+        dataset: Dataset[Any],
         num_replicas: int | None = None,
         rank: int | None = None,
         shuffle: bool = True,
@@ -49,6 +50,7 @@ class EpochShuffleSampler(DistributedSampler):
         super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed,
                          drop_last=drop_last)
 
+    # The base yields indices; this sampler yields (epoch, index) pairs for PatchPairDataset.__getitem__.
     def __iter__(self) -> Iterator[tuple[int, int]]:  # type: ignore[override]
         """Yield ``(epoch, index)`` for this rank's share of the (shuffled) indices."""
         epoch = int(self.epoch)

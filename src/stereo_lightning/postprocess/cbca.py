@@ -52,6 +52,7 @@ from stereo_lightning.checks import (
     check_intensity,
 )
 from stereo_lightning.postprocess import native
+from stereo_lightning.types import TensorOptions
 
 __all__ = ["CrossBasedAggregation", "cross_arms", "cross_based_aggregation"]
 
@@ -79,7 +80,7 @@ def cross_arms(image: Tensor, arm_length: int, tau: float) -> Tensor:
     if arm_length < 0:
         raise ValueError(f"cross_arms: arm_length must be >= 0, got {arm_length}")
     batch, height, width = image.shape
-    long_opts = {"dtype": torch.long, "device": image.device}
+    long_opts: TensorOptions = {"dtype": torch.long, "device": image.device}
     arms = torch.empty(batch, 4, height, width, **long_opts)
     max_dist = max(arm_length, 2)
     # (arm index, image dim, step sign, default stop when the walk leaves the image)

@@ -140,7 +140,7 @@ class StereoPipeline(nn.Module):
         self.cbca_iterations_pre = check_positive_int(cbca_iterations_pre, "cbca_iterations_pre", _FN)
         self.cbca_iterations_post = check_positive_int(cbca_iterations_post, "cbca_iterations_post", _FN)
         self.swap_right_roles = bool(swap_right_roles)
-        self.backend: Backend = check_choice(backend, BACKENDS, "backend", _FN)  # type: ignore[assignment]
+        self.backend: Backend = check_choice(backend, BACKENDS, "backend", _FN)
         if interpolate and not left_right_check:
             raise ValueError("StereoPipeline: interpolate=True needs left_right_check=True (the labels come from it)")
         if selector is not None and not isinstance(selector, DisparitySelector):

@@ -65,6 +65,7 @@ from stereo_lightning.checks import (
     check_positive_int,
 )
 from stereo_lightning.postprocess import native
+from stereo_lightning.types import TensorOptions
 
 __all__ = ["SemiGlobalMatching", "semi_global_matching"]
 
@@ -103,7 +104,7 @@ class _Penalties:
 
         def select(mask: Tensor, yes: float, no: float) -> Tensor:
             # Scalars become tensors of the cost dtype, so float64 volumes get float64 penalties.
-            opts = {"dtype": dtype, "device": mask.device}
+            opts: TensorOptions = {"dtype": dtype, "device": mask.device}
             return torch.where(mask, torch.scalar_tensor(yes, **opts), torch.scalar_tensor(no, **opts))
 
         a_img = select(d2_padded < tau, p2, c0)
@@ -167,7 +168,7 @@ def _scan_pair(cost_v: Tensor, out_v: Tensor, pens: _Penalties, k_lo: Tensor | f
     (forward, backward) when given as ``(2, 1, 1, 1)`` tensors.
     """
     batch, num_disp, length, n = cost_v.shape
-    opts = {"dtype": cost_v.dtype, "device": cost_v.device}
+    opts: TensorOptions = {"dtype": cost_v.dtype, "device": cost_v.device}
     prev = torch.empty(2, batch, num_disp, n, **opts)
     a_pad = torch.empty(2, batch, num_disp + 2, n, **opts)
     a_pad[:, :, 0] = float("inf")
@@ -178,7 +179,9 @@ def _scan_pair(cost_v: Tensor, out_v: Tensor, pens: _Penalties, k_lo: Tensor | f
     neighbour = torch.empty_like(prev)
     p2 = torch.empty_like(prev)
     low = torch.empty(2, batch, 1, n, **opts)
-    symmetric = not isinstance(k_lo, Tensor) and k_lo == k_hi
+    scales = (k_lo, k_hi) if isinstance(k_lo, Tensor) and isinstance(k_hi, Tensor) else None
+    if scales is None and k_lo != k_hi:
+        raise ValueError("_scan_pair: different P1 scales per transition are given as (2, 1, 1, 1) tensors")
 
     costs, outs = cost_v.unbind(2), out_v.unbind(2)
     prev_f, prev_b, p2_f, p2_b, best_f, best_b = (*prev.unbind(0), *p2.unbind(0), *best.unbind(0))
@@ -193,14 +196,14 @@ def _scan_pair(cost_v: Tensor, out_v: Tensor, pens: _Penalties, k_lo: Tensor | f
         torch.amin(prev, dim=2, keepdim=True, out=low)
         torch.sub(prev, low, out=a)
         torch.minimum(a, p2, out=best)
-        if symmetric:
+        if scales is None:
             torch.minimum(a_lo, a_hi, out=neighbour)
             neighbour.add_(p2, alpha=float(k_lo))
             torch.minimum(best, neighbour, out=best)
         else:
-            torch.addcmul(a_lo, p2, k_lo, out=neighbour)
+            torch.addcmul(a_lo, p2, scales[0], out=neighbour)
             torch.minimum(best, neighbour, out=best)
-            torch.addcmul(a_hi, p2, k_hi, out=neighbour)
+            torch.addcmul(a_hi, p2, scales[1], out=neighbour)
             torch.minimum(best, neighbour, out=best)
         torch.add(costs[fwd], best_f, out=prev_f)
         torch.add(costs[bwd], best_b, out=prev_b)
@@ -314,7 +317,7 @@ def semi_global_matching(
     out.copy_(out_t.transpose(2, 3))
     del out_t
     # Vertical pair; top->bottom: d-1 -> d uses P1/alpha1, bottom->top: d+1 -> d does.
-    opts = {"dtype": dtype, "device": cost.device}
+    opts: TensorOptions = {"dtype": dtype, "device": cost.device}
     k_lo = torch.tensor([ratio / alpha1, ratio], **opts).view(2, 1, 1, 1)
     k_hi = torch.tensor([ratio, ratio / alpha1], **opts).view(2, 1, 1, 1)
     _scan_pair(cost, out, vertical, k_lo, k_hi)

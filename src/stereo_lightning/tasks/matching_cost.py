@@ -112,13 +112,15 @@ class MatchingCostTask(StereoTask):
         self.log_dict({f"train/{k}": v.detach() for k, v in terms.items() if k != "loss"}, batch_size=b)
         self.log("train/loss", loss.detach(), prog_bar=True, batch_size=b)
         self.log("train/patch_acc", accuracy, prog_bar=True, batch_size=b)
-        if loss.item() >= self.hparams.skip_loss_above:
+        if loss.item() >= self.hparams["skip_loss_above"]:
             return None
         return loss
 
     def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
         """Log every learnable λ and each outer block's λ0 + λ1·λ2 (the paper's appendix figure)."""
-        if self.trainer is None or (self.global_step % max(self.trainer.log_every_n_steps, 1)) != 0:
+        # Trainer.log_every_n_steps is set by Lightning's logger connector, not declared on the class.
+        every = max(int(self.trainer.log_every_n_steps), 1)  # type: ignore[attr-defined]
+        if self.global_step % every != 0:
             return
         values = {f"lambda/{k}": v for k, v in self.network.lambda_values().items()}
         values.update({f"lambda_outer/{k}": v for k, v in self.network.outer_lambda_products().items()})
@@ -138,7 +140,7 @@ class MatchingCostTask(StereoTask):
             ``(disp, cost_left)``: ``(B, 1, H, W)`` disparity and the ``(B, D, H, W)`` left cost volume.
         """
         cost_left, _ = self.network.cost_volume(
-            normalize_image(left), normalize_image(right), max_disp, chunk=self.hparams.val_chunk
+            normalize_image(left), normalize_image(right), max_disp, chunk=self.hparams["val_chunk"]
         )
         return winner_takes_all(cost_left), cost_left
 
@@ -155,7 +157,7 @@ class MatchingCostTask(StereoTask):
         self.update_metrics(stage, disp, target, mask)
         self.keep_image_example({"id": pair_id(batch), "left": batch["left"][0], "disp": disp[0],
                                  "target": target[0], "mask": mask[0], "max_disp": max_disp})
-        threshold = float(self.hparams.val_threshold)
+        threshold = float(self.hparams["val_threshold"])
         row = {"id": pair_id(batch),
                "bad": 100.0 * float(bad_pixel_rate_per_image(disp, target, mask, threshold).mean()),
                "epe": float(end_point_error_per_image(disp, target, mask).mean()), "seconds": seconds}
@@ -182,7 +184,7 @@ class MatchingCostTask(StereoTask):
     def configure_optimizers(self) -> Any:
         """Optimizer and per-epoch scheduler from the injected factories."""
         params: Any = self.parameters()
-        if not self.hparams.lambda_weight_decay:
+        if not self.hparams["lambda_weight_decay"]:
             lambdas = [m.weight for m in self.network.modules() if isinstance(m, LambdaScale)]
             ids = {id(p) for p in lambdas}
             others = [p for p in self.parameters() if id(p) not in ids]

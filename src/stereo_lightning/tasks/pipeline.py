@@ -119,7 +119,7 @@ class PipelineTask(StereoTask):
     # -------------------------------------------------------------------------------------------- running
     def _budget(self) -> int | Literal["auto"] | None:
         if self.memory_budget_gb is None or self.memory_budget_gb == "auto":
-            return self.memory_budget_gb  # type: ignore[return-value]
+            return self.memory_budget_gb
         return int(float(self.memory_budget_gb) * 2**30)
 
     def _stage_callback(self, name: str) -> Any:

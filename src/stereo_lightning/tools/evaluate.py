@@ -45,7 +45,7 @@ def reinitialised(network: MatchingNetwork, seed: int = 0) -> MatchingNetwork:
     return fresh
 
 
-class _NetworkChannels(Dataset):
+class _NetworkChannels(Dataset[Any]):
     """The pairs of a dataset in the channel count of the network (:class:`~.data.transforms.ToChannels`)."""
 
     def __init__(self, dataset: Any, in_channels: int) -> None:

@@ -109,7 +109,7 @@ def sgbm_disparity(
         raise ValueError(f"sgbm_disparity: left {left_u8.shape[:2]} and right {right_u8.shape[:2]} sizes differ")
     num_disp = 16 * math.ceil(int(max_disp) / 16)
     channels = 3
-    matcher = cv2.StereoSGBM_create(
+    matcher = cv2.StereoSGBM.create(
         minDisparity=0,
         numDisparities=num_disp,
         blockSize=block_size,

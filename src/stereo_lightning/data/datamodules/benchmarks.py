@@ -83,7 +83,7 @@ class _KittiOptions:
 
 
 class _Kitti2012Options(_KittiOptions):
-    dataset_class: ClassVar[type[Dataset] | None] = Kitti2012Dataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = Kitti2012Dataset
     dataset_name: ClassVar[str] = "kitti2012"
 
     def __init__(self, root: str, *, gray_source: bool = False, **kwargs: Any) -> None:
@@ -96,12 +96,12 @@ class _Kitti2012Options(_KittiOptions):
 
 
 class _Kitti2015Options(_KittiOptions):
-    dataset_class: ClassVar[type[Dataset] | None] = Kitti2015Dataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = Kitti2015Dataset
     dataset_name: ClassVar[str] = "kitti2015"
 
 
 class _MiddEval3Options:
-    dataset_class: ClassVar[type[Dataset] | None] = MiddEval3Dataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = MiddEval3Dataset
     dataset_name: ClassVar[str] = "middeval3"
 
     def __init__(self, root: str, *, resolution: Literal["Q", "H", "F"] = "H", **kwargs: Any) -> None:
@@ -114,7 +114,7 @@ class _MiddEval3Options:
 
 
 class _Middlebury2014Options:
-    dataset_class: ClassVar[type[Dataset] | None] = Middlebury2014Dataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = Middlebury2014Dataset
     dataset_name: ClassVar[str] = "middlebury2014"
 
     def __init__(
@@ -136,7 +136,7 @@ class _Middlebury2014Options:
 
 
 class _MiddleburyLegacyOptions:
-    dataset_class: ClassVar[type[Dataset] | None] = MiddleburyLegacyDataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = MiddleburyLegacyDataset
     dataset_name: ClassVar[str] = "middlebury_legacy"
 
     def __init__(
@@ -152,7 +152,7 @@ class _MiddleburyLegacyOptions:
 
 
 class _ETH3DOptions:
-    dataset_class: ClassVar[type[Dataset] | None] = ETH3DDataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = ETH3DDataset
     dataset_name: ClassVar[str] = "eth3d"
 
 
@@ -272,7 +272,7 @@ class ManifestPatchDataModule(_MiddleburyPatchDataModule):
         **kwargs: ``augmentation`` and the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
     """
 
-    dataset_class: ClassVar[type[Dataset] | None] = ManifestDataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = ManifestDataset
     dataset_name: ClassVar[str] = "manifest"
 
     def __init__(self, root: str, *, include: str | None = None, exclude: str | None = None, **kwargs: Any) -> None:
@@ -299,7 +299,7 @@ class SyntheticPatchDataModule(PatchDataModule):
         **kwargs: the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments (no ``root``).
     """
 
-    dataset_class: ClassVar[type[Dataset] | None] = SyntheticStereoDataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = SyntheticStereoDataset
     dataset_name: ClassVar[str] = "synthetic"
     augmentation_preset: ClassVar[AugmentationPreset] = "kitti"
 

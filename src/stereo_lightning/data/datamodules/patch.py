@@ -40,7 +40,7 @@ from stereo_lightning.data.samplers import EpochShuffleSampler
 from stereo_lightning.data.transforms import BottomCrop, CenterCrop, Compose, ToChannels
 
 
-class ValidationPairs(Dataset):
+class ValidationPairs(Dataset[Any]):
     """Full validation pairs of a stereo dataset: a subset, bottom / centre cropped, in the requested channels.
 
     Args:
@@ -54,7 +54,7 @@ class ValidationPairs(Dataset):
 
     def __init__(
         self,
-        dataset: Dataset,
+        dataset: Dataset[Any],
         indices: Sequence[int] | None = None,
         crop_bottom: int | None = None,
         crop: tuple[int, int] | None = None,
@@ -83,7 +83,7 @@ class ValidationPairs(Dataset):
         return self.transform(sample)
 
 
-def _dataset_ids(dataset: Dataset) -> list[str]:
+def _dataset_ids(dataset: Dataset[Any]) -> list[str]:
     ids = getattr(dataset, "ids", None)
     if ids is not None:
         return [str(i) for i in ids]
@@ -155,7 +155,7 @@ class PatchDataModule(LightningDataModule):
         in_memory: workers keep whole images in memory (fast) instead of reading windows from the file.
     """
 
-    dataset_class: ClassVar[type[Dataset] | None] = None
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = None
     dataset_name: ClassVar[str] = "dataset"
     augmentation_preset: ClassVar[AugmentationPreset] = "kitti"
     bottom_crop: ClassVar[int | None] = None
@@ -229,8 +229,8 @@ class PatchDataModule(LightningDataModule):
         self._max_disp_override = max_disp
         self.in_memory = in_memory
 
-        self._splits: tuple[Dataset, Dataset] | None = None
-        self._train_sets: list[Dataset] | None = None
+        self._splits: tuple[Dataset[Any], Dataset[Any]] | None = None
+        self._train_sets: list[Dataset[Any]] | None = None
         self._fingerprint: str | None = None
         self._max_disp: int | None = None
         self.train_set: PatchPairDataset | None = None
@@ -250,7 +250,7 @@ class PatchDataModule(LightningDataModule):
         """The dataset's own constructor arguments (subclasses return their typed ``__init__`` options)."""
         return {}
 
-    def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset:
+    def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset[Any]:
         """The main dataset with this module's channels and split options (``ids`` override ``split``)."""
         if self.dataset_class is None:
             raise TypeError(f"{type(self).__name__}: no dataset_class; use a benchmark data module")
@@ -258,10 +258,10 @@ class PatchDataModule(LightningDataModule):
                                   val_fraction=self.val_fraction, split_seed=self.split_seed,
                                   **self.dataset_kwargs())
 
-    def _make(self, split: Literal["all", "train", "val"], ids: list[str] | None = None) -> Dataset:
+    def _make(self, split: Literal["all", "train", "val"], ids: list[str] | None = None) -> Dataset[Any]:
         return self.make_dataset(split, ids)
 
-    def split_datasets(self) -> tuple[Dataset, Dataset]:
+    def split_datasets(self) -> tuple[Dataset[Any], Dataset[Any]]:
         """The main dataset's ``(train, val)`` datasets (created once)."""
         if self._splits is None:
             if self.train_ids is None and self.requested_val_ids is None:
@@ -282,8 +282,8 @@ class PatchDataModule(LightningDataModule):
                 self._splits = (train, val)
         return self._splits
 
-    def _extra_datasets(self, val_ids: set[str]) -> list[Dataset]:
-        extras: list[Dataset] = []
+    def _extra_datasets(self, val_ids: set[str]) -> list[Dataset[Any]]:
+        extras: list[Dataset[Any]] = []
         for manifest in self.extra_manifests:
             if not Path(manifest).exists():
                 if self.skip_missing_extra:
@@ -303,7 +303,7 @@ class PatchDataModule(LightningDataModule):
             extras.append(ds)
         return extras
 
-    def train_datasets(self) -> list[Dataset]:
+    def train_datasets(self) -> list[Dataset[Any]]:
         """Datasets whose images go into the patch file: the training split, then the extra manifests."""
         if self._train_sets is None:
             train, val = self.split_datasets()
@@ -371,7 +371,7 @@ class PatchDataModule(LightningDataModule):
         return ValidationPairs(val, range(n), crop_bottom=self.crop_bottom, crop=self.val_crop,
                                channels=self.channels)
 
-    def train_dataloader(self) -> DataLoader:
+    def train_dataloader(self) -> DataLoader[Any]:
         """Shuffled patch triplets, ``batch_size`` positions per batch (dicts of ``(B, C, p, p)`` tensors)."""
         if self.train_set is None:
             self.setup("fit")
@@ -385,7 +385,7 @@ class PatchDataModule(LightningDataModule):
         return DataLoader(self.train_set, batch_size=self.batch_size, sampler=sampler, num_workers=self.num_workers,
                           persistent_workers=self.num_workers > 0)
 
-    def val_dataloader(self) -> DataLoader:
+    def val_dataloader(self) -> DataLoader[Any]:
         """Full validation pairs, one :class:`~stereo_lightning.types.StereoSample` per batch."""
         if self.val_set is None:
             self.val_set = self._validation_pairs()

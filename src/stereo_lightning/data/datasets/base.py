@@ -14,6 +14,7 @@ import hashlib
 import inspect
 import json
 import os
+import sys
 import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
@@ -32,9 +33,9 @@ from stereo_lightning.data.transforms import to_channels
 from stereo_lightning.io import read_disparity, read_gray8, read_image
 from stereo_lightning.types import StereoSample
 
-try:  # Python 3.11+
+if sys.version_info >= (3, 11):
     from typing import Unpack
-except ImportError:  # pragma: no cover - Python 3.10
+else:  # pragma: no cover - Python 3.10
     from typing_extensions import Unpack
 
 __all__ = [
