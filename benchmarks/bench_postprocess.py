@@ -39,17 +39,7 @@ from pathlib import Path
 
 import torch
 
-from stereo_lightning.postprocess.cbca import cross_arms, cross_based_aggregation
-from stereo_lightning.postprocess.disparity import (
-    gated_gaussian_filter,
-    interpolate_mismatches,
-    interpolate_occlusions,
-    left_right_labels,
-    median_filter,
-    subpixel_refinement,
-    winner_takes_all,
-)
-from stereo_lightning.postprocess.sgm import semi_global_matching
+from stereo_lightning import postprocess as pp
 
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
 STEPS = ("cross", "cbca", "cbca_torch", "sgm", "sgm_torch", "wta", "lr_check", "occlusion", "mismatch", "subpixel",
@@ -167,7 +157,7 @@ def synthetic_inputs(setting: Setting, device: torch.device, seed: int = 0) -> d
         return cost
 
     cost_l, cost_r = volume(), volume()
-    disp_l, disp_r = winner_takes_all(cost_l), winner_takes_all(cost_r)
+    disp_l, disp_r = pp.winner_takes_all(cost_l), pp.winner_takes_all(cost_r)
     out = {"image_l": image_l, "image_r": image_r, "cost_l": cost_l, "cost_r": cost_r,
            "disp_l": disp_l, "disp_r": disp_r}
     return {k: v.to(device) for k, v in out.items()}
@@ -178,10 +168,10 @@ def run_setting(setting: Setting, device: torch.device, dtypes: list[str], steps
     data = synthetic_inputs(setting, device)
     h, w, nd = setting.height, setting.width, setting.num_disp
     shape = f"{h}x{w} D={nd}"
-    arms_l = cross_arms(data["image_l"], setting.arm_length, setting.tau)
-    arms_r = cross_arms(data["image_r"], setting.arm_length, setting.tau)
-    labels = left_right_labels(data["disp_l"], data["disp_r"], max_disp=nd)
-    filled = interpolate_occlusions(data["disp_l"], labels)
+    arms_l = pp.cross_arms(data["image_l"], setting.arm_length, setting.tau)
+    arms_r = pp.cross_arms(data["image_r"], setting.arm_length, setting.tau)
+    labels = pp.left_right_labels(data["disp_l"], data["disp_r"], max_disp=nd)
+    filled = pp.interpolate_occlusions(data["disp_l"], labels)
     fractions = [float((labels == k).float().mean()) for k in range(3)]
     print(f"# {setting.name}: labels correct/mismatch/occlusion = "
           + "/".join(f"{100 * f:.1f}%" for f in fractions), flush=True)
@@ -191,23 +181,23 @@ def run_setting(setting: Setting, device: torch.device, dtypes: list[str], steps
         dtype = DTYPES[dtype_name]
         cost = data["cost_l"].to(dtype)
         calls: dict[str, Callable[[], object]] = {
-            "cross": lambda: (cross_arms(data["image_l"], setting.arm_length, setting.tau),
-                              cross_arms(data["image_r"], setting.arm_length, setting.tau)),
+            "cross": lambda: (pp.cross_arms(data["image_l"], setting.arm_length, setting.tau),
+                              pp.cross_arms(data["image_r"], setting.arm_length, setting.tau)),
             # "cbca" / "sgm": the default backend (native kernels for float32 CPU volumes); "*_torch": tensor code.
-            "cbca": lambda cost=cost: cross_based_aggregation(cost, arms_l, arms_r, -1, iterations=1),
-            "cbca_torch": lambda cost=cost: cross_based_aggregation(cost, arms_l, arms_r, -1, iterations=1,
+            "cbca": lambda cost=cost: pp.cross_based_aggregation(cost, arms_l, arms_r, -1, iterations=1),
+            "cbca_torch": lambda cost=cost: pp.cross_based_aggregation(cost, arms_l, arms_r, -1, iterations=1,
                                                                   backend="torch"),
-            "sgm": lambda cost=cost: semi_global_matching(cost, data["image_l"], data["image_r"], -1, pi1, pi2,
+            "sgm": lambda cost=cost: pp.semi_global_matching(cost, data["image_l"], data["image_r"], -1, pi1, pi2,
                                                           q1, q2, alpha1, tau_so),
-            "sgm_torch": lambda cost=cost: semi_global_matching(cost, data["image_l"], data["image_r"], -1, pi1,
+            "sgm_torch": lambda cost=cost: pp.semi_global_matching(cost, data["image_l"], data["image_r"], -1, pi1,
                                                                 pi2, q1, q2, alpha1, tau_so, backend="torch"),
-            "wta": lambda cost=cost: winner_takes_all(cost),
-            "lr_check": lambda: left_right_labels(data["disp_l"], data["disp_r"], max_disp=nd),
-            "occlusion": lambda: interpolate_occlusions(data["disp_l"], labels),
-            "mismatch": lambda: interpolate_mismatches(filled, labels),
-            "subpixel": lambda cost=cost: subpixel_refinement(data["disp_l"], cost),
-            "median": lambda: median_filter(data["disp_l"], 5),
-            "bilateral": lambda: gated_gaussian_filter(data["disp_l"], setting.blur_sigma, setting.blur_t),
+            "wta": lambda cost=cost: pp.winner_takes_all(cost),
+            "lr_check": lambda: pp.left_right_labels(data["disp_l"], data["disp_r"], max_disp=nd),
+            "occlusion": lambda: pp.interpolate_occlusions(data["disp_l"], labels),
+            "mismatch": lambda: pp.interpolate_mismatches(filled, labels),
+            "subpixel": lambda cost=cost: pp.subpixel_refinement(data["disp_l"], cost),
+            "median": lambda: pp.median_filter(data["disp_l"], 5),
+            "bilateral": lambda: pp.gated_gaussian_filter(data["disp_l"], setting.blur_sigma, setting.blur_t),
         }
         for step in steps:
             if dtype != torch.float32 and step not in LOW_PRECISION_STEPS:

@@ -13,12 +13,8 @@ import torch
 from stereo_lightning.postprocess import native
 from stereo_lightning.postprocess.disparity import winner_takes_all
 from stereo_lightning.postprocess.sgm import SemiGlobalMatching, semi_global_matching
+from tests.postprocess.helpers import BACKENDS, NATIVE, ad_volume, shifted_pair
 from tests.postprocess.reference import sgm_reference
-
-NATIVE = pytest.mark.skipif(not native.available(),
-                            reason=f"native CPU kernels unavailable: {native.unavailable_reason()}")
-#: Both implementations are checked against the same plain-loop reference.
-BACKENDS = ["torch", pytest.param("native", marks=NATIVE)]
 
 # pi1, pi2, q1, q2, alpha1, tau_so
 PARAMS = (1.3, 4.5, 2.0, 3.0, 1.7, 0.3)
@@ -29,14 +25,6 @@ def random_case(shape: tuple[int, int, int, int], seed: int) -> tuple[torch.Tens
     g = torch.Generator().manual_seed(seed)
     return (torch.rand(shape, generator=g) * 3, torch.rand(batch, height, width, generator=g),
             torch.rand(batch, height, width, generator=g))
-
-
-def shifted_pair(height: int, width: int, d0: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Random texture with ``L(x) = R(x - d0)``; rows are permutations, so no two pixels of a row are equal."""
-    g = torch.Generator().manual_seed(seed)
-    levels = torch.arange(width + d0, dtype=torch.float32) / (width + d0 - 1)
-    texture = torch.stack([levels[torch.randperm(width + d0, generator=g)] for _ in range(height)])
-    return texture[:, :width].unsqueeze(0), texture[:, d0 : d0 + width].unsqueeze(0)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -116,12 +104,7 @@ def test_sgm_constant_volume_is_a_fixed_point() -> None:
 def test_sgm_keeps_the_disparity_of_a_shifted_texture(direction: int) -> None:
     d0, num_disp, height, width = 4, 9, 12, 30
     left, right = shifted_pair(height, width, d0)
-    cost = torch.ones(1, num_disp, height, width)
-    for d in range(num_disp):
-        if direction < 0:
-            cost[0, d, :, d:] = (left[0, :, d:] - right[0, :, : width - d]).abs()
-        else:
-            cost[0, d, :, : width - d] = (right[0, :, : width - d] - left[0, :, d:]).abs()
+    cost = ad_volume(left, right, num_disp, direction)
     valid = slice(d0, None) if direction < 0 else slice(None, width - d0)
     assert (winner_takes_all(cost)[0, 0, :, valid] == d0).all()
     # Wrong disparities cost >= 1/(W + d0 - 1) on every path, so P2 below 4x that cannot flip the minimum.
