@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any, TypeVar
 
+import numpy as np
 from torch import Tensor
 
 __all__ = [
@@ -27,7 +28,9 @@ __all__ = [
     "check_float_tensor",
     "check_intensity",
     "check_max_disp",
+    "check_positive",
     "check_positive_int",
+    "check_same_shape",
     "check_shape",
     "check_tensor",
     "format_choices",
@@ -141,6 +144,24 @@ def check_shape(value: object, shape: str, name: str, fn: str, hint: str = "") -
         extra = f" {hint}" if hint else ""
         raise ValueError(f"{fn}: {name} must be ({', '.join(dims)}){extra}, got shape {tuple(tensor.shape)}")
     return tensor
+
+
+def check_same_shape(first: Tensor | np.ndarray, second: Tensor | np.ndarray, names: tuple[str, str], fn: str) -> None:
+    """``first`` and ``second`` have the same shape.
+
+    Raises:
+        ValueError: ``"{fn}: `first` (shape) and `second` (shape) have different shapes"``.
+    """
+    if tuple(first.shape) != tuple(second.shape):
+        raise ValueError(f"{fn}: `{names[0]}` {tuple(first.shape)} and `{names[1]}` {tuple(second.shape)} have "
+                         "different shapes")
+
+
+def check_positive(value: float, name: str, fn: str) -> float:
+    """``value`` is a number ``> 0`` (NaN is not); returns it."""
+    if not value > 0:
+        raise ValueError(f"{fn}: `{name}` must be positive, got {value}")
+    return value
 
 
 def check_float_tensor(value: Tensor, name: str, fn: str, *, allow_empty: bool = True) -> Tensor:

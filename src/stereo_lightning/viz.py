@@ -15,6 +15,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from stereo_lightning.checks import check_positive, check_same_shape
+
 ArrayLike = np.ndarray | Tensor
 
 __all__ = [
@@ -217,10 +219,8 @@ def error_map(
     fn = "error_map"
     p = _as_map(pred, "pred", fn)
     t = _as_map(target, "target", fn)
-    if p.shape != t.shape:
-        raise ValueError(f"{fn}: `pred` {p.shape} and `target` {t.shape} have different shapes")
-    if not threshold > 0:
-        raise ValueError(f"{fn}: `threshold` must be positive, got {threshold}")
+    check_same_shape(p, t, ("pred", "target"), fn)
+    check_positive(threshold, "threshold", fn)
     if rel_threshold is not None and not rel_threshold > 0:
         raise ValueError(f"{fn}: `rel_threshold` must be positive or None, got {rel_threshold}")
     mask = _as_mask(valid, p.shape, fn)

@@ -273,7 +273,7 @@ def test_nem_and_prob_limits() -> None:
 def test_measure_errors() -> None:
     with pytest.raises(ValueError, match=r"`cost` must be a \(B,D,H,W\) cost volume"):
         confidence_msm(torch.zeros(3, 4, 5))
-    with pytest.raises(ValueError, match=r"`cost_right` .* must match `cost`"):
+    with pytest.raises(ValueError, match=r"`cost` .* and `cost_right` .* have different shapes"):
         confidence_lrd(torch.zeros(1, 4, 2, 2), torch.zeros(1, 3, 2, 2))
     with pytest.raises(ValueError, match="'lrd' needs `cost_right`"):
         confidence_measure("lrd", torch.zeros(1, 4, 2, 2))

@@ -37,14 +37,20 @@ def test_sgm_matches_reference(shape: tuple[int, int, int, int], direction: int,
     np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
 
 
+def assert_matches_reference(cost: torch.Tensor, left: torch.Tensor, right: torch.Tensor,
+                             params: tuple[float, ...], backend: str) -> None:
+    """Both directions of the kernel equal the plain-loop reference."""
+    for direction in (-1, 1):
+        out = semi_global_matching(cost, left, right, direction, *params, backend=backend)
+        expected = sgm_reference(cost.numpy(), left.numpy(), right.numpy(), direction, *params)
+        np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("shape", [(1, 4, 1, 9), (1, 4, 8, 1), (1, 1, 5, 6), (1, 3, 1, 1), (1, 12, 4, 5)])
 def test_sgm_degenerate_shapes_match_reference(shape: tuple[int, int, int, int], backend: str) -> None:
     cost, left, right = random_case(shape, 11)
-    for direction in (-1, 1):
-        out = semi_global_matching(cost, left, right, direction, *PARAMS, backend=backend)
-        expected = sgm_reference(cost.numpy(), left.numpy(), right.numpy(), direction, *PARAMS)
-        np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
+    assert_matches_reference(cost, left, right, PARAMS, backend)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -55,10 +61,7 @@ def test_sgm_gradient_equal_to_tau_uses_the_middle_penalty(backend: str) -> None
     right = torch.randint(0, 4, (2, 7, 9), generator=g).float() / 4
     cost = torch.rand(2, 6, 7, 9, generator=g)
     params = (1.3, 4.5, 2.0, 3.0, 1.7, 0.25)
-    for direction in (-1, 1):
-        out = semi_global_matching(cost, left, right, direction, *params, backend=backend)
-        expected = sgm_reference(cost.numpy(), left.numpy(), right.numpy(), direction, *params)
-        np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
+    assert_matches_reference(cost, left, right, params, backend)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

@@ -43,6 +43,7 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
+from stereo_lightning.checks import check_positive, check_same_shape
 from stereo_lightning.metrics.functional import _as_bhw, _check_pair, _check_threshold, hole_mask
 
 __all__ = [
@@ -80,10 +81,7 @@ def _select(confidence: Tensor, flag: Tensor, valid: Tensor | None, fn: str, fla
     """Flatten ``confidence`` and ``flag`` (same shape) to 1-D over the ``valid`` pixels."""
     if not isinstance(confidence, Tensor) or not isinstance(flag, Tensor):
         raise TypeError(f"{fn}: `confidence` and `{flag_name}` must be tensors")
-    if confidence.shape != flag.shape:
-        raise ValueError(
-            f"{fn}: `confidence` {tuple(confidence.shape)} and `{flag_name}` {tuple(flag.shape)} have different shapes"
-        )
+    check_same_shape(confidence, flag, ("confidence", flag_name), fn)
     if flag.dtype != torch.bool:
         raise TypeError(f"{fn}: `{flag_name}` must be a bool tensor, got dtype {flag.dtype}")
     conf = confidence if confidence.is_floating_point() else confidence.double()
@@ -314,8 +312,7 @@ def confidence_pkrn(cost: Tensor, disp: Tensor | None = None, eps: float = 1e-2)
     """
     fn = "confidence_pkrn"
     cost = _check_cost(cost, "cost", fn)
-    if not eps > 0:
-        raise ValueError(f"{fn}: `eps` must be positive, got {eps}")
+    check_positive(eps, "eps", fn)
     idx = _disparity_index(cost, disp, fn)
     lo, span = _range(cost)
     shift = eps * span - lo
@@ -346,10 +343,8 @@ def confidence_lrd(cost: Tensor, cost_right: Tensor, disp: Tensor | None = None,
     fn = "confidence_lrd"
     cost = _check_cost(cost, "cost", fn)
     cost_right = _check_cost(cost_right, "cost_right", fn)
-    if cost_right.shape != cost.shape:
-        raise ValueError(f"{fn}: `cost_right` {tuple(cost_right.shape)} must match `cost` {tuple(cost.shape)}")
-    if not eps > 0:
-        raise ValueError(f"{fn}: `eps` must be positive, got {eps}")
+    check_same_shape(cost, cost_right, ("cost", "cost_right"), fn)
+    check_positive(eps, "eps", fn)
     idx = _disparity_index(cost, disp, fn)
     c1 = cost.gather(1, idx)
     c2 = _second_minimum(cost, idx)

@@ -22,18 +22,9 @@ from typing import Any, ClassVar, Literal
 
 from torch.utils.data import Dataset
 
+from stereo_lightning.data import datasets
 from stereo_lightning.data.augmentation import PatchAugmentation
 from stereo_lightning.data.datamodules.patch import AugmentationPreset, PatchDataModule
-from stereo_lightning.data.datasets import (
-    ETH3DDataset,
-    Kitti2012Dataset,
-    Kitti2015Dataset,
-    ManifestDataset,
-    MiddEval3Dataset,
-    Middlebury2014Dataset,
-    MiddleburyLegacyDataset,
-    SyntheticStereoDataset,
-)
 from stereo_lightning.data.datasets.kitti import KITTI_NUM_VAL
 from stereo_lightning.data.pairs import DatasetPairDataModule
 
@@ -83,7 +74,7 @@ class _KittiOptions:
 
 
 class _Kitti2012Options(_KittiOptions):
-    dataset_class: ClassVar[type[Dataset[Any]] | None] = Kitti2012Dataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = datasets.Kitti2012Dataset
     dataset_name: ClassVar[str] = "kitti2012"
 
     def __init__(self, root: str, *, gray_source: bool = False, **kwargs: Any) -> None:
@@ -96,12 +87,12 @@ class _Kitti2012Options(_KittiOptions):
 
 
 class _Kitti2015Options(_KittiOptions):
-    dataset_class: ClassVar[type[Dataset[Any]] | None] = Kitti2015Dataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = datasets.Kitti2015Dataset
     dataset_name: ClassVar[str] = "kitti2015"
 
 
 class _MiddEval3Options:
-    dataset_class: ClassVar[type[Dataset[Any]] | None] = MiddEval3Dataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = datasets.MiddEval3Dataset
     dataset_name: ClassVar[str] = "middeval3"
 
     def __init__(self, root: str, *, resolution: Literal["Q", "H", "F"] = "H", **kwargs: Any) -> None:
@@ -114,7 +105,7 @@ class _MiddEval3Options:
 
 
 class _Middlebury2014Options:
-    dataset_class: ClassVar[type[Dataset[Any]] | None] = Middlebury2014Dataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = datasets.Middlebury2014Dataset
     dataset_name: ClassVar[str] = "middlebury2014"
 
     def __init__(
@@ -136,7 +127,7 @@ class _Middlebury2014Options:
 
 
 class _MiddleburyLegacyOptions:
-    dataset_class: ClassVar[type[Dataset[Any]] | None] = MiddleburyLegacyDataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = datasets.MiddleburyLegacyDataset
     dataset_name: ClassVar[str] = "middlebury_legacy"
 
     def __init__(
@@ -152,7 +143,7 @@ class _MiddleburyLegacyOptions:
 
 
 class _ETH3DOptions:
-    dataset_class: ClassVar[type[Dataset[Any]] | None] = ETH3DDataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = datasets.ETH3DDataset
     dataset_name: ClassVar[str] = "eth3d"
 
 
@@ -272,7 +263,7 @@ class ManifestPatchDataModule(_MiddleburyPatchDataModule):
         **kwargs: ``augmentation`` and the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments.
     """
 
-    dataset_class: ClassVar[type[Dataset[Any]] | None] = ManifestDataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = datasets.ManifestDataset
     dataset_name: ClassVar[str] = "manifest"
 
     def __init__(self, root: str, *, include: str | None = None, exclude: str | None = None, **kwargs: Any) -> None:
@@ -299,7 +290,7 @@ class SyntheticPatchDataModule(PatchDataModule):
         **kwargs: the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments (no ``root``).
     """
 
-    dataset_class: ClassVar[type[Dataset[Any]] | None] = SyntheticStereoDataset
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = datasets.SyntheticStereoDataset
     dataset_name: ClassVar[str] = "synthetic"
     augmentation_preset: ClassVar[AugmentationPreset] = "kitti"
 
