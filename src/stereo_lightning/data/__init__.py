@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     from stereo_lightning.data.pairs import (
         DatasetPairDataModule,
         ImagePairDataset,
+        PairDataModule,
         StereoPairDataModule,
         scan_pair_folder,
     )
@@ -33,6 +34,7 @@ _EXPORTS = {
     "ImagePairDataset": "stereo_lightning.data.pairs",
     "PatchAugmentation": "stereo_lightning.data.augmentation",
     "PatchDataModule": _DATAMODULES,
+    "PairDataModule": "stereo_lightning.data.pairs",
     "PatchPairDataset": "stereo_lightning.data.patches",
     "StereoPairDataModule": "stereo_lightning.data.pairs",
     "ValidationPairs": _DATAMODULES,
@@ -48,6 +50,7 @@ __all__ = [  # resolved lazily by __getattr__, as are the benchmark data modules
     "DatasetPairDataModule",
     "EpochShuffleSampler",
     "ImagePairDataset",
+    "PairDataModule",
     "PatchAugmentation",
     "PatchDataModule",
     "PatchPairDataset",

@@ -49,6 +49,7 @@ from stereo_lightning.io import read_image, read_middlebury_calib
 __all__ = [
     "DatasetPairDataModule",
     "ImagePairDataset",
+    "PairDataModule",
     "PairRecord",
     "StereoPairDataModule",
     "downscale_sample",
@@ -278,7 +279,89 @@ class _PreparedPairs(Dataset):  # type: ignore[type-arg]
         return sample
 
 
-class StereoPairDataModule(LightningDataModule):
+class PairDataModule(LightningDataModule):
+    """Base of the whole-pair data modules: one prepared pair per batch for ``test``, ``validate`` and ``predict``.
+
+    Subclasses choose the source in :meth:`build_dataset`; this class applies the options below to its samples
+    (module docstring).
+
+    Args:
+        split: ``all``, ``train`` or ``val`` part of a dataset's seeded split.
+        ids: explicit sample ids (manifest and datasets; override ``split``).
+        max_disp: exclusive disparity bound overriding every pair's (required for pairs without a ``calib.txt``).
+        channels: image channels of the samples (3 RGB or 1 gray); the task converts to its network's.
+        crop_bottom: keep only the bottom rows of every image (KITTI: 350, as the reference code); the task pastes
+            the prediction back into a full-size map.
+        downscale: 1, or 2 to run at half resolution (Middlebury full-size data; module docstring).
+        num_workers: data loader workers.
+
+    Raises:
+        ValueError: on a bad option (the message names it).
+    """
+
+    def __init__(
+        self,
+        split: Literal["all", "train", "val"] = "all",
+        ids: list[str] | None = None,
+        max_disp: int | None = None,
+        channels: Literal[1, 3] = 3,
+        crop_bottom: int | None = None,
+        downscale: Literal[1, 2] = 1,
+        num_workers: int = 0,
+    ) -> None:
+        super().__init__()
+        name = type(self).__name__
+        if max_disp is not None and (isinstance(max_disp, bool) or not isinstance(max_disp, int) or max_disp < 1):
+            raise ValueError(f"{name}: max_disp must be a positive int, got {max_disp!r}")
+        if channels not in (1, 3):
+            raise ValueError(f"{name}: channels must be 1 or 3, got {channels!r}")
+        if downscale not in (1, 2):
+            raise ValueError(f"{name}: downscale must be 1 or 2, got {downscale!r}")
+        if crop_bottom is not None and crop_bottom < 1:
+            raise ValueError(f"{name}: crop_bottom must be a positive row count, got {crop_bottom!r}")
+        self.split, self.ids = split, ids
+        self.max_disp = max_disp
+        self.channels: Literal[1, 3] = channels
+        self.crop_bottom = crop_bottom
+        self.downscale = int(downscale)
+        self.num_workers = int(num_workers)
+        self._pairs: _PreparedPairs | None = None
+
+    def build_dataset(self) -> Dataset[Any]:
+        """The dataset of the source, before cropping / downscaling (subclasses)."""
+        raise NotImplementedError(f"{type(self).__name__} does not define build_dataset")
+
+    @property
+    def pairs(self) -> _PreparedPairs:
+        """The prepared pairs (built on first access)."""
+        if self._pairs is None:
+            self._pairs = _PreparedPairs(self.build_dataset(), self.max_disp, self.crop_bottom, self.downscale)
+        return self._pairs
+
+    def setup(self, stage: str | None = None) -> None:
+        """Scan the source (errors surface here, before any network runs)."""
+        if stage == "fit":
+            raise ValueError(f"{type(self).__name__} serves test/validate/predict only; use a training data module")
+        _ = self.pairs
+
+    def _loader(self) -> DataLoader[Any]:
+        return DataLoader(self.pairs, batch_size=1, shuffle=False, num_workers=self.num_workers,
+                          persistent_workers=False)
+
+    def predict_dataloader(self) -> DataLoader[Any]:
+        """One pair per batch."""
+        return self._loader()
+
+    def test_dataloader(self) -> DataLoader[Any]:
+        """One pair per batch (needs ground truth)."""
+        return self._loader()
+
+    def val_dataloader(self) -> DataLoader[Any]:
+        """One pair per batch (needs ground truth)."""
+        return self._loader()
+
+
+class StereoPairDataModule(PairDataModule):
     """Stereo pairs for ``test``, ``validate`` and ``predict`` (module docstring for the sources and layouts).
 
     Args:
@@ -290,14 +373,8 @@ class StereoPairDataModule(LightningDataModule):
         exclude: regex on scene id / family (manifest only).
         dataset: a registered dataset name (``kitti2015``, ``middeval3``, ...) or import path (with ``root``).
         root: the dataset root.
-        split: ``all``, ``train`` or ``val`` part of a registered dataset's split.
-        ids: explicit sample ids (manifest and registered datasets).
-        max_disp: exclusive disparity bound overriding every pair's (required for pairs without a ``calib.txt``).
-        channels: image channels of the samples (3 RGB or 1 gray); the task converts to its network's.
-        crop_bottom: keep only the bottom rows of every image (KITTI: 350, as the reference code); the task pastes
-            the prediction back into a full-size map.
-        downscale: 1, or 2 to run at half resolution (Middlebury full-size data; module docstring).
-        num_workers: data loader workers.
+        **kwargs: the :class:`PairDataModule` options (``split``, ``ids``, ``max_disp``, ``channels``,
+            ``crop_bottom``, ``downscale``, ``num_workers``).
 
     Raises:
         ValueError: when not exactly one source is given, or on an incomplete one.
@@ -313,15 +390,8 @@ class StereoPairDataModule(LightningDataModule):
         exclude: str | None = None,
         dataset: str | None = None,
         root: str | None = None,
-        split: Literal["all", "train", "val"] = "all",
-        ids: list[str] | None = None,
-        max_disp: int | None = None,
-        channels: Literal[1, 3] = 3,
-        crop_bottom: int | None = None,
-        downscale: Literal[1, 2] = 1,
-        num_workers: int = 0,
+        **kwargs: Any,
     ) -> None:
-        super().__init__()
         sources = {
             "left/right": left is not None or right is not None,
             "folder": folder is not None,
@@ -338,24 +408,11 @@ class StereoPairDataModule(LightningDataModule):
             raise ValueError(f"StereoPairDataModule: left and right go together (left={left!r}, right={right!r})")
         if (include is not None or exclude is not None) and manifest is None:
             raise ValueError("StereoPairDataModule: include/exclude filter a manifest; pass manifest=...")
-        if max_disp is not None and (isinstance(max_disp, bool) or not isinstance(max_disp, int) or max_disp < 1):
-            raise ValueError(f"StereoPairDataModule: max_disp must be a positive int, got {max_disp!r}")
-        if channels not in (1, 3):
-            raise ValueError(f"StereoPairDataModule: channels must be 1 or 3, got {channels!r}")
-        if downscale not in (1, 2):
-            raise ValueError(f"StereoPairDataModule: downscale must be 1 or 2, got {downscale!r}")
-        if crop_bottom is not None and crop_bottom < 1:
-            raise ValueError(f"StereoPairDataModule: crop_bottom must be a positive row count, got {crop_bottom!r}")
+        super().__init__(**kwargs)
         self.source = chosen[0]
         self.left, self.right, self.folder, self.manifest = left, right, folder, manifest
         self.include, self.exclude = include, exclude
-        self.dataset, self.root, self.split, self.ids = dataset, root, split, ids
-        self.max_disp = max_disp
-        self.channels: Literal[1, 3] = channels
-        self.crop_bottom = crop_bottom
-        self.downscale = int(downscale)
-        self.num_workers = int(num_workers)
-        self._pairs: _PreparedPairs | None = None
+        self.dataset, self.root = dataset, root
 
     def build_dataset(self) -> Dataset[Any]:
         """The dataset of the chosen source, before cropping / downscaling."""
@@ -382,37 +439,8 @@ class StereoPairDataModule(LightningDataModule):
         options = {"split": self.split, "ids": self.ids, "channels": self.channels}
         return make_dataset(self.dataset, self.root, **options)
 
-    @property
-    def pairs(self) -> _PreparedPairs:
-        """The prepared pairs (built on first access)."""
-        if self._pairs is None:
-            self._pairs = _PreparedPairs(self.build_dataset(), self.max_disp, self.crop_bottom, self.downscale)
-        return self._pairs
 
-    def setup(self, stage: str | None = None) -> None:
-        """Scan the source (errors surface here, before any network runs)."""
-        if stage == "fit":
-            raise ValueError("StereoPairDataModule serves test/validate/predict only; use a training data module")
-        _ = self.pairs
-
-    def _loader(self) -> DataLoader[Any]:
-        return DataLoader(self.pairs, batch_size=1, shuffle=False, num_workers=self.num_workers,
-                          persistent_workers=False)
-
-    def predict_dataloader(self) -> DataLoader[Any]:
-        """One pair per batch."""
-        return self._loader()
-
-    def test_dataloader(self) -> DataLoader[Any]:
-        """One pair per batch (needs ground truth)."""
-        return self._loader()
-
-    def val_dataloader(self) -> DataLoader[Any]:
-        """One pair per batch (needs ground truth)."""
-        return self._loader()
-
-
-class DatasetPairDataModule(StereoPairDataModule):
+class DatasetPairDataModule(PairDataModule):
     """Whole pairs of one benchmark dataset (base of the ``<Benchmark>PairDataModule`` classes).
 
     Subclasses set :attr:`dataset_class` / :attr:`dataset_name` and return their typed options from
@@ -420,31 +448,16 @@ class DatasetPairDataModule(StereoPairDataModule):
 
     Args:
         root: the dataset root.
-        split: ``all``, ``train`` or ``val`` part of the dataset's seeded split.
-        ids: explicit sample ids (override ``split``).
-        max_disp: exclusive disparity bound overriding every pair's.
-        channels: image channels of the samples (3 RGB or 1 gray).
-        crop_bottom: keep only the bottom rows of every image.
-        downscale: 1, or 2 to run at half resolution.
-        num_workers: data loader workers.
+        **kwargs: the :class:`PairDataModule` options (``split``, ``ids``, ``max_disp``, ``channels``,
+            ``crop_bottom``, ``downscale``, ``num_workers``).
     """
 
     dataset_class: ClassVar[type[Dataset[Any]] | None] = None
     dataset_name: ClassVar[str] = "dataset"
 
-    def __init__(
-        self,
-        root: str,
-        split: Literal["all", "train", "val"] = "all",
-        ids: list[str] | None = None,
-        max_disp: int | None = None,
-        channels: Literal[1, 3] = 3,
-        crop_bottom: int | None = None,
-        downscale: Literal[1, 2] = 1,
-        num_workers: int = 0,
-    ) -> None:
-        super().__init__(dataset=self.dataset_name, root=root, split=split, ids=ids, max_disp=max_disp,
-                         channels=channels, crop_bottom=crop_bottom, downscale=downscale, num_workers=num_workers)
+    def __init__(self, root: str, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.root = root
 
     def dataset_kwargs(self) -> dict[str, Any]:
         """The dataset's own constructor arguments (subclasses return their typed ``__init__`` options)."""
