@@ -217,17 +217,14 @@ def cross_based_aggregation(
         raise ValueError(f"{fn}: iterations must be an int >= 0, got {iterations!r}")
     if arms_left.device != cost.device or arms_right.device != cost.device:
         raise ValueError(f"{fn}: cost, arms_left and arms_right must be on the same device")
-    check_choice(backend, BACKENDS, "backend", fn)
-    native_ok = cost.device.type == "cpu" and cost.dtype == torch.float32
-    if backend == "native" and not native_ok:
-        raise ValueError(f"{fn}: backend='native' needs a float32 CPU volume, got {cost.dtype} on {cost.device}")
+    run_native = native.use_native(backend, cost, fn)
     if swap_right_roles and direction == 1:
         ref_arms, other_arms = arms_right, arms_left
     else:
         ref_arms, other_arms = arms_left, arms_right
     if iterations == 0:
         return cost.clone()
-    if backend == "native" or (backend == "auto" and native_ok and native.available()):
+    if run_native:
         ref_bounds, other_bounds = native.cbca_arms(ref_arms), native.cbca_arms(other_arms)
         out = cost
         for _ in range(iterations):

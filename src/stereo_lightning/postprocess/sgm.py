@@ -267,10 +267,7 @@ def semi_global_matching(
         if img.device != cost.device:
             raise ValueError(f"{fn}: {name} is on {img.device} but cost is on {cost.device}")
     check_choice(p2_convention, P2_CONVENTIONS, "p2_convention", fn)
-    check_choice(backend, BACKENDS, "backend", fn)
-    native_ok = cost.device.type == "cpu" and cost.dtype == torch.float32
-    if backend == "native" and not native_ok:
-        raise ValueError(f"{fn}: backend='native' needs a float32 CPU volume, got {cost.dtype} on {cost.device}")
+    run_native = native.use_native(backend, cost, fn)
     for name, value in (("q1", q1), ("q2", q2), ("alpha1", alpha1)):
         if not value > 0:
             raise ValueError(f"{fn}: {name} must be > 0, got {value!r}")
@@ -286,7 +283,7 @@ def semi_global_matching(
         ref, other = image_right, image_left
     else:
         ref, other = image_left, image_right
-    if backend == "native" or (backend == "auto" and native_ok and native.available()):
+    if run_native:
         return native.sgm4(cost, ref, other, direction, p2, ratio, q1, q2, alpha1, tau)
     ref = ref.float() if ref.dtype in (torch.float16, torch.bfloat16) else ref
     other = other.float() if other.dtype in (torch.float16, torch.bfloat16) else other

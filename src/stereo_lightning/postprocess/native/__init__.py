@@ -25,7 +25,9 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-__all__ = ["NativeUnavailableError", "available", "cbca", "cbca_arms", "sgm4", "unavailable_reason"]
+from stereo_lightning.checks import BACKENDS, check_choice
+
+__all__ = ["NativeUnavailableError", "available", "cbca", "cbca_arms", "sgm4", "unavailable_reason", "use_native"]
 
 _SOURCES = ("sgm.c", "cbca.c")
 _FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
@@ -110,6 +112,24 @@ def _load() -> ctypes.CDLL | None:
 def available() -> bool:
     """Whether the native kernels are built and loaded (builds them on the first call)."""
     return _load() is not None
+
+
+def use_native(backend: str, cost: Tensor, fn: str) -> bool:
+    """Whether ``backend`` runs the native kernel on ``cost``: ``"native"``, or ``"auto"`` where it applies and builds.
+
+    Args:
+        backend: ``"auto"``, ``"torch"`` or ``"native"``.
+        cost: the ``(B, D, H, W)`` volume (the kernels take float32 CPU volumes).
+        fn: the public function, for the messages.
+
+    Raises:
+        ValueError: an unknown ``backend``, or ``"native"`` for a volume that is not float32 on the CPU.
+    """
+    check_choice(backend, BACKENDS, "backend", fn)
+    applies = cost.device.type == "cpu" and cost.dtype == torch.float32
+    if backend == "native" and not applies:
+        raise ValueError(f"{fn}: backend='native' needs a float32 CPU volume, got {cost.dtype} on {cost.device}")
+    return backend == "native" or (backend == "auto" and applies and available())
 
 
 def unavailable_reason() -> str | None:
