@@ -13,13 +13,8 @@ import torch
 from stereo_lightning.postprocess import native
 from stereo_lightning.postprocess.disparity import winner_takes_all
 from stereo_lightning.postprocess.sgm import SemiGlobalMatching, semi_global_matching
+from tests.postprocess.helpers import BACKENDS, NATIVE, ad_volume, shifted_pair
 from tests.postprocess.reference import sgm_reference
-
-CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
-NATIVE = pytest.mark.skipif(not native.available(),
-                            reason=f"native CPU kernels unavailable: {native.unavailable_reason()}")
-#: Both implementations are checked against the same plain-loop reference.
-BACKENDS = ["torch", pytest.param("native", marks=NATIVE)]
 
 # pi1, pi2, q1, q2, alpha1, tau_so
 PARAMS = (1.3, 4.5, 2.0, 3.0, 1.7, 0.3)
@@ -32,14 +27,6 @@ def random_case(shape: tuple[int, int, int, int], seed: int) -> tuple[torch.Tens
             torch.rand(batch, height, width, generator=g))
 
 
-def shifted_pair(height: int, width: int, d0: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Random texture with ``L(x) = R(x - d0)``; rows are permutations, so no two pixels of a row are equal."""
-    g = torch.Generator().manual_seed(seed)
-    levels = torch.arange(width + d0, dtype=torch.float32) / (width + d0 - 1)
-    texture = torch.stack([levels[torch.randperm(width + d0, generator=g)] for _ in range(height)])
-    return texture[:, :width].unsqueeze(0), texture[:, d0 : d0 + width].unsqueeze(0)
-
-
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("shape", [(1, 5, 6, 7), (2, 6, 7, 9), (1, 8, 9, 11), (2, 7, 8, 10), (1, 6, 11, 7)])
 @pytest.mark.parametrize("direction", [-1, 1])
@@ -50,14 +37,20 @@ def test_sgm_matches_reference(shape: tuple[int, int, int, int], direction: int,
     np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
 
 
+def assert_matches_reference(cost: torch.Tensor, left: torch.Tensor, right: torch.Tensor,
+                             params: tuple[float, ...], backend: str) -> None:
+    """Both directions of the kernel equal the plain-loop reference."""
+    for direction in (-1, 1):
+        out = semi_global_matching(cost, left, right, direction, *params, backend=backend)
+        expected = sgm_reference(cost.numpy(), left.numpy(), right.numpy(), direction, *params)
+        np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("shape", [(1, 4, 1, 9), (1, 4, 8, 1), (1, 1, 5, 6), (1, 3, 1, 1), (1, 12, 4, 5)])
 def test_sgm_degenerate_shapes_match_reference(shape: tuple[int, int, int, int], backend: str) -> None:
     cost, left, right = random_case(shape, 11)
-    for direction in (-1, 1):
-        out = semi_global_matching(cost, left, right, direction, *PARAMS, backend=backend)
-        expected = sgm_reference(cost.numpy(), left.numpy(), right.numpy(), direction, *PARAMS)
-        np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
+    assert_matches_reference(cost, left, right, PARAMS, backend)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -68,10 +61,7 @@ def test_sgm_gradient_equal_to_tau_uses_the_middle_penalty(backend: str) -> None
     right = torch.randint(0, 4, (2, 7, 9), generator=g).float() / 4
     cost = torch.rand(2, 6, 7, 9, generator=g)
     params = (1.3, 4.5, 2.0, 3.0, 1.7, 0.25)
-    for direction in (-1, 1):
-        out = semi_global_matching(cost, left, right, direction, *params, backend=backend)
-        expected = sgm_reference(cost.numpy(), left.numpy(), right.numpy(), direction, *params)
-        np.testing.assert_allclose(out.numpy(), expected, rtol=1e-5, atol=1e-5)
+    assert_matches_reference(cost, left, right, params, backend)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -117,12 +107,7 @@ def test_sgm_constant_volume_is_a_fixed_point() -> None:
 def test_sgm_keeps_the_disparity_of_a_shifted_texture(direction: int) -> None:
     d0, num_disp, height, width = 4, 9, 12, 30
     left, right = shifted_pair(height, width, d0)
-    cost = torch.ones(1, num_disp, height, width)
-    for d in range(num_disp):
-        if direction < 0:
-            cost[0, d, :, d:] = (left[0, :, d:] - right[0, :, : width - d]).abs()
-        else:
-            cost[0, d, :, : width - d] = (right[0, :, : width - d] - left[0, :, d:]).abs()
+    cost = ad_volume(left, right, num_disp, direction)
     valid = slice(d0, None) if direction < 0 else slice(None, width - d0)
     assert (winner_takes_all(cost)[0, 0, :, valid] == d0).all()
     # Wrong disparities cost >= 1/(W + d0 - 1) on every path, so P2 below 4x that cannot flip the minimum.
@@ -183,7 +168,6 @@ def test_errors_name_the_argument() -> None:
 
 
 @pytest.mark.gpu
-@CUDA
 @pytest.mark.parametrize("direction", [-1, 1])
 def test_cuda_matches_cpu(direction: int) -> None:
     cost, left, right = random_case((2, 16, 24, 40), 20)

@@ -15,10 +15,11 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from stereo_lightning.data.augmentation import PatchAugmentation
     from stereo_lightning.data.cost_patch_datamodule import CostPatchDataModule, CostPatchDataset
-    from stereo_lightning.data.datamodules import PatchDataModule, PatchPairDataModule, ValidationPairs
+    from stereo_lightning.data.datamodules import PatchDataModule, ValidationPairs
     from stereo_lightning.data.pairs import (
         DatasetPairDataModule,
         ImagePairDataset,
+        PairDataModule,
         StereoPairDataModule,
         scan_pair_folder,
     )
@@ -36,7 +37,7 @@ _EXPORTS = {
     "ImagePairDataset": "stereo_lightning.data.pairs",
     "PatchAugmentation": "stereo_lightning.data.augmentation",
     "PatchDataModule": _DATAMODULES,
-    "PatchPairDataModule": _DATAMODULES,
+    "PairDataModule": "stereo_lightning.data.pairs",
     "PatchPairDataset": "stereo_lightning.data.patches",
     "StereoPairDataModule": "stereo_lightning.data.pairs",
     "ValidationPairs": _DATAMODULES,
@@ -54,9 +55,9 @@ __all__ = [  # resolved lazily by __getattr__, as are the benchmark data modules
     "DatasetPairDataModule",
     "EpochShuffleSampler",
     "ImagePairDataset",
+    "PairDataModule",
     "PatchAugmentation",
     "PatchDataModule",
-    "PatchPairDataModule",
     "PatchPairDataset",
     "StereoPairDataModule",
     "ValidationPairs",
