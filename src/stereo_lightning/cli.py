@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
@@ -44,7 +44,7 @@ class StereoLightningCLI(LightningCLI):
         """Add ``--output_dir``: where ``predict`` writes disparities (and ``test`` its per-pair results)."""
         parser.add_argument(
             "--output_dir",
-            type=Optional[str],
+            type=str | None,
             default=None,
             help="predict: write <id>.pfm / <id>.png there (adds a DisparityWriter, or sets the configured one's "
             "folder); test/validate: write the per-pair results (results.json / results.md) there",
@@ -71,18 +71,20 @@ class StereoLightningCLI(LightningCLI):
         if self.subcommand == "predict":
             from stereo_lightning.callbacks.writer import DisparityWriter
 
-            writers = [cb for cb in self.trainer.callbacks if isinstance(cb, DisparityWriter)]
+            callbacks = self.trainer.callbacks  # type: ignore[attr-defined]  # set by Lightning, not declared
+            writers = [cb for cb in callbacks if isinstance(cb, DisparityWriter)]
             if writers:
                 for writer in writers:
                     writer.output_dir = Path(output_dir)
             else:
-                self.trainer.callbacks.append(DisparityWriter(output_dir))
+                callbacks.append(DisparityWriter(output_dir))
         elif self.subcommand in ("test", "validate") and hasattr(self.model, "results_file"):
             if getattr(self.model, "results_file", None) is None:
                 self.model.results_file = str(Path(output_dir) / "results.json")
 
 
 def _tools() -> dict[str, Callable[..., Any]]:
+    from stereo_lightning.tools.build_cost_patches import build_cost_patches
     from stereo_lightning.tools.build_patches import build_patches
     from stereo_lightning.tools.confidence import confidence
     from stereo_lightning.tools.evaluate import evaluate
@@ -90,8 +92,8 @@ def _tools() -> dict[str, Callable[..., Any]]:
     from stereo_lightning.tools.score import score
     from stereo_lightning.tools.sgbm import sgbm
 
-    return {"build-patches": build_patches, "confidence": confidence, "evaluate": evaluate,
-            "quickstart": quickstart, "score": score, "sgbm": sgbm}
+    return {"build-cost-patches": build_cost_patches, "build-patches": build_patches, "confidence": confidence,
+            "evaluate": evaluate, "quickstart": quickstart, "score": score, "sgbm": sgbm}
 
 
 def main(args: Sequence[str] | None = None) -> Any:

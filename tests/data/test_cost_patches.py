@@ -256,7 +256,8 @@ def _run_script(tmp_path: Path, body: str, timeout: float = 240) -> subprocess.C
         torch.set_num_threads(1)
     """) + textwrap.dedent(body))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO / "src")}
-    return subprocess.run([sys.executable, str(script)], check=False, cwd=tmp_path, env=env, capture_output=True, text=True,
+    return subprocess.run([sys.executable, str(script)], check=False, cwd=tmp_path, env=env, capture_output=True,
+                          text=True,
                           timeout=timeout)
 
 
@@ -321,8 +322,9 @@ def _epoch(loader: DataLoader, epoch: int) -> list[tuple[int, int, int]]:
     out = []
     for batch in loader:
         assert batch["cost"].shape[1:] == (16, 9, 9) and batch["cost"].dtype == torch.float32
-        assert batch["disp"].dtype == torch.float32 and batch["pos"].shape[1] == 2 and batch["image"].dtype == torch.long
-        out += [(int(k), int(r), int(c)) for k, (r, c) in zip(batch["image"], batch["pos"])]
+        assert batch["disp"].dtype == torch.float32 and batch["pos"].shape[1] == 2
+        assert batch["image"].dtype == torch.long
+        out += [(int(k), int(r), int(c)) for k, (r, c) in zip(batch["image"], batch["pos"], strict=True)]
     return out
 
 
@@ -379,19 +381,17 @@ def test_load_matching_network_sources(tmp_path: Path) -> None:
 
 def test_build_cost_patches_command_with_a_pretrained_name(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("mc_cnn")
-    from jsonargparse import CLI
-
     from stereo_lightning.tools.build_cost_patches import build_cost_patches
 
-    args = ["--matching", "mccnn_fast_mb", "--dataset", "synthetic", "--preset", "middlebury_fast",
-            "--split", "all", "--dataset_options", '{"num_pairs": 2, "height": 32, "width": 48, "max_disp": 16}',
-            "--cache_dir", str(tmp_path), "--accelerator", "cpu", "--progress", "false"]
-    out = Path(CLI(build_cost_patches, as_positional=False, args=args))
+    out = Path(build_cost_patches("mccnn_fast_mb", "synthetic", num_disp=16, cache_dir=str(tmp_path),
+                                  accelerator="cpu", progress=False, num_pairs=5, height=32, width=48, max_disp=16))
     assert out.parent == tmp_path and out.name.startswith("synthetic_")
     info = read_cost_patch_info(out)
-    assert info["num_images"] == 2 and info["num_disp"] == 16
+    assert info["num_images"] == 4 and info["num_disp"] == 16  # the seeded 80/20 split: 4 training pairs
+    val = [p for p in tmp_path.glob("synthetic_val_*.h5")]
+    assert len(val) == 1 and read_cost_patch_info(val[0])["num_images"] == 1
     assert info["source"]["network"] == cost_patches.network_fingerprint(load_matching_network("mccnn_fast_mb"))
-    assert "2 images" in capsys.readouterr().out
+    assert "4 images" in capsys.readouterr().out
 
 
 class _Recorder(LightningModule):
@@ -403,7 +403,7 @@ class _Recorder(LightningModule):
         self.seen: dict[int, list[tuple[int, int, int]]] = {}
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
-        rows = [(int(k), int(r), int(c)) for k, (r, c) in zip(batch["image"], batch["pos"])]
+        rows = [(int(k), int(r), int(c)) for k, (r, c) in zip(batch["image"], batch["pos"], strict=True)]
         self.seen.setdefault(self.current_epoch, []).extend(rows)
         return (self.weight * batch["cost"].mean()) ** 2
 

@@ -315,6 +315,7 @@ class CostPatchDataModule(pl.LightningDataModule):
         self._network: MatchingNetwork | None = None
         self._fingerprint: str | None = None
         self.train_set: CostPatchDataset | None = None
+        self.val_set: CostVolumeDataset | None = None
 
     @property
     def network(self) -> MatchingNetwork:
@@ -341,19 +342,35 @@ class CostPatchDataModule(pl.LightningDataModule):
         name = type(self.train_images).__name__.removesuffix("Dataset").removesuffix("Stereo").lower() or "dataset"
         return default_cost_patch_path(name, self.fingerprint, self.cache_dir)
 
+    @property
+    def val_volume_path(self) -> Path | None:
+        """The file of the validation volumes (next to the training file, named by its own fingerprint)."""
+        if self.val_images is None:
+            return None
+        fingerprint = cost_patch_fingerprint(self.network, self.pipeline, self.val_images, max_disp=self.max_disp,
+                                             crop_bottom=self.crop_bottom)[0]
+        train = self.cost_patch_path
+        return default_cost_patch_path(f"{train.stem.rsplit('_', 1)[0]}_val", fingerprint, train.parent)
+
     def prepare_data(self) -> None:
         """Build (or finish, or reuse) the cost-patch file on one device through the predict loop."""
         from stereo_lightning.tasks.cost_volume_export import build_cost_patch_file
 
-        build_cost_patch_file(self.network, self.pipeline, self.train_images, self.cost_patch_path,
-                              max_disp=self.max_disp, crop_bottom=self.crop_bottom, compression=self.compression,
-                              accelerator=self.build_accelerator, devices=1, progress=self.progress)
+        for images, path in ((self.train_images, self.cost_patch_path), (self.val_images, self.val_volume_path)):
+            if images is not None and path is not None:
+                build_cost_patch_file(self.network, self.pipeline, images, path, max_disp=self.max_disp,
+                                      crop_bottom=self.crop_bottom, compression=self.compression,
+                                      accelerator=self.build_accelerator, devices=1, progress=self.progress)
 
     def setup(self, stage: str | None = None) -> None:
-        """Open the training file (``fit``)."""
+        """Open the training file (``fit``) and the validation volumes (``fit`` and ``validate``)."""
         if stage in (None, "fit") and self.train_set is None:
             self.train_set = CostPatchDataset(self.cost_patch_path, self.num_disp, self.patch_size,
                                               self.return_position)
+        path = self.val_volume_path
+        if stage in (None, "fit", "validate") and self.val_set is None and path is not None:
+            assert self.val_images is not None
+            self.val_set = CostVolumeDataset(path, self.val_images, self.num_disp, self.crop_bottom)
 
     def train_dataloader(self) -> DataLoader:
         """Seeded shuffle of every sample once per epoch (per rank: its share)."""
@@ -364,11 +381,12 @@ class CostPatchDataModule(pl.LightningDataModule):
         return DataLoader(self.train_set, batch_size=self.batch_size, sampler=sampler, num_workers=self.num_workers,
                           persistent_workers=self.num_workers > 0, pin_memory=self.pin_memory)
 
-    def val_dataloader(self) -> DataLoader:
-        """Whole validation pairs, one :class:`~stereo_lightning.types.StereoSample` per batch (empty without)."""
-        images: Dataset = self.val_images if self.val_images is not None else _Empty()
-        return DataLoader(images, batch_size=1, shuffle=False, num_workers=self.num_workers,
-                          persistent_workers=self.num_workers > 0)
+    def val_dataloader(self) -> DataLoader[Any]:
+        """Whole validation volumes with their ground truth, one pair per batch (:class:`CostVolumeDataset`)."""
+        if self.val_set is None and self.val_images is not None:
+            self.setup("validate")
+        volumes: Dataset[Any] = self.val_set if self.val_set is not None else _Empty()
+        return DataLoader(volumes, batch_size=1, shuffle=False, num_workers=0)
 
 
 class _Empty(Dataset):

@@ -1,0 +1,277 @@
+"""One cost-patch data module per benchmark: GDN training data from a dataset root and a matching-cost source.
+
+``stereo-lightning fit --config configs/gdn.yaml --data.root <KITTI 2015 tree> --data.matching <ckpt | name>``
+selects :class:`Kitti2015CostPatchDataModule`: it splits the benchmark as the matching-cost modules do (the seeded
+80/20 split, KITTI: 40 validation frames), builds the training images' cost-patch file and the validation images'
+volumes on first use (:meth:`~stereo_lightning.data.cost_patch_datamodule.CostPatchDataModule.prepare_data`) and
+serves 9×9×D training windows and whole validation volumes. The benchmark's defaults (dataset class, bottom crop)
+are class attributes; its options are typed ``__init__`` arguments, as in
+:mod:`~stereo_lightning.data.datamodules.benchmarks`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Literal
+
+from torch.utils.data import Dataset
+
+from stereo_lightning.data.cost_patch_datamodule import CostPatchDataModule
+from stereo_lightning.data.datamodules.benchmarks import (
+    _ETH3DOptions,
+    _Kitti2012Options,
+    _Kitti2015Options,
+    _MiddEval3Options,
+    _Middlebury2014Options,
+    _MiddleburyLegacyOptions,
+)
+from stereo_lightning.data.datasets import ManifestDataset, SyntheticStereoDataset
+from stereo_lightning.models.matching.base import MatchingNetwork
+from stereo_lightning.postprocess.pipeline import StereoPipeline
+
+__all__ = [
+    "COST_PATCH_MODULES",
+    "BenchmarkCostPatchDataModule",
+    "ETH3DCostPatchDataModule",
+    "Kitti2012CostPatchDataModule",
+    "Kitti2015CostPatchDataModule",
+    "ManifestCostPatchDataModule",
+    "MiddEval3CostPatchDataModule",
+    "Middlebury2014CostPatchDataModule",
+    "MiddleburyLegacyCostPatchDataModule",
+    "SyntheticCostPatchDataModule",
+]
+
+
+class BenchmarkCostPatchDataModule(CostPatchDataModule):
+    """Cost patches of a benchmark's training split, whole volumes of its validation split.
+
+    Args:
+        root: the dataset root (for a manifest: the ``scenes.json`` file).
+        matching: the matching-cost source: a ``MatchingCostTask`` checkpoint or a pretrained name
+            (``mccnn_fast_mb``, ``mccnn_acrt_mb``).
+        pipeline: the post-processing whose CBCA + SGM + CBCA produce the volumes (its refinement is unused);
+            default the benchmark's fast preset (:attr:`preset_name`).
+        num_disp: ``D`` of the GDN (KITTI 228, Middlebury half size 128).
+        channels: image channels read (the matching network converts to its own).
+        train_ids: training scene ids (default: the seeded split's training part, or every scene not in
+            ``val_ids``).
+        val_ids: validation scene ids (default: the seeded split's validation part).
+        val_fraction: validation fraction of the seeded split.
+        split_seed: seed of the split.
+        max_val_pairs: validate on at most this many validation pairs (the first ones), to bound the time.
+        crop_bottom: bottom rows kept (KITTI: 350, the reference preprocessing); default :attr:`bottom_crop`.
+        **kwargs: the :class:`~stereo_lightning.data.cost_patch_datamodule.CostPatchDataModule` arguments
+            (``batch_size``, ``num_workers``, ``cost_patches``, ``cache_dir``, ``seed``, ...).
+    """
+
+    dataset_class: ClassVar[type[Dataset] | None] = None  # type: ignore[type-arg]
+    dataset_name: ClassVar[str] = ""
+    preset_name: ClassVar[str] = "middlebury_fast"
+    bottom_crop: ClassVar[int | None] = None
+
+    def __init__(
+        self,
+        root: str,
+        matching: str | MatchingNetwork,
+        *,
+        pipeline: StereoPipeline | None = None,
+        num_disp: int = 228,
+        channels: Literal[1, 3] = 3,
+        train_ids: list[str] | None = None,
+        val_ids: list[str] | None = None,
+        val_fraction: float = 0.2,
+        split_seed: int = 42,
+        max_val_pairs: int | None = None,
+        crop_bottom: int | None = -1,
+        **kwargs: Any,
+    ) -> None:
+        self.root, self.channels = root, channels
+        self.val_fraction, self.split_seed = val_fraction, split_seed
+        if max_val_pairs is not None and (isinstance(max_val_pairs, bool) or int(max_val_pairs) < 0):
+            raise ValueError(f"{type(self).__name__}: max_val_pairs must be None or >= 0, got {max_val_pairs!r}")
+        train, val = self._split(train_ids, val_ids, max_val_pairs)
+        crop = self.bottom_crop if crop_bottom == -1 else crop_bottom
+        super().__init__(matching, train, pipeline if pipeline is not None else StereoPipeline.preset(self.preset_name),
+                         val_dataset=val, num_disp=num_disp, crop_bottom=crop, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """The dataset's own constructor arguments (the subclasses' typed options)."""
+        return {}
+
+    def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset:  # type: ignore[type-arg]
+        """The benchmark's dataset with this module's channels and split options (``ids`` override ``split``)."""
+        if self.dataset_class is None:
+            raise TypeError(f"{type(self).__name__}: no dataset_class; use a benchmark data module")
+        return self.dataset_class(self.root, split=split, ids=ids, channels=self.channels,  # type: ignore[call-arg]
+                                  val_fraction=self.val_fraction, split_seed=self.split_seed,
+                                  **self.dataset_kwargs())
+
+    def _split(self, train_ids: list[str] | None, val_ids: list[str] | None,
+               max_val_pairs: int | None) -> tuple[Dataset, Dataset | None]:  # type: ignore[type-arg]
+        if train_ids is None and val_ids is None:
+            train, val = self.make_dataset("train"), self.make_dataset("val")
+        else:
+            every = list(self.make_dataset("all").ids)  # type: ignore[attr-defined]
+            chosen_val = list(val_ids) if val_ids is not None else [i for i in every if i not in set(train_ids or [])]
+            chosen_train = list(train_ids) if train_ids is not None else [i for i in every if i not in set(chosen_val)]
+            overlap = sorted(set(chosen_train) & set(chosen_val))
+            if overlap:
+                raise ValueError(f"{type(self).__name__}: scenes in both train_ids and val_ids: {overlap}")
+            train = self.make_dataset("all", chosen_train)
+            val = self.make_dataset("all", chosen_val) if chosen_val else None
+        if val is not None and max_val_pairs is not None:
+            ids = list(val.ids)[:max_val_pairs]  # type: ignore[attr-defined]
+            val = self.make_dataset("all", ids) if ids else None
+        if val is not None and len(val) == 0:  # type: ignore[arg-type]
+            val = None
+        return train, val
+
+
+class Kitti2012CostPatchDataModule(_Kitti2012Options, BenchmarkCostPatchDataModule):
+    """GDN training data of KITTI 2012 (bottom 350 rows, D = 228, the KITTI 2012 fast preset by default).
+
+    Args:
+        root: the folder holding ``training/``.
+        gray_source: read the gray ``image_0/1`` views also for ``channels=3``.
+        ground_truth: ``all`` or ``noc`` as ``disp``; the samples are the non-occluded pixels either way.
+        num_val: validation frames of the seeded split (40 as the reference).
+        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments.
+    """
+
+    preset_name: ClassVar[str] = "kitti2012_fast"
+    bottom_crop: ClassVar[int | None] = 350
+
+
+class Kitti2015CostPatchDataModule(_Kitti2015Options, BenchmarkCostPatchDataModule):
+    """GDN training data of KITTI 2015 (bottom 350 rows, D = 228, the KITTI 2015 fast preset by default).
+
+    Args:
+        root: the folder holding ``training/``.
+        ground_truth: ``all`` or ``noc`` as ``disp``; the samples are the non-occluded pixels either way.
+        num_val: validation frames of the seeded split (40 as the reference).
+        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments.
+    """
+
+    preset_name: ClassVar[str] = "kitti2015_fast"
+    bottom_crop: ClassVar[int | None] = 350
+
+
+class MiddEval3CostPatchDataModule(_MiddEval3Options, BenchmarkCostPatchDataModule):
+    """GDN training data of MiddEval3 (the Middlebury fast preset by default).
+
+    Args:
+        root: the ``MiddEval3`` folder.
+        resolution: ``Q``, ``H`` (the reference's) or ``F``.
+        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments.
+    """
+
+
+class Middlebury2014CostPatchDataModule(_Middlebury2014Options, BenchmarkCostPatchDataModule):
+    """GDN training data of the Middlebury 2014 scenes (the Middlebury fast preset by default).
+
+    Args:
+        root: the folder holding the ``<Scene>-<calibration>`` folders.
+        calibration: ``imperfect`` or ``perfect``.
+        half_size: the reference's half-resolution preprocessing.
+        variant: right image / lighting variant.
+        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments.
+    """
+
+
+class MiddleburyLegacyCostPatchDataModule(_MiddleburyLegacyOptions, BenchmarkCostPatchDataModule):
+    """GDN training data of Middlebury 2001-2006 scenes (the Middlebury fast preset by default).
+
+    Args:
+        root: the folder holding one year's scene folders.
+        year: 2001, 2003, 2005 or 2006.
+        disp_scale: ground-truth divisor for every scene (``None``: the per-year rule).
+        lr_check: derive ``nonocc`` from a left-right check when there is no mask file.
+        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments.
+    """
+
+
+class ETH3DCostPatchDataModule(_ETH3DOptions, BenchmarkCostPatchDataModule):
+    """GDN training data of ETH3D two-view (the Middlebury fast preset by default).
+
+    Args:
+        root: the ETH3D folder.
+        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments.
+    """
+
+
+class ManifestCostPatchDataModule(BenchmarkCostPatchDataModule):
+    """GDN training data of the pairs of a ``scenes.json`` manifest (the Middlebury fast preset by default).
+
+    Args:
+        root: the manifest file.
+        include: regex on scene id / family to keep.
+        exclude: regex on scene id / family to drop.
+        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments (``train_ids`` / ``val_ids`` for a fixed
+            split).
+    """
+
+    dataset_class: ClassVar[type[Dataset] | None] = ManifestDataset  # type: ignore[type-arg]
+    dataset_name: ClassVar[str] = "manifest"
+
+    def __init__(self, root: str, *, include: str | None = None, exclude: str | None = None, **kwargs: Any) -> None:
+        self.include, self.exclude = include, exclude
+        super().__init__(root, **kwargs)
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """``include`` and ``exclude``."""
+        return {"include": self.include, "exclude": self.exclude}
+
+
+class SyntheticCostPatchDataModule(BenchmarkCostPatchDataModule):
+    """GDN training data of procedural pairs (:class:`~stereo_lightning.data.datasets.SyntheticStereoDataset`).
+
+    Args:
+        matching: the matching-cost source (checkpoint or pretrained name).
+        num_pairs: number of pairs.
+        height: image height.
+        width: image width.
+        max_disp: exclusive disparity bound of the pairs.
+        scene_seed: seed of the generated scenes.
+        noise_std: Gaussian noise of both views.
+        photometric: largest relative gain change of the right view.
+        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments (no ``root``).
+    """
+
+    dataset_class: ClassVar[type[Dataset] | None] = SyntheticStereoDataset  # type: ignore[type-arg]
+    dataset_name: ClassVar[str] = "synthetic"
+
+    def __init__(
+        self,
+        matching: str | MatchingNetwork,
+        num_pairs: int = 16,
+        height: int = 96,
+        width: int = 160,
+        max_disp: int = 32,
+        scene_seed: int = 0,
+        *,
+        noise_std: float = 0.01,
+        photometric: float = 0.05,
+        **kwargs: Any,
+    ) -> None:
+        self.num_pairs, self.height, self.width, self.scene_max_disp = num_pairs, height, width, max_disp
+        self.scene_seed, self.noise_std, self.photometric = scene_seed, noise_std, photometric
+        super().__init__(None, matching, **kwargs)  # type: ignore[arg-type]
+
+    def dataset_kwargs(self) -> dict[str, Any]:
+        """The scene options."""
+        return {"num_pairs": self.num_pairs, "height": self.height, "width": self.width,
+                "max_disp": self.scene_max_disp, "seed": self.scene_seed, "noise_std": self.noise_std,
+                "photometric": self.photometric}
+
+
+#: Cost-patch data modules by dataset name (the names of ``stereo-lightning build-cost-patches --dataset``).
+COST_PATCH_MODULES: dict[str, type[BenchmarkCostPatchDataModule]] = {
+    "kitti2012": Kitti2012CostPatchDataModule,
+    "kitti2015": Kitti2015CostPatchDataModule,
+    "middeval3": MiddEval3CostPatchDataModule,
+    "middlebury2014": Middlebury2014CostPatchDataModule,
+    "middlebury_legacy": MiddleburyLegacyCostPatchDataModule,
+    "eth3d": ETH3DCostPatchDataModule,
+    "manifest": ManifestCostPatchDataModule,
+    "synthetic": SyntheticCostPatchDataModule,
+}
