@@ -1,6 +1,7 @@
 """Lightning callbacks."""
 
+from stereo_lightning.callbacks.confidence import LogConfidence
 from stereo_lightning.callbacks.disparity_images import LogDisparityImages
 from stereo_lightning.callbacks.writer import DisparityWriter
 
-__all__ = ["DisparityWriter", "LogDisparityImages"]
+__all__ = ["DisparityWriter", "LogConfidence", "LogDisparityImages"]

@@ -80,7 +80,7 @@ _HALO = len(_CONV_CHANNELS)  # one row / column of context per 3x3 convolution
 
 @functools.cache
 def _cpu_native_bf16() -> bool:
-    if not torch.backends.mkldnn.is_available():
+    if not torch.backends.mkldnn.is_available():  # type: ignore[no-untyped-call]  # unannotated in torch
         return False
     probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
     cpu = getattr(torch, "cpu", None)
@@ -152,8 +152,8 @@ def write_gdn_input(cost: Tensor, out: Tensor, pad_cost: float = OUT_OF_RANGE_CO
     r"""Write the network input :math:`1 - \tanh(C)` of ``cost`` into ``out``, padding the extra planes.
 
     ``out[:, :D_volume] = 1 - tanh(cost)`` and ``out[:, D_volume:] = 1 - tanh(pad_cost)``: planes the volume lacks
-    look like planes of impossible matches (default :data:`OUT_OF_RANGE_COST`: input 0). ``out`` may be a strided view of another dtype (e.g. a band of a
-    channels-last bfloat16 buffer).
+    look like planes of impossible matches (default :data:`OUT_OF_RANGE_COST`: input 0). ``out`` may be a strided
+    view of another dtype (e.g. a band of a channels-last bfloat16 buffer).
 
     Args:
         cost: ``(B, D_volume, ...)`` post-aggregation cost volume (lower is better).
