@@ -114,6 +114,14 @@ class GDNTask(StereoTask):
         #: The last validation epoch's reliability diagram (``CalibrationBins.compute()``).
         self.reliability: dict[str, Tensor] | None = None
 
+    def setup(self, stage: str) -> None:
+        """Check that the data's ``num_disp`` is the network's before any work."""
+        datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        data_disp = getattr(datamodule, "num_disp", None)
+        if data_disp is not None and int(data_disp) != self.network.num_disp:
+            raise ValueError(f"GDNTask: the data module serves num_disp={data_disp} disparity planes but the network "
+                             f"has num_disp={self.network.num_disp}; set both to the same D")
+
     # ------------------------------------------------------------------ training
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         """Loss of one batch of cost patches; logs both loss terms, the label rate and the accuracies."""
