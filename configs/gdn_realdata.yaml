@@ -10,6 +10,7 @@ trainer:
   max_epochs: 6
   log_every_n_steps: 100
   max_time: "00:00:25:00"          # the CPU budget; the checkpoints are kept
+  limit_train_batches: 2500        # an "epoch" here is 2500 batches (320k of the 2.4M samples), then validation
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args: {save_dir: logs, name: gdn_realdata}

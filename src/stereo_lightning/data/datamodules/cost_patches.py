@@ -11,6 +11,7 @@ are class attributes; its options are typed ``__init__`` arguments, as in
 
 from __future__ import annotations
 
+import logging
 from typing import Any, ClassVar, Literal
 
 from torch.utils.data import Dataset
@@ -28,6 +29,8 @@ from stereo_lightning.data.datasets import ManifestDataset, SyntheticStereoDatas
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 
+log = logging.getLogger(__name__)
+
 __all__ = [
     "COST_PATCH_MODULES",
     "BenchmarkCostPatchDataModule",
@@ -40,6 +43,11 @@ __all__ = [
     "MiddleburyLegacyCostPatchDataModule",
     "SyntheticCostPatchDataModule",
 ]
+
+
+def _has_ground_truth(files: Any) -> bool:
+    """Whether a scan record has a left ground-truth file (``disp``, KITTI's ``disp_occ`` / ``disp_noc``, ...)."""
+    return any(role == "disp" or (role.startswith("disp_") and role != "disp_right") for role in files)
 
 
 class BenchmarkCostPatchDataModule(CostPatchDataModule):
@@ -119,12 +127,28 @@ class BenchmarkCostPatchDataModule(CostPatchDataModule):
                 raise ValueError(f"{type(self).__name__}: scenes in both train_ids and val_ids: {overlap}")
             train = self.make_dataset("all", chosen_train)
             val = self.make_dataset("all", chosen_val) if chosen_val else None
+        train = self._with_ground_truth(train, "training")
+        val = self._with_ground_truth(val, "validation") if val is not None else None
         if val is not None and max_val_pairs is not None:
             ids = list(val.ids)[:max_val_pairs]  # type: ignore[attr-defined]
             val = self.make_dataset("all", ids) if ids else None
         if val is not None and len(val) == 0:  # type: ignore[arg-type]
             val = None
         return train, val
+
+
+    def _with_ground_truth(self, dataset: Dataset, what: str) -> Dataset:  # type: ignore[type-arg]
+        """``dataset`` without the scenes that have no ground-truth file (they give no GDN sample), with a warning."""
+        records = getattr(dataset, "records", None)
+        if records is None:
+            return dataset
+        keep = [r.id for r in records if _has_ground_truth(r.files)]
+        if len(keep) == len(records):
+            return dataset
+        dropped = sorted(r.id for r in records if not _has_ground_truth(r.files))
+        log.warning("%s: %d %s scene(s) without ground truth left out: %s", type(self).__name__, len(dropped), what,
+                    ", ".join(dropped))
+        return self.make_dataset("all", keep)
 
 
 class Kitti2012CostPatchDataModule(_Kitti2012Options, BenchmarkCostPatchDataModule):
