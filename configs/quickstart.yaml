@@ -1,12 +1,12 @@
-# Quickstart: a slim λ-ResMatch fast network (5 [scaling conv + inner λ-block] stacks, 32 features instead of
-# 112, hinge loss; about 1.5x the multiply-adds of MC-CNN-fast per patch) trained for a few CPU minutes on the embedded synthetic stereo pairs, plus the real pairs of
-# ../shared/realdata/scenes.json when present, minus every Middlebury pair (kept for the evaluation of
-# `stereo-lightning quickstart`). Validation: WTA bad-2 on synthetic validation pairs.
+# Quickstart: a slim λ-ResMatch fast network (5 [scaling conv + inner λ-block] stacks, 32 features instead of 112,
+# hinge loss; about 1.5x the multiply-adds of MC-CNN-fast per patch) trained for a few CPU minutes on the embedded
+# synthetic stereo pairs, plus the real pairs of ../shared/realdata/scenes.json when present, minus every Middlebury
+# pair (kept for the GDN and the evaluation of `stereo-lightning quickstart`). Validation: WTA bad-2 on synthetic pairs.
 seed_everything: 0
 trainer:
   max_epochs: 16
   limit_train_batches: 200          # an "epoch" here is 200 batches of 64 positions, then validation + checkpoint
-  max_time: "00:00:07:00"           # stop after 7 minutes whatever the machine; the best checkpoint is kept
+  max_time: "00:00:06:00"           # stop after 6 minutes whatever the machine; the checkpoints are kept
   log_every_n_steps: 25
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger

@@ -140,7 +140,7 @@ class BenchmarkCostPatchDataModule(CostPatchDataModule):
     def _with_ground_truth(self, dataset: Dataset, what: str) -> Dataset:  # type: ignore[type-arg]
         """``dataset`` without the scenes that have no ground-truth file (they give no GDN sample), with a warning."""
         records = getattr(dataset, "records", None)
-        if records is None:
+        if records is None or not any(r.files for r in records):  # generated pairs read no file
             return dataset
         keep = [r.id for r in records if _has_ground_truth(r.files)]
         if len(keep) == len(records):

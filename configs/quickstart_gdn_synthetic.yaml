@@ -1,0 +1,62 @@
+# The quickstart's Global Disparity Network where ../shared/realdata is absent: D = 40, trained for a few minutes on
+# the cost patches of the embedded synthetic pairs (those of configs/quickstart.yaml); the quickstart then scores
+# synthetic test pairs drawn with another seed.
+seed_everything: 6
+trainer:
+  max_epochs: 3
+  log_every_n_steps: 100
+  max_time: "00:00:04:30"          # the quickstart budget; the checkpoints are kept
+  limit_train_batches: 600         # an "epoch" here is 600 batches (77k samples), then validation
+  logger:
+    class_path: lightning.pytorch.loggers.TensorBoardLogger
+    init_args: {save_dir: logs, name: quickstart_gdn_synthetic}
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args: {monitor: val/bad, mode: min, save_last: true, auto_insert_metric_name: false,
+                  filename: "epoch{epoch:02d}-bad{val/bad:.2f}"}
+    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+      init_args: {logging_interval: epoch}
+    - class_path: stereo_lightning.callbacks.LogDisparityImages
+      init_args: {threshold: 2.0}
+    - class_path: stereo_lightning.callbacks.LogConfidence
+model:
+  class_path: stereo_lightning.tasks.GDNTask
+  init_args:
+    network:
+      class_path: stereo_lightning.models.GlobalDisparityNetwork
+      init_args: {num_disp: 40}      # = data.num_disp
+    loss:
+      class_path: stereo_lightning.losses.ReflectiveLoss
+      init_args: {nll_weight: 0.85, confidence_weight: 0.15, target_weights: code, label_threshold: 1.0}
+    optimizer:
+      class_path: torch.optim.SGD
+      init_args: {lr: 0.002, momentum: 0.9, nesterov: true, weight_decay: 0.0001}   # the paper: lr 0.003
+    lr_scheduler:
+      class_path: torch.optim.lr_scheduler.MultiStepLR
+      init_args: {milestones: [2], gamma: 0.1}
+    val_threshold: 2.0
+    val_mask: all
+data:
+  class_path: stereo_lightning.data.SyntheticCostPatchDataModule
+  init_args:
+    matching: mccnn_fast_mb        # the quickstart passes the checkpoint it has just trained instead
+    num_pairs: 40                  # the pairs of configs/quickstart.yaml (scene seed 0), split 80/20
+    height: 128
+    width: 224
+    max_disp: 40
+    num_disp: 40
+    pipeline:                      # the CBCA / SGM values of StereoPipeline.preset('middlebury_fast')
+      class_path: stereo_lightning.postprocess.StereoPipeline
+      init_args:
+        cbca_arm_length: 0
+        cbca_tau: 0.0
+        cbca_iterations_pre: 0
+        cbca_iterations_post: 0
+        sgm_penalty_p1: 2.3
+        sgm_penalty_p2: 24.3
+        sgm_q1: 4.0
+        sgm_q2: 2.0
+        sgm_alpha1: 1.5
+        sgm_tau_so: 0.08
+    batch_size: 128
+    num_workers: 1
