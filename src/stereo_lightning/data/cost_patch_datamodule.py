@@ -76,7 +76,7 @@ def cut_window(volume: Any, row: int, col: int, patch_size: int, num_disp: int) 
     return np.ascontiguousarray(out.transpose(2, 0, 1))
 
 
-class CostPatchDataset(Dataset):
+class CostPatchDataset(Dataset[Any]):
     """Training samples of a cost-patch file as 9×9×D windows (see the module docstring).
 
     Args:
@@ -171,7 +171,7 @@ def check_num_disp(path: str, ids: list[str], max_disp: np.ndarray, num_disp: in
                          + "; raise num_disp or build the file with max_disp <= num_disp")
 
 
-class CostVolumeDataset(Dataset):
+class CostVolumeDataset(Dataset[Any]):
     """Whole volumes of a cost-patch file with the ground truth of their pairs: GDN validation on full images.
 
     Item ``k`` is ``{"id", "max_disp", "cost": (num_disp, H, W) float32 (1 - tanh(C), padded with
@@ -188,7 +188,7 @@ class CostVolumeDataset(Dataset):
         ValueError: the file and ``images`` disagree (count or ids), or a volume has more than ``num_disp`` planes.
     """
 
-    def __init__(self, path: str | os.PathLike[str], images: Dataset, num_disp: int,
+    def __init__(self, path: str | os.PathLike[str], images: Dataset[Any], num_disp: int,
                  crop_bottom: int | None = None) -> None:
         self.path = str(Path(path))
         info = read_cost_patch_info(self.path)
@@ -262,9 +262,9 @@ class CostPatchDataModule(pl.LightningDataModule):
     def __init__(
         self,
         matching: str | MatchingNetwork,
-        train_dataset: Dataset,
+        train_dataset: Dataset[Any],
         pipeline: StereoPipeline,
-        val_dataset: Dataset | None = None,
+        val_dataset: Dataset[Any] | None = None,
         num_disp: int = 228,
         batch_size: int = 128,
         num_workers: int = 0,
@@ -372,7 +372,7 @@ class CostPatchDataModule(pl.LightningDataModule):
             assert self.val_images is not None
             self.val_set = CostVolumeDataset(path, self.val_images, self.num_disp, self.crop_bottom)
 
-    def train_dataloader(self) -> DataLoader:
+    def train_dataloader(self) -> DataLoader[Any]:
         """Seeded shuffle of every sample once per epoch (per rank: its share)."""
         if self.train_set is None:
             self.setup("fit")
@@ -389,7 +389,7 @@ class CostPatchDataModule(pl.LightningDataModule):
         return DataLoader(volumes, batch_size=1, shuffle=False, num_workers=0)
 
 
-class _Empty(Dataset):
+class _Empty(Dataset[Any]):
     """No validation pairs."""
 
     def __len__(self) -> int:

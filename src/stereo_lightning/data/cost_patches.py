@@ -1,4 +1,4 @@
-"""Cost-patch files: the post-SGM left cost volumes that the Global Disparity Network trains on (Shaked & Wolf, CVPR 2017, §4.1).
+"""Cost-patch files: the post-SGM left cost volumes the Global Disparity Network trains on (Shaked & Wolf, §4.1).
 
 For each training image the matching network's left volume ``C`` goes through the pipeline's CBCA + SGM + CBCA
 (not the refinement); the file stores ``1 - tanh(C)`` in float16, so high values are good matches and the
@@ -133,7 +133,7 @@ def pipeline_description(pipeline: StereoPipeline) -> dict[str, Any]:
 def cost_patch_fingerprint(
     network: torch.nn.Module,
     pipeline: StereoPipeline,
-    dataset: Dataset,
+    dataset: Dataset[Any],
     *,
     max_disp: int | None = None,
     crop_bottom: int | None = None,
@@ -210,7 +210,7 @@ def aggregated_left_cost(
 
 
 def image_samples(sample: Mapping[str, Any], num_disp: int, image_index: int, what: str) -> tuple[np.ndarray, int]:
-    """Training samples of one image: the patch-training positions (the matching network's training list, Shaked & Wolf §4.1).
+    """Training samples of one image: the matching network's patch-training positions (Shaked & Wolf, §4.1).
 
     :func:`~stereo_lightning.data.patch_builder.training_positions` on ``nonocc`` (``valid`` if absent), then
     only ``d <= num_disp - 1`` (a GDN class must exist for the target).

@@ -75,7 +75,7 @@ def load_matching_network(
     return build_network(network, name, None, None, owner="matching").eval()
 
 
-class PendingImages(Dataset):
+class PendingImages(Dataset[Any]):
     """The images of ``dataset`` still to compute, as ``(index, sample)`` items.
 
     Args:
@@ -83,7 +83,7 @@ class PendingImages(Dataset):
         indices: image indices to yield.
     """
 
-    def __init__(self, dataset: Dataset, indices: list[int]) -> None:
+    def __init__(self, dataset: Dataset[Any], indices: list[int]) -> None:
         self.dataset = dataset
         self.indices = [int(i) for i in indices]
 
@@ -162,7 +162,7 @@ class CostVolumeExportTask(pl.LightningModule):
 def build_cost_patch_file(
     matching: str | os.PathLike[str] | MatchingNetwork,
     pipeline: StereoPipeline,
-    dataset: Dataset,
+    dataset: Dataset[Any],
     path: str | os.PathLike[str],
     *,
     max_disp: int | None = None,

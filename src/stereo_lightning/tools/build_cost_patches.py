@@ -77,7 +77,7 @@ def build_cost_patches(
     args: dict[str, Any] = {"num_disp": num_disp, "cost_patches": output, "cache_dir": cache_dir,
                             "max_disp": max_disp, "compression": compression, **options}
     if dataset == "synthetic":
-        module = module_class(matching, **args)  # type: ignore[arg-type]
+        module = module_class(matching, **args)
     else:
         module = module_class(root, matching, **args)  # type: ignore[arg-type]
     compute = None if dtype == "float32" else getattr(torch, dtype)

@@ -82,7 +82,7 @@ def quickstart(
         from stereo_lightning.data.datasets import SyntheticStereoDataset
 
         print(f"real pairs not found at {realdata}: scoring synthetic test pairs drawn with another seed")
-        pairs = SyntheticStereoDataset(**SYNTHETIC_TEST)
+        pairs = SyntheticStereoDataset(**SYNTHETIC_TEST)  # type: ignore[arg-type]  # ints of the named options
         where = f"{len(pairs)} synthetic test pairs (seed {SYNTHETIC_TEST['seed']}, never trained on)"
     rows = compare_pipelines(matching, gdn, pairs, output_dir, threshold)
     mean = {m: float(np.mean([r[m] for r in rows])) for m in METHODS}

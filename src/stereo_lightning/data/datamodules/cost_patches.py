@@ -72,7 +72,7 @@ class BenchmarkCostPatchDataModule(CostPatchDataModule):
             (``batch_size``, ``num_workers``, ``cost_patches``, ``cache_dir``, ``seed``, ...).
     """
 
-    dataset_class: ClassVar[type[Dataset] | None] = None  # type: ignore[type-arg]
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = None
     dataset_name: ClassVar[str] = ""
     preset_name: ClassVar[str] = "middlebury_fast"
     bottom_crop: ClassVar[int | None] = None
@@ -106,7 +106,7 @@ class BenchmarkCostPatchDataModule(CostPatchDataModule):
         """The dataset's own constructor arguments (the subclasses' typed options)."""
         return {}
 
-    def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset:  # type: ignore[type-arg]
+    def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset[Any]:
         """The benchmark's dataset with this module's channels and split options (``ids`` override ``split``)."""
         if self.dataset_class is None:
             raise TypeError(f"{type(self).__name__}: no dataset_class; use a benchmark data module")
@@ -115,7 +115,8 @@ class BenchmarkCostPatchDataModule(CostPatchDataModule):
                                   **self.dataset_kwargs())
 
     def _split(self, train_ids: list[str] | None, val_ids: list[str] | None,
-               max_val_pairs: int | None) -> tuple[Dataset, Dataset | None]:  # type: ignore[type-arg]
+               max_val_pairs: int | None) -> tuple[Dataset[Any], Dataset[Any] | None]:
+        val: Dataset[Any] | None
         if train_ids is None and val_ids is None:
             train, val = self.make_dataset("train"), self.make_dataset("val")
         else:
@@ -137,7 +138,7 @@ class BenchmarkCostPatchDataModule(CostPatchDataModule):
         return train, val
 
 
-    def _with_ground_truth(self, dataset: Dataset, what: str) -> Dataset:  # type: ignore[type-arg]
+    def _with_ground_truth(self, dataset: Dataset[Any], what: str) -> Dataset[Any]:
         """``dataset`` without the scenes that have no ground-truth file (they give no GDN sample), with a warning."""
         records = getattr(dataset, "records", None)
         if records is None or not any(r.files for r in records):  # generated pairs read no file
@@ -234,7 +235,7 @@ class ManifestCostPatchDataModule(BenchmarkCostPatchDataModule):
             split).
     """
 
-    dataset_class: ClassVar[type[Dataset] | None] = ManifestDataset  # type: ignore[type-arg]
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = ManifestDataset
     dataset_name: ClassVar[str] = "manifest"
 
     def __init__(self, root: str, *, include: str | None = None, exclude: str | None = None, **kwargs: Any) -> None:
@@ -261,7 +262,7 @@ class SyntheticCostPatchDataModule(BenchmarkCostPatchDataModule):
         **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments (no ``root``).
     """
 
-    dataset_class: ClassVar[type[Dataset] | None] = SyntheticStereoDataset  # type: ignore[type-arg]
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = SyntheticStereoDataset
     dataset_name: ClassVar[str] = "synthetic"
 
     def __init__(
