@@ -8,12 +8,13 @@ Sizes (``H x W``, ``D``), one synthetic pair each (:class:`~stereo_lightning.dat
 
 The matching network is MC-CNN fast with the CNES Middlebury weights when the ``mc_cnn`` package is installed
 (:func:`~stereo_lightning.models.pretrained.load_mccnn_pretrained`), else a randomly initialised MC-CNN fast of
-the same shape (printed). On a shared machine the wall time varies with the load; the process CPU time is printed beside it.
+the same shape (printed). On a shared machine the wall time varies with the load; the process CPU time is printed
+beside it.
 Each build goes through
 :func:`~stereo_lightning.tasks.cost_volume_export.build_cost_patch_file` (Lightning's predict loop, one device)
 into a temporary directory, after a small warm-up build (the first build of a process also loads the native
-CBCA/SGM kernels and sets Lightning up: seconds that are paid once, not per image). Peak memory is the resident-memory high-water mark of the build (``VmHWM`` after a
-reset through ``/proc/self/clear_refs``) above the resident memory before it, minus one float32 volume
+CBCA/SGM kernels and sets Lightning up: seconds that are paid once, not per image). Peak memory is the
+resident-memory high-water mark of the build (``VmHWM`` after a reset through ``/proc/self/clear_refs``) above the resident memory before it, minus one float32 volume
 (``H * W * D * 4`` bytes): the target is <= 1 GiB.
 
 The layout table rewrites the KITTI volume (float16 ``1 - tanh(C)``) with other chunk shapes and compressions and
@@ -52,8 +53,11 @@ from stereo_lightning.models.matching.mccnn import MCCNNFast
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 from stereo_lightning.tasks.cost_volume_export import build_cost_patch_file
 
-SIZES = {"quick": (64, 160, 32, "kitti2015_fast"), "middlebury": (500, 700, 128, "middlebury_fast"),
-         "kitti": (375, 1242, 228, "kitti2015_fast")}
+SIZES = {
+    "quick": (64, 160, 32, "kitti2015_fast"),
+    "middlebury": (500, 700, 128, "middlebury_fast"),
+    "kitti": (375, 1242, 228, "kitti2015_fast"),
+}
 
 
 def _network() -> tuple[torch.nn.Module, str]:
@@ -84,11 +88,25 @@ def bench_build(name: str, network: torch.nn.Module, workdir: Path) -> dict[str,
     info = read_cost_patch_info(path)
     shard = shard_path(shard_dir(path, info["fingerprint"]), 0)
     volume_mib = height * width * num_disp * 4 / 2**20
-    return {"size": name, "height": height, "width": width, "num_disp": num_disp, "preset": preset,
-            "build_s": seconds, "cpu_s": cpu_seconds, "render_s": render_s, "shard_mib": shard.stat().st_size / 2**20, "joined_mib": path.stat().st_size / 2**20,
-            "fp16_raw_mib": volume_mib / 2, "volume_fp32_mib": volume_mib, "peak_mib": peak_mib,
-            "peak_above_volume_mib": peak_mib - volume_mib, "samples": info["num_samples"], "path": str(path),
-            "shard": str(shard)}
+    return {
+        "size": name,
+        "height": height,
+        "width": width,
+        "num_disp": num_disp,
+        "preset": preset,
+        "build_s": seconds,
+        "cpu_s": cpu_seconds,
+        "render_s": render_s,
+        "shard_mib": shard.stat().st_size / 2**20,
+        "joined_mib": path.stat().st_size / 2**20,
+        "fp16_raw_mib": volume_mib / 2,
+        "volume_fp32_mib": volume_mib,
+        "peak_mib": peak_mib,
+        "peak_above_volume_mib": peak_mib - volume_mib,
+        "samples": info["num_samples"],
+        "path": str(path),
+        "shard": str(shard),
+    }
 
 
 def _random_centres(height: int, width: int, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -103,9 +121,17 @@ def bench_layouts(shard: Path, workdir: Path, reads: int) -> list[dict[str, Any]
     height, width, depth = hwd.shape
     dhw = np.ascontiguousarray(hwd.transpose(2, 0, 1))
     rows, cols = _random_centres(height, width, reads)
-    layouts = [("DHW", (depth, 16, 16), "lzf"), ("HWD", (16, 16, depth), "lzf"), ("DHW", (depth, 8, 8), "lzf"),
-               ("HWD", (8, 8, depth), "lzf"), ("HWD", (4, 4, depth), "lzf"), ("DHW", (depth, 16, 16), "gzip"),
-               ("HWD", (16, 16, depth), "gzip"), ("HWD", (8, 8, depth), "gzip"), ("HWD", (8, 8, depth), None)]
+    layouts = [
+        ("DHW", (depth, 16, 16), "lzf"),
+        ("HWD", (16, 16, depth), "lzf"),
+        ("DHW", (depth, 8, 8), "lzf"),
+        ("HWD", (8, 8, depth), "lzf"),
+        ("HWD", (4, 4, depth), "lzf"),
+        ("DHW", (depth, 16, 16), "gzip"),
+        ("HWD", (16, 16, depth), "gzip"),
+        ("HWD", (8, 8, depth), "gzip"),
+        ("HWD", (8, 8, depth), None),
+    ]
     out = []
     for order, chunks, compression in layouts:
         path = workdir / "layout.h5"
@@ -117,14 +143,23 @@ def bench_layouts(shard: Path, workdir: Path, reads: int) -> list[dict[str, Any]
         with h5py.File(path, "r") as f:
             ds = f["v"]
             start = time.perf_counter()
-            for r, c in zip(rows, cols):
+            for r, c in zip(rows, cols, strict=True):
                 r0, r1, c0, c1 = max(r - 4, 0), min(r + 5, height), max(c - 4, 0), min(c + 5, width)
                 _ = ds[r0:r1, c0:c1] if order == "HWD" else ds[:, r0:r1, c0:c1]
             read_s = time.perf_counter() - start
         size = path.stat().st_size
         path.unlink()
-        out.append({"layout": order, "chunks": list(chunks), "compression": str(compression),
-                    "mib": size / 2**20, "ratio": size / hwd.nbytes, "write_s": write_s, "reads_per_s": reads / read_s})
+        out.append(
+            {
+                "layout": order,
+                "chunks": list(chunks),
+                "compression": str(compression),
+                "mib": size / 2**20,
+                "ratio": size / hwd.nbytes,
+                "write_s": write_s,
+                "reads_per_s": reads / read_s,
+            }
+        )
     return out
 
 
@@ -153,34 +188,52 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         torch.set_num_threads(args.threads)
     network, net_name = _network()
     sizes = ["quick"] if args.quick else args.sizes
-    print(f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, "
-          f"h5py {h5py.__version__} / HDF5 {h5py.version.hdf5_version}; network: {net_name}")
-    results: dict[str, Any] = {"network": net_name, "threads": torch.get_num_threads(), "builds": [], "layouts": [],
-                               "dataset": []}
+    print(
+        f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, "
+        f"h5py {h5py.__version__} / HDF5 {h5py.version.hdf5_version}; network: {net_name}"
+    )
+    results: dict[str, Any] = {
+        "network": net_name,
+        "threads": torch.get_num_threads(),
+        "builds": [],
+        "layouts": [],
+        "dataset": [],
+    }
     with tempfile.TemporaryDirectory(prefix="bench_cost_patches_") as tmp:
         work = Path(tmp)
         if not args.quick:  # the first build of a process also loads the native kernels and sets Lightning up
             warm = bench_build("quick", network, work / "warmup") if (work / "warmup").mkdir() is None else {}
             results["warmup_s"] = warm["build_s"]
             print(f"warm-up build (64 x 160, D = 32, first of the process): {warm['build_s']:.2f} s")
-        print("| size | H x W | D | build s/image (of which rendering the pair) | process CPU s | "
-              "shard MiB/image (fp16 raw) | peak MiB | above one fp32 volume MiB |")
+        print(
+            "| size | H x W | D | build s/image (of which rendering the pair) | process CPU s | "
+            "shard MiB/image (fp16 raw) | peak MiB | above one fp32 volume MiB |"
+        )
         print("|---|---|---|---|---|---|---|---|")
         for name in sizes:
             r = bench_build(name, network, work)
             results["builds"].append(r)
-            print(f"| {name} | {r['height']} x {r['width']} | {r['num_disp']} | {r['build_s']:.2f} ({r['render_s']:.2f}) | {r['cpu_s']:.1f} | "
-                  f"{r['shard_mib']:.1f} ({r['fp16_raw_mib']:.1f}) | {r['peak_mib']:.0f} | "
-                  f"{r['peak_above_volume_mib']:.0f} |", flush=True)
+            print(
+                f"| {name} | {r['height']} x {r['width']} | {r['num_disp']} | "
+                f"{r['build_s']:.2f} ({r['render_s']:.2f}) | {r['cpu_s']:.1f} | "
+                f"{r['shard_mib']:.1f} ({r['fp16_raw_mib']:.1f}) | {r['peak_mib']:.0f} | "
+                f"{r['peak_above_volume_mib']:.0f} |",
+                flush=True,
+            )
         last = results["builds"][-1]
-        print(f"\nLayouts of the {last['size']} volume ({last['height']} x {last['width']} x {last['num_disp']} "
-              f"float16), {args.reads} random 9x9xD windows:")
+        print(
+            f"\nLayouts of the {last['size']} volume ({last['height']} x {last['width']} x {last['num_disp']} "
+            f"float16), {args.reads} random 9x9xD windows:"
+        )
         print("| layout | chunks | compression | MiB | of raw | write s | windows/s |")
         print("|---|---|---|---|---|---|---|")
         for r in bench_layouts(Path(last["shard"]), work, args.reads):
             results["layouts"].append(r)
-            print(f"| {r['layout']} | {tuple(r['chunks'])} | {r['compression']} | {r['mib']:.1f} | {r['ratio']:.2f} | "
-                  f"{r['write_s']:.2f} | {r['reads_per_s']:.0f} |", flush=True)
+            print(
+                f"| {r['layout']} | {tuple(r['chunks'])} | {r['compression']} | {r['mib']:.1f} | {r['ratio']:.2f} | "
+                f"{r['write_s']:.2f} | {r['reads_per_s']:.0f} |",
+                flush=True,
+            )
         print("\nCostPatchDataset items/s (joined virtual file, shuffled order, one process):")
         for r in results["builds"]:
             d = bench_dataset(Path(r["path"]), r["num_disp"], args.reads)

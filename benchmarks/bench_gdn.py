@@ -96,8 +96,13 @@ def infer_row(num_disp: int, height: int, width: int, precision: str, repeats: i
 
     seconds, cpu = _best(run, repeats, warmup=lambda: selector(views[0][:, :, :16]))
     flops = 2 * net.flops_per_pixel() * height * width
-    return {"seconds": seconds, "gflops": flops / seconds / 1e9, "tflop_per_view": flops / 2e12,
-            "cpu_ratio": cpu / seconds, "tile_rows": float(min(height, net.auto_tile_rows(1, width, net.compute_dtype("cpu"))))}
+    return {
+        "seconds": seconds,
+        "gflops": flops / seconds / 1e9,
+        "tflop_per_view": flops / 2e12,
+        "cpu_ratio": cpu / seconds,
+        "tile_rows": float(min(height, net.auto_tile_rows(1, width, net.compute_dtype("cpu")))),
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -108,8 +113,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--batch", type=int, default=128)
     parser.add_argument("--steps", type=int, default=5, help="training steps per timed run")
     parser.add_argument("--repeats", type=int, default=2)
-    parser.add_argument("--mb", type=int, nargs=3, default=[375, 450, 128], metavar=("H", "W", "D"),
-                        help="Middlebury half-size volume")
+    parser.add_argument(
+        "--mb", type=int, nargs=3, default=[375, 450, 128], metavar=("H", "W", "D"), help="Middlebury half-size volume"
+    )
     parser.add_argument("--kitti", type=int, nargs=3, default=[375, 1242, 228], metavar=("H", "W", "D"))
     parser.add_argument("--kitti-fp32", action="store_true", help="also time KITTI in fp32 (about a minute)")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
@@ -118,9 +124,11 @@ def main(argv: list[str] | None = None) -> None:
         args.disps, args.batch, args.steps, args.repeats = [16], 16, 1, 1
         args.mb, args.kitti = [24, 30, 16], [20, 40, 24]
 
-    print(f"# GDN benchmark: torch {torch.__version__}, {platform.processor() or platform.machine()}, "
-          f"{torch.get_num_threads()} threads (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}), "
-          f"native bf16: {native_bf16('cpu')}")
+    print(
+        f"# GDN benchmark: torch {torch.__version__}, {platform.processor() or platform.machine()}, "
+        f"{torch.get_num_threads()} threads (OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}), "
+        f"native bf16: {native_bf16('cpu')}"
+    )
     print(f"\n## Training (forward + backward + SGD step, batch {args.batch}, 9x9xD patches)\n")
     print("| D | precision | samples/s | GFLOP/s (3 x fwd) | MFLOP/sample (fwd+bwd) | CPU/wall |")
     print("|---|---|---|---|---|---|")
@@ -128,23 +136,34 @@ def main(argv: list[str] | None = None) -> None:
         for prec in args.precisions:
             row = train_row(d, prec, args.batch, args.steps, args.repeats)
             mflop = 3 * GlobalDisparityNetwork(d).flops_per_sample() / 1e6
-            print(f"| {d} | {prec} | {row['samples_s']:.0f} | {row['gflops']:.0f} | {mflop:.1f} | "
-                  f"{row['cpu_ratio']:.2f} |", flush=True)
+            print(
+                f"| {d} | {prec} | {row['samples_s']:.0f} | {row['gflops']:.0f} | {mflop:.1f} | "
+                f"{row['cpu_ratio']:.2f} |",
+                flush=True,
+            )
 
     print("\n## Inference, both views (fully convolutional, tiled over rows)\n")
-    print("| volume | D | precision | s (both views) | TFLOP/view | GFLOP/s | 3x3 conv 2D->2D GFLOP/s | ratio | "
-          "CPU/wall | band rows |")
+    print(
+        "| volume | D | precision | s (both views) | TFLOP/view | GFLOP/s | 3x3 conv 2D->2D GFLOP/s | ratio | "
+        "CPU/wall | band rows |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     cases = [("Middlebury half", *args.mb, p) for p in args.precisions]
     cases += [("KITTI", *args.kitti, "bf16")] + ([("KITTI", *args.kitti, "fp32")] if args.kitti_fp32 else [])
     for name, h, w, d, prec in cases:
         row = infer_row(d, h, w, prec, args.repeats)
-        dtype = torch.bfloat16 if GlobalDisparityNetwork(d, precision=prec).compute_dtype("cpu") == torch.bfloat16 \
+        dtype = (
+            torch.bfloat16
+            if GlobalDisparityNetwork(d, precision=prec).compute_dtype("cpu") == torch.bfloat16
             else torch.float32
+        )
         peak = conv_rate(2 * d, w, dtype)
-        print(f"| {name} {w}x{h} | {d} | {prec} | {row['seconds']:.2f} | {row['tflop_per_view']:.2f} | "
-              f"{row['gflops']:.0f} | {peak:.0f} | {row['gflops'] / peak:.0%} | {row['cpu_ratio']:.2f} | "
-              f"{row['tile_rows']:.0f} |", flush=True)
+        print(
+            f"| {name} {w}x{h} | {d} | {prec} | {row['seconds']:.2f} | {row['tflop_per_view']:.2f} | "
+            f"{row['gflops']:.0f} | {peak:.0f} | {row['gflops'] / peak:.0%} | {row['cpu_ratio']:.2f} | "
+            f"{row['tile_rows']:.0f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":
