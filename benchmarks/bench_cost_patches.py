@@ -14,8 +14,8 @@ Each build goes through
 :func:`~stereo_lightning.tasks.cost_volume_export.build_cost_patch_file` (Lightning's predict loop, one device)
 into a temporary directory, after a small warm-up build (the first build of a process also loads the native
 CBCA/SGM kernels and sets Lightning up: seconds that are paid once, not per image). Peak memory is the
-resident-memory high-water mark of the build (``VmHWM`` after a reset through ``/proc/self/clear_refs``) above the resident memory before it, minus one float32 volume
-(``H * W * D * 4`` bytes): the target is <= 1 GiB.
+resident-memory high-water mark of the build (``VmHWM`` after a reset through ``/proc/self/clear_refs``) above
+the resident memory before it, minus one float32 volume (``H * W * D * 4`` bytes): the target is <= 1 GiB.
 
 The layout table rewrites the KITTI volume (float16 ``1 - tanh(C)``) with other chunk shapes and compressions and
 reads ``--reads`` random 9x9xD windows (clipped at the borders) from each, one process, chunk cache 1 MiB (the h5py
