@@ -339,7 +339,8 @@ def test_print_config_shows_every_pipeline_value(capsys: pytest.CaptureFixture[s
     for key, value in preset_parameters("middlebury_fast").items():
         assert args[key] == value, key
     # Every constructor argument is shown, not only those of the preset.
-    for key in ("backend", "sgm_iterations", "p2_convention", "tau_lr", "median_size", "disparity_offset"):
+    for key in ("backend", "sgm_iterations", "p2_convention", "tau_consistency", "tau_confidence", "tau_margin",
+                "tau_mismatch", "tau_comparison", "median_size", "disparity_offset"):
         assert key in args, key
     assert "pipeline_options" not in printed["model"]["init_args"]
 

@@ -147,9 +147,17 @@ def wta_reference(cost: np.ndarray) -> np.ndarray:
 
 def left_right_labels_reference(disp_left: np.ndarray, disp_right: np.ndarray, max_disp: int,
                                 conf_left: np.ndarray | None = None, conf_right: np.ndarray | None = None,
-                                tau_lr: float = 1.1, conf_threshold: float = 0.7,
-                                conf_margin: float = 0.1) -> np.ndarray:
-    """Outlier labels ``(B, H, W)``: 0 correct, 1 mismatch, 2 occlusion."""
+                                tau_consistency: float = 1.1, tau_confidence: float = 0.7,
+                                tau_margin: float = 0.1, tau_mismatch: float = 1.1,
+                                inclusive: bool = False) -> np.ndarray:
+    """Outlier labels ``(B, H, W)``: 0 correct, 1 mismatch, 2 occlusion (``inclusive``: the paper's ``<=`` / ``>=``)."""
+
+    def within(value: float, tau: float) -> bool:
+        return value <= tau if inclusive else value < tau
+
+    def above(value: float, tau: float) -> bool:
+        return value >= tau if inclusive else value > tau
+
     batch, _, height, width = disp_left.shape
     labels = np.zeros((batch, height, width), dtype=np.int8)
     for b in range(batch):
@@ -164,13 +172,14 @@ def left_right_labels_reference(disp_left: np.ndarray, disp_right: np.ndarray, m
                 confident = False
                 if conf_left is not None and conf_right is not None:
                     cl = float(conf_left[b, 0, y, x])
-                    confident = cl > conf_threshold and cl - float(conf_right[b, 0, y, x - di]) > conf_margin
-                if abs(d - dr) < tau_lr or confident:
+                    confident = above(cl, tau_confidence) and above(cl - float(conf_right[b, 0, y, x - di]),
+                                                                    tau_margin)
+                if within(abs(d - dr), tau_consistency) or confident:
                     labels[b, y, x] = CORRECT
                     continue
                 labels[b, y, x] = OCCLUSION
                 for dd in range(max_disp):
-                    if x - dd >= 0 and abs(dd - float(disp_right[b, 0, y, x - dd])) < tau_lr:
+                    if x - dd >= 0 and within(abs(dd - float(disp_right[b, 0, y, x - dd])), tau_mismatch):
                         labels[b, y, x] = MISMATCH
                         break
     return labels

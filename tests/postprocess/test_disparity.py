@@ -10,6 +10,7 @@ from stereo_lightning.postprocess.disparity import (
     CORRECT,
     MISMATCH,
     OCCLUSION,
+    PAPER_THRESHOLDS,
     DisparitySelector,
     GatedGaussianFilter,
     LeftRightCheck,
@@ -124,10 +125,81 @@ def test_confidence_clause_rescues_inconsistent_pixels() -> None:
     assert (rescued[0, 0, 2:] == CORRECT).all() and (rescued[0, 0, :2] == OCCLUSION).all()
     # Both comparisons are strict: a margin of exactly 0.125 (binary exact) does not pass.
     at_margin = left_right_labels(torch.full_like(disp_l, 2.0), disp_r, torch.full_like(disp_l, 0.875),
-                                  torch.full_like(disp_l, 0.75), max_disp=4, conf_margin=0.125)
+                                  torch.full_like(disp_l, 0.75), max_disp=4, tau_margin=0.125)
     assert (at_margin[0, 0, 2:] != CORRECT).all()
-    module = LeftRightCheck(conf_threshold=0.95)
+    module = LeftRightCheck(tau_confidence=0.95)
     assert (module(disp_l, disp_r, 4, conf_l, conf_r)[0, 0, 2:] != CORRECT).all()
+
+
+# Thresholds exact in binary, so that the integer disparities and quarter-step confidences hit them exactly and the
+# strict and inclusive comparisons differ; τ4 differs from τ1 in every case.
+THRESHOLD_CASES = [
+    {"tau_consistency": 1.0, "tau_confidence": 0.75, "tau_margin": 0.25, "tau_mismatch": 2.0},
+    {"tau_consistency": 2.0, "tau_confidence": 0.5, "tau_margin": 0.0, "tau_mismatch": 1.0},
+    {"tau_consistency": 0.5, "tau_confidence": 0.25, "tau_margin": 0.5, "tau_mismatch": 3.0},
+]
+
+
+@pytest.mark.parametrize("shape", SHAPES[:3])
+@pytest.mark.parametrize("thresholds", THRESHOLD_CASES, ids=["t1<t4", "t1>t4", "t1<<t4"])
+@pytest.mark.parametrize("comparison", ["strict", "inclusive"])
+def test_four_thresholds_match_reference(shape: tuple[int, int, int, int], thresholds: dict[str, float],
+                                         comparison: str) -> None:
+    disp_l, disp_r, _, _ = random_maps(shape, 3 + sum(shape))
+    g = torch.Generator().manual_seed(sum(shape))
+    conf_l = torch.randint(0, 5, disp_l.shape, generator=g).float() / 4
+    conf_r = torch.randint(0, 5, disp_l.shape, generator=g).float() / 4
+    num_disp = shape[1]
+    for conf in ((None, None), (conf_l, conf_r)):
+        labels = left_right_labels(disp_l, disp_r, *conf, max_disp=num_disp, tau_comparison=comparison,  # type: ignore[arg-type]
+                                   **thresholds)
+        expected = ref.left_right_labels_reference(
+            disp_l.numpy(), disp_r.numpy(), num_disp, *(None if c is None else c.numpy() for c in conf),
+            inclusive=comparison == "inclusive", **thresholds)
+        np.testing.assert_array_equal(labels.numpy(), expected)
+    module = LeftRightCheck(tau_comparison=comparison, **thresholds)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(module(disp_l, disp_r, num_disp, conf_l, conf_r).numpy(), expected)
+
+
+def test_each_threshold_has_its_own_effect() -> None:
+    # Row of 8 pixels, left disparity 2 everywhere: x = 2..7 look at D_R(x - 2) = 4 (disagreement 2).
+    disp_l = torch.full((1, 1, 1, 8), 2.0)
+    disp_r = torch.full((1, 1, 1, 8), 4.0)
+    base = left_right_labels(disp_l, disp_r, max_disp=6)
+    # |d' - 4| < 1.1 for d' = 3, 4, 5 (d' <= x): mismatch from x = 3 on; x = 0, 1 have x - d < 0.
+    assert base[0, 0].tolist() == [OCCLUSION] * 3 + [MISMATCH] * 5
+    narrow4 = left_right_labels(disp_l, disp_r, max_disp=6, tau_mismatch=0.5)[0, 0]
+    assert narrow4.tolist() == [OCCLUSION] * 4 + [MISMATCH] * 4  # only d' = 4
+    # τ1 alone turns the failed pixels correct; τ4 alone does not.
+    assert left_right_labels(disp_l, disp_r, max_disp=6, tau_consistency=2.5)[0, 0, 2:].eq(CORRECT).all()
+    wide4 = left_right_labels(disp_l, disp_r, max_disp=6, tau_mismatch=4.5)[0, 0]
+    assert wide4.tolist() == [OCCLUSION] * 2 + [MISMATCH] * 6  # |d' - 4| < 4.5 for d' = 0..5 <= x
+    none4 = left_right_labels(disp_l, disp_r, max_disp=6, tau_mismatch=0.0)[0, 0]
+    assert none4.eq(OCCLUSION).all()
+    # Exactly at the threshold: only the paper's inclusive comparison accepts.
+    assert left_right_labels(disp_l, disp_r, max_disp=6, tau_consistency=2.0)[0, 0, 2:].ne(CORRECT).all()
+    inclusive = left_right_labels(disp_l, disp_r, max_disp=6, tau_consistency=2.0, tau_comparison="inclusive")
+    assert inclusive[0, 0, 2:].eq(CORRECT).all()
+    conf = torch.full_like(disp_l, 0.75), torch.full_like(disp_l, 0.5)
+    strict = left_right_labels(disp_l, disp_r, *conf, max_disp=6, tau_confidence=0.75, tau_margin=0.25)
+    assert strict[0, 0, 2:].ne(CORRECT).all()
+    paper = left_right_labels(disp_l, disp_r, *conf, max_disp=6, tau_confidence=0.75, tau_margin=0.25,
+                              tau_comparison="inclusive")
+    assert paper[0, 0, 2:].eq(CORRECT).all()
+    with pytest.raises(ValueError, match="tau_comparison"):
+        left_right_labels(disp_l, disp_r, max_disp=6, tau_comparison="paper")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="tau_comparison"):
+        LeftRightCheck(tau_comparison="loose")  # type: ignore[arg-type]
+
+
+def test_paper_thresholds() -> None:
+    assert PAPER_THRESHOLDS == {"tau_consistency": 1.0, "tau_confidence": 0.7, "tau_margin": 0.1,
+                                "tau_mismatch": 1.0, "tau_comparison": "inclusive"}
+    module = LeftRightCheck(**PAPER_THRESHOLDS)
+    assert "tau_mismatch=1.0" in repr(module) and "inclusive" in repr(module)
+    defaults = LeftRightCheck()
+    assert (defaults.tau_consistency, defaults.tau_confidence, defaults.tau_margin, defaults.tau_mismatch,
+            defaults.tau_comparison) == (1.1, 0.7, 0.1, 1.1, "strict")
 
 
 def test_labels_of_a_shifted_texture() -> None:

@@ -183,6 +183,29 @@ def test_selector_and_its_confidence_reach_the_left_right_check() -> None:
     assert bool((confident["labels"][..., 8:] == 0).all())
 
 
+@pytest.mark.parametrize("comparison", ["strict", "inclusive"])
+@pytest.mark.parametrize("confident", [False, True], ids=["wta", "with-confidence"])
+def test_pipeline_thresholds_reach_the_check(comparison: str, confident: bool) -> None:
+    """The four thresholds (τ4 != τ1) and the comparison reach the labels; WTA leaves the confidence clause off."""
+    import numpy as np
+
+    from tests.postprocess.reference import left_right_labels_reference
+
+    thresholds = {"tau_consistency": 2.0, "tau_confidence": 0.5, "tau_margin": 0.9, "tau_mismatch": 1.0}
+    case = noisy_case(seed=5)
+    selector = ConfidentArgmin() if confident else None
+    out = run(StereoPipeline(**{**OFF, "left_right_check": True}, selector=selector, tau_comparison=comparison,
+                             **thresholds), case)
+    conf = (torch.full_like(out["disp"], 0.95).numpy(), torch.full_like(out["disp"], 0.1).numpy()) if confident \
+        else (None, None)
+    expected = left_right_labels_reference(out["disp"].numpy(), out["disp_right"].numpy(), 8, *conf,
+                                           inclusive=comparison == "inclusive", **thresholds)
+    np.testing.assert_array_equal(out["labels"].numpy(), expected)
+    assert (out["confidence"] is not None) == confident
+    default = run(StereoPipeline(**{**OFF, "left_right_check": True}, selector=selector), case)
+    assert not torch.equal(default["labels"], out["labels"])
+
+
 def test_left_only_pipeline_ignores_the_right_volume() -> None:
     cost_l, _, left, right = noisy_case()
     out = StereoPipeline.preset("middlebury_fast", "parity")(cost_l, None, left, right, 8)

@@ -11,24 +11,35 @@ from __future__ import annotations
 
 import abc
 import math
+from collections.abc import Callable
+from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from stereo_lightning.checks import check_cost_volume, check_float_tensor, check_max_disp, check_shape
+from stereo_lightning.checks import (
+    check_choice,
+    check_cost_volume,
+    check_float_tensor,
+    check_max_disp,
+    check_shape,
+)
 
 __all__ = [
     "CORRECT",
     "MISMATCH",
     "MISMATCH_DIRECTIONS",
     "OCCLUSION",
+    "PAPER_THRESHOLDS",
+    "THRESHOLD_COMPARISONS",
     "DisparitySelector",
     "GatedGaussianFilter",
     "LeftRightCheck",
     "MedianFilter",
     "OutlierInterpolation",
     "SubpixelRefinement",
+    "ThresholdComparison",
     "WinnerTakesAll",
     "gated_gaussian_filter",
     "interpolate_mismatches",
@@ -51,6 +62,21 @@ MISMATCH_DIRECTIONS: tuple[tuple[float, float], ...] = (
     (0, 1), (-0.5, 1), (-1, 1), (-1, 0.5), (-1, 0), (-1, -0.5), (-1, -1), (-0.5, -1),
     (0, -1), (0.5, -1), (1, -1), (1, -0.5), (1, 0), (1, 0.5), (1, 1), (0.5, 1),
 )
+
+
+ThresholdComparison = Literal["strict", "inclusive"]
+"""How the left-right check compares with its thresholds: ``strict`` (``<`` / ``>``, the reference code) or
+``inclusive`` (``<=`` / ``>=``, the paper)."""
+
+#: Accepted values of ``tau_comparison``.
+THRESHOLD_COMPARISONS: tuple[str, ...] = ("strict", "inclusive")
+
+#: The left-right check of the paper (Shaked & Wolf, CVPR 2017, §5): τ1 = 1, τ2 = 0.7, τ3 = 0.1, τ4 = 1 with
+#: ``<=`` / ``>=``, as keyword arguments of :func:`left_right_labels`, :class:`LeftRightCheck` and
+#: :class:`~stereo_lightning.postprocess.pipeline.StereoPipeline`. The defaults are the code's (1.1, 0.7, 0.1, 1.1,
+#: strict).
+PAPER_THRESHOLDS: dict[str, Any] = {"tau_consistency": 1.0, "tau_confidence": 0.7, "tau_margin": 0.1,
+                                    "tau_mismatch": 1.0, "tau_comparison": "inclusive"}
 
 
 def _check_disp(disp: Tensor, name: str, fn: str) -> None:
@@ -117,6 +143,15 @@ def _check_nonnegative(disp: Tensor, name: str, fn: str) -> None:
         raise ValueError(f"{fn}: {name} must hold finite disparities >= 0 (found negative or NaN values)")
 
 
+def _comparisons(comparison: ThresholdComparison, fn: str) -> tuple[Callable[[Tensor, float], Tensor],
+                                                                      Callable[[Tensor, float], Tensor]]:
+    """``(within, above)`` of a :data:`ThresholdComparison`: ``(<, >)`` strict, ``(<=, >=)`` inclusive."""
+    check_choice(comparison, THRESHOLD_COMPARISONS, "tau_comparison", fn)
+    if comparison == "inclusive":
+        return torch.le, torch.ge
+    return torch.lt, torch.gt
+
+
 def left_right_labels(
     disp_left: Tensor,
     disp_right: Tensor,
@@ -124,38 +159,49 @@ def left_right_labels(
     conf_right: Tensor | None = None,
     *,
     max_disp: int,
-    tau_lr: float = 1.1,
-    conf_threshold: float = 0.7,
-    conf_margin: float = 0.1,
+    tau_consistency: float = 1.1,
+    tau_confidence: float = 0.7,
+    tau_margin: float = 0.1,
+    tau_mismatch: float = 1.1,
+    tau_comparison: ThresholdComparison = "strict",
 ) -> Tensor:
     """Label every left pixel as correct, mismatch or occlusion by comparing the two disparity maps.
 
-    With ``d = disp_left(x, y)`` and ``dk = int(d)`` (truncation, as the kernel does):
+    With ``d = disp_left(x, y)`` and ``dk = int(d)`` (truncation, as the kernel does), in the default
+    ``tau_comparison="strict"``:
 
     * ``x - dk < 0``: occlusion;
-    * correct if ``|d - disp_right(x - dk)| < tau_lr``, or if confidences are given and
-      ``conf_left(p) > conf_threshold`` and ``conf_left(p) - conf_right(x - dk) > conf_margin``;
+    * correct if ``|d - disp_right(x - dk)| < τ1``, or if confidences are given and
+      ``conf_left(p) > τ2`` and ``conf_left(p) - conf_right(x - dk) > τ3``;
     * otherwise mismatch if some ``d' in [0, max_disp)`` with ``x - d' >= 0`` has
-      ``|d' - disp_right(x - d')| < tau_lr``; otherwise occlusion.
+      ``|d' - disp_right(x - d')| < τ4``; otherwise occlusion.
 
-    The paper writes τ1 = 1 with ``<=``; the code's ``< 1.1`` and strict ``>`` are the defaults.
+    The defaults are the reference code's (τ1 = τ4 = 1.1 with strict ``<``, τ2 = 0.7 and τ3 = 0.1 with strict ``>``).
+    The paper (Shaked & Wolf, CVPR 2017, §5) writes τ1 = τ4 = 1, τ2 = 0.7, τ3 = 0.1 with ``<=`` / ``>=``:
+    ``tau_comparison="inclusive"`` with those values (:data:`PAPER_THRESHOLDS`). In both modes the mismatch search
+    runs over every ``d'``, including ``int(d)`` itself (the paper says "another" disparity; the code does not
+    exclude it).
 
     Args:
         disp_left: ``(B, 1, H, W)`` left-reference disparities (``>= 0``).
         disp_right: ``(B, 1, H, W)`` right-reference disparities.
         conf_left: optional ``(B, 1, H, W)`` left confidence; ``None`` disables the confidence clause (the
-            reference's ``t1 = t2 = 1000``).
+            reference's ``t1 = t2 = 1000`` for winner-takes-all).
         conf_right: optional right confidence, required together with ``conf_left``.
         max_disp: ``D``, the exclusive bound of the searched disparities.
-        tau_lr: consistency threshold (strict ``<``).
-        conf_threshold: τ2, minimum left confidence (strict ``>``).
-        conf_margin: τ3, minimum left-minus-right confidence margin (strict ``>``).
+        tau_consistency: τ1, the largest left-right disagreement of a correct pixel.
+        tau_confidence: τ2, the minimum left confidence of the confidence clause.
+        tau_margin: τ3, the minimum left-minus-right confidence margin of the confidence clause.
+        tau_mismatch: τ4, the largest left-right disagreement of another disparity that makes a mismatch.
+        tau_comparison: ``"strict"`` (``<`` for τ1 / τ4, ``>`` for τ2 / τ3: the code) or ``"inclusive"``
+            (``<=`` / ``>=``: the paper).
 
     Returns:
         ``(B, H, W)`` int8 labels (:data:`CORRECT`, :data:`MISMATCH`, :data:`OCCLUSION`).
 
     Raises:
-        ValueError: on shape mismatches, negative disparities, a single confidence or a bad ``max_disp``.
+        ValueError: on shape mismatches, negative disparities, a single confidence, a bad ``max_disp`` or a bad
+            ``tau_comparison``.
     """
     fn = "left_right_labels"
     _check_disp(disp_left, "disp_left", fn)
@@ -164,6 +210,7 @@ def left_right_labels(
     if (conf_left is None) != (conf_right is None):
         raise ValueError(f"{fn}: conf_left and conf_right must be given together (got only one)")
     check_max_disp(max_disp, fn)
+    within, above = _comparisons(tau_comparison, fn)
     _check_nonnegative(disp_left, "disp_left", fn)
     width = disp_left.shape[-1]
     left = disp_left[:, 0]
@@ -172,7 +219,7 @@ def left_right_labels(
     match_col = cols - left.long()  # x - int(d)
     occluded = match_col < 0
     idx = match_col.clamp(min=0)
-    correct = (left - right.gather(-1, idx)).abs() < tau_lr
+    correct = within((left - right.gather(-1, idx)).abs(), tau_consistency)
     if conf_left is not None and conf_right is not None:
         _check_disp(conf_left, "conf_left", fn)
         _check_disp(conf_right, "conf_right", fn)
@@ -180,11 +227,11 @@ def left_right_labels(
         _check_same_map(disp_left, conf_right, "conf_right", fn)
         c_left = conf_left[:, 0]
         c_right = conf_right[:, 0].gather(-1, idx)
-        correct |= (c_left > conf_threshold) & (c_left - c_right > conf_margin)
-    # Some d' is consistent at x: |d' - D_R(x - d')| < tau for x >= d'.
+        correct |= above(c_left, tau_confidence) & above(c_left - c_right, tau_margin)
+    # Some d' is consistent at x: |d' - D_R(x - d')| within τ4 for x >= d'.
     any_consistent = torch.zeros_like(occluded)
     for d in range(min(max_disp, width)):
-        any_consistent[..., d:] |= (right[..., : width - d] - d).abs() < tau_lr
+        any_consistent[..., d:] |= within((right[..., : width - d] - d).abs(), tau_mismatch)
     labels = torch.full_like(left, OCCLUSION, dtype=torch.int8)
     labels[any_consistent] = MISMATCH
     labels[correct] = CORRECT
@@ -423,30 +470,39 @@ def gated_gaussian_filter(disp: Tensor, sigma: float, threshold: float) -> Tenso
 
 
 class LeftRightCheck(nn.Module):
-    """Left-right consistency labels (:func:`left_right_labels`).
+    """Left-right consistency labels (:func:`left_right_labels`), with the four thresholds of the paper's §5.
 
     Args:
-        tau_lr: consistency threshold (τ1, strict ``<``, code value 1.1).
-        conf_threshold: τ2, minimum confidence of the confidence clause (0.7).
-        conf_margin: τ3, minimum left-minus-right confidence margin (0.1).
+        tau_consistency: τ1, consistency of a correct pixel (code 1.1, strict ``<``; paper 1, ``<=``).
+        tau_confidence: τ2, minimum confidence of the confidence clause (0.7, strict ``>``; paper ``>=``).
+        tau_margin: τ3, minimum left-minus-right confidence margin (0.1, strict ``>``; paper ``>=``).
+        tau_mismatch: τ4, consistency of another disparity for a mismatch (code 1.1, strict ``<``; paper 1, ``<=``).
+        tau_comparison: ``"strict"`` (the code) or ``"inclusive"`` (the paper's ``<=`` / ``>=``).
     """
 
-    def __init__(self, tau_lr: float = 1.1, conf_threshold: float = 0.7, conf_margin: float = 0.1) -> None:
+    def __init__(self, tau_consistency: float = 1.1, tau_confidence: float = 0.7, tau_margin: float = 0.1,
+                 tau_mismatch: float = 1.1, tau_comparison: ThresholdComparison = "strict") -> None:
         super().__init__()
-        self.tau_lr = float(tau_lr)
-        self.conf_threshold = float(conf_threshold)
-        self.conf_margin = float(conf_margin)
+        self.tau_consistency = float(tau_consistency)
+        self.tau_confidence = float(tau_confidence)
+        self.tau_margin = float(tau_margin)
+        self.tau_mismatch = float(tau_mismatch)
+        self.tau_comparison: ThresholdComparison = check_choice(tau_comparison, THRESHOLD_COMPARISONS,
+                                                                "tau_comparison", "LeftRightCheck")
 
     def forward(self, disp_left: Tensor, disp_right: Tensor, max_disp: int, conf_left: Tensor | None = None,
                 conf_right: Tensor | None = None) -> Tensor:
         """Return the ``(B, H, W)`` int8 labels of the left disparities."""
         return left_right_labels(disp_left, disp_right, conf_left, conf_right, max_disp=max_disp,
-                                 tau_lr=self.tau_lr, conf_threshold=self.conf_threshold,
-                                 conf_margin=self.conf_margin)
+                                 tau_consistency=self.tau_consistency, tau_confidence=self.tau_confidence,
+                                 tau_margin=self.tau_margin, tau_mismatch=self.tau_mismatch,
+                                 tau_comparison=self.tau_comparison)
 
     def extra_repr(self) -> str:
         """Hyperparameters shown by ``print(module)``."""
-        return f"tau_lr={self.tau_lr}, conf_threshold={self.conf_threshold}, conf_margin={self.conf_margin}"
+        return (f"tau_consistency={self.tau_consistency}, tau_confidence={self.tau_confidence}, "
+                f"tau_margin={self.tau_margin}, tau_mismatch={self.tau_mismatch}, "
+                f"tau_comparison={self.tau_comparison!r}")
 
 
 class OutlierInterpolation(nn.Module):

@@ -42,6 +42,7 @@ from stereo_lightning.postprocess.disparity import (
     GatedGaussianFilter,
     LeftRightCheck,
     MedianFilter,
+    ThresholdComparison,
     WinnerTakesAll,
     interpolate_mismatches,
     interpolate_occlusions,
@@ -89,9 +90,18 @@ class StereoPipeline(nn.Module):
             :class:`~stereo_lightning.postprocess.disparity.WinnerTakesAll`.
         left_right_check: process the right volume too and label the left pixels correct / mismatch / occlusion.
         interpolate: fill occlusions, then interpolate mismatches (needs ``left_right_check``).
-        tau_lr: consistency threshold of the check (strict ``<``, code value 1.1).
-        conf_threshold: τ2 of the confidence clause (used only when the selector gives confidences).
-        conf_margin: τ3 of the confidence clause.
+        tau_consistency: τ1 of the check: a pixel is correct when ``|d - D_R(x - d)| < τ1`` (code 1.1; the
+            paper's τ1 = 1 with ``<=``).
+        tau_confidence: τ2 of the confidence clause, which also makes a pixel correct when ``conf_L > τ2`` and
+            ``conf_L - conf_R(x - d) > τ3`` (0.7; paper ``>=``). The clause is used only when the selector gives
+            confidences (the Global Disparity Network); with winner-takes-all it is off, as the reference's
+            ``t1 = t2 = 1000``.
+        tau_margin: τ3 of the confidence clause (0.1; paper ``>=``).
+        tau_mismatch: τ4: a failed pixel is a mismatch (not an occlusion) when some ``d'`` has
+            ``|d' - D_R(x - d')| < τ4`` (code 1.1; the paper's τ4 = 1 with ``<=``).
+        tau_comparison: ``"strict"`` (``<`` / ``>``, the code) or ``"inclusive"`` (``<=`` / ``>=``, the paper);
+            :data:`~stereo_lightning.postprocess.disparity.PAPER_THRESHOLDS` holds the paper's four values and
+            comparison as keyword arguments.
         subpixel: parabola sub-pixel enhancement on the left post-SGM volume.
         disparity_offset: subtracted from every disparity after the sub-pixel step (results clamped at 0): a
             calibration of a network's systematic sub-pixel shift (the CNES accurate Middlebury weights predict
@@ -123,9 +133,11 @@ class StereoPipeline(nn.Module):
         selector: DisparitySelector | None = None,
         left_right_check: bool = True,
         interpolate: bool = True,
-        tau_lr: float = 1.1,
-        conf_threshold: float = 0.7,
-        conf_margin: float = 0.1,
+        tau_consistency: float = 1.1,
+        tau_confidence: float = 0.7,
+        tau_margin: float = 0.1,
+        tau_mismatch: float = 1.1,
+        tau_comparison: ThresholdComparison = "strict",
         subpixel: bool = True,
         disparity_offset: float = 0.0,
         median: bool = True,
@@ -156,7 +168,8 @@ class StereoPipeline(nn.Module):
         )
         self.selector: DisparitySelector = selector if selector is not None else WinnerTakesAll()
         self.left_right: LeftRightCheck | None = (
-            LeftRightCheck(tau_lr, conf_threshold, conf_margin) if left_right_check else None
+            LeftRightCheck(tau_consistency, tau_confidence, tau_margin, tau_mismatch, tau_comparison)
+            if left_right_check else None
         )
         self.interpolate = bool(interpolate)
         self.subpixel = bool(subpixel)
