@@ -1,14 +1,19 @@
-"""GDNSelector: the pipeline's selector interface, plane padding with the out-of-range cost, errors."""
+"""GDNSelector: the pipeline's selector interface, plane padding with the out-of-range cost, checkpoints, errors."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import pytest
 import torch
 
+from stereo_lightning.models import MCCNNFast
 from stereo_lightning.models.gdn import OUT_OF_RANGE_COST, GlobalDisparityNetwork
+from stereo_lightning.models.loading import load_gdn
 from stereo_lightning.postprocess.disparity import DisparitySelector
 from stereo_lightning.postprocess.gdn import GDNSelector
 from stereo_lightning.postprocess.pipeline import StereoPipeline
+from tests.postprocess.gdn_checkpoint import GDN_CLASS_PATH, save_gdn_checkpoint
 
 D = 16
 
@@ -100,3 +105,54 @@ def test_argmax_stays_inside_the_volume_planes() -> None:
                                rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="max_disp"):
         net.select(x, max_disp=D + 1)
+
+
+# ------------------------------------------------------------------------------------------------- checkpoints
+def test_from_checkpoint_rebuilds_the_network(tmp_path: Path) -> None:
+    ckpt = save_gdn_checkpoint(tmp_path / "gdn.ckpt", num_disp=12, seed=3)
+    sel = GDNSelector.from_checkpoint(ckpt, tile_rows=4)
+    torch.manual_seed(3)
+    reference = GlobalDisparityNetwork(12)
+    assert sel.num_disp == 12 and sel.tile_rows == 4 and not sel.network.training
+    assert sel.network.precision == "auto"
+    for key, value in reference.state_dict().items():
+        torch.testing.assert_close(sel.network.state_dict()[key], value, rtol=0, atol=0)
+    assert load_gdn(ckpt, precision="fp32").precision == "fp32"
+    # A checkpoint of a task built from Python records no architecture: the weights give num_disp.
+    bare = save_gdn_checkpoint(tmp_path / "bare.ckpt", num_disp=10, record_network=False)
+    assert load_gdn(bare).num_disp == 10
+
+
+def one_line_error(kind: type[Exception], path: Path, match: str, **kwargs: object) -> None:
+    with pytest.raises(kind, match=match) as info:
+        load_gdn(path, **kwargs)  # type: ignore[arg-type]
+    message = str(info.value)
+    assert str(path) in message and "\n" not in message, message
+
+
+def test_load_gdn_errors_name_the_file(tmp_path: Path) -> None:
+    one_line_error(FileNotFoundError, tmp_path / "missing.ckpt", "not found")
+    good = save_gdn_checkpoint(tmp_path / "gdn.ckpt", num_disp=8).read_bytes()
+    truncated = tmp_path / "truncated.ckpt"
+    truncated.write_bytes(good[: len(good) // 2])
+    one_line_error(ValueError, truncated, "not a readable checkpoint")
+    (tmp_path / "text.ckpt").write_text("not a checkpoint")
+    one_line_error(ValueError, tmp_path / "text.ckpt", "not a readable checkpoint")
+    torch.save({"weights": 1}, tmp_path / "plain.ckpt")
+    one_line_error(ValueError, tmp_path / "plain.ckpt", "no 'state_dict'")
+    torch.save({"state_dict": {"loss.weight": torch.ones(2)}}, tmp_path / "empty.ckpt")
+    one_line_error(ValueError, tmp_path / "empty.ckpt", r"no 'network\.\*' weights.*GDNTask")
+    matching = MCCNNFast(in_channels=1, num_layers=2, num_features=8)
+    torch.save({"state_dict": {f"network.{k}": v for k, v in matching.state_dict().items()},
+                "hyper_parameters": {"network": {"class_path": "stereo_lightning.models.MCCNNFast"}}},
+               tmp_path / "mccnn.ckpt")
+    one_line_error(ValueError, tmp_path / "mccnn.ckpt", "not a GDNTask checkpoint.*MCCNNFast")
+    torch.save({"state_dict": {f"network.{k}": v for k, v in matching.state_dict().items()}}, tmp_path / "bare.ckpt")
+    one_line_error(ValueError, tmp_path / "bare.ckpt", "not a GDNTask checkpoint")
+    wide = GlobalDisparityNetwork(6).state_dict()
+    torch.save({"state_dict": {f"network.{k}": v for k, v in wide.items()},
+                "hyper_parameters": {"network": {"class_path": GDN_CLASS_PATH, "init_args": {"num_disp": 9}}}},
+               tmp_path / "wrong.ckpt")
+    one_line_error(ValueError, tmp_path / "wrong.ckpt", "do not fit GlobalDisparityNetwork")
+    with pytest.raises(ValueError, match=r"GDNSelector: .*truncated\.ckpt"):
+        GDNSelector.from_checkpoint(truncated)

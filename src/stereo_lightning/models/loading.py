@@ -1,22 +1,26 @@
-"""Where a matching-cost network's weights come from: the pretrained CNES weights or a training checkpoint.
+"""Where a network's weights come from: the pretrained CNES weights or a training checkpoint.
 
 :func:`build_network` resolves the ``network`` / ``checkpoint`` / ``pretrained`` arguments of
 :class:`~stereo_lightning.tasks.PipelineTask` (and of the tools), :func:`network_from_checkpoint` reads the
-``network.*`` weights of a :class:`~stereo_lightning.tasks.MatchingCostTask` checkpoint.
+``network.*`` weights of a :class:`~stereo_lightning.tasks.MatchingCostTask` checkpoint and :func:`load_gdn` the
+Global Disparity Network of a ``GDNTask`` checkpoint.
 """
 
 from __future__ import annotations
 
+import inspect
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from torch import Tensor, nn
 
 from stereo_lightning.checks import check_choice
+from stereo_lightning.models.gdn import GlobalDisparityNetwork, Precision
 from stereo_lightning.models.matching.base import MatchingNetwork
 
-__all__ = ["PRETRAINED_NAMES", "PretrainedName", "build_network", "load_weights", "network_from_checkpoint"]
+__all__ = ["PRETRAINED_NAMES", "PretrainedName", "build_network", "load_gdn", "load_weights",
+           "network_from_checkpoint"]
 
 PretrainedName = Literal["mccnn_fast_mb", "mccnn_acrt_mb"]
 _PRETRAINED_VARIANT = {"mccnn_fast_mb": "fast", "mccnn_acrt_mb": "accurate"}
@@ -81,20 +85,86 @@ def network_from_checkpoint(network: MatchingNetwork | None, checkpoint: str | P
                 "architecture with --model.network and keep --model.checkpoint for the weights"
             ) from err
         return task.network
+    _, weights = _read_checkpoint(path, owner, map_location, "MatchingCostTask")
+    load_weights(network, weights, f"the weights of {path}", owner)
+    return network
+
+
+def _read_checkpoint(path: Path, owner: str, map_location: str, task: str) -> tuple[dict[str, Any], dict[str, Tensor]]:
+    """The content of a Lightning checkpoint and its ``network.*`` weights (prefix removed)."""
     try:
         # A Lightning checkpoint is a trusted local file here, as for ``load_from_checkpoint``.
         content = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as err:  # torch raises pickle, zip and runtime errors for foreign files
-        raise ValueError(f"{owner}: {path} is not a readable checkpoint ({type(err).__name__}: {err})") from err
+    except Exception as err:  # torch raises pickle, zip, EOF and runtime errors for foreign or truncated files
+        reason = " ".join(f"{type(err).__name__}: {err}".split())
+        raise ValueError(f"{owner}: {path} is not a readable checkpoint (truncated or not a torch file; "
+                         f"{reason})") from err
     state = content.get("state_dict") if isinstance(content, dict) else None
     if not isinstance(state, dict):
         # A file whose content is wrong: ValueError, like the other unreadable-checkpoint cases.
-        raise ValueError(f"{owner}: {path} has no 'state_dict' (not a Lightning checkpoint)")  # noqa: TRY004
+        raise ValueError(f"{owner}: {path} has no 'state_dict' (not a Lightning checkpoint)")
     weights = {k[len("network."):]: v for k, v in state.items() if k.startswith("network.")}
     if not weights:
-        raise ValueError(f"{owner}: {path} holds no 'network.*' weights (not a MatchingCostTask checkpoint)")
+        raise ValueError(f"{owner}: {path} holds no 'network.*' weights (not a {task} checkpoint)")
+    return content, weights
+
+
+def load_gdn(path: str | Path, map_location: str = "cpu", *, precision: Precision | None = None,
+             owner: str = "load_gdn") -> GlobalDisparityNetwork:
+    """The Global Disparity Network of a ``GDNTask`` checkpoint, in eval mode.
+
+    The architecture comes from the checkpoint's ``hyper_parameters["network"]`` (``class_path`` / ``init_args``,
+    what ``stereo-lightning fit`` records); a checkpoint without it (a task built from Python) gives ``num_disp`` and
+    ``fc_bias`` through its weights, the other options keep their defaults. The weights (``network.*`` of the
+    ``state_dict``) must fit exactly.
+
+    Args:
+        path: the ``.ckpt`` file.
+        map_location: where the weights are loaded.
+        precision: the network's compute precision (``"auto"``: bfloat16 where the device runs it natively);
+            ``None`` keeps the checkpoint's.
+        owner: the caller named in error messages.
+
+    Returns:
+        The network.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: a truncated or unreadable file, not a Lightning checkpoint, or one whose network is not a
+            Global Disparity Network (each message names the file).
+    """
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise FileNotFoundError(f"{owner}: GDN checkpoint {path} not found")
+    content, weights = _read_checkpoint(path, owner, map_location, "GDNTask")
+    hparams = content.get("hyper_parameters")
+    spec = hparams.get("network") if isinstance(hparams, dict) else None
+    init_args: dict[str, Any] = {}
+    if isinstance(spec, dict):
+        class_path = str(spec.get("class_path", ""))
+        if class_path and class_path.rsplit(".", 1)[-1] != GlobalDisparityNetwork.__name__:
+            raise ValueError(f"{owner}: {path} is not a GDNTask checkpoint: its network is {class_path}, not a "
+                             "GlobalDisparityNetwork")
+        init_args = dict(spec.get("init_args") or {})
+    first = weights.get("convs.0.weight")
+    if first is None or first.dim() != 4 or first.shape[0] != first.shape[1]:
+        raise ValueError(f"{owner}: {path} is not a GDNTask checkpoint: its network.* weights ({sorted(weights)[:3]}"
+                         " ...) are not those of a GlobalDisparityNetwork")
+    init_args.setdefault("num_disp", int(first.shape[0]))
+    init_args.setdefault("fc_bias", "fc.0.bias" in weights)
+    if precision is not None:
+        init_args["precision"] = precision
+    known = set(inspect.signature(GlobalDisparityNetwork.__init__).parameters) - {"self"}
+    unknown = sorted(set(init_args) - known)
+    if unknown:
+        raise ValueError(f"{owner}: {path} records network options {unknown} that GlobalDisparityNetwork does not "
+                         "take")
+    try:
+        network = GlobalDisparityNetwork(**init_args)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{owner}: {path} records a network configuration that does not build ({err})") from err
     load_weights(network, weights, f"the weights of {path}", owner)
-    return network
+    return network.eval()
 
 
 def build_network(network: MatchingNetwork | None = None, checkpoint: str | None = None,

@@ -16,13 +16,20 @@ happen per band, so no transformed copy of the whole volume is made. A volume wi
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 from typing import Any
 
 import torch
 from torch import Tensor
 
 from stereo_lightning.checks import check_cost_volume
-from stereo_lightning.models.gdn import OUT_OF_RANGE_COST, BorderMode, GlobalDisparityNetwork, write_gdn_input
+from stereo_lightning.models.gdn import (
+    OUT_OF_RANGE_COST,
+    BorderMode,
+    GlobalDisparityNetwork,
+    Precision,
+    write_gdn_input,
+)
 from stereo_lightning.postprocess.disparity import DisparitySelector
 
 __all__ = ["GDNSelector"]
@@ -72,6 +79,26 @@ class GDNSelector(DisparitySelector):
     def from_network(cls, network: GlobalDisparityNetwork, **options: Any) -> GDNSelector:
         """A selector around an existing (trained) network; ``options`` are the constructor's keyword arguments."""
         return cls(network, **options)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, map_location: str = "cpu", *, precision: Precision | None = "auto",
+                        **options: Any) -> GDNSelector:
+        """A selector around the network of a GDNTask checkpoint (:func:`~stereo_lightning.models.loading.load_gdn`).
+
+        Args:
+            path: the ``.ckpt`` file.
+            map_location: where the weights are loaded.
+            precision: the network's compute precision (``"auto"``: bfloat16 where the device runs it natively,
+                float32 elsewhere; ``None`` keeps the checkpoint's).
+            **options: the constructor's keyword arguments.
+
+        Raises:
+            FileNotFoundError: no such file.
+            ValueError: a truncated file or a checkpoint without a Global Disparity Network (naming the file).
+        """
+        from stereo_lightning.models.loading import load_gdn
+
+        return cls(load_gdn(path, map_location, precision=precision, owner="GDNSelector"), **options)
 
     @property
     def num_disp(self) -> int:

@@ -3,7 +3,8 @@
 :class:`PipelineTask` has no training step. Its network is injected (``class_path``), optionally with the weights of
 a :class:`~stereo_lightning.tasks.MatchingCostTask` checkpoint, or comes from the pretrained CNES MC-CNN weights
 (:func:`~stereo_lightning.models.loading.build_network`). Its post-processing is an injected
-:class:`~stereo_lightning.postprocess.StereoPipeline` whose every argument appears in the config.
+:class:`~stereo_lightning.postprocess.StereoPipeline` whose every argument appears in the config; ``gdn_checkpoint``
+makes a trained Global Disparity Network (a ``GDNTask`` checkpoint) the pipeline's disparity selector.
 ``predict`` returns one disparity map per pair at the size of the images on disk; ``test`` / ``validate`` score
 every pair on the ALL (every ground-truth pixel) and NOC (non-occluded) masks, log the means and a per-pair table,
 and print the table at the end of ``test``.
@@ -22,8 +23,11 @@ from torch import Tensor
 
 from stereo_lightning.checks import check_choice
 from stereo_lightning.metrics import BadPixelRate, D1Error, Density, EndPointError
-from stereo_lightning.models.loading import PretrainedName, build_network
+from stereo_lightning.models.gdn import Precision
+from stereo_lightning.models.loading import PretrainedName, build_network, load_gdn
 from stereo_lightning.models.matching.base import MatchingNetwork
+from stereo_lightning.postprocess.disparity import WinnerTakesAll
+from stereo_lightning.postprocess.gdn import GDNSelector
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 from stereo_lightning.postprocess.resize import batch_geometry, restore_original_size
 from stereo_lightning.reporting import format_metrics_table, pair_metrics, threshold_key, write_rows_json, write_text
@@ -45,6 +49,19 @@ class _DensityMetric(Density):
         super().update(pred, valid)
 
 
+def _gdn_selector(pipeline: StereoPipeline, checkpoint: str, precision: Precision | None) -> GDNSelector:
+    """The selector of ``gdn_checkpoint``, keeping the options of an injected :class:`GDNSelector`."""
+    current = pipeline.selector
+    if not isinstance(current, (WinnerTakesAll, GDNSelector)):
+        raise ValueError(f"{_FN}: give gdn_checkpoint or a custom pipeline.selector "
+                         f"({type(current).__name__}), not both")
+    network = load_gdn(checkpoint, "cpu", precision=precision, owner=_FN)
+    if isinstance(current, GDNSelector):
+        return GDNSelector(network, pad_cost=current.pad_cost, tile_rows=current.tile_rows, border=current.border,
+                           restrict_to_volume=current.restrict_to_volume)
+    return GDNSelector.from_network(network)
+
+
 class PipelineTask(StereoTask):
     """A matching-cost network + :class:`~stereo_lightning.postprocess.pipeline.StereoPipeline`, for test/predict.
 
@@ -63,6 +80,15 @@ class PipelineTask(StereoTask):
             :mod:`~stereo_lightning.postprocess.presets`); from Python e.g.
             ``StereoPipeline.preset("middlebury_accurate")``. Default: ``StereoPipeline()`` (the Middlebury fast
             parameters with the left-right check).
+        gdn_checkpoint: a ``GDNTask`` checkpoint (``.ckpt``): its Global Disparity Network
+            (:func:`~stereo_lightning.models.loading.load_gdn`) becomes the pipeline's selector on both views
+            (:class:`~stereo_lightning.postprocess.gdn.GDNSelector`: disparity = argmax, confidence = the sigmoid
+            output, which enables the confidence clause of the left-right check). A pipeline whose ``selector`` is
+            already a ``GDNSelector`` keeps its options (``border``, ``tile_rows``, ...) and gets the checkpoint's
+            network; another non-default selector is an error. Every pair's ``max_disp`` must be at most the
+            network's ``num_disp``.
+        gdn_precision: compute precision of that network: ``"auto"`` (bfloat16 where the CPU / GPU runs it
+            natively, else float32), ``"bf16"``, ``"fp32"``, or ``None`` for the checkpoint's setting.
         dtype: compute dtype of the network (``bfloat16`` is 2-3x faster on CPUs with AVX-512-BF16).
         chunk: disparities per decision-network step (accurate networks; bounds their memory).
         memory_budget_gb: memory a pair may use, in GiB; ``"auto"`` = free memory of the device; ``None`` = no check.
@@ -83,6 +109,8 @@ class PipelineTask(StereoTask):
         pretrained: PretrainedName | None = None,
         pretrained_path: str | None = None,
         pipeline: StereoPipeline | None = None,
+        gdn_checkpoint: str | None = None,
+        gdn_precision: Precision | None = "auto",
         dtype: Literal["float32", "bfloat16", "float16"] | None = None,
         chunk: int | None = None,
         memory_budget_gb: float | Literal["auto"] | None = "auto",
@@ -99,6 +127,9 @@ class PipelineTask(StereoTask):
             raise TypeError(f"{_FN}: pipeline must be a StereoPipeline (e.g. StereoPipeline.preset('mb_fast')), "
                             f"got {type(pipeline).__name__}")
         self.pipeline = pipeline if pipeline is not None else StereoPipeline()
+        self.gdn_checkpoint = gdn_checkpoint
+        if gdn_checkpoint is not None:
+            self.pipeline.selector = _gdn_selector(self.pipeline, gdn_checkpoint, gdn_precision)
         if dtype is not None:
             check_choice(dtype, tuple(_DTYPES), "dtype", _FN)
         self.compute_dtype = _DTYPES[dtype] if dtype is not None else None
@@ -155,6 +186,14 @@ class PipelineTask(StereoTask):
             raise ValueError(f"PipelineTask: batches hold one pair (images differ in size), got {left.shape[0]}")
         max_disp = int(torch.as_tensor(batch["max_disp"]).reshape(-1)[0])
         name = pair_id(batch)
+        selector = self.pipeline.selector
+        if isinstance(selector, GDNSelector) and max_disp > selector.num_disp:
+            source = self.gdn_checkpoint if self.gdn_checkpoint is not None else "pipeline.selector"
+            raise ValueError(
+                f"{_FN}: pair {name!r} has max_disp {max_disp} but the Global Disparity Network ({source}) scores "
+                f"num_disp={selector.num_disp}: use a network trained for at least {max_disp} disparities, or "
+                "leave this pair out (e.g. --data.include / --data.exclude)"
+            )
         return self.pipeline.run_network(self.network, left, right, max_disp, chunk=self.chunk,
                                          dtype=self.compute_dtype, memory_budget=self._budget(),
                                          stage_callback=self._stage_callback(name))
