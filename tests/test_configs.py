@@ -133,8 +133,14 @@ def run_predict_config(config: Path, spec: dict, tmp_path: Path) -> None:
         pytest.importorskip("mc_cnn", reason="the pretrained weights come from `pip install --no-deps mccnn==1.4.1`")
     manifest = fixtures.make_manifest(tmp_path / "manifest")
     out = tmp_path / "predictions"
+    extra = []
+    if "gdn_checkpoint" in spec["model"]["init_args"]:  # a pipeline with a GDN: a tiny random one
+        from tests.postprocess.gdn_checkpoint import save_gdn_checkpoint
+
+        gdn = save_gdn_checkpoint(tmp_path / "gdn.ckpt", num_disp=fixtures.FIXTURE_MAX_DISP)
+        extra = ["--model.gdn_checkpoint", str(gdn)]
     cli = main(["predict", "--config", str(config), "--data.manifest", str(manifest), "--output_dir", str(out),
-                "--trainer.accelerator=cpu", "--trainer.enable_progress_bar=false", "--trainer.logger=false"])
+                "--trainer.accelerator=cpu", "--trainer.enable_progress_bar=false", "--trainer.logger=false", *extra])
     assert cli.trainer.state.finished
     ids = cli.datamodule.pairs.ids
     assert ids

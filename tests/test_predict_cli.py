@@ -123,6 +123,84 @@ def test_kitti_pipeline_configs_predict(config: Path, tmp_path: Path, monkeypatc
         assert (out / "extra" / f"{frame}.png").is_file()
 
 
+GDN_CONFIG = ROOT / "configs" / "mb_mccnn_fast_gdn.yaml"
+
+
+def test_gdn_config_exact_form_writes_pfms_and_confidences(manifest: Path, tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """The documented commands of configs/mb_mccnn_fast_gdn.yaml, with a tiny GDN checkpoint made here."""
+    from stereo_lightning.postprocess import GDNSelector
+    from tests.postprocess.gdn_checkpoint import save_gdn_checkpoint
+
+    pytest.importorskip("mc_cnn", reason="the pretrained weights come from `pip install --no-deps mccnn==1.4.1`")
+    monkeypatch.chdir(tmp_path)  # logs/ go to the temporary folder
+    ckpt = save_gdn_checkpoint(tmp_path / "gdn.ckpt", num_disp=fixtures.FIXTURE_MAX_DISP + 2)
+    out = tmp_path / "out"
+    cli = main(["predict", "--config", str(GDN_CONFIG), "--model.gdn_checkpoint", str(ckpt),
+                "--data.manifest", str(manifest), "--output_dir", str(out)])
+    assert cli.trainer.state.finished
+    selector = cli.model.pipeline.selector
+    assert isinstance(selector, GDNSelector) and selector.num_disp == fixtures.FIXTURE_MAX_DISP + 2
+    ids = cli.datamodule.pairs.ids
+    assert len(ids) == 5
+    for pair_id in ids:
+        disp = read_pfm(out / f"{pair_id}.pfm")
+        assert disp.shape == fixtures.FIXTURE_SHAPE and np.isfinite(disp).all()
+        assert read_image(out / f"{pair_id}.png").shape == (*fixtures.FIXTURE_SHAPE, 3)
+        assert not (out / f"{pair_id}_conf.pfm").exists()
+    # The confidence map on request: the option of the config's last callback, the DisparityWriter.
+    conf_out = tmp_path / "conf"
+    main(["predict", "--config", str(GDN_CONFIG), "--model.gdn_checkpoint", str(ckpt),
+          "--data.manifest", str(manifest), "--data.include", "kit_a", "--output_dir", str(conf_out),
+          "--trainer.callbacks.init_args.confidence", "true"])
+    conf = read_pfm(conf_out / "kit_a_conf.pfm")
+    assert conf.shape == fixtures.FIXTURE_SHAPE and bool(((conf >= 0) & (conf <= 1)).all())
+    np.testing.assert_array_equal(read_pfm(conf_out / "kit_a.pfm"), read_pfm(out / "kit_a.pfm"))
+    capsys.readouterr()
+    main(["test", "--config", str(GDN_CONFIG), "--model.gdn_checkpoint", str(ckpt),
+          "--data.manifest", str(manifest), "--data.exclude", "no GT"])
+    printed = capsys.readouterr().out
+    assert "| pair | bad-1 | bad-2 |" in printed and "**mean**" in printed and "kit_a" in printed
+
+
+def test_gdn_config_print_config_shows_every_value(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["test", "--config", str(GDN_CONFIG), "--model.gdn_checkpoint", "x.ckpt", "--print_config"])
+    assert exit_info.value.code in (0, None)
+    printed = yaml.safe_load(capsys.readouterr().out)
+    model = printed["model"]["init_args"]
+    assert model["gdn_checkpoint"] == "x.ckpt" and model["gdn_precision"] == "auto"
+    assert model["pretrained"] == "mccnn_fast_mb" and model["network"] is None
+    args = model["pipeline"]["init_args"]
+    plain = yaml.safe_load((ROOT / "configs" / "mb_mccnn_fast.yaml").read_text())
+    for key, value in plain["model"]["init_args"]["pipeline"]["init_args"].items():  # the WTA config's pipeline
+        assert args[key] == value, key
+    assert args["selector"] is None  # installed from gdn_checkpoint
+    assert (args["tau_consistency"], args["tau_confidence"], args["tau_margin"], args["tau_mismatch"],
+            args["tau_comparison"]) == (1.1, 0.7, 0.1, 1.1, "strict")
+    writer = printed["trainer"]["callbacks"][-1]
+    assert writer["class_path"].endswith("DisparityWriter") and writer["init_args"]["confidence"] is False
+    assert printed["data"]["init_args"]["manifest"] == plain["data"]["init_args"]["manifest"]
+
+
+def test_gdn_config_errors(manifest: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A missing checkpoint and a GDN narrower than a scene's max_disp fail with the file / the scene named."""
+    from tests.postprocess.gdn_checkpoint import save_gdn_checkpoint
+
+    pytest.importorskip("mc_cnn", reason="the pretrained weights come from `pip install --no-deps mccnn==1.4.1`")
+    monkeypatch.chdir(tmp_path)
+    args = ["predict", "--config", str(GDN_CONFIG), "--data.manifest", str(manifest), "--data.include", "kit_a",
+            "--output_dir", str(tmp_path / "out"), "--trainer.logger=false"]
+    # The CLI reports a failed instantiation as a ValueError that quotes the task's message.
+    with pytest.raises(ValueError, match=r"gdn_middlebury\.ckpt not found.*--model\.gdn_checkpoint"):
+        main(args)
+    narrow = save_gdn_checkpoint(tmp_path / "narrow.ckpt", num_disp=fixtures.FIXTURE_MAX_DISP - 2)
+    with pytest.raises(ValueError, match=rf"pair 'kit_a' has max_disp {fixtures.FIXTURE_MAX_DISP}.*num_disp=6"):
+        main([*args, "--model.gdn_checkpoint", str(narrow)])
+    assert not (tmp_path / "out" / "kit_a.pfm").exists()
+
+
 # ------------------------------------------------------------------------------------------------- the writer
 def prediction(pair_id: str = "scene", shape: tuple[int, int] = (6, 9), seed: int = 0) -> dict:
     g = torch.Generator().manual_seed(seed)

@@ -55,7 +55,10 @@ def _gdn_selector(pipeline: StereoPipeline, checkpoint: str, precision: Precisio
     if not isinstance(current, (WinnerTakesAll, GDNSelector)):
         raise ValueError(f"{_FN}: give gdn_checkpoint or a custom pipeline.selector "
                          f"({type(current).__name__}), not both")
-    network = load_gdn(checkpoint, "cpu", precision=precision, owner=_FN)
+    try:
+        network = load_gdn(checkpoint, "cpu", precision=precision, owner=_FN)
+    except FileNotFoundError as err:
+        raise FileNotFoundError(f"{err}: pass a GDNTask checkpoint (--model.gdn_checkpoint <ckpt>)") from None
     if isinstance(current, GDNSelector):
         return GDNSelector(network, pad_cost=current.pad_cost, tile_rows=current.tile_rows, border=current.border,
                            restrict_to_volume=current.restrict_to_volume)
