@@ -10,7 +10,7 @@ import torch
 from stereo_lightning.models import MCCNNFast
 from stereo_lightning.models.gdn import OUT_OF_RANGE_COST, GlobalDisparityNetwork
 from stereo_lightning.models.loading import load_gdn
-from stereo_lightning.postprocess.disparity import DisparitySelector
+from stereo_lightning.postprocess.disparity import DisparitySelector, subpixel_refinement
 from stereo_lightning.postprocess.gdn import GDNSelector
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 from tests.postprocess.gdn_checkpoint import GDN_CLASS_PATH, save_gdn_checkpoint
@@ -156,3 +156,20 @@ def test_load_gdn_errors_name_the_file(tmp_path: Path) -> None:
     one_line_error(ValueError, tmp_path / "wrong.ckpt", "do not fit GlobalDisparityNetwork")
     with pytest.raises(ValueError, match=r"GDNSelector: .*truncated\.ckpt"):
         GDNSelector.from_checkpoint(truncated)
+
+
+def test_subpixel_uses_the_post_sgm_volume_not_the_gdn_scores() -> None:
+    sel = make_selector()
+    torch.manual_seed(2)
+    cost_l, cost_r = torch.rand(1, 12, 9, 20), torch.rand(1, 12, 9, 20)
+    image_l, image_r = torch.rand(1, 1, 9, 20), torch.rand(1, 1, 9, 20)
+    steps = {"left_right_check": False, "interpolate": False, "median": False, "bilateral": False}
+    gdn = StereoPipeline(selector=sel, **steps)(cost_l.clone(), None, image_l, image_r, 12)
+    wta = StereoPipeline(**steps)(cost_l.clone(), None, image_l, image_r, 12)
+    torch.testing.assert_close(gdn["cost_left"], wta["cost_left"])  # the SGM output, whatever the selector
+    assert not torch.allclose(gdn["cost_left"], cost_l)
+    selected, _ = sel(gdn["cost_left"])
+    torch.testing.assert_close(gdn["disp"], subpixel_refinement(selected, gdn["cost_left"]))
+    assert not torch.equal(gdn["disp"], selected)
+    both = StereoPipeline(selector=sel)(cost_l.clone(), cost_r.clone(), image_l, image_r, 12)
+    assert both["confidence"] is not None and both["labels"] is not None

@@ -16,12 +16,13 @@ from stereo_lightning.callbacks import DisparityWriter
 from stereo_lightning.data import StereoPairDataModule
 from stereo_lightning.io import read_image, read_pfm
 from stereo_lightning.losses import HingeLoss
-from stereo_lightning.models import MCCNNFast
-from stereo_lightning.postprocess import MemoryBudgetError, StereoPipeline
+from stereo_lightning.models import GlobalDisparityNetwork, MCCNNFast
+from stereo_lightning.postprocess import GDNSelector, MemoryBudgetError, StereoPipeline, WinnerTakesAll
 from stereo_lightning.postprocess.resize import restore_original_size
 from stereo_lightning.reporting import format_metrics_table, pair_metrics, write_rows_json
 from stereo_lightning.tasks import MatchingCostTask, PipelineTask
 from tests.data import fixtures
+from tests.postprocess.gdn_checkpoint import save_gdn_checkpoint
 
 
 def tiny_network(seed: int = 0) -> MCCNNFast:
@@ -213,3 +214,48 @@ def test_rows_json_is_strict_json(tmp_path: Path) -> None:
 
     assert json.loads(path.read_text(), parse_constant=reject) == [{"id": "a", "bad2_noc": None, "epe_all": 1.5,
                                                                     "n": 3}]
+
+
+# ------------------------------------------------------------------------------------------------- GDN selector
+def test_gdn_checkpoint_becomes_the_selector_of_both_views(manifest: Path, tmp_path: Path) -> None:
+    ckpt = save_gdn_checkpoint(tmp_path / "gdn.ckpt", num_disp=fixtures.FIXTURE_MAX_DISP, seed=1)
+    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"),
+                        gdn_checkpoint=str(ckpt))
+    selector = task.pipeline.selector
+    assert isinstance(selector, GDNSelector) and selector.network.precision == "auto"
+    data = StereoPairDataModule(manifest=str(manifest), include="kit_a")
+    prediction = trainer(tmp_path).predict(task, datamodule=data)[0]
+    assert prediction["confidence"] is not None and prediction["confidence"].shape == (1, *fixtures.FIXTURE_SHAPE)
+    # The same chain by hand: the checkpoint's selector in the same pipeline.
+    reference = StereoPipeline.preset("middlebury_fast", selector=GDNSelector.from_checkpoint(ckpt))
+    sample = data.pairs[0]
+    out = reference.run_network(task.network, sample["left"][None], sample["right"][None], sample["max_disp"])
+    torch.testing.assert_close(prediction["disp"], out["disp"][0])
+    torch.testing.assert_close(prediction["confidence"], out["confidence"][0])
+    assert PipelineTask(network=tiny_network(), gdn_checkpoint=str(ckpt), gdn_precision="fp32") \
+        .pipeline.selector.network.precision == "fp32"  # type: ignore[union-attr]
+
+
+def test_gdn_checkpoint_keeps_an_injected_selector_s_options(tmp_path: Path) -> None:
+    ckpt = save_gdn_checkpoint(tmp_path / "gdn.ckpt", num_disp=10)
+    injected = GDNSelector(GlobalDisparityNetwork(4), border="extend", tile_rows=3, restrict_to_volume=False)
+    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline(selector=injected), gdn_checkpoint=str(ckpt))
+    selector = task.pipeline.selector
+    assert isinstance(selector, GDNSelector) and selector.num_disp == 10
+    assert (selector.border, selector.tile_rows, selector.restrict_to_volume) == ("extend", 3, False)
+
+    class Custom(WinnerTakesAll):
+        pass
+
+    with pytest.raises(ValueError, match="gdn_checkpoint or a custom pipeline.selector"):
+        PipelineTask(network=tiny_network(), pipeline=StereoPipeline(selector=Custom()), gdn_checkpoint=str(ckpt))
+    with pytest.raises(FileNotFoundError, match="missing.ckpt not found"):
+        PipelineTask(network=tiny_network(), gdn_checkpoint=str(tmp_path / "missing.ckpt"))
+
+
+def test_a_gdn_narrower_than_a_pair_fails_naming_it(manifest: Path, tmp_path: Path) -> None:
+    ckpt = save_gdn_checkpoint(tmp_path / "gdn.ckpt", num_disp=fixtures.FIXTURE_MAX_DISP - 1)
+    task = PipelineTask(network=tiny_network(), gdn_checkpoint=str(ckpt))
+    data = StereoPairDataModule(manifest=str(manifest), include="pfm_b")
+    with pytest.raises(ValueError, match=rf"pair 'pfm_b' has max_disp {fixtures.FIXTURE_MAX_DISP}.*gdn\.ckpt"):
+        trainer(tmp_path).predict(task, datamodule=data)

@@ -52,7 +52,7 @@ class _DensityMetric(Density):
 def _gdn_selector(pipeline: StereoPipeline, checkpoint: str, precision: Precision | None) -> GDNSelector:
     """The selector of ``gdn_checkpoint``, keeping the options of an injected :class:`GDNSelector`."""
     current = pipeline.selector
-    if not isinstance(current, (WinnerTakesAll, GDNSelector)):
+    if type(current) is not WinnerTakesAll and not isinstance(current, GDNSelector):
         raise ValueError(f"{_FN}: give gdn_checkpoint or a custom pipeline.selector "
                          f"({type(current).__name__}), not both")
     try:
