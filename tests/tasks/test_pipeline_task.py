@@ -247,9 +247,9 @@ def test_gdn_checkpoint_keeps_an_injected_selector_s_options(tmp_path: Path) -> 
     class Custom(WinnerTakesAll):
         pass
 
-    with pytest.raises(ValueError, match="gdn_checkpoint or a custom pipeline.selector"):
+    with pytest.raises(ValueError, match=r"gdn_checkpoint or a custom pipeline\.selector"):
         PipelineTask(network=tiny_network(), pipeline=StereoPipeline(selector=Custom()), gdn_checkpoint=str(ckpt))
-    with pytest.raises(FileNotFoundError, match="missing.ckpt not found"):
+    with pytest.raises(FileNotFoundError, match=r"missing\.ckpt not found"):
         PipelineTask(network=tiny_network(), gdn_checkpoint=str(tmp_path / "missing.ckpt"))
 
 
