@@ -18,7 +18,6 @@ from stereo_lightning.postprocess import (
     winner_takes_all,
 )
 
-CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 OFF = {"sgm": False, "left_right_check": False, "interpolate": False, "subpixel": False, "median": False,
        "bilateral": False}
 
@@ -284,7 +283,7 @@ def test_run_network_matches_forward_and_reports_stages() -> None:
                            memory_budget="auto")
     assert out["disp"].shape == (1, 1, 12, 30)
     timings = out["timings"]
-    assert list(timings)[0] == "cost_volume" and timings["total"] >= timings["sgm"] > 0
+    assert next(iter(timings)) == "cost_volume" and timings["total"] >= timings["sgm"] > 0
     assert set(timings) - {"total"} <= set(STAGES)
     assert {"sgm", "selection", "left_right", "interpolation", "subpixel", "median", "bilateral"} <= set(timings)
     starts = [s for s, t in seen if t is None]
@@ -330,7 +329,7 @@ def test_run_network_input_errors() -> None:
         pipe.run_network(rgb_net, torch.rand(1, 2, 8, 9), torch.rand(1, 2, 8, 9), 4)
 
 
-@CUDA
+@pytest.mark.gpu
 def test_pipeline_runs_on_cuda_like_on_cpu() -> None:
     left, right = shifted_texture(12, 30, 3)
     net = tiny_network()

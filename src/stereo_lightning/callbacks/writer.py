@@ -50,7 +50,7 @@ def commit_files(files: Sequence[tuple[Path, Callable[[Path], Any]]]) -> list[Pa
             staged.append((current, target))
             current = None
         mode = 0o666 & ~_umask()
-        for tmp, target in staged:
+        for tmp, _ in staged:
             os.chmod(tmp, mode)  # temporary files are private (0600); outputs get the usual permissions
         for tmp, target in staged:
             os.replace(tmp, target)
@@ -152,7 +152,8 @@ class DisparityWriter(BasePredictionWriter):
             if not hasattr(pl_module, "return_cost_volume"):
                 raise TypeError(f"DisparityWriter(cost_volume=True): {type(pl_module).__name__} cannot return cost "
                                 "volumes (use PipelineTask)")
-            pl_module.return_cost_volume = True
+            # nn.Module.__setattr__ is annotated for tensors and modules only; this is a plain flag.
+            pl_module.return_cost_volume = True  # type: ignore[assignment]
 
     def files_for(self, prediction: dict[str, Any]) -> list[tuple[Path, Callable[[Path], Any]]]:
         """The ``(target, writer)`` list of one prediction (see the class docstring)."""

@@ -1,4 +1,4 @@
-"""Patch training data modules: the typed base :class:`PatchDataModule` and the name-based :class:`PatchPairDataModule`.
+"""Patch training data modules: the typed base :class:`PatchDataModule` and the full-image :class:`ValidationPairs`.
 
 :class:`PatchDataModule` trains a matching-cost network on MC-CNN patch pairs and validates it on full images. A
 subclass per benchmark (:mod:`stereo_lightning.data.datamodules.benchmarks`) fixes the dataset class and its
@@ -35,14 +35,12 @@ from stereo_lightning.data.patch_builder import (
     read_patch_file_info,
 )
 from stereo_lightning.data.patches import PatchPairDataset
-from stereo_lightning.data.registry import get_entry, make_dataset
+from stereo_lightning.data.registry import make_dataset
 from stereo_lightning.data.samplers import EpochShuffleSampler
 from stereo_lightning.data.transforms import BottomCrop, CenterCrop, Compose, ToChannels
 
-_RESERVED_OPTIONS = ("split", "ids", "channels", "val_fraction", "split_seed")
 
-
-class ValidationPairs(Dataset):
+class ValidationPairs(Dataset[Any]):
     """Full validation pairs of a stereo dataset: a subset, bottom / centre cropped, in the requested channels.
 
     Args:
@@ -56,7 +54,7 @@ class ValidationPairs(Dataset):
 
     def __init__(
         self,
-        dataset: Dataset,
+        dataset: Dataset[Any],
         indices: Sequence[int] | None = None,
         crop_bottom: int | None = None,
         crop: tuple[int, int] | None = None,
@@ -85,7 +83,7 @@ class ValidationPairs(Dataset):
         return self.transform(sample)
 
 
-def _dataset_ids(dataset: Dataset) -> list[str]:
+def _dataset_ids(dataset: Dataset[Any]) -> list[str]:
     ids = getattr(dataset, "ids", None)
     if ids is not None:
         return [str(i) for i in ids]
@@ -157,7 +155,7 @@ class PatchDataModule(LightningDataModule):
         in_memory: workers keep whole images in memory (fast) instead of reading windows from the file.
     """
 
-    dataset_class: ClassVar[type[Dataset] | None] = None
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = None
     dataset_name: ClassVar[str] = "dataset"
     augmentation_preset: ClassVar[AugmentationPreset] = "kitti"
     bottom_crop: ClassVar[int | None] = None
@@ -231,8 +229,8 @@ class PatchDataModule(LightningDataModule):
         self._max_disp_override = max_disp
         self.in_memory = in_memory
 
-        self._splits: tuple[Dataset, Dataset] | None = None
-        self._train_sets: list[Dataset] | None = None
+        self._splits: tuple[Dataset[Any], Dataset[Any]] | None = None
+        self._train_sets: list[Dataset[Any]] | None = None
         self._fingerprint: str | None = None
         self._max_disp: int | None = None
         self.train_set: PatchPairDataset | None = None
@@ -252,7 +250,7 @@ class PatchDataModule(LightningDataModule):
         """The dataset's own constructor arguments (subclasses return their typed ``__init__`` options)."""
         return {}
 
-    def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset:
+    def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset[Any]:
         """The main dataset with this module's channels and split options (``ids`` override ``split``)."""
         if self.dataset_class is None:
             raise TypeError(f"{type(self).__name__}: no dataset_class; use a benchmark data module")
@@ -260,10 +258,10 @@ class PatchDataModule(LightningDataModule):
                                   val_fraction=self.val_fraction, split_seed=self.split_seed,
                                   **self.dataset_kwargs())
 
-    def _make(self, split: Literal["all", "train", "val"], ids: list[str] | None = None) -> Dataset:
+    def _make(self, split: Literal["all", "train", "val"], ids: list[str] | None = None) -> Dataset[Any]:
         return self.make_dataset(split, ids)
 
-    def split_datasets(self) -> tuple[Dataset, Dataset]:
+    def split_datasets(self) -> tuple[Dataset[Any], Dataset[Any]]:
         """The main dataset's ``(train, val)`` datasets (created once)."""
         if self._splits is None:
             if self.train_ids is None and self.requested_val_ids is None:
@@ -284,8 +282,8 @@ class PatchDataModule(LightningDataModule):
                 self._splits = (train, val)
         return self._splits
 
-    def _extra_datasets(self, val_ids: set[str]) -> list[Dataset]:
-        extras: list[Dataset] = []
+    def _extra_datasets(self, val_ids: set[str]) -> list[Dataset[Any]]:
+        extras: list[Dataset[Any]] = []
         for manifest in self.extra_manifests:
             if not Path(manifest).exists():
                 if self.skip_missing_extra:
@@ -305,14 +303,15 @@ class PatchDataModule(LightningDataModule):
             extras.append(ds)
         return extras
 
-    def train_datasets(self) -> list[Dataset]:
+    def train_datasets(self) -> list[Dataset[Any]]:
         """Datasets whose images go into the patch file: the training split, then the extra manifests."""
         if self._train_sets is None:
             train, val = self.split_datasets()
             self._train_sets = [train, *self._extra_datasets(set(_dataset_ids(val)))]
         return self._train_sets
 
-    def _crops(self) -> list[int | None]:
+    def train_crops(self) -> list[int | None]:
+        """The bottom crop of each of :meth:`train_datasets` (``crop_bottom`` for the main one, none for extras)."""
         return [self.crop_bottom] + [None] * (len(self.train_datasets()) - 1)
 
     @property
@@ -320,7 +319,7 @@ class PatchDataModule(LightningDataModule):
         """Fingerprint of the patch file for the current datasets and options."""
         if self._fingerprint is None:
             self._fingerprint = patch_file_fingerprint(self.train_datasets(), channels=self.channels,
-                                                       crop_bottom=self._crops())
+                                                       crop_bottom=self.train_crops())
         return self._fingerprint
 
     @property
@@ -342,7 +341,7 @@ class PatchDataModule(LightningDataModule):
     def build_patches(self, force: bool = False, progress: bool = True) -> Path:
         """Build (or reuse, unless ``force``) the patch file of :meth:`train_datasets` at :attr:`patch_path`."""
         return build_patch_file(self.train_datasets(), self.patch_path, channels=self.channels,
-                                crop_bottom=self._crops(), force=force, progress=progress)
+                                crop_bottom=self.train_crops(), force=force, progress=progress)
 
     def prepare_data(self) -> None:
         """Build (or reuse) the patch file; Lightning calls this on one process per node before ``setup``."""
@@ -372,7 +371,7 @@ class PatchDataModule(LightningDataModule):
         return ValidationPairs(val, range(n), crop_bottom=self.crop_bottom, crop=self.val_crop,
                                channels=self.channels)
 
-    def train_dataloader(self) -> DataLoader:
+    def train_dataloader(self) -> DataLoader[Any]:
         """Shuffled patch triplets, ``batch_size`` positions per batch (dicts of ``(B, C, p, p)`` tensors)."""
         if self.train_set is None:
             self.setup("fit")
@@ -386,7 +385,7 @@ class PatchDataModule(LightningDataModule):
         return DataLoader(self.train_set, batch_size=self.batch_size, sampler=sampler, num_workers=self.num_workers,
                           persistent_workers=self.num_workers > 0)
 
-    def val_dataloader(self) -> DataLoader:
+    def val_dataloader(self) -> DataLoader[Any]:
         """Full validation pairs, one :class:`~stereo_lightning.types.StereoSample` per batch."""
         if self.val_set is None:
             self.val_set = self._validation_pairs()
@@ -426,59 +425,6 @@ class PatchDataModule(LightningDataModule):
         return self._max_disp
 
 
-class PatchPairDataModule(PatchDataModule):
-    """:class:`PatchDataModule` of a dataset given by its registry name and a dict of options.
-
-    The programmatic form (and the one of the ``build-patches`` tool); configs use the benchmark classes of
-    :mod:`stereo_lightning.data.datamodules.benchmarks`, whose options are typed and shown by ``--print_config``.
-
-    Args:
-        dataset: registry name (``kitti2012``, ``kitti2015``, ``middeval3``, ``middlebury2014``,
-            ``middlebury_legacy``, ``eth3d``, ``manifest``, ``synthetic``) or ``"package.module.ClassName"``.
-        root: dataset root (for ``manifest``: the JSON file).
-        dataset_options: extra constructor arguments of the dataset.
-        **kwargs: the :class:`PatchDataModule` arguments.
-    """
-
-    def __init__(
-        self,
-        dataset: str = "synthetic",
-        root: str | None = None,
-        dataset_options: dict[str, Any] | None = None,
-        **kwargs: Any,
-    ) -> None:
-        """See the class docstring."""
-        get_entry(dataset)  # fail early on an unknown name
-        options = dict(dataset_options or {})
-        reserved = sorted(set(options) & set(_RESERVED_OPTIONS))
-        if reserved:
-            raise ValueError(f"dataset_options: {reserved} are set by the data module's own arguments")
-        self.dataset_name = dataset  # type: ignore[misc]  # the instance's name shadows the class attribute
-        self.dataset_options = options
-        super().__init__(root, **kwargs)
-
-    def default_crop_bottom(self) -> int | None:
-        """The registry's bottom crop of the dataset name."""
-        from stereo_lightning.data.registry import default_crop_bottom
-
-        return default_crop_bottom(self.dataset_name)
-
-    def default_augmentation(self) -> PatchAugmentation:
-        """The registry's augmentation preset of the dataset name."""
-        from stereo_lightning.data.registry import default_augmentation
-
-        return default_augmentation(self.dataset_name)
-
-    def dataset_kwargs(self) -> dict[str, Any]:
-        """The ``dataset_options`` given."""
-        return dict(self.dataset_options)
-
-    def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset:
-        """The dataset resolved through the registry (``None`` options dropped, as :func:`make_dataset`)."""
-        return make_dataset(self.dataset_name, self.root, split=split, ids=ids, channels=self.channels,
-                            val_fraction=self.val_fraction, split_seed=self.split_seed, **self.dataset_options)
-
-
 def default_patch_path(dataset: str, fingerprint: str, folder: str | Path = "data/patches") -> Path:
     """``<folder>/<dataset>_<fingerprint[:8]>.h5``, with the dataset name made file-system safe."""
     safe = re.sub(r"[^A-Za-z0-9_-]+", "_", dataset).strip("_") or "dataset"
@@ -488,7 +434,6 @@ def default_patch_path(dataset: str, fingerprint: str, folder: str | Path = "dat
 __all__ = [
     "AugmentationPreset",
     "PatchDataModule",
-    "PatchPairDataModule",
     "ValidationPairs",
     "default_patch_path",
     "preset_augmentation",

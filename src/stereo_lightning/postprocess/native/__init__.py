@@ -2,11 +2,12 @@
 
 The tensor implementations in :mod:`stereo_lightning.postprocess` are the reference and run on every device;
 these kernels are a faster CPU path for the steps whose tensor form is a long chain of small ops (the SGM
-recursion, and CBCA's per-disparity prefix sums). They are built from the C sources next to this file with ``cc -O3 -march=native -fopenmp`` into
-``$STEREO_LIGHTNING_CACHE`` (default ``~/.cache/stereo_lightning``), keyed by the source, the compiler flags and
-the CPU, so a cache shared between machines never runs code built for another CPU. Where no compiler is found,
-the build fails, or ``STEREO_LIGHTNING_NATIVE=0`` is set, :func:`available` is ``False`` and callers use the
-tensor code (``backend="auto"``); asking for ``backend="native"`` then raises with the reason.
+recursion, and CBCA's per-disparity prefix sums). They are built from the C sources next to this file with
+``cc -O3 -march=native -fopenmp`` into ``$STEREO_LIGHTNING_CACHE`` (default ``~/.cache/stereo_lightning``), keyed
+by the source, the compiler flags and the CPU, so a cache shared between machines never runs code built for another
+CPU. Where no compiler is found, the build fails, or ``STEREO_LIGHTNING_NATIVE=0`` is set, :func:`available` is
+``False`` and callers use the tensor code (``backend="auto"``); asking for ``backend="native"`` then raises with
+the reason.
 """
 
 from __future__ import annotations
@@ -24,7 +25,9 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-__all__ = ["NativeUnavailableError", "available", "cbca", "cbca_arms", "sgm4", "unavailable_reason"]
+from stereo_lightning.checks import BACKENDS, check_choice
+
+__all__ = ["NativeUnavailableError", "available", "cbca", "cbca_arms", "sgm4", "unavailable_reason", "use_native"]
 
 _SOURCES = ("sgm.c", "cbca.c")
 _FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
@@ -109,6 +112,24 @@ def _load() -> ctypes.CDLL | None:
 def available() -> bool:
     """Whether the native kernels are built and loaded (builds them on the first call)."""
     return _load() is not None
+
+
+def use_native(backend: str, cost: Tensor, fn: str) -> bool:
+    """Whether ``backend`` runs the native kernel on ``cost``: ``"native"``, or ``"auto"`` where it applies and builds.
+
+    Args:
+        backend: ``"auto"``, ``"torch"`` or ``"native"``.
+        cost: the ``(B, D, H, W)`` volume (the kernels take float32 CPU volumes).
+        fn: the public function, for the messages.
+
+    Raises:
+        ValueError: an unknown ``backend``, or ``"native"`` for a volume that is not float32 on the CPU.
+    """
+    check_choice(backend, BACKENDS, "backend", fn)
+    applies = cost.device.type == "cpu" and cost.dtype == torch.float32
+    if backend == "native" and not applies:
+        raise ValueError(f"{fn}: backend='native' needs a float32 CPU volume, got {cost.dtype} on {cost.device}")
+    return backend == "native" or (backend == "auto" and applies and available())
 
 
 def unavailable_reason() -> str | None:
