@@ -13,6 +13,7 @@ from stereo_lightning.models.loading import load_gdn
 from stereo_lightning.postprocess.disparity import DisparitySelector, subpixel_refinement
 from stereo_lightning.postprocess.gdn import GDNSelector
 from stereo_lightning.postprocess.pipeline import StereoPipeline
+from stereo_lightning.tasks.gdn import GDNTask
 from tests.postprocess.gdn_checkpoint import GDN_CLASS_PATH, save_gdn_checkpoint
 
 D = 16
@@ -118,6 +119,9 @@ def test_from_checkpoint_rebuilds_the_network(tmp_path: Path) -> None:
     for key, value in reference.state_dict().items():
         torch.testing.assert_close(sel.network.state_dict()[key], value, rtol=0, atol=0)
     assert load_gdn(ckpt, precision="fp32").precision == "fp32"
+    # The contract of the training task: its own loader rebuilds the same network.
+    task = GDNTask.load_from_checkpoint(ckpt, map_location="cpu")
+    torch.testing.assert_close(task.network.state_dict(), sel.network.state_dict(), rtol=0, atol=0)
     # A checkpoint of a task built from Python records no architecture: the weights give num_disp.
     bare = save_gdn_checkpoint(tmp_path / "bare.ckpt", num_disp=10, record_network=False)
     assert load_gdn(bare).num_disp == 10
