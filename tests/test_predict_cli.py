@@ -228,6 +228,10 @@ def test_writer_plain_layout(tmp_path: Path) -> None:
     assert cost.dtype == np.float16 and cost.shape == (12, 6, 9)
     assert read_image(tmp_path / "scene.png")[0, :2].max() == 0  # holes are black
     assert (tmp_path / "scene.pfm").stat().st_mode & 0o044  # not private like a temporary file
+    # A prediction without confidence (winner-takes-all) writes no confidence file and warns once.
+    with pytest.warns(UserWarning, match="'other' has no confidence map"):
+        names = {p.name for p in writer.write_prediction({**pred, "id": "other", "confidence": None})}
+    assert "other_conf.pfm" not in names and "other.pfm" in names
 
 
 def test_writer_submission_layouts(tmp_path: Path) -> None:

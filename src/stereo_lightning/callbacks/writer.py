@@ -12,6 +12,7 @@ from typing import Any, Literal
 import numpy as np
 from lightning.pytorch import LightningModule, Trainer
 from lightning.pytorch.callbacks import BasePredictionWriter
+from lightning.pytorch.utilities import rank_zero_warn
 from torch import Tensor
 
 from stereo_lightning.io import write_image, write_kitti_disparity, write_pfm
@@ -111,7 +112,9 @@ class DisparityWriter(BasePredictionWriter):
         pfm: write ``<id>.pfm`` (plain layout / extras).
         color: write the colourised ``<id>.png``.
         kitti_png: write ``<id>_disp16.png`` (plain layout / extras).
-        confidence: write ``<id>_conf.pfm`` when the prediction has a confidence.
+        confidence: write ``<id>_conf.pfm`` when the prediction has a confidence (the selector's, e.g. the Global
+            Disparity Network's sigmoid output, in ``[0, 1]``); a warning says so once when it has none
+            (winner-takes-all).
         cost_volume: write ``<id>_cost.npy`` (asks the task for its left post-SGM volume; large).
         method_name: MiddEval3 method name (``disp0<name>.pfm``, ``time<name>.txt``), letters and digits.
         colormap: OpenCV colormap name of the colour image.
@@ -145,6 +148,7 @@ class DisparityWriter(BasePredictionWriter):
         self.colormap = colormap
         #: Paths written so far (all pairs of this run).
         self.written: list[Path] = []
+        self._warned_no_confidence = False
 
     def on_predict_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
         """Ask the task for cost volumes when they are to be saved."""
@@ -184,6 +188,10 @@ class DisparityWriter(BasePredictionWriter):
             files.append((extra / f"{pair_id}_disp16.png",
                           lambda p: write_kitti_disparity(p, np.where(holes, 0.0, disp), ~holes)))
         conf = prediction.get("confidence")
+        if self.confidence and conf is None and not self._warned_no_confidence:
+            self._warned_no_confidence = True
+            rank_zero_warn(f"DisparityWriter(confidence=True): pair {pair_id!r} has no confidence map (the selector "
+                           "gives none, e.g. winner-takes-all); no <id>_conf.pfm is written")
         if self.confidence and conf is not None:
             conf_map = np.nan_to_num(_map(conf, "confidence", pair_id), nan=0.0).astype(np.float32)
             files.append((extra / f"{pair_id}_conf.pfm", lambda p: write_pfm(p, conf_map)))
