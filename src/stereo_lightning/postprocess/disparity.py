@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
 from typing import Any, Literal
 
 import torch
@@ -75,8 +76,9 @@ THRESHOLD_COMPARISONS: tuple[str, ...] = ("strict", "inclusive")
 #: ``<=`` / ``>=``, as keyword arguments of :func:`left_right_labels`, :class:`LeftRightCheck` and
 #: :class:`~stereo_lightning.postprocess.pipeline.StereoPipeline`. The defaults are the code's (1.1, 0.7, 0.1, 1.1,
 #: strict).
-PAPER_THRESHOLDS: dict[str, Any] = {"tau_consistency": 1.0, "tau_confidence": 0.7, "tau_margin": 0.1,
-                                    "tau_mismatch": 1.0, "tau_comparison": "inclusive"}
+PAPER_THRESHOLDS: Mapping[str, Any] = MappingProxyType({"tau_consistency": 1.0, "tau_confidence": 0.7,
+                                                        "tau_margin": 0.1, "tau_mismatch": 1.0,
+                                                        "tau_comparison": "inclusive"})
 
 
 def _check_disp(disp: Tensor, name: str, fn: str) -> None:
