@@ -102,7 +102,7 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
     """Bad-N of SGBM and of the Middlebury fast pipeline with WTA, GDN and GDN + confidence refinement.
 
     Args:
-        matching: the matching network's checkpoint.
+        matching: the matching network's checkpoint (or a pretrained name such as ``mccnn_fast_mb``).
         gdn: the GDN's checkpoint.
         pairs: a dataset of pairs with ground truth.
         output_dir: folder of the per-pair pictures.
@@ -113,12 +113,14 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
     """
     from stereo_lightning.io import write_image
     from stereo_lightning.metrics.functional import bad_pixel_rate
-    from stereo_lightning.models.loading import build_network, load_gdn
+    from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network, load_gdn
     from stereo_lightning.postprocess.gdn import GDNSelector
     from stereo_lightning.postprocess.pipeline import StereoPipeline
     from stereo_lightning.tools.sgbm import sgbm_disparity
 
-    network = build_network(None, matching, None, None, owner="quickstart").eval()
+    pretrained = matching if matching in PRETRAINED_NAMES else None
+    network = build_network(None, None if pretrained else matching, pretrained, None,  # type: ignore[arg-type]
+                            owner="quickstart").eval()
     selector = GDNSelector.from_network(load_gdn(gdn))
     pipelines = {
         "wta": StereoPipeline.preset("middlebury_fast"),
