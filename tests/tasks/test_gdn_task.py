@@ -78,8 +78,8 @@ def test_gdn_task_learns_and_validates(tmp_path: Path) -> None:
     after = task.network(test["cost"])["log_prob"].argmax(1)
     accuracy = float(((after.float() - test["disp"]).abs() <= 1).float().mean())
     assert accuracy > 0.9 > float(((before.float() - test["disp"]).abs() <= 1).float().mean())
-    for key in ("train/loss", "train/nll", "train/bce", "train/label_rate", "train/acc1", "val/bad", "val/wta_bad",
-                "val/epe", "val/wta_epe", "val/ece"):
+    for key in ("train/loss", "train/nll", "train/bce", "train/label_rate", "train/acc1", "val/bad", "val/bad2",
+                "val/wta_bad", "val/wta_bad2", "val/epe", "val/wta_epe", "val/ece"):
         assert key in metrics, key
     # winner-takes-all of the validation volume is wrong exactly on the 4 x 20 block raised at plane 7
     assert float(metrics["val/wta_bad"]) == pytest.approx(100.0 * 80 / 320, abs=1e-4)

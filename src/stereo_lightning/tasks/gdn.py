@@ -101,7 +101,7 @@ class GDNTask(StereoTask):
         self.thresholds = sorted({self.val_threshold, *(float(t) for t in extra_thresholds)})
         metrics: dict[str, Any] = {"bad": BadPixelRate(self.val_threshold)}
         for t in self.thresholds:
-            metrics[f"bad{threshold_key(t)}"] = BadPixelRate(t)
+            metrics[threshold_key(t)] = BadPixelRate(t)
         metrics["epe"] = EndPointError()
         self.configure_metrics(metrics, stages=("val",))
         # The same metrics for winner-takes-all, logged as val/wta_<name> by log_stage_metrics("val").
