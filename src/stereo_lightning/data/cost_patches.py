@@ -60,10 +60,11 @@ from torch import Tensor
 from torch.utils.data import Dataset
 
 from stereo_lightning.data.patch_builder import (
-    _fsync_dir,
-    _fsync_file,
-    _hash_value,
     dataset_fingerprint,
+    fsync_dir,
+    fsync_file,
+    hash_value,
+    hdf5_file_status,
     training_positions,
 )
 from stereo_lightning.models.gdn import OUT_OF_RANGE_COST
@@ -114,7 +115,7 @@ COMPRESSIONS = ("lzf", "gzip", None)
 def network_fingerprint(network: torch.nn.Module) -> str:
     """SHA-256 of a network's class and every tensor of its ``state_dict`` (weights and buffers)."""
     h = hashlib.sha256(f"{type(network).__module__}.{type(network).__qualname__}".encode())
-    _hash_value(h, dict(network.state_dict()))
+    hash_value(h, dict(network.state_dict()))
     return h.hexdigest()
 
 
@@ -251,9 +252,9 @@ def _temporary(path: Path) -> Path:
 
 
 def _commit(tmp: Path, out: Path) -> None:
-    _fsync_file(tmp)
+    fsync_file(tmp)
     os.replace(tmp, out)
-    _fsync_dir(out.parent)
+    fsync_dir(out.parent)
 
 
 def image_shard(
@@ -406,23 +407,14 @@ def cost_patch_file_status(path: str | os.PathLike[str], fingerprint: str | None
         gone), ``"stale"`` (other fingerprint or format version) or ``"current"``.
     """
     p = Path(path)
-    if not p.is_file():
-        return "missing"
-    try:
-        with h5py.File(p, "r") as f:
-            if not bool(f.attrs.get("complete", False)):
-                return "incomplete"
-            if int(f.attrs.get("format_version", -1)) != FORMAT_VERSION:
-                return "stale"
-            stored = str(f.attrs.get("fingerprint", ""))
-            if fingerprint is not None and stored != fingerprint:
-                return "stale"
-            parts = shard_dir(p, stored)
-            if not all(shard_path(parts, k).is_file() for k in range(int(f.attrs["num_images"]))):
-                return "incomplete"
-    except (OSError, KeyError, ValueError):
-        return "unreadable"
-    return "current"
+
+    def shards_present(f: h5py.File) -> str | None:
+        parts = shard_dir(p, str(f.attrs.get("fingerprint", "")))
+        if not all(shard_path(parts, k).is_file() for k in range(int(f.attrs["num_images"]))):
+            return "incomplete"
+        return None
+
+    return hdf5_file_status(p, fingerprint, FORMAT_VERSION, shards_present)
 
 
 def read_cost_patch_info(path: str | os.PathLike[str]) -> dict[str, Any]:

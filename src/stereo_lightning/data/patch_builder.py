@@ -43,7 +43,7 @@ import json
 import os
 import re
 import socket
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -174,7 +174,8 @@ def training_positions(disp: Tensor, mask: Tensor | None = None, image_index: in
 # --------------------------------------------------------------------------------------------------------------
 
 
-def _hash_value(h: Any, value: Any) -> None:
+def hash_value(h: Any, value: Any) -> None:
+    """Feed ``value`` into the hash ``h``: tensors and arrays by content, lists and dicts by item, others by repr."""
     if isinstance(value, Tensor):
         t = value.detach().cpu().contiguous()
         h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
@@ -185,11 +186,11 @@ def _hash_value(h: Any, value: Any) -> None:
     elif isinstance(value, dict):
         for key in sorted(value, key=str):
             h.update(f"K{key}".encode())
-            _hash_value(h, value[key])
+            hash_value(h, value[key])
     elif isinstance(value, (list, tuple)):
         h.update(f"L{len(value)}".encode())
         for item in value:
-            _hash_value(h, item)
+            hash_value(h, item)
     else:
         h.update(f"V{type(value).__name__}:{value!r}".encode())
 
@@ -224,7 +225,7 @@ def dataset_fingerprint(dataset: Dataset[Any]) -> str:
     n = len(dataset)  # type: ignore[arg-type]
     h.update(f"{type(dataset).__module__}.{type(dataset).__qualname__}:{n}".encode())
     for i in range(n):
-        _hash_value(h, dataset[i])
+        hash_value(h, dataset[i])
     return f"content:{h.hexdigest()}"
 
 
@@ -272,16 +273,19 @@ def _combine_fingerprints(fingerprints: list[str], channels: int, crops: list[in
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 
-def patch_file_status(path: str | os.PathLike[str], fingerprint: str | None = None) -> str:
-    """State of a patch file on disk.
+def hdf5_file_status(path: str | os.PathLike[str], fingerprint: str | None, format_version: int,
+                     check: Callable[[h5py.File], str | None] | None = None) -> str:
+    """State of a fingerprinted HDF5 file written atomically with a ``complete`` attribute set last.
 
     Args:
         path: the file.
         fingerprint: expected fingerprint (``None``: accept any).
+        format_version: the current format version (another one is ``"stale"``).
+        check: more checks on the open file, returning a state to report or ``None`` when they pass.
 
     Returns:
         ``"missing"``, ``"unreadable"``, ``"incomplete"`` (no ``complete`` attribute: an interrupted or foreign
-        build), ``"stale"`` (other fingerprint or format version) or ``"current"``.
+        build), ``"stale"`` (other fingerprint or format version), the state ``check`` returns, or ``"current"``.
     """
     p = Path(path)
     if not p.is_file():
@@ -290,13 +294,21 @@ def patch_file_status(path: str | os.PathLike[str], fingerprint: str | None = No
         with h5py.File(p, "r") as f:
             if not bool(f.attrs.get("complete", False)):
                 return "incomplete"
-            if int(f.attrs.get("format_version", -1)) != FORMAT_VERSION:
+            if int(f.attrs.get("format_version", -1)) != format_version:
                 return "stale"
             if fingerprint is not None and str(f.attrs.get("fingerprint", "")) != fingerprint:
                 return "stale"
+            state = check(f) if check is not None else None
+            if state is not None:
+                return state
     except (OSError, KeyError, ValueError):
         return "unreadable"
     return "current"
+
+
+def patch_file_status(path: str | os.PathLike[str], fingerprint: str | None = None) -> str:
+    """State of a patch file on disk (:func:`hdf5_file_status` with this module's format version)."""
+    return hdf5_file_status(path, fingerprint, FORMAT_VERSION)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -367,7 +379,8 @@ def _prepare_sample(sample: Any, channels: int, crop: int | None, what: str) -> 
     }
 
 
-def _fsync_file(path: Path) -> None:
+def fsync_file(path: Path) -> None:
+    """Flush a written file to disk (before the rename that publishes it)."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -375,7 +388,8 @@ def _fsync_file(path: Path) -> None:
         os.close(fd)
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: Path) -> None:
+    """Flush a directory entry (after a rename), where the platform allows it."""
     try:
         fd = os.open(path, os.O_RDONLY)
     except OSError:  # pragma: no cover - platforms without directory descriptors
@@ -504,9 +518,9 @@ def build_patch_file(
             f.attrs["num_positions"] = int(positions.shape[0])
             f.flush()
             f.attrs["complete"] = True  # last: a file without it is never taken as finished
-        _fsync_file(tmp)
+        fsync_file(tmp)
         os.replace(tmp, out)
-        _fsync_dir(out.parent)
+        fsync_dir(out.parent)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -18,6 +18,8 @@ from torch.utils.data import Dataset
 
 from stereo_lightning.data.cost_patch_datamodule import CostPatchDataModule
 from stereo_lightning.data.datamodules.benchmarks import (
+    ManifestPatchDataModule,
+    SyntheticPatchDataModule,
     _ETH3DOptions,
     _Kitti2012Options,
     _Kitti2015Options,
@@ -25,6 +27,7 @@ from stereo_lightning.data.datamodules.benchmarks import (
     _Middlebury2014Options,
     _MiddleburyLegacyOptions,
 )
+from stereo_lightning.data.datamodules.patch import benchmark_dataset
 from stereo_lightning.data.datasets import ManifestDataset, SyntheticStereoDataset
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.pipeline import StereoPipeline
@@ -108,11 +111,7 @@ class BenchmarkCostPatchDataModule(CostPatchDataModule):
 
     def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset[Any]:
         """The benchmark's dataset with this module's channels and split options (``ids`` override ``split``)."""
-        if self.dataset_class is None:
-            raise TypeError(f"{type(self).__name__}: no dataset_class; use a benchmark data module")
-        return self.dataset_class(self.root, split=split, ids=ids, channels=self.channels,  # type: ignore[call-arg]
-                                  val_fraction=self.val_fraction, split_seed=self.split_seed,
-                                  **self.dataset_kwargs())
+        return benchmark_dataset(self, split, ids)
 
     def _split(self, train_ids: list[str] | None, val_ids: list[str] | None,
                max_val_pairs: int | None) -> tuple[Dataset[Any], Dataset[Any] | None]:
@@ -153,14 +152,11 @@ class BenchmarkCostPatchDataModule(CostPatchDataModule):
 
 
 class Kitti2012CostPatchDataModule(_Kitti2012Options, BenchmarkCostPatchDataModule):
-    """GDN training data of KITTI 2012 (bottom 350 rows, D = 228, the KITTI 2012 fast preset by default).
+    """GDN training data of KITTI 2012: bottom 350 rows, the KITTI 2012 fast preset by default.
 
-    Args:
-        root: the folder holding ``training/``.
-        gray_source: read the gray ``image_0/1`` views also for ``channels=3``.
-        ground_truth: ``all`` or ``noc`` as ``disp``; the samples are the non-occluded pixels either way.
-        num_val: validation frames of the seeded split (40 as the reference).
-        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments.
+    The dataset options (``gray_source``, ``ground_truth``, ``num_val``) are those of
+    :class:`~stereo_lightning.data.Kitti2012PatchDataModule`; the GDN samples are the non-occluded pixels whatever
+    ``ground_truth`` says. The other arguments are :class:`BenchmarkCostPatchDataModule`'s.
     """
 
     preset_name: ClassVar[str] = "kitti2012_fast"
@@ -168,13 +164,10 @@ class Kitti2012CostPatchDataModule(_Kitti2012Options, BenchmarkCostPatchDataModu
 
 
 class Kitti2015CostPatchDataModule(_Kitti2015Options, BenchmarkCostPatchDataModule):
-    """GDN training data of KITTI 2015 (bottom 350 rows, D = 228, the KITTI 2015 fast preset by default).
+    """GDN training data of KITTI 2015 (``configs/gdn.yaml``): bottom 350 rows, the KITTI 2015 fast preset.
 
-    Args:
-        root: the folder holding ``training/``.
-        ground_truth: ``all`` or ``noc`` as ``disp``; the samples are the non-occluded pixels either way.
-        num_val: validation frames of the seeded split (40 as the reference).
-        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments.
+    Dataset options as :class:`~stereo_lightning.data.Kitti2015PatchDataModule` (``ground_truth``, ``num_val``);
+    the other arguments are :class:`BenchmarkCostPatchDataModule`'s.
     """
 
     preset_name: ClassVar[str] = "kitti2015_fast"
@@ -182,46 +175,19 @@ class Kitti2015CostPatchDataModule(_Kitti2015Options, BenchmarkCostPatchDataModu
 
 
 class MiddEval3CostPatchDataModule(_MiddEval3Options, BenchmarkCostPatchDataModule):
-    """GDN training data of MiddEval3 (the Middlebury fast preset by default).
-
-    Args:
-        root: the ``MiddEval3`` folder.
-        resolution: ``Q``, ``H`` (the reference's) or ``F``.
-        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments.
-    """
+    """GDN training data of MiddEval3 (``resolution`` as the patch module; the Middlebury fast preset)."""
 
 
 class Middlebury2014CostPatchDataModule(_Middlebury2014Options, BenchmarkCostPatchDataModule):
-    """GDN training data of the Middlebury 2014 scenes (the Middlebury fast preset by default).
-
-    Args:
-        root: the folder holding the ``<Scene>-<calibration>`` folders.
-        calibration: ``imperfect`` or ``perfect``.
-        half_size: the reference's half-resolution preprocessing.
-        variant: right image / lighting variant.
-        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments.
-    """
+    """GDN training data of the Middlebury 2014 scenes (options as the patch module; the Middlebury fast preset)."""
 
 
 class MiddleburyLegacyCostPatchDataModule(_MiddleburyLegacyOptions, BenchmarkCostPatchDataModule):
-    """GDN training data of Middlebury 2001-2006 scenes (the Middlebury fast preset by default).
-
-    Args:
-        root: the folder holding one year's scene folders.
-        year: 2001, 2003, 2005 or 2006.
-        disp_scale: ground-truth divisor for every scene (``None``: the per-year rule).
-        lr_check: derive ``nonocc`` from a left-right check when there is no mask file.
-        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments.
-    """
+    """GDN training data of Middlebury 2001-2006 (``year`` and the options of the patch module)."""
 
 
 class ETH3DCostPatchDataModule(_ETH3DOptions, BenchmarkCostPatchDataModule):
-    """GDN training data of ETH3D two-view (the Middlebury fast preset by default).
-
-    Args:
-        root: the ETH3D folder.
-        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments.
-    """
+    """GDN training data of ETH3D two-view (the Middlebury fast preset by default)."""
 
 
 class ManifestCostPatchDataModule(BenchmarkCostPatchDataModule):
@@ -243,50 +209,32 @@ class ManifestCostPatchDataModule(BenchmarkCostPatchDataModule):
         super().__init__(root, **kwargs)
 
     def dataset_kwargs(self) -> dict[str, Any]:
-        """``include`` and ``exclude``."""
-        return {"include": self.include, "exclude": self.exclude}
+        """``include`` and ``exclude`` (as the patch module's)."""
+        return ManifestPatchDataModule.dataset_kwargs(self)  # type: ignore[arg-type]
 
 
 class SyntheticCostPatchDataModule(BenchmarkCostPatchDataModule):
-    """GDN training data of procedural pairs (:class:`~stereo_lightning.data.datasets.SyntheticStereoDataset`).
+    """GDN training data of procedural pairs, with the scene options of the synthetic patch module.
 
     Args:
         matching: the matching-cost source (checkpoint or pretrained name).
-        num_pairs: number of pairs.
-        height: image height.
-        width: image width.
-        max_disp: exclusive disparity bound of the pairs.
-        scene_seed: seed of the generated scenes.
-        noise_std: Gaussian noise of both views.
-        photometric: largest relative gain change of the right view.
-        **kwargs: the :class:`BenchmarkCostPatchDataModule` arguments (no ``root``).
+        **kwargs: the scene options (``num_pairs``, ``height``, ``width``, ``max_disp``, ``scene_seed``,
+            ``noise_std``, ``photometric``) and the :class:`BenchmarkCostPatchDataModule` arguments (no ``root``).
     """
 
     dataset_class: ClassVar[type[Dataset[Any]] | None] = SyntheticStereoDataset
     dataset_name: ClassVar[str] = "synthetic"
 
-    def __init__(
-        self,
-        matching: str | MatchingNetwork,
-        num_pairs: int = 16,
-        height: int = 96,
-        width: int = 160,
-        max_disp: int = 32,
-        scene_seed: int = 0,
-        *,
-        noise_std: float = 0.01,
-        photometric: float = 0.05,
-        **kwargs: Any,
-    ) -> None:
+    def __init__(self, matching: str | MatchingNetwork, num_pairs: int = 16, height: int = 96, width: int = 160,
+                 max_disp: int = 32, scene_seed: int = 0, *, noise_std: float = 0.01, photometric: float = 0.05,
+                 **kwargs: Any) -> None:
         self.num_pairs, self.height, self.width, self.scene_max_disp = num_pairs, height, width, max_disp
         self.scene_seed, self.noise_std, self.photometric = scene_seed, noise_std, photometric
         super().__init__(None, matching, **kwargs)  # type: ignore[arg-type]
 
     def dataset_kwargs(self) -> dict[str, Any]:
-        """The scene options."""
-        return {"num_pairs": self.num_pairs, "height": self.height, "width": self.width,
-                "max_disp": self.scene_max_disp, "seed": self.scene_seed, "noise_std": self.noise_std,
-                "photometric": self.photometric}
+        """The scene options (as the patch module's)."""
+        return SyntheticPatchDataModule.dataset_kwargs(self)  # type: ignore[arg-type]
 
 
 #: Cost-patch data modules by dataset name (the names of ``stereo-lightning build-cost-patches --dataset``).

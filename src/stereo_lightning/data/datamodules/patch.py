@@ -252,11 +252,7 @@ class PatchDataModule(LightningDataModule):
 
     def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset[Any]:
         """The main dataset with this module's channels and split options (``ids`` override ``split``)."""
-        if self.dataset_class is None:
-            raise TypeError(f"{type(self).__name__}: no dataset_class; use a benchmark data module")
-        return self.dataset_class(self.root, split=split, ids=ids, channels=self.channels,  # type: ignore[call-arg]
-                                  val_fraction=self.val_fraction, split_seed=self.split_seed,
-                                  **self.dataset_kwargs())
+        return benchmark_dataset(self, split, ids)
 
     def _make(self, split: Literal["all", "train", "val"], ids: list[str] | None = None) -> Dataset[Any]:
         return self.make_dataset(split, ids)
@@ -425,6 +421,22 @@ class PatchDataModule(LightningDataModule):
         return self._max_disp
 
 
+def benchmark_dataset(module: Any, split: Literal["all", "train", "val"] = "all",
+                      ids: list[str] | None = None) -> Dataset[Any]:
+    """The dataset of a benchmark data module (``dataset_class`` on ``root`` with its channels and split options).
+
+    ``dataset_kwargs()`` adds the benchmark's own options; ``ids`` override ``split``.
+
+    Raises:
+        TypeError: the module has no ``dataset_class``.
+    """
+    if module.dataset_class is None:
+        raise TypeError(f"{type(module).__name__}: no dataset_class; use a benchmark data module")
+    return module.dataset_class(module.root, split=split, ids=ids, channels=module.channels,
+                                val_fraction=module.val_fraction, split_seed=module.split_seed,
+                                **module.dataset_kwargs())
+
+
 def default_patch_path(dataset: str, fingerprint: str, folder: str | Path = "data/patches") -> Path:
     """``<folder>/<dataset>_<fingerprint[:8]>.h5``, with the dataset name made file-system safe."""
     safe = re.sub(r"[^A-Za-z0-9_-]+", "_", dataset).strip("_") or "dataset"
@@ -435,6 +447,7 @@ __all__ = [
     "AugmentationPreset",
     "PatchDataModule",
     "ValidationPairs",
+    "benchmark_dataset",
     "default_patch_path",
     "preset_augmentation",
 ]
