@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from stereo_lightning.checks import check_positive_int
 from stereo_lightning.data.cost_patches import PAD_VALUE, cost_patch_fingerprint, read_cost_patch_info
 from stereo_lightning.data.patches import EpochShuffleSampler
 from stereo_lightning.data.transforms import BottomCrop
@@ -284,12 +285,12 @@ class CostPatchDataModule(pl.LightningDataModule):
         super().__init__()
         if not isinstance(pipeline, StereoPipeline):
             raise TypeError(f"pipeline: expected a StereoPipeline, got {type(pipeline).__name__}")
-        if isinstance(num_disp, bool) or int(num_disp) != num_disp or num_disp < 1:
-            raise ValueError(f"num_disp: expected a positive integer, got {num_disp!r}")
-        if int(batch_size) != batch_size or batch_size < 1:
-            raise ValueError(f"batch_size: expected a positive integer, got {batch_size!r}")
-        if int(num_workers) != num_workers or num_workers < 0:
-            raise ValueError(f"num_workers: expected a non-negative integer, got {num_workers!r}")
+        fn = type(self).__name__
+        self.num_disp = check_positive_int(num_disp, "num_disp", fn, 1)
+        self.batch_size = check_positive_int(batch_size, "batch_size", fn, 1)
+        self.num_workers = check_positive_int(num_workers, "num_workers", fn)
+        self.patch_size = check_positive_int(patch_size, "patch_size", fn, 1)
+        self.seed = check_positive_int(seed, "seed", fn)
         for name, ds in (("train_dataset", train_dataset), ("val_dataset", val_dataset)):
             if ds is not None and not (hasattr(ds, "__getitem__") and hasattr(ds, "__len__")):
                 raise TypeError(f"{name}: expected a map-style dataset of StereoSample dicts, got {type(ds).__name__}")
@@ -298,15 +299,10 @@ class CostPatchDataModule(pl.LightningDataModule):
         self.train_images = train_dataset
         self.val_images = val_dataset
         self.pipeline = pipeline
-        self.num_disp = int(num_disp)
-        self.batch_size = int(batch_size)
-        self.num_workers = int(num_workers)
         self.cost_patches = cost_patches
         self.cache_dir = cache_dir
         self.crop_bottom = None if not crop_bottom else int(crop_bottom)
         self.max_disp = max_disp
-        self.patch_size = int(patch_size)
-        self.seed = int(seed)
         self.return_position = bool(return_position)
         self.compression = compression
         self.build_accelerator = build_accelerator
