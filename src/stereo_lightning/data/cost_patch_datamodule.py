@@ -290,17 +290,13 @@ class CostPatchDataModule(pl.LightningDataModule):
         self.batch_size = check_positive_int(batch_size, "batch_size", fn, 1)
         self.num_workers = check_positive_int(num_workers, "num_workers", fn)
         self.patch_size = check_positive_int(patch_size, "patch_size", fn, 1)
-        self.seed = check_positive_int(seed, "seed", fn)
+        self.seed = int(seed)
         for name, ds in (("train_dataset", train_dataset), ("val_dataset", val_dataset)):
             if ds is not None and not (hasattr(ds, "__getitem__") and hasattr(ds, "__len__")):
                 raise TypeError(f"{name}: expected a map-style dataset of StereoSample dicts, got {type(ds).__name__}")
-        self.matching = matching
-        self.matching_network = matching_network
-        self.train_images = train_dataset
-        self.val_images = val_dataset
-        self.pipeline = pipeline
-        self.cost_patches = cost_patches
-        self.cache_dir = cache_dir
+        self.matching, self.matching_network, self.pipeline = matching, matching_network, pipeline
+        self.train_images, self.val_images = train_dataset, val_dataset
+        self.cost_patches, self.cache_dir = cost_patches, cache_dir
         self.crop_bottom = None if not crop_bottom else int(crop_bottom)
         self.max_disp = max_disp
         self.return_position = bool(return_position)
