@@ -98,3 +98,18 @@ def test_evaluate_pair_end_to_end() -> None:
     for scores in row["measures"].values():
         assert 0.0 <= scores["roc_auc"] <= 1.0
         assert scores["optimal_auc"] <= scores["sparsification_auc"] + 1e-9
+
+
+def test_evaluate_pair_scores_the_gdn_measures() -> None:
+    from stereo_lightning.models.gdn import GlobalDisparityNetwork
+    from stereo_lightning.postprocess.gdn import GDNSelector
+
+    sample = SyntheticStereoDataset(num_pairs=1, height=32, width=48, max_disp=8, seed=1)[0]
+    network = MCCNNFast(in_channels=3, num_layers=2, num_features=8).eval()
+    gdn = GDNSelector.from_network(GlobalDisparityNetwork(10, precision="fp32").eval())
+    row = evaluate_pair(network, StereoPipeline.preset("middlebury_fast"), sample, gdn, threshold=1.0)
+    assert list(row["measures"])[:2] == ["ref", "prob"]
+    assert set(row["measures"]) == {"ref", "prob", *CLASSIC_MEASURES}
+    # every measure of one map shares its error rate; the GDN's map is another one than WTA's
+    assert row["measures"]["ref"]["error_rate"] == row["measures"]["prob"]["error_rate"]
+    assert row["measures"]["msm"]["error_rate"] == row["measures"]["lrd"]["error_rate"]

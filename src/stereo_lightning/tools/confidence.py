@@ -229,7 +229,7 @@ def evaluate_pair(
                     for name, conf in maps.items()}
         if gdn is not None:
             outputs = gdn.forward_all(post_left)
-            for name, key in (("ref", "confidence"), ("prob", "probability")):
+            for name, key in (("ref", "confidence"), ("prob", "prob")):
                 measures[name] = score_confidence(outputs[key].float(), outputs["disp"].float(), target, valid,
                                                   threshold, fractions)
     ordered = {name: measures[name] for name in (*GDN_MEASURES, *CLASSIC_MEASURES) if name in measures}
