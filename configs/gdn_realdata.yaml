@@ -7,10 +7,10 @@
 #   stereo-lightning fit --config configs/gdn_realdata.yaml
 seed_everything: 6
 trainer:
-  max_epochs: 6
+  max_epochs: 15
   log_every_n_steps: 100
   max_time: "00:00:25:00"          # the CPU budget; the checkpoints are kept
-  limit_train_batches: 2500        # an "epoch" here is 2500 batches (320k of the 2.4M samples), then validation
+  val_check_interval: 1000          # validate (and checkpoint) every 1000 batches: max_time may stop an epoch
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args: {save_dir: logs, name: gdn_realdata}
@@ -34,7 +34,8 @@ model:
       init_args: {nll_weight: 0.85, confidence_weight: 0.15, target_weights: code, label_threshold: 1.0}
     optimizer:
       class_path: torch.optim.SGD
-      init_args: {lr: 0.002, momentum: 0.9, nesterov: true, weight_decay: 0.0001}   # the paper: lr 0.003
+      # lr 3x the code's 0.002 (paper 0.003): a bounded CPU budget sees ~1 % of the paper's training
+      init_args: {lr: 0.006, momentum: 0.9, nesterov: true, weight_decay: 0.0001}
     lr_scheduler:
       class_path: torch.optim.lr_scheduler.MultiStepLR
       init_args: {milestones: [4], gamma: 0.1}

@@ -7,7 +7,7 @@ trainer:
   max_epochs: 3
   log_every_n_steps: 100
   max_time: "00:00:04:30"          # the quickstart budget; the checkpoints are kept
-  limit_train_batches: 600         # an "epoch" here is 600 batches (77k samples), then validation
+  val_check_interval: 300          # validate (and checkpoint) every 300 batches: max_time may stop an epoch
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args: {save_dir: logs, name: quickstart_gdn}
@@ -31,7 +31,8 @@ model:
       init_args: {nll_weight: 0.85, confidence_weight: 0.15, target_weights: code, label_threshold: 1.0}
     optimizer:
       class_path: torch.optim.SGD
-      init_args: {lr: 0.002, momentum: 0.9, nesterov: true, weight_decay: 0.0001}   # the paper: lr 0.003
+      # lr 3x the code's 0.002 (paper 0.003): a bounded CPU budget sees ~1 % of the paper's training
+      init_args: {lr: 0.006, momentum: 0.9, nesterov: true, weight_decay: 0.0001}
     lr_scheduler:
       class_path: torch.optim.lr_scheduler.MultiStepLR
       init_args: {milestones: [2], gamma: 0.1}
