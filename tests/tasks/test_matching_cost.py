@@ -157,6 +157,25 @@ def test_cli_fit_writes_logs_and_checkpoint_that_reloads(tmp_path: Path, monkeyp
         torch.testing.assert_close(reloaded[key], value)
     assert task.hparams.val_mask == "all" and task.val_mask == "all"
     check_evaluate_tool(last, tmp_path)
+    check_gdn_config_on_the_checkpoint(last, tmp_path)
+
+
+def check_gdn_config_on_the_checkpoint(checkpoint: Path, tmp_path: Path) -> None:
+    """The documented ``fit --config configs/gdn.yaml --data.root <KITTI 2015> --data.matching <ckpt>`` form."""
+    import json
+
+    from stereo_lightning.data.registry import make_dataset
+    from tests.data.fixtures import make_kitti2015_tree
+
+    root = make_kitti2015_tree(tmp_path / "kitti2015")
+    ids = sorted(make_dataset("kitti2015", str(root)).ids)  # type: ignore[attr-defined]
+    config = Path(__file__).resolve().parents[2] / "configs" / "gdn.yaml"
+    cli = main(["fit", "--config", str(config), "--data.root", str(root), "--data.matching", str(checkpoint),
+                f"--data.val_ids={json.dumps(ids[:1])}", f"--data.train_ids={json.dumps(ids[1:])}",
+                "--trainer.fast_dev_run=true", "--trainer.accelerator=cpu", "--trainer.enable_progress_bar=false",
+                "--data.num_workers=0"])
+    assert cli.trainer.state.finished and "val/bad" in cli.trainer.callback_metrics
+    assert cli.datamodule.network.patch_size == 9  # the checkpoint's own network computed the volumes
 
 
 def check_evaluate_tool(checkpoint: Path, tmp_path: Path) -> None:
