@@ -150,7 +150,7 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
 
 
 def _picture(sample: dict[str, Any], disps: dict[str, torch.Tensor], threshold: float) -> np.ndarray:
-    """Left | GT | SGBM | WTA | GDN + CR, then the error maps of the three methods."""
+    """Left | GT | SGBM | WTA | GDN + CR, then under each method its error map (green correct, red wrong)."""
     from stereo_lightning.viz import colorize_disparity, error_map, make_stereo_grid
 
     max_disp = float(sample["max_disp"])
@@ -162,7 +162,8 @@ def _picture(sample: dict[str, Any], disps: dict[str, torch.Tensor], threshold: 
     left_u8 = (np.clip(left.transpose(1, 2, 0), 0.0, 1.0) * 255).astype(np.uint8)
     top = [left_u8, colorize_disparity(target, max_disp=max_disp, valid=valid),
            *(colorize_disparity(d, max_disp=max_disp) for d in maps.values())]
-    bottom = [error_map(d, target, valid, threshold=threshold) for d in maps.values()]
+    blank = np.full_like(left_u8, 255)  # the error maps stand under the disparity maps they belong to
+    bottom = [blank, blank, *(error_map(d, target, valid, threshold=threshold) for d in maps.values())]
     return make_stereo_grid([top, bottom])
 
 
