@@ -161,7 +161,7 @@ def test_checkpoint_weights_replace_the_injected_network(tmp_path: Path) -> None
     with pytest.raises(FileNotFoundError, match=r"missing\.ckpt"):
         PipelineTask(network=tiny_network(), checkpoint=str(tmp_path / "missing.ckpt"))
     (tmp_path / "junk.ckpt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match=r"junk\.ckpt is not a readable checkpoint"):
+    with pytest.raises(ValueError, match=r"junk\.ckpt is not a PyTorch checkpoint"):
         PipelineTask(network=tiny_network(), checkpoint=str(tmp_path / "junk.ckpt"))
 
 

@@ -9,6 +9,8 @@ Global Disparity Network of a ``GDNTask`` checkpoint.
 from __future__ import annotations
 
 import inspect
+import pickle
+import zipfile
 from pathlib import Path
 from typing import Any, Literal
 
@@ -20,7 +22,7 @@ from stereo_lightning.models.gdn import GlobalDisparityNetwork, Precision
 from stereo_lightning.models.matching.base import MatchingNetwork
 
 __all__ = ["PRETRAINED_NAMES", "PretrainedName", "build_network", "load_gdn", "load_weights",
-           "network_from_checkpoint"]
+           "network_from_checkpoint", "read_torch_file"]
 
 PretrainedName = Literal["mccnn_fast_mb", "mccnn_acrt_mb"]
 _PRETRAINED_VARIANT = {"mccnn_fast_mb": "fast", "mccnn_acrt_mb": "accurate"}
@@ -72,11 +74,15 @@ def network_from_checkpoint(network: MatchingNetwork | None, checkpoint: str | P
             checkpoint that does not record its architecture while ``network`` is ``None``.
     """
     path = Path(checkpoint).expanduser()
-    if not path.is_file():
-        raise FileNotFoundError(f"{owner}: checkpoint {path} not found")
     if network is None:
         from stereo_lightning.tasks.matching_cost import MatchingCostTask
 
+        content = read_torch_file(path, owner, map_location)
+        if _is_state_dict(content):
+            raise ValueError(f"{owner}: {path} is a bare state dict, not a Lightning checkpoint: it does not record "
+                             "its architecture; inject it with --model.network (the weights are then loaded)")
+        if not isinstance(content, dict) or "pytorch-lightning_version" not in content:
+            raise ValueError(f"{owner}: {path} is not a Lightning checkpoint (no 'pytorch-lightning_version')")
         try:
             task = MatchingCostTask.load_from_checkpoint(path, map_location=map_location)
         except TypeError as err:
@@ -90,19 +96,48 @@ def network_from_checkpoint(network: MatchingNetwork | None, checkpoint: str | P
     return network
 
 
-def _read_checkpoint(path: Path, owner: str, map_location: str, task: str) -> tuple[dict[str, Any], dict[str, Tensor]]:
-    """The content of a Lightning checkpoint and its ``network.*`` weights (prefix removed)."""
+def read_torch_file(path: Path, owner: str, map_location: str = "cpu") -> Any:
+    """Load a ``torch.save`` file, or raise one ``ValueError`` line that names the file and what is wrong with it.
+
+    A truncated or corrupt archive, a file that is not a torch file at all (text, an image, ...) and a missing file
+    each get their own message; torch's own advice about ``weights_only`` is never passed on.
+    """
+    if not path.is_file():
+        raise FileNotFoundError(f"{owner}: checkpoint {path} not found")
     try:
-        # A Lightning checkpoint is a trusted local file here, as for ``load_from_checkpoint``.
-        content = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as err:  # torch raises pickle, zip, EOF and runtime errors for foreign or truncated files
-        reason = " ".join(f"{type(err).__name__}: {err}".split())
-        raise ValueError(f"{owner}: {path} is not a readable checkpoint (truncated or not a torch file; "
-                         f"{reason})") from err
+        # A checkpoint is a trusted local file here, as for Lightning's ``load_from_checkpoint``.
+        return torch.load(path, map_location=map_location, weights_only=False)
+    except (pickle.UnpicklingError, UnicodeDecodeError) as err:
+        raise ValueError(f"{owner}: {path} is not a PyTorch checkpoint (its content is not a torch.save file: "
+                         f"{_first_line(err)})") from err
+    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile) as err:
+        raise ValueError(f"{owner}: {path} is a truncated or corrupt checkpoint ({path.stat().st_size} bytes; "
+                         f"{_first_line(err)})") from err
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0] if text else ''}".strip()
+
+
+def _is_state_dict(content: Any) -> bool:
+    return isinstance(content, dict) and bool(content) and all(isinstance(v, Tensor) for v in content.values())
+
+
+def _read_checkpoint(path: Path, owner: str, map_location: str, task: str) -> tuple[dict[str, Any], dict[str, Tensor]]:
+    """The content of a checkpoint and its ``network.*`` weights (prefix removed).
+
+    A Lightning checkpoint gives the ``network.*`` entries of its ``state_dict``; a bare state dict (``torch.save``
+    of a network's ``state_dict()``) gives its entries, without a ``network.`` prefix where it has one.
+    """
+    content = read_torch_file(path, owner, map_location)
+    if _is_state_dict(content):
+        prefixed = all(k.startswith("network.") for k in content)
+        return {}, {k[len("network."):] if prefixed else k: v for k, v in content.items()}
     state = content.get("state_dict") if isinstance(content, dict) else None
     if not isinstance(state, dict):
-        # A file whose content is wrong: ValueError, like the other unreadable-checkpoint cases.
-        raise ValueError(f"{owner}: {path} has no 'state_dict' (not a Lightning checkpoint)")
+        raise ValueError(f"{owner}: {path} holds a {type(content).__name__} without a 'state_dict' "
+                         "(not a Lightning checkpoint nor a state dict)")
     weights = {k[len("network."):]: v for k, v in state.items() if k.startswith("network.")}
     if not weights:
         raise ValueError(f"{owner}: {path} holds no 'network.*' weights (not a {task} checkpoint)")
