@@ -272,9 +272,18 @@ def test_killed_build_resumes_from_the_last_complete_image(tmp_path: Path) -> No
     assert cost_patch_file_status(path) == "missing"
     parts = next(tmp_path.glob("c.parts-*"))
     assert sorted(p.name for p in parts.iterdir()) == ["000000.h5", "000001.h5"]
+    # a shard being written when its process was killed: its temporary stays until the next build removes it
+    from stereo_lightning.data.patch_builder import temporary_path
+
+    stale = temporary_path(parts / "000002.h5")
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True,
+                          check=True).stdout.strip()
+    stale = stale.with_name(stale.name.replace(f".tmp-{os.getpid()}", f".tmp-{dead}"))
+    stale.write_bytes(b"partial shard")
     resumed = _Recording(_data())
     _build(path, data=resumed)
     assert resumed.read == [2] and cost_patch_file_status(path) == "current"
+    assert not stale.exists() and not list(tmp_path.rglob("*.tmp-*"))
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="gloo DDP test written for Linux")

@@ -282,3 +282,24 @@ def test_dataset_fingerprint_prefers_own_and_hashes_content_otherwise() -> None:
     assert dataset_fingerprint(PairList([changed])) != fp
     sub = dataset_fingerprint(Subset(PairList([s, changed]), [1]))
     assert sub != dataset_fingerprint(Subset(PairList([s, changed]), [0]))
+
+
+def test_stale_temporaries_of_dead_processes_are_removed(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    from stereo_lightning.data.patch_builder import remove_stale_temporaries, temporary_path
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True,
+                          check=True)
+    dead_pid = int(dead.stdout)
+    mine = temporary_path(tmp_path / "kitti_ab12.h5")  # this process: alive
+    stale = tmp_path / mine.name.replace(f".tmp-{os.getpid()}", f".tmp-{dead_pid}")
+    other = tmp_path / stale.name.replace("kitti_ab12", "mb_cd34")
+    foreign_host = tmp_path / f"kitti_ab12.tmp-{dead_pid}-someothernode.h5"
+    for path in (mine, stale, other, foreign_host):
+        path.write_bytes(b"x" * 16)
+    assert remove_stale_temporaries(tmp_path, "kitti_ab12") == [stale]
+    assert mine.exists() and other.exists() and foreign_host.exists()  # live process, other file, other host
+    assert remove_stale_temporaries(tmp_path) == [other]

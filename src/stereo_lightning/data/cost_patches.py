@@ -47,8 +47,6 @@ import hashlib
 import json
 import math
 import os
-import re
-import socket
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -65,6 +63,7 @@ from stereo_lightning.data.patch_builder import (
     fsync_file,
     hash_value,
     hdf5_file_status,
+    temporary_path,
     training_positions,
 )
 from stereo_lightning.models.gdn import OUT_OF_RANGE_COST
@@ -245,12 +244,6 @@ def shard_path(parts: Path, index: int) -> Path:
     return parts / f"{index:06d}.h5"
 
 
-def _temporary(path: Path) -> Path:
-    # pid plus host: two processes or nodes writing onto a shared file system never share a temporary file
-    host = re.sub(r"[^A-Za-z0-9]+", "", socket.gethostname())[:32]
-    return path.with_name(f"{path.stem}.tmp-{os.getpid()}{'-' + host if host else ''}.h5")
-
-
 def _commit(tmp: Path, out: Path) -> None:
     fsync_file(tmp)
     os.replace(tmp, out)
@@ -287,7 +280,7 @@ def image_shard(
     if volume.ndim != 3 or volume.dtype != np.float16:
         raise ValueError(f"volume: expected an (H, W, D) float16 array, got {volume.dtype} {volume.shape}")
     h, w, d = volume.shape
-    tmp = _temporary(path)
+    tmp = temporary_path(path)
     try:
         with h5py.File(tmp, "w") as f:
             f.create_dataset("volume", data=volume, chunks=(min(CHUNKS[0], h), min(CHUNKS[1], w), d),
@@ -356,7 +349,7 @@ def join_shards(
     if offsets[-1] == 0:
         raise ValueError(f"{out}: the {num_images} images give no training sample (no non-occluded ground-truth "
                          "pixel survives the visibility filters and d <= D - 1)")
-    tmp = _temporary(out)
+    tmp = temporary_path(out)
     try:
         with h5py.File(tmp, "w") as f:
             f.attrs.update({"format_version": FORMAT_VERSION, "fingerprint": fingerprint,

@@ -379,6 +379,58 @@ def _prepare_sample(sample: Any, channels: int, crop: int | None, what: str) -> 
     }
 
 
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "", socket.gethostname())[:32]
+
+
+def temporary_path(path: Path) -> Path:
+    """``<stem>.tmp-<pid>-<host>.h5`` next to ``path``: where an atomic build writes before its rename.
+
+    pid plus host: two processes, or two nodes on a shared file system, never write the same temporary file.
+    """
+    host = _host()
+    return path.with_name(f"{path.stem}.tmp-{os.getpid()}{'-' + host if host else ''}.h5")
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: Path, stem: str | None = None) -> list[Path]:
+    """Delete the temporaries of killed builds in ``folder`` (:func:`temporary_path` names, this host's only).
+
+    A build killed with SIGKILL (or by the machine going down) cannot remove its temporary file, which can be
+    hundreds of MB. A temporary whose process no longer runs on this host is removed; those of live processes and of
+    other hosts (whose processes cannot be checked from here) are kept.
+
+    Args:
+        folder: where the builds write.
+        stem: only the temporaries of ``<stem>.h5`` (``None``: every build's in the folder).
+
+    Returns:
+        The removed files.
+    """
+    if not folder.is_dir():
+        return []
+    pattern = re.compile(r"(?P<stem>.+)\.tmp-(?P<pid>\d+)(?:-(?P<host>[A-Za-z0-9]*))?\.h5")
+    host, removed = _host(), []
+    for path in folder.glob("*.tmp-*.h5"):
+        match = pattern.fullmatch(path.name)
+        if match is None or (stem is not None and match["stem"] != stem) or (match["host"] or "") != host:
+            continue
+        pid = int(match["pid"])
+        if pid != os.getpid() and not _process_alive(pid):
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
+
+
 def fsync_file(path: Path) -> None:
     """Flush a written file to disk (before the rename that publishes it)."""
     fd = os.open(path, os.O_RDONLY)
@@ -447,9 +499,8 @@ def build_patch_file(
         return out
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    # pid plus host: two nodes building onto a shared file system never write the same temporary file
-    host = re.sub(r"[^A-Za-z0-9]+", "", socket.gethostname())[:32]
-    tmp = out.with_suffix(f".tmp-{os.getpid()}{'-' + host if host else ''}.h5")
+    remove_stale_temporaries(out.parent, out.stem)
+    tmp = temporary_path(out)
     total = sum(len(ds) for ds in items)  # type: ignore[arg-type,misc]
     from tqdm import tqdm  # a dependency of lightning
 

@@ -35,6 +35,7 @@ from stereo_lightning.data.cost_patches import (
     shard_path,
     shard_status,
 )
+from stereo_lightning.data.patch_builder import remove_stale_temporaries
 from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network
 from stereo_lightning.models.matching.base import MatchingNetwork
@@ -219,6 +220,9 @@ def build_cost_patch_file(
                          logger=False, enable_checkpointing=False, enable_progress_bar=progress,
                          enable_model_summary=False, inference_mode=True)
     parts.mkdir(parents=True, exist_ok=True)
+    if trainer.global_rank == 0:  # shards and final files of builds that were killed
+        remove_stale_temporaries(parts)
+        remove_stale_temporaries(out.parent, out.stem)
     # Every rank decides the same pending list (the shards are on a shared file system); with ``force`` every
     # image is recomputed and its shard replaced atomically, so no rank can see a half-deleted directory.
     pending = list(range(num_images)) if force else [
