@@ -412,6 +412,28 @@ def test_score_tool_matches_the_sgbm_table_and_checks_its_input(manifest: Path, 
         score(str(tmp_path / "missing"), manifest=str(manifest))
 
 
+def test_score_rejects_colour_pfms_and_flags_disparities_beyond_the_range(
+        manifest: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    dataset = ManifestDataset(manifest, exclude="no GT")
+    sample = dataset[0]
+    height, width = sample["disp"].shape[-2:]
+    folder = tmp_path / "pred"
+    folder.mkdir()
+    for i in range(len(dataset)):
+        write_pfm(folder / f"{dataset[i]['id']}.pfm", dataset[i]["disp"][0].numpy())
+    write_pfm(folder / f"{sample['id']}.pfm", np.zeros((height, width, 3), np.float32))
+    with pytest.raises(ValueError, match=rf"{sample['id']}\.pfm is a 3-channel PFM"):
+        score(str(folder), manifest=str(manifest), exclude="no GT")
+    broken = sample["disp"][0].numpy().copy()
+    broken[:2] = 1e30  # a writer that forgot to scale, or garbage
+    write_pfm(folder / f"{sample['id']}.pfm", broken)
+    with caplog.at_level("WARNING", logger="stereo_lightning.tools.score"):
+        rows = score(str(folder), manifest=str(manifest), exclude="no GT")
+    share = 100.0 * 2 * width / (height * width)
+    assert rows[0]["beyond_max_disp"] == pytest.approx(share) and all(r["beyond_max_disp"] == 0 for r in rows[1:])
+    assert f"{sample['id']}.pfm" in caplog.text and "exceed max_disp" in caplog.text
+
+
 def test_print_config_shows_every_pipeline_value(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exit_info:
         main(["test", "--config", str(ROOT / "configs" / "mb_mccnn_fast.yaml"), "--print_config"])

@@ -615,3 +615,16 @@ def test_synthetic_noise_and_speed() -> None:
         render_synthetic_pair(96, 160, 32, seed=0, index=i)
     per_pair = (time.perf_counter() - start) / 20
     assert per_pair < 0.05, f"{per_pair * 1e3:.1f} ms per 160x96 pair"
+
+
+def test_an_inferred_max_disp_is_logged_once(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    from stereo_lightning.data.datasets import ETH3DDataset
+    from tests.data.fixtures import make_eth3d_tree
+
+    dataset = ETH3DDataset(make_eth3d_tree(tmp_path / "eth3d"))
+    index = dataset.ids.index("terrace_2s")  # ground truth, no calib.txt: max_disp comes from the ground truth
+    with caplog.at_level("INFO", logger="stereo_lightning.data.datasets.base"):
+        first = dataset[index]["max_disp"]
+        dataset[index]
+    lines = [r.message for r in caplog.records if "terrace_2s" in r.message]
+    assert len(lines) == 1 and f"using {first} from its ground truth" in lines[0]

@@ -8,6 +8,7 @@ write every number to JSON.
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,8 @@ import torch
 from stereo_lightning.data.datasets.manifest import ManifestDataset
 from stereo_lightning.io import read_pfm
 from stereo_lightning.reporting import format_metrics_table, pair_metrics, write_rows_json
+
+log = logging.getLogger(__name__)
 
 
 def score(
@@ -40,11 +43,12 @@ def score(
         json_out: also write the rows to this JSON file.
 
     Returns:
-        One dict per scored scene (``id`` and the :func:`pair_metrics` keys).
+        One dict per scored scene: ``id``, the :func:`pair_metrics` keys and ``beyond_max_disp``, the percentage of
+        finite predictions above the scene's ``max_disp`` (also logged as a warning when not 0).
 
     Raises:
         FileNotFoundError: when ``pred_dir`` is missing or a scene has no prediction.
-        ValueError: when a prediction's size differs from its ground truth.
+        ValueError: when a prediction's size differs from its ground truth, or it has more than one channel.
     """
     folder = Path(pred_dir)
     if not folder.is_dir():
@@ -61,7 +65,7 @@ def score(
             raise FileNotFoundError(f"score: no prediction {path} for scene {sample['id']!r} of {manifest}")
         pred = np.ascontiguousarray(read_pfm(path), dtype=np.float32)
         if pred.ndim == 3:
-            pred = pred[..., 0]
+            raise ValueError(f"score: {path} is a {pred.shape[2]}-channel PFM; a disparity map has one channel")
         target = sample["disp"]
         if tuple(pred.shape) != tuple(target.shape[-2:]):
             raise ValueError(f"score: {path} is {pred.shape[1]}x{pred.shape[0]} but the ground truth of scene "
@@ -71,7 +75,14 @@ def score(
             p = torch.where(torch.isfinite(p) & (p >= 0), (p - offset).clamp_min(0.0), p)
         valid = sample.get("valid", target > 0)
         metrics = pair_metrics(p, target, valid, sample.get("nonocc"), ts)
-        rows.append({"id": sample["id"], **metrics})
+        # finite values beyond the search range are no disparities (a broken writer, an unscaled map): say so
+        finite = torch.isfinite(p) & (p >= 0)
+        beyond = finite & (p > float(sample["max_disp"]))
+        share = 100.0 * float(beyond.sum()) / max(1, int(finite.sum()))
+        if share > 0:
+            log.warning("score: %s: %.2f %% of the predicted disparities exceed max_disp=%d (largest %.4g)", path,
+                        share, int(sample["max_disp"]), float(p[beyond].max()))
+        rows.append({"id": sample["id"], **metrics, "beyond_max_disp": share})
     if not rows:
         raise ValueError(f"score: no scene of {manifest} with ground truth matched include={include!r}")
     for mask in ("all", "noc"):

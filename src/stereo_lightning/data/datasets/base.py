@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
+import logging
 import os
 import sys
 import warnings
@@ -37,6 +38,9 @@ if sys.version_info >= (3, 11):
     from typing import Unpack
 else:  # pragma: no cover - Python 3.10
     from typing_extensions import Unpack
+
+log = logging.getLogger(__name__)
+_INFERRED_MAX_DISP: set[tuple[str, str, str]] = set()  # (dataset class, root, scene id) already reported
 
 __all__ = [
     "DatasetLayoutError",
@@ -307,12 +311,23 @@ class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
         return {}
 
     def _max_disp(self, record: SceneRecord, gt: Mapping[str, Tensor]) -> int:
-        """Exclusive disparity bound of a sample; by default the record's, else ``floor(max GT) + 1``."""
+        """Exclusive disparity bound of a sample: the record's, else :meth:`_max_disp_from_ground_truth` (logged)."""
         if record.max_disp is not None:
             return int(record.max_disp)
         if "disp" in gt and bool(gt["valid"].any()):
-            return int(torch.floor(gt["disp"].max()).item()) + 1
-        raise ValueError(f"{type(self).__name__}: no max_disp known for sample {record.id!r} and no ground truth")
+            inferred = self._max_disp_from_ground_truth(gt["disp"])
+            key = (type(self).__name__, str(self.root), record.id)
+            if key not in _INFERRED_MAX_DISP:  # once per scene and process: it sets the search range, so say so
+                _INFERRED_MAX_DISP.add(key)
+                log.info("%s: scene %r has no max_disp; using %d from its ground truth", type(self).__name__,
+                         record.id, inferred)
+            return inferred
+        raise ValueError(f"{type(self).__name__}: no max_disp known for sample {record.id!r} and no ground truth; "
+                         "pass max_disp")
+
+    def _max_disp_from_ground_truth(self, disp: Tensor) -> int:
+        """The bound a scene without a recorded one gets: ``floor(max GT) + 1``."""
+        return int(torch.floor(disp.max()).item()) + 1
 
     def _options(self) -> dict[str, Any]:
         """Constructor options that change the samples (hashed by :meth:`fingerprint`)."""

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -98,11 +97,6 @@ class ETH3DDataset(StereoDataset):
     def _read_disparity(self, record: SceneRecord) -> dict[str, Tensor]:
         return read_pfm_ground_truth(record.files)
 
-    def _max_disp(self, record: SceneRecord, gt: Mapping[str, Tensor]) -> int:
-        if record.max_disp is not None:
-            return int(record.max_disp)
-        if "disp" in gt and bool(gt["valid"].any()):
-            return math.ceil(float(torch.max(gt["disp"]))) + 1
-        raise ValueError(
-            f"ETH3DDataset: scene {record.id!r} has neither calib ndisp nor ground truth; pass max_disp"
-        )
+    def _max_disp_from_ground_truth(self, disp: Tensor) -> int:
+        """``ceil(max GT) + 1`` (ETH3D's disparities are real-valued)."""
+        return math.ceil(float(torch.max(disp))) + 1
