@@ -66,6 +66,17 @@ def test_predict_cli_exact_form(manifest: Path, tmp_path: Path, monkeypatch: pyt
     assert not list(out.glob(".*"))  # no temporary files left
 
 
+def test_an_output_dir_that_is_a_file_stops_before_any_work(manifest: Path, tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    config = write_config(tmp_path / "tiny.yaml")
+    target = tmp_path / "results.txt"
+    target.write_text("keep me")
+    with pytest.raises(SystemExit, match=r"--output_dir .*results\.txt is a file, not a folder"):
+        main(["predict", "--config", str(config), "--data.manifest", str(manifest), "--output_dir", str(target)])
+    assert target.read_text() == "keep me" and not list(tmp_path.glob("*.pfm"))
+
+
 def test_console_entry_returns_none_so_the_exit_status_is_zero(manifest: Path, tmp_path: Path,
                                                                monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)

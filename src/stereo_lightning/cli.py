@@ -68,6 +68,8 @@ class StereoLightningCLI(LightningCLI):
         output_dir = config.get("output_dir") if config is not None else None
         if output_dir is None:
             return
+        if Path(output_dir).exists() and not Path(output_dir).is_dir():  # before any work, not after the first pair
+            raise SystemExit(f"stereo-lightning: error: --output_dir {output_dir} is a file, not a folder")
         if self.subcommand == "predict":
             from stereo_lightning.callbacks.writer import DisparityWriter
 
