@@ -116,6 +116,7 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
     from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network, load_gdn
     from stereo_lightning.postprocess.gdn import GDNSelector
     from stereo_lightning.postprocess.pipeline import StereoPipeline
+    from stereo_lightning.postprocess.runner import network_input
     from stereo_lightning.tools.sgbm import sgbm_disparity
 
     pretrained = matching if matching in PRETRAINED_NAMES else None
@@ -135,10 +136,12 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
         max_disp = int(sample["max_disp"])
         start = time.perf_counter()
         disps = {"sgbm": torch.from_numpy(sgbm_disparity(sample["left"], sample["right"], max_disp))[None, None]}
-        for name, pipeline in pipelines.items():
-            with torch.inference_mode():
-                disps[name] = pipeline.run_network(network, sample["left"][None], sample["right"][None],
-                                                   max_disp)["disp"].cpu()
+        with torch.inference_mode():  # the network's volumes once; each pipeline post-processes its own copy
+            left, right = (network_input(network, sample[view][None]) for view in ("left", "right"))
+            cost_left, cost_right = network.cost_volume(left, right, max_disp)
+            for name, pipeline in pipelines.items():
+                disps[name] = pipeline(cost_left.clone(), cost_right.clone(), left, right, max_disp)["disp"].cpu()
+        del cost_left, cost_right
         row: dict[str, Any] = {"id": sample["id"], "seconds": time.perf_counter() - start}
         for name, disp in disps.items():
             row[name] = 100.0 * float(bad_pixel_rate(disp, target, valid, threshold))
