@@ -1,6 +1,6 @@
 """Sampling offsets and augmentation ranges of MC-CNN / λ-ResMatch patch training, and their random draws.
 
-:class:`PatchAugmentation` holds the ranges (PIPELINE_SPEC §a; presets :meth:`PatchAugmentation.kitti` and
+:class:`PatchAugmentation` holds the ranges (Žbontar & LeCun, JMLR 2016; presets :meth:`PatchAugmentation.kitti` and
 :meth:`PatchAugmentation.middlebury`); :func:`sample_warp_params` draws the :class:`WarpParams` of one left patch and
 of its two right patches. The warps themselves are in :mod:`stereo_lightning.data.warps`.
 """
@@ -19,7 +19,7 @@ _NUM_DRAWS = 16
 
 @dataclass
 class PatchAugmentation:
-    """Sampling offsets and augmentation ranges of MC-CNN / λ-ResMatch (PIPELINE_SPEC §a).
+    """Sampling offsets and augmentation ranges of MC-CNN / λ-ResMatch (Žbontar & LeCun, JMLR 2016).
 
     The defaults are the KITTI values. Angles are in degrees.
 
@@ -99,12 +99,12 @@ class PatchAugmentation:
 
     @classmethod
     def kitti(cls) -> PatchAugmentation:
-        """KITTI 2012 / 2015 values (resmatch ``kitti.lua`` = MC-CNN)."""
+        """KITTI 2012 / 2015 values (the authors' values, as MC-CNN's)."""
         return cls()
 
     @classmethod
     def middlebury(cls, neg_high: float = 6.0) -> PatchAugmentation:
-        """Middlebury values (resmatch ``mb.lua``).
+        """Middlebury values (the authors' values).
 
         Args:
             neg_high: 6 for λ-ResMatch in every mode and for MC-CNN fast; MC-CNN accurate uses 18.

@@ -16,7 +16,7 @@ The file is what :class:`~stereo_lightning.data.patches.PatchPairDataset` sample
     /meta/offsets           int64 (K + 1,) positions of image k are rows ``offsets[k]:offsets[k+1]``
     /meta/dataset_fingerprints  str (number of input datasets,)
 
-Preprocessing follows the MC-CNN / λ-ResMatch scripts (PIPELINE_SPEC §0):
+Preprocessing follows the MC-CNN / λ-ResMatch scripts:
 
 * gray images are the BT.601 luma of RGB (:func:`~stereo_lightning.data.transforms.to_channels`) when
   ``channels=1``;

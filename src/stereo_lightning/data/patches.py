@@ -1,7 +1,7 @@
 """Positive / negative patch pairs for matching-cost training, with the MC-CNN / λ-ResMatch augmentation.
 
 Every training position ``(k, row, col, d)`` of a patch file (:mod:`stereo_lightning.data.patch_builder`) gives
-one item (PIPELINE_SPEC §a)::
+one item (Žbontar & LeCun, JMLR 2016, §3; Shaked & Wolf, CVPR 2017, §3)::
 
     left  = L_k patch centred at (row, col)
     pos   = R_k patch centred at (row, col - d + o_pos),  o_pos ~ U(-pos, pos)
@@ -264,7 +264,7 @@ class PatchPairDataset(Dataset[Any]):
         return epoch, i
 
     def _draw_views(self, exposures: list[int], rng: np.random.Generator) -> tuple[tuple[int, int], tuple[int, int]]:
-        """``(lighting, exposure)`` of the left and of the right patches (PIPELINE_SPEC §a, MB lighting sampling)."""
+        """``(lighting, exposure)`` of the left and of the right patches (Middlebury lighting sampling)."""
         aug = self.augmentation
         light = int(rng.integers(len(exposures)))
         exposure = int(rng.integers(exposures[light]))

@@ -1,4 +1,4 @@
-r"""Full-image matching-cost volumes from descriptor maps, for both reference views (PIPELINE_SPEC §c).
+r"""Full-image matching-cost volumes from descriptor maps, for both reference views.
 
 Conventions (0-indexed disparities ``d in [0, D)``, costs: lower is better)::
 

@@ -1,4 +1,4 @@
-"""The full post-processing chain from matching-cost volumes to a refined disparity map (PIPELINE_SPEC §c, §d).
+"""The full post-processing chain from matching-cost volumes to a refined disparity map.
 
 For each processed view (the left one, plus the right one when the left-right check is on)::
 
@@ -182,7 +182,7 @@ class StereoPipeline(nn.Module):
     # ------------------------------------------------------------------ construction
     @classmethod
     def preset(cls, name: str, variant: PresetVariant = "ours", **overrides: Any) -> StereoPipeline:
-        """The pipeline of a published configuration (PIPELINE_SPEC §d parameter table).
+        """The pipeline of a published configuration (the tuned MC-CNN parameters).
 
         Example:
             >>> pipe = StereoPipeline.preset("middlebury_accurate", variant="parity")

@@ -1,4 +1,4 @@
-"""Tuned post-processing parameters of MC-CNN / λ-ResMatch (PIPELINE_SPEC §d), as :class:`StereoPipeline` arguments.
+"""Tuned post-processing parameters of MC-CNN / λ-ResMatch (Žbontar & LeCun, 2016) as :class:`StereoPipeline` arguments.
 
 Six presets: ``{kitti2012, kitti2015, middlebury}_{fast, accurate}``. ``variant="parity"`` reproduces the reference
 code, which for Middlebury processes only the left volume (no left-right check, no interpolation); ``variant="ours"``
@@ -20,8 +20,8 @@ PresetVariant = Literal["ours", "parity"]
 #: Accepted values of ``variant``.
 PRESET_VARIANTS: tuple[str, ...] = ("ours", "parity")
 
-# Tuned post-processing parameters of MC-CNN (main.lua), reused unchanged by resmatch (fast.lua / acrt.lua).
-# Columns of PIPELINE_SPEC §d: cbca L1 / tau1, cbca_i1 / cbca_i2, pi1 / pi2, q1 / q2, alpha1 / tau_so, blur.
+# Tuned post-processing parameters of MC-CNN, reused unchanged by λ-ResMatch (Shaked & Wolf, CVPR 2017).
+# Columns: cbca L1 / tau1, cbca_i1 / cbca_i2, pi1 / pi2, q1 / q2, alpha1 / tau_so, blur.
 _TABLE: dict[str, tuple[float, ...]] = {
     #                     L1  tau1  i1  i2  pi1   pi2    q1   q2   alpha1 tau_so sigma t
     "kitti2012_fast": (0, 0.0, 0, 0, 4.0, 55.72, 3.0, 2.5, 1.5, 0.02, 7.74, 5.0),

@@ -21,7 +21,7 @@ from stereo_lightning.tasks.base import StereoTask, batch_mask, pair_id, resolve
 
 
 def _default_optimizer(params: Any) -> torch.optim.Optimizer:
-    # resmatch trainer.lua: SGD, Nesterov, momentum 0.9, dampening 0, weight decay 1e-4.
+    # The authors' trainer: SGD, Nesterov, momentum 0.9, dampening 0, weight decay 1e-4.
     return torch.optim.SGD(params, lr=3e-3, momentum=0.9, nesterov=True, weight_decay=1e-4)
 
 

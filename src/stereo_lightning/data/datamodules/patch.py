@@ -107,7 +107,7 @@ def preset_augmentation(preset: AugmentationPreset) -> PatchAugmentation:
 
 
 class PatchDataModule(LightningDataModule):
-    """Patch-pair training and full-image validation for matching-cost networks (PIPELINE_SPEC §0, §a).
+    """Patch-pair training and full-image validation for matching-cost networks.
 
     ``prepare_data`` builds (or reuses) the HDF5 patch file of the training split plus any extra manifests;
     ``train_dataloader`` samples :class:`~stereo_lightning.data.patches.PatchPairDataset` items with
