@@ -14,6 +14,8 @@ from typing import Any
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
+from stereo_lightning.signals import exit_on_stop
+
 LIGHTNING_VERBS = ("fit", "validate", "test", "predict")
 
 
@@ -62,6 +64,7 @@ class StereoLightningCLI(LightningCLI):
         if patch_size is not None and hasattr(self.datamodule, "patch_size"):
             self.datamodule.patch_size = int(patch_size)
         self._attach_output_dir()
+        self._attach_stop_on_signal()
 
     def _attach_output_dir(self) -> None:
         config = self.config.get(self.subcommand) if self.subcommand else self.config
@@ -83,6 +86,15 @@ class StereoLightningCLI(LightningCLI):
         elif self.subcommand in ("test", "validate") and hasattr(self.model, "results_file"):
             if getattr(self.model, "results_file", None) is None:
                 self.model.results_file = str(Path(output_dir) / "results.json")
+
+
+    def _attach_stop_on_signal(self) -> None:
+        """SIGINT / SIGTERM stop the run after the current batch (fit: with a resumable checkpoint)."""
+        from stereo_lightning.signals import StopOnSignal, release_sigterm_under_slurm
+
+        release_sigterm_under_slurm(self.trainer)  # SLURM auto-requeue: SIGTERM stays Lightning's
+        unit = "pair" if self.subcommand == "predict" else "batch"
+        self.trainer.callbacks.append(StopOnSignal(unit=unit))  # type: ignore[attr-defined]  # last: after writers
 
 
 def _tools() -> dict[str, Callable[..., Any]]:
@@ -115,12 +127,12 @@ def main(args: Sequence[str] | None = None) -> Any:
     result: Any
     if argv[0] in LIGHTNING_VERBS:
         # From the console LightningCLI reads sys.argv itself (passing it again only triggers a warning).
-        result = StereoLightningCLI(args=None if from_console else argv)
+        result = exit_on_stop(lambda: StereoLightningCLI(args=None if from_console else argv))
         return None if from_console else result
     if argv[0] in tools:
         from jsonargparse import CLI
 
-        result = CLI(tools[argv[0]], args=argv[1:], as_positional=False)
+        result = exit_on_stop(lambda: CLI(tools[argv[0]], args=argv[1:], as_positional=False))
         return None if from_console else result
     raise SystemExit(f"stereo-lightning: unknown command {argv[0]!r}; expected one of {[*LIGHTNING_VERBS, *tools]}")
 

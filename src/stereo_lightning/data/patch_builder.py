@@ -54,6 +54,7 @@ from torch import Tensor
 from torch.utils.data import ConcatDataset, Dataset, Subset
 
 from stereo_lightning.data.transforms import BottomCrop, Normalize, to_channels
+from stereo_lightning.signals import check_stop
 
 #: Bumped whenever the layout or the preprocessing changes, so that old files are rebuilt.
 FORMAT_VERSION = 1
@@ -525,6 +526,8 @@ def build_patch_file(
                       dynamic_ncols=True) as bar:
                 for s, (ds, crop) in enumerate(zip(items, crops, strict=True)):
                     for i in range(len(ds)):  # type: ignore[arg-type]
+                        check_stop(f"after {k} of {total} images of {out}; no patch file was written (the "
+                                   "temporary one is removed); rerun the same command to build it")
                         what = f"datasets[{s}][{i}]"
                         sample = _prepare_sample(ds[i], channels, crop, what)
                         group = images.create_group(str(k))

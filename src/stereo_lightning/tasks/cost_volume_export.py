@@ -40,6 +40,7 @@ from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.pipeline import StereoPipeline
+from stereo_lightning.signals import StopOnSignal
 
 __all__ = ["CostVolumeExportTask", "PendingImages", "build_cost_patch_file", "load_matching_network"]
 
@@ -218,7 +219,9 @@ def build_cost_patch_file(
         raise ValueError(f"dataset: {type(dataset).__name__} is empty; nothing to build {out} from")
     trainer = pl.Trainer(accelerator=accelerator, devices=devices, num_nodes=num_nodes, strategy=strategy,
                          logger=False, enable_checkpointing=False, enable_progress_bar=progress,
-                         enable_model_summary=False, inference_mode=True)
+                         enable_model_summary=False, inference_mode=True, callbacks=[StopOnSignal(
+                             unit="image", kept=f"the shards of the images done are complete in {parts}",
+                             resume="rerun the same command to go on from them")])
     parts.mkdir(parents=True, exist_ok=True)
     if trainer.global_rank == 0:  # shards and final files of builds that were killed
         remove_stale_temporaries(parts)

@@ -37,6 +37,7 @@ from stereo_lightning.metrics.confidence import (
 )
 from stereo_lightning.models.loading import PretrainedName
 from stereo_lightning.postprocess.runner import network_input
+from stereo_lightning.signals import check_stop
 
 log = logging.getLogger(__name__)
 
@@ -292,6 +293,8 @@ def confidence(
     fractions = default_fractions()
     rows: list[dict[str, Any]] = []
     for index in tqdm(range(count), desc="confidence", unit="pair"):
+        check_stop(f"after {index} of {count} pairs; nothing was written (the table and the files of "
+                   "--output_dir come at the end); rerun the same command")
         sample = pairs[index]
         if "disp" not in sample:
             log.warning("confidence: %s has no ground truth; skipped", sample["id"])

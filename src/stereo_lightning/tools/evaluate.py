@@ -18,6 +18,7 @@ from stereo_lightning.data.transforms import ToChannels
 from stereo_lightning.io import write_image
 from stereo_lightning.models.loading import network_from_checkpoint
 from stereo_lightning.models.matching.base import MatchingNetwork
+from stereo_lightning.signals import StopOnSignal
 from stereo_lightning.viz import colorize_disparity, error_map, make_stereo_grid
 
 __all__ = ["evaluate", "format_table", "load_network", "reinitialised", "wta_errors"]
@@ -123,7 +124,10 @@ def wta_errors(
     trainer = Trainer(accelerator="gpu" if dev.type == "cuda" else "cpu",
                       devices=[dev.index or 0] if dev.type == "cuda" else 1, logger=False,
                       enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
-                      callbacks=[_PairReport(len(dataset), threshold, out, progress)])
+                      callbacks=[_PairReport(len(dataset), threshold, out, progress), StopOnSignal(
+                          unit="pair", kept=(f"the pictures in {out} are complete; " if out is not None else "")
+                          + "the table and --json_out come at the end, so none was written",
+                          resume="rerun the same command")])
     loader = DataLoader(_NetworkChannels(dataset, network.in_channels), batch_size=1, shuffle=False)
     trainer.test(task, dataloaders=loader, verbose=False)
     return list(task.pair_rows)

@@ -117,6 +117,7 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
     from stereo_lightning.postprocess.gdn import GDNSelector
     from stereo_lightning.postprocess.pipeline import StereoPipeline
     from stereo_lightning.postprocess.runner import network_input
+    from stereo_lightning.signals import check_stop
     from stereo_lightning.tools.sgbm import sgbm_disparity
 
     pretrained = matching if matching in PRETRAINED_NAMES else None
@@ -131,6 +132,9 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
     }
     rows: list[dict[str, Any]] = []
     for index in range(len(pairs)):
+        check_stop(f"after comparing {index} of {len(pairs)} pairs; the trained checkpoints "
+                   f"({matching}, {gdn}) and the {index} pictures in {output_dir} are complete; rerun the same "
+                   "command to train and compare again")
         sample = pairs[index]
         target, valid = sample["disp"][None], sample["valid"][None]
         max_disp = int(sample["max_disp"])

@@ -17,6 +17,7 @@ import torch
 from stereo_lightning.data.datasets.manifest import ManifestDataset
 from stereo_lightning.io import read_pfm
 from stereo_lightning.reporting import format_metrics_table, pair_metrics, write_rows_json
+from stereo_lightning.signals import check_stop
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +58,8 @@ def score(
     dataset = ManifestDataset(manifest, include=include, exclude=exclude)
     rows: list[dict[str, float | str]] = []
     for i in range(len(dataset)):
+        check_stop(f"after {i} of {len(dataset)} scenes; nothing was written (the table and --json_out "
+                   "come at the end); rerun the same command")
         sample = dataset[i]
         if "disp" not in sample:
             continue

@@ -183,6 +183,7 @@ def sgbm(
     from stereo_lightning.callbacks.writer import DisparityWriter
     from stereo_lightning.data.pairs import StereoPairDataModule
     from stereo_lightning.reporting import format_metrics_table, pair_metrics, threshold_key, write_rows_json
+    from stereo_lightning.signals import check_stop
 
     if left is not None or right is not None:
         source: dict[str, Any] = {"left": left, "right": right}
@@ -195,6 +196,10 @@ def sgbm(
     writer = DisparityWriter(output_dir) if output_dir is not None else None
     rows: list[dict[str, Any]] = []
     for index in range(len(pairs)):
+        check_stop(f"after {index} of {len(pairs)} pairs; " + (
+            f"the {len(writer.written)} files written to {output_dir} are complete" if writer is not None
+            else "nothing was written (the table and --json_out come at the end)")
+            + "; rerun the same command to run every pair again")
         sample = pairs[index]
         start = time.perf_counter()
         disp = sgbm_disparity(sample["left"], sample["right"], int(sample["max_disp"]), block_size=block_size,
