@@ -21,6 +21,7 @@ import pytest
 import torch
 import yaml
 from lightning.pytorch import Callback, LightningModule, Trainer
+from torch.utils.data import Dataset
 
 from stereo_lightning.cli import StereoLightningCLI, main
 from stereo_lightning.io import read_image, read_pfm, write_image
@@ -49,6 +50,31 @@ class SendSignal(Callback):
                                dataloader_idx: int = 0) -> None:
         if batch_idx == self.at:
             os.kill(os.getpid(), self.signum)
+
+    def on_test_batch_start(self, trainer: Trainer, pl_module: LightningModule, batch: Any, batch_idx: int,
+                            dataloader_idx: int = 0) -> None:
+        if batch_idx == self.at:
+            os.kill(os.getpid(), self.signum)
+
+
+class SignalAt(Dataset[Any]):
+    """Delegates to a dataset; sends ``signum`` to this process while item ``at`` is read; records the reads."""
+
+    def __init__(self, base: Any, at: int | None, signum: int = int(signal.SIGTERM)) -> None:
+        self.base, self.at, self.signum = base, at, signum
+        self.read: list[int] = []
+
+    def fingerprint(self) -> str:
+        return str(self.base.fingerprint())
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def __getitem__(self, i: int) -> Any:
+        self.read.append(i)
+        if i == self.at:
+            os.kill(os.getpid(), self.signum)
+        return self.base[i]
 
 
 # ------------------------------------------------------------------------------------------------------ fixtures
@@ -230,6 +256,50 @@ def test_fit_in_process_checkpoint_holds_the_step_it_stopped_after_and_resumes(
     assert trained_steps(tmp_path / "logs" / "stop" / "version_1")[0] >= 4
 
 
+def test_test_in_process_stops_without_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    manifest = fixtures.make_manifest(tmp_path / "manifest")
+    config = predict_config(tmp_path / "tiny.yaml", [send_signal_callback(signal.SIGTERM, at=1)])
+    with pytest.raises(SystemExit) as stopped:
+        main(["test", "--config", str(config), "--data.manifest", str(manifest), "--data.exclude", "no GT",
+              "--output_dir", "scores"])
+    assert stopped.value.code == 143
+    assert "stopped by SIGTERM after 2 of 4 batches of test; no results were written" in capsys.readouterr().err
+    assert not (tmp_path / "scores" / "results.json").exists()
+
+
+def test_patch_build_stops_between_images_and_leaves_no_file(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    from stereo_lightning.data.datasets.synthetic import SyntheticStereoDataset
+    from stereo_lightning.data.patch_builder import build_patch_file
+
+    data = SignalAt(SyntheticStereoDataset(num_pairs=4, height=32, width=48, max_disp=8, channels=1), at=1)
+    out = tmp_path / "patches.h5"
+    with pytest.raises(SystemExit) as stopped:
+        exit_on_stop(lambda: build_patch_file(data, out, progress=False))
+    assert stopped.value.code == 143 and data.read == [0, 1]
+    assert f"after 2 of 4 images of {out}; no patch file was written" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []  # neither the file nor its temporary
+
+
+def test_cost_patch_build_keeps_the_finished_shards_and_goes_on_from_them(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from stereo_lightning.data.cost_patches import read_cost_patch_info
+    from tests.data.test_cost_patches import _build, _data
+
+    out = tmp_path / "cost.h5"
+    data = SignalAt(_data(num_pairs=4), at=1)
+    with pytest.raises(SystemExit) as stopped:
+        exit_on_stop(lambda: _build(out, data=data))
+    assert stopped.value.code == 143 and not out.exists()
+    err = capsys.readouterr().err
+    assert "stopped by SIGTERM after 2 of 4 images; the shards of the images done are complete" in err
+    again = SignalAt(_data(num_pairs=4), at=None)
+    _build(out, data=again)
+    assert again.read == [2, 3] and read_cost_patch_info(out)["num_images"] == 4
+
+
 def test_signal_during_the_last_unit_still_exits_with_the_signal_status(capsys: pytest.CaptureFixture[str]) -> None:
     def command() -> str:
         os.kill(os.getpid(), signal.SIGTERM)
@@ -267,6 +337,16 @@ def test_a_second_signal_stops_at_once() -> None:
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.1)  # the handler runs between bytecodes
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_an_ignored_signal_stays_ignored() -> None:
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with StopSignals() as stop:
+            assert not stop.handles(signal.SIGINT) and stop.handles(signal.SIGTERM)
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def test_stop_requested_is_not_swallowed_by_except_exception() -> None:

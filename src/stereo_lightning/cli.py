@@ -116,6 +116,9 @@ def main(args: Sequence[str] | None = None) -> Any:
     Called with ``args`` (from Python) it returns the CLI object or the tool's result; called without (the
     ``stereo-lightning`` console script, which passes the return value to ``sys.exit``) it returns ``None`` so that
     a successful run exits with status 0.
+
+    SIGINT / SIGTERM stop the command after its current unit of work with one line and status ``128 + signal``
+    (:func:`stereo_lightning.signals.exit_on_stop`).
     """
     from_console = args is None
     argv = list(sys.argv[1:] if args is None else args)

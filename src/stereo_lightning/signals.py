@@ -68,7 +68,8 @@ class StopSignals:
     """Context manager recording the first SIGINT / SIGTERM instead of dying or raising mid-computation.
 
     Only the main thread can set signal handlers; elsewhere the context does nothing (and :attr:`signum` stays
-    ``None``). On exit the previous handlers are restored.
+    ``None``). A signal that is ignored (``SIG_IGN``, as SIGINT in a shell's background job) stays ignored. On exit
+    the previous handlers are restored.
 
     Args:
         signals: the signals to catch.
@@ -90,6 +91,8 @@ class StopSignals:
         global _ACTIVE
         if threading.current_thread() is threading.main_thread():
             for signum in self.signals:
+                if signal.getsignal(signum) is signal.SIG_IGN:  # e.g. SIGINT of a shell's background job: stays so
+                    continue
                 self._previous[signum] = signal.signal(signum, self._handle)
         self._outer, _ACTIVE = _ACTIVE, self
         return self
