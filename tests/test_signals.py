@@ -140,8 +140,10 @@ def spawn(args: list[str], cwd: Path) -> tuple[subprocess.Popen[bytes], Path]:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), str(ROOT)])}
     log = cwd / "stderr.txt"
     with open(log, "wb") as err:
+        # SIGINT as in a terminal's foreground job (a background job of a non-interactive shell ignores it)
         proc = subprocess.Popen([sys.executable, "-m", "stereo_lightning", *args], cwd=cwd, env=env,
-                                stdout=subprocess.DEVNULL, stderr=err)
+                                stdout=subprocess.DEVNULL, stderr=err,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     return proc, log
 
 

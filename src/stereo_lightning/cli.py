@@ -14,7 +14,7 @@ from typing import Any
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
-from stereo_lightning.signals import exit_on_stop
+from stereo_lightning.signals import StopOnSignal, exit_on_stop, release_sigterm_under_slurm
 
 LIGHTNING_VERBS = ("fit", "validate", "test", "predict")
 
@@ -87,11 +87,8 @@ class StereoLightningCLI(LightningCLI):
             if getattr(self.model, "results_file", None) is None:
                 self.model.results_file = str(Path(output_dir) / "results.json")
 
-
     def _attach_stop_on_signal(self) -> None:
         """SIGINT / SIGTERM stop the run after the current batch (fit: with a resumable checkpoint)."""
-        from stereo_lightning.signals import StopOnSignal, release_sigterm_under_slurm
-
         release_sigterm_under_slurm(self.trainer)  # SLURM auto-requeue: SIGTERM stays Lightning's
         unit = "pair" if self.subcommand == "predict" else "batch"
         self.trainer.callbacks.append(StopOnSignal(unit=unit))  # type: ignore[attr-defined]  # last: after writers

@@ -217,7 +217,10 @@ class StopOnSignal(Callback):
     """Stop a Lightning run at the end of the batch during which a SIGINT / SIGTERM arrived.
 
     It raises :class:`StopRequested` from ``on_{train,validation,test,predict}_batch_end`` (append it after the
-    callbacks that must see the last batch, e.g. :class:`~stereo_lightning.callbacks.DisparityWriter`). When
+    callbacks that must see the last batch, e.g. :class:`~stereo_lightning.callbacks.DisparityWriter`). With
+    several processes the training step to stop after is agreed on by all ranks; evaluation and prediction batches
+    (whose number may differ between ranks) are checked per process, each of which receives the signal from the
+    launcher or the scheduler. When
     fitting, it then saves a checkpoint with :meth:`~lightning.pytorch.Trainer.save_checkpoint`, as
     :class:`~lightning.pytorch.callbacks.ModelCheckpoint` does at a step boundary: ``last.ckpt`` in the first
     ModelCheckpoint's folder (``<default_root_dir>/checkpoints`` without one), written atomically;
@@ -240,17 +243,17 @@ class StopOnSignal(Callback):
         self.checkpoint_path: Path | None = None
 
     # -------------------------------------------------------------------------------------------- unit boundaries
-    def _check(self, trainer: Trainer) -> None:
+    def _check(self, trainer: Trainer, collective: bool = False) -> None:
         stop = _ACTIVE
         requested = stop is not None and stop.signum is not None
-        if trainer.world_size > 1:  # every rank stops at the same batch
+        if collective and trainer.world_size > 1:
             requested = bool(trainer.strategy.reduce_boolean_decision(requested, all=False))
         if requested:
             raise StopRequested(stop.signum if stop is not None and stop.signum is not None else signal.SIGTERM)
 
     def on_train_batch_end(self, trainer: Trainer, pl_module: LightningModule, *args: Any, **kwargs: Any) -> None:
-        """Stop after this training step."""
-        self._check(trainer)
+        """Stop after this training step; with several processes all stop at the same step (as Lightning does)."""
+        self._check(trainer, collective=True)  # every rank runs the same number of training steps
 
     def on_validation_batch_end(self, trainer: Trainer, pl_module: LightningModule, *args: Any,
                                 **kwargs: Any) -> None:
