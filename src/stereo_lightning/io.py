@@ -1,8 +1,9 @@
 """Reading and writing the file formats of the stereo benchmarks.
 
-Every reader raises :class:`FileNotFoundError` for a missing file and :class:`ValueError` for a
-malformed one, and both messages contain the path. Every writer is atomic: the bytes go to a
-temporary file in the destination folder that is then renamed over the target with
+Every reader raises :class:`~stereo_lightning.errors.MissingFileError` (a :class:`FileNotFoundError`) for a
+missing file and :class:`~stereo_lightning.errors.InputError` (a :class:`ValueError`) for a malformed one, and both
+messages contain the path; :func:`image_size` reads the size of a file from its header. Every writer is atomic:
+the bytes go to a temporary file in the destination folder that is then renamed over the target with
 :func:`os.replace`, so an interrupted write never leaves a partial file over a good one.
 
 Formats:
@@ -32,9 +33,12 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
+from stereo_lightning.errors import InputError, MissingFileError
+
 __all__ = [
     "DisparityEncoding",
     "InvalidRule",
+    "image_size",
     "read_disparity",
     "read_gray8",
     "read_image",
@@ -63,8 +67,8 @@ def _existing_file(path: PathLike) -> Path:
     p = Path(path)
     if not p.is_file():
         if p.exists():
-            raise ValueError(f"{p}: expected a file, found a directory or special file")
-        raise FileNotFoundError(f"{p}: no such file")
+            raise InputError(f"{p}: expected a file, found a directory or special file")
+        raise MissingFileError(f"{p}: no such file")
     return p
 
 
@@ -93,10 +97,10 @@ def _decode(path: PathLike, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
     p = _existing_file(path)
     buf = np.fromfile(p, dtype=np.uint8)
     if buf.size == 0:
-        raise ValueError(f"{p}: empty file, expected an image")
+        raise InputError(f"{p}: empty file, expected an image")
     image = cv2.imdecode(buf, flags)
     if image is None:
-        raise ValueError(f"{p}: not a readable image (unknown format or corrupt data)")
+        raise InputError(f"{p}: not a readable image (unknown format or corrupt data)")
     return image
 
 
@@ -114,6 +118,61 @@ def _encode(path: Path, array: np.ndarray, suffix: str | None = None) -> bytes:
 # --------------------------------------------------------------------------------------------
 # PFM
 # --------------------------------------------------------------------------------------------
+def _pfm_header(p: Path, data: bytes, size: int) -> tuple[int, int, int, float, int]:
+    """Parse a PFM header from the first bytes of a file of ``size`` bytes.
+
+    Returns:
+        ``(channels, width, height, scale, data offset)``.
+
+    Raises:
+        InputError: bad magic, dimensions or scale, or a data size that does not match the header.
+    """
+    if len(data) < 3 or data[:2] not in (b"PF", b"Pf") or data[2:3] not in (b" ", b"\t", b"\r", b"\n"):
+        raise InputError(f"{p}: not a PFM file (header must start with 'PF' or 'Pf', got {data[:8]!r})")
+    channels = 3 if data[:2] == b"PF" else 1
+    pos = 2
+    tokens: list[bytes] = []
+    while len(tokens) < 3:
+        while pos < len(data) and data[pos] in _WHITESPACE:
+            pos += 1
+        start = pos
+        while pos < len(data) and data[pos] not in _WHITESPACE and pos - start <= 32:
+            pos += 1
+        if start == pos or pos >= len(data):
+            raise InputError(f"{p}: truncated PFM header (expected 'width height scale' after the magic)")
+        if pos - start > 32:
+            raise InputError(f"{p}: malformed PFM header (field starting {data[start:start + 16]!r} is too long)")
+        tokens.append(data[start:pos])
+    try:
+        width, height = int(tokens[0]), int(tokens[1])
+    except ValueError:
+        raise InputError(f"{p}: malformed PFM dimensions {tokens[0]!r} {tokens[1]!r} (expected two integers)") from None
+    if width <= 0 or height <= 0:
+        raise InputError(f"{p}: bad PFM dimensions {width}x{height} (must be positive)")
+    try:
+        scale = float(tokens[2])
+    except ValueError:
+        raise InputError(f"{p}: malformed PFM scale {tokens[2]!r} (expected a number)") from None
+    if scale == 0.0 or not math.isfinite(scale):
+        raise InputError(f"{p}: bad PFM scale {scale} (must be finite and non-zero; its sign is the byte order)")
+    expected = width * height * channels * 4
+    # Exactly one whitespace byte ends the header; accept a CRLF written by some Windows tools.
+    start = pos + 1
+    if size - start != expected and data[pos:pos + 2] == b"\r\n" and size - (pos + 2) == expected:
+        start = pos + 2
+    available = size - start
+    if available < expected:
+        raise InputError(
+            f"{p}: truncated PFM data: {available} bytes for {width}x{height}x{channels} float32 (need {expected})"
+        )
+    if available > expected:
+        raise InputError(
+            f"{p}: PFM data size mismatch: {available} bytes for {width}x{height}x{channels} float32 "
+            f"(expected {expected}); the header dimensions are wrong"
+        )
+    return channels, width, height, scale, start
+
+
 def read_pfm(path: PathLike) -> np.ndarray:
     """Read a PFM file.
 
@@ -131,49 +190,7 @@ def read_pfm(path: PathLike) -> np.ndarray:
     """
     p = _existing_file(path)
     data = p.read_bytes()
-    if len(data) < 3 or data[:2] not in (b"PF", b"Pf") or data[2:3] not in (b" ", b"\t", b"\r", b"\n"):
-        raise ValueError(f"{p}: not a PFM file (header must start with 'PF' or 'Pf', got {data[:8]!r})")
-    channels = 3 if data[:2] == b"PF" else 1
-    pos = 2
-    tokens: list[bytes] = []
-    while len(tokens) < 3:
-        while pos < len(data) and data[pos] in _WHITESPACE:
-            pos += 1
-        start = pos
-        while pos < len(data) and data[pos] not in _WHITESPACE and pos - start <= 32:
-            pos += 1
-        if start == pos or pos >= len(data):
-            raise ValueError(f"{p}: truncated PFM header (expected 'width height scale' after the magic)")
-        if pos - start > 32:
-            raise ValueError(f"{p}: malformed PFM header (field starting {data[start:start + 16]!r} is too long)")
-        tokens.append(data[start:pos])
-    try:
-        width, height = int(tokens[0]), int(tokens[1])
-    except ValueError:
-        raise ValueError(f"{p}: malformed PFM dimensions {tokens[0]!r} {tokens[1]!r} (expected two integers)") from None
-    if width <= 0 or height <= 0:
-        raise ValueError(f"{p}: bad PFM dimensions {width}x{height} (must be positive)")
-    try:
-        scale = float(tokens[2])
-    except ValueError:
-        raise ValueError(f"{p}: malformed PFM scale {tokens[2]!r} (expected a number)") from None
-    if scale == 0.0 or not math.isfinite(scale):
-        raise ValueError(f"{p}: bad PFM scale {scale} (must be finite and non-zero; its sign is the byte order)")
-    expected = width * height * channels * 4
-    # Exactly one whitespace byte ends the header; accept a CRLF written by some Windows tools.
-    start = pos + 1
-    if len(data) - start != expected and data[pos:pos + 2] == b"\r\n" and len(data) - (pos + 2) == expected:
-        start = pos + 2
-    available = len(data) - start
-    if available < expected:
-        raise ValueError(
-            f"{p}: truncated PFM data: {available} bytes for {width}x{height}x{channels} float32 (need {expected})"
-        )
-    if available > expected:
-        raise ValueError(
-            f"{p}: PFM data size mismatch: {available} bytes for {width}x{height}x{channels} float32 "
-            f"(expected {expected}); the header dimensions are wrong"
-        )
+    channels, width, height, scale, start = _pfm_header(p, data, len(data))
     dtype = np.dtype("<f4") if scale < 0 else np.dtype(">f4")
     array = np.frombuffer(data, dtype=dtype, count=width * height * channels, offset=start)
     shape = (height, width, 3) if channels == 3 else (height, width)
@@ -212,10 +229,10 @@ def write_pfm(path: PathLike, array: np.ndarray, scale: float = 1.0) -> Path:
 def _read_png16(path: PathLike) -> np.ndarray:
     raw = _decode(path)
     if raw.ndim == 3:
-        raise ValueError(f"{path}: expected a single-channel 16-bit PNG, got {raw.shape[2]} channels")
+        raise InputError(f"{path}: expected a single-channel 16-bit PNG, got {raw.shape[2]} channels")
     if raw.dtype != np.uint16:
         bits = raw.dtype.itemsize * 8
-        raise ValueError(f"{path}: expected a 16-bit disparity PNG (KITTI value/256), got a {bits}-bit image")
+        raise InputError(f"{path}: expected a 16-bit disparity PNG (KITTI value/256), got a {bits}-bit image")
     return raw
 
 
@@ -233,12 +250,12 @@ def read_gray8(path: PathLike) -> np.ndarray:
     """
     raw = _decode(path)
     if raw.dtype != np.uint8:
-        raise ValueError(f"{path}: expected an 8-bit image, got {raw.dtype} ({raw.dtype.itemsize * 8}-bit)")
+        raise InputError(f"{path}: expected an 8-bit image, got {raw.dtype} ({raw.dtype.itemsize * 8}-bit)")
     if raw.ndim == 2:
         return raw
     colour = raw[:, :, :3]
     if not (np.array_equal(colour[:, :, 0], colour[:, :, 1]) and np.array_equal(colour[:, :, 0], colour[:, :, 2])):
-        raise ValueError(
+        raise InputError(
             f"{path}: expected a gray (single-valued) image, but its {raw.shape[2]} channels differ "
             "(a colour-coded map is not a disparity or mask file)"
         )
@@ -257,19 +274,19 @@ def read_npz_disparity(path: PathLike, key: str = "arr_0") -> np.ndarray:
     """
     p = _existing_file(path)
     if not zipfile.is_zipfile(p):
-        raise ValueError(f"{p}: not a .npz archive (expected a zip file of .npy arrays)")
+        raise InputError(f"{p}: not a .npz archive (expected a zip file of .npy arrays)")
     try:
         with np.load(p, allow_pickle=False) as archive:
             files = list(archive.files)
             array = archive[key] if key in files else None
     except (zipfile.BadZipFile, OSError, EOFError, ValueError) as err:
-        raise ValueError(f"{p}: not a readable .npz archive ({err})") from err
+        raise InputError(f"{p}: not a readable .npz archive ({err})") from err
     if array is None:
-        raise ValueError(f"{p}: no array '{key}' in the archive (has {sorted(files)})")
+        raise InputError(f"{p}: no array '{key}' in the archive (has {sorted(files)})")
     if array.ndim == 3 and array.shape[2] == 1:
         array = array[:, :, 0]
     if array.ndim != 2 or not np.issubdtype(array.dtype, np.number):
-        raise ValueError(f"{p}: array '{key}' must be a numeric (H,W) map, got {array.dtype} {array.shape}")
+        raise InputError(f"{p}: array '{key}' must be a numeric (H,W) map, got {array.dtype} {array.shape}")
     return np.ascontiguousarray(array, dtype=np.float32)
 
 
@@ -302,9 +319,9 @@ def read_disparity(
         ``(disp, valid)``: ``(H, W)`` float32 with 0 where invalid, and ``(H, W)`` bool.
     """
     if not (scale > 0 and math.isfinite(scale)):
-        raise ValueError(f"read_disparity({path}): scale must be positive and finite, got {scale}")
+        raise InputError(f"read_disparity({path}): scale must be positive and finite, got {scale}")
     if invalid not in ("zero", "inf", "none"):
-        raise ValueError(f"read_disparity({path}): invalid must be 'zero', 'inf' or 'none', got {invalid!r}")
+        raise InputError(f"read_disparity({path}): invalid must be 'zero', 'inf' or 'none', got {invalid!r}")
     raw: np.ndarray
     if encoding == "png16":
         raw = _read_png16(path)
@@ -313,11 +330,11 @@ def read_disparity(
     elif encoding == "pfm":
         raw = read_pfm(path)
         if raw.ndim != 2:
-            raise ValueError(f"{path}: expected a single-channel ('Pf') disparity PFM, got 3 channels ('PF')")
+            raise InputError(f"{path}: expected a single-channel ('Pf') disparity PFM, got 3 channels ('PF')")
     elif encoding == "npz":
         raw = read_npz_disparity(path, key=key)
     else:
-        raise ValueError(f"read_disparity({path}): unknown encoding {encoding!r} (png16, png8, pfm or npz)")
+        raise InputError(f"read_disparity({path}): unknown encoding {encoding!r} (png16, png8, pfm or npz)")
     values = raw.astype(np.float32)
     valid = np.isfinite(values)
     if invalid == "zero":
@@ -383,6 +400,104 @@ def read_png8_disparity(path: PathLike, scale: float) -> tuple[np.ndarray, np.nd
 # --------------------------------------------------------------------------------------------
 # images
 # --------------------------------------------------------------------------------------------
+def _png_size(p: Path, head: bytes, size: int) -> tuple[int, int]:
+    if len(head) < 33 or head[12:16] != b"IHDR":
+        raise InputError(f"{p}: truncated or malformed PNG header (no IHDR chunk)")
+    width, height = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    if width <= 0 or height <= 0:
+        raise InputError(f"{p}: bad PNG dimensions {width}x{height}")
+    with p.open("rb") as fh:  # a complete file ends with the IEND chunk
+        fh.seek(max(0, size - 12))
+        if b"IEND" not in fh.read(12):
+            raise InputError(f"{p}: truncated PNG file ({size} bytes, no IEND chunk at the end)")
+    return height, width
+
+
+def _pnm_size(p: Path, head: bytes, size: int) -> tuple[int, int]:
+    tokens: list[bytes] = []
+    pos = 2
+    while len(tokens) < (2 if head[:2] in (b"P1", b"P4") else 3):
+        while pos < len(head) and (head[pos] in _WHITESPACE or head[pos:pos + 1] == b"#"):
+            if head[pos:pos + 1] == b"#":
+                end = head.find(b"\n", pos)
+                pos = len(head) if end < 0 else end
+            pos += 1
+        start = pos
+        while pos < len(head) and head[pos] not in _WHITESPACE:
+            pos += 1
+        if start == pos or not head[start:pos].isdigit():
+            raise InputError(f"{p}: truncated or malformed {head[:2].decode()} header (expected width height maxval)")
+        tokens.append(head[start:pos])
+    width, height = int(tokens[0]), int(tokens[1])
+    if width <= 0 or height <= 0:
+        raise InputError(f"{p}: bad {head[:2].decode()} dimensions {width}x{height}")
+    if head[:2] in (b"P5", b"P6"):
+        sample_bytes = 2 if int(tokens[2]) > 255 else 1
+        expected = width * height * (3 if head[:2] == b"P6" else 1) * sample_bytes
+        if size - (pos + 1) < expected:
+            raise InputError(f"{p}: truncated {head[:2].decode()} data: {size - pos - 1} bytes for {width}x{height} "
+                             f"(need {expected})")
+    return height, width
+
+
+def _jpeg_size(p: Path) -> tuple[int, int]:
+    data = p.read_bytes()
+    pos = 2
+    while pos + 9 < len(data):
+        if data[pos] != 0xFF:
+            break
+        marker = data[pos + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            pos += 2
+            continue
+        length = int.from_bytes(data[pos + 2:pos + 4], "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            height, width = int.from_bytes(data[pos + 5:pos + 7], "big"), int.from_bytes(data[pos + 7:pos + 9], "big")
+            if width <= 0 or height <= 0:
+                break
+            return height, width
+        pos += 2 + length
+    raise InputError(f"{p}: truncated or malformed JPEG (no frame header with the image size)")
+
+
+def image_size(path: PathLike) -> tuple[int, int]:
+    """The ``(H, W)`` of an image or disparity file, from its header where the format allows.
+
+    PNG (IHDR chunk, and an IEND chunk at the end of the file), PFM, PGM / PPM / PBM (and their data size) and
+    JPEG are read without decoding the pixels; other formats (``.npz`` arrays, BMP, TIFF, ...) are decoded.
+
+    Args:
+        path: the file.
+
+    Returns:
+        ``(height, width)``.
+
+    Raises:
+        MissingFileError: the file does not exist.
+        InputError: the file is empty, not of a known format, or its header is malformed or truncated.
+    """
+    p = _existing_file(path)
+    size = p.stat().st_size
+    if size == 0:
+        raise InputError(f"{p}: empty file")
+    with p.open("rb") as fh:
+        head = fh.read(256)
+    if head.startswith(b"\x89PNG\r\n\x1a\n"):
+        return _png_size(p, head, size)
+    if head[:2] in (b"PF", b"Pf"):
+        _, width, height, _, _ = _pfm_header(p, head, size)
+        return height, width
+    if len(head) > 2 and head[:1] == b"P" and head[1:2] in b"123456" and head[2] in _WHITESPACE:
+        return _pnm_size(p, head, size)
+    if head.startswith(b"\xff\xd8"):
+        return _jpeg_size(p)
+    if zipfile.is_zipfile(p):
+        shape = read_npz_disparity(p).shape
+    else:
+        shape = _decode(p).shape
+    return int(shape[0]), int(shape[1])
+
+
 def read_image(path: PathLike) -> np.ndarray:
     """Read an image as float32 in ``[0, 1]``.
 
@@ -399,7 +514,7 @@ def read_image(path: PathLike) -> np.ndarray:
     elif raw.dtype == np.uint16:
         scale = 65535.0
     else:
-        raise ValueError(f"{path}: unsupported image sample type {raw.dtype} (expected 8- or 16-bit)")
+        raise InputError(f"{path}: unsupported image sample type {raw.dtype} (expected 8- or 16-bit)")
     if raw.ndim == 2:
         rgb = raw[:, :, None]
     elif raw.shape[2] == 1:
@@ -407,7 +522,7 @@ def read_image(path: PathLike) -> np.ndarray:
     elif raw.shape[2] in (3, 4):
         rgb = raw[:, :, 2::-1]  # BGR(A) -> RGB, alpha dropped
     else:
-        raise ValueError(f"{path}: unsupported number of channels {raw.shape[2]}")
+        raise InputError(f"{path}: unsupported number of channels {raw.shape[2]}")
     return np.ascontiguousarray(rgb, dtype=np.float32) / np.float32(scale)
 
 
@@ -450,26 +565,26 @@ def write_image(path: PathLike, array: np.ndarray) -> Path:
 def _parse_calib_value(path: Path, lineno: int, key: str, text: str) -> Any:
     if text.startswith("["):
         if not text.endswith("]"):
-            raise ValueError(f"{path}:{lineno}: matrix value for '{key}' is not closed with ']'")
+            raise InputError(f"{path}:{lineno}: matrix value for '{key}' is not closed with ']'")
         try:
             rows = [[float(v) for v in row.split()] for row in text[1:-1].split(";")]
         except ValueError:
-            raise ValueError(f"{path}:{lineno}: matrix '{key}' has non-numeric entries: {text}") from None
+            raise InputError(f"{path}:{lineno}: matrix '{key}' has non-numeric entries: {text}") from None
         if any(len(r) != len(rows[0]) for r in rows) or not rows[0]:
-            raise ValueError(f"{path}:{lineno}: matrix '{key}' has rows of different lengths: {text}")
+            raise InputError(f"{path}:{lineno}: matrix '{key}' has rows of different lengths: {text}")
         matrix = np.asarray(rows, dtype=np.float64)
         if key in ("cam0", "cam1") and matrix.shape != (3, 3):
-            raise ValueError(f"{path}:{lineno}: '{key}' must be a 3x3 matrix, got {matrix.shape}")
+            raise InputError(f"{path}:{lineno}: '{key}' must be a 3x3 matrix, got {matrix.shape}")
         return matrix
     try:
         number = float(text)
     except ValueError:
         if key in _INT_CALIB_KEYS or key in ("doffs", "baseline", "vmin", "vmax", "dyavg", "dymax"):
-            raise ValueError(f"{path}:{lineno}: '{key}' must be a number, got {text!r}") from None
+            raise InputError(f"{path}:{lineno}: '{key}' must be a number, got {text!r}") from None
         return text
     if key in _INT_CALIB_KEYS:
         if not number.is_integer():
-            raise ValueError(f"{path}:{lineno}: '{key}' must be an integer, got {text!r}")
+            raise InputError(f"{path}:{lineno}: '{key}' must be an integer, got {text!r}")
         return int(number)
     return number
 
@@ -492,21 +607,21 @@ def read_middlebury_calib(path: PathLike, required: tuple[str, ...] = ("ndisp",)
     try:
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError as err:
-        raise ValueError(f"{p}: calib file is not text ({err})") from err
+        raise InputError(f"{p}: calib file is not text ({err})") from err
     calib: dict[str, Any] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
         if "=" not in line:
-            raise ValueError(f"{p}:{lineno}: expected 'key=value', got {line!r}")
+            raise InputError(f"{p}:{lineno}: expected 'key=value', got {line!r}")
         key, value = (s.strip() for s in line.split("=", 1))
         if not key:
-            raise ValueError(f"{p}:{lineno}: empty key in {line!r}")
+            raise InputError(f"{p}:{lineno}: empty key in {line!r}")
         calib[key] = _parse_calib_value(p, lineno, key, value)
     missing = [k for k in required if k not in calib]
     if missing:
-        raise ValueError(f"{p}: calib file lacks required key(s) {missing} (has {sorted(calib)})")
+        raise InputError(f"{p}: calib file lacks required key(s) {missing} (has {sorted(calib)})")
     if "ndisp" in calib and calib["ndisp"] <= 0:
-        raise ValueError(f"{p}: ndisp must be positive, got {calib['ndisp']}")
+        raise InputError(f"{p}: ndisp must be positive, got {calib['ndisp']}")
     return calib

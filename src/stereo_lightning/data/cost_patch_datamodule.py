@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
 from stereo_lightning.checks import check_positive_int
 from stereo_lightning.data.cost_patches import PAD_VALUE, cost_patch_fingerprint, read_cost_patch_info
 from stereo_lightning.data.patches import EpochShuffleSampler
@@ -266,14 +267,14 @@ class CostPatchDataModule(pl.LightningDataModule):
         train_dataset: Dataset[Any],
         pipeline: StereoPipeline,
         val_dataset: Dataset[Any] | None = None,
-        num_disp: int = 228,
-        batch_size: int = 128,
-        num_workers: int = 0,
+        num_disp: PositiveInt = 228,
+        batch_size: PositiveInt = 128,
+        num_workers: NonNegativeInt = 0,
         cost_patches: str | None = None,
         cache_dir: str = "data/cost_patches",
         crop_bottom: int | None = None,
-        max_disp: int | None = None,
-        patch_size: int = 9,
+        max_disp: PositiveInt | None = None,
+        patch_size: PositiveInt = 9,
         seed: int = 0,
         return_position: bool = False,
         compression: str | None = "lzf",

@@ -42,8 +42,11 @@ import torch
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset
 
-from stereo_lightning.data.datasets.base import image_to_tensor
+from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
+from stereo_lightning.data.checks import validate_dataset
+from stereo_lightning.data.datasets.base import StereoDataset, image_to_tensor
 from stereo_lightning.data.transforms import BottomCrop, HalfResolution
+from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.io import read_image, read_middlebury_calib
 
 __all__ = [
@@ -90,7 +93,7 @@ def _images(folder: Path) -> list[Path]:
 def _find_view(folder: Path, stem: str) -> Path | None:
     matches = [p for p in _images(folder) if p.stem == stem]
     if len(matches) > 1:
-        raise ValueError(f"scan_pair_folder: {folder} holds several '{stem}' images: {[p.name for p in matches]}")
+        raise InputError(f"scan_pair_folder: {folder} holds several '{stem}' images: {[p.name for p in matches]}")
     return matches[0] if matches else None
 
 
@@ -107,7 +110,7 @@ def _scene(folder: Path) -> PairRecord | None:
         return None
     if im0 is None or im1 is None:
         present = im0 or im1
-        raise ValueError(f"scan_pair_folder: {present} has no partner ({'im1' if im1 is None else 'im0'}.* missing "
+        raise InputError(f"scan_pair_folder: {present} has no partner ({'im1' if im1 is None else 'im0'}.* missing "
                          f"in {folder})")
     return PairRecord(_safe_id(folder.resolve().name), im0, im1, _calib_max_disp(folder))
 
@@ -127,19 +130,19 @@ def scan_pair_folder(folder: str | Path) -> list[PairRecord]:
     """
     root = Path(folder).expanduser()
     if not root.is_dir():
-        raise FileNotFoundError(f"scan_pair_folder: folder {root} does not exist or is not a directory")
+        raise MissingFileError(f"scan_pair_folder: folder {root} does not exist or is not a directory")
     left_dir, right_dir = root / "left", root / "right"
     if left_dir.is_dir() or right_dir.is_dir():
         if not (left_dir.is_dir() and right_dir.is_dir()):
-            raise ValueError(f"scan_pair_folder: {root} has only one of the left/ and right/ subfolders")
+            raise InputError(f"scan_pair_folder: {root} has only one of the left/ and right/ subfolders")
         left = {p.name: p for p in _images(left_dir)}
         right = {p.name: p for p in _images(right_dir)}
         if set(left) != set(right):
             only_l, only_r = sorted(set(left) - set(right))[:5], sorted(set(right) - set(left))[:5]
-            raise ValueError(f"scan_pair_folder: {left_dir} and {right_dir} do not hold the same image names "
+            raise InputError(f"scan_pair_folder: {left_dir} and {right_dir} do not hold the same image names "
                              f"(only left: {only_l}, only right: {only_r})")
         if not left:
-            raise ValueError(f"scan_pair_folder: {left_dir} holds no images ({', '.join(IMAGE_SUFFIXES)})")
+            raise InputError(f"scan_pair_folder: {left_dir} holds no images ({', '.join(IMAGE_SUFFIXES)})")
         return _unique([PairRecord(_safe_id(Path(n).stem), left[n], right[n]) for n in sorted(left)], root)
     tagged = [p for p in _images(root) if p.stem.endswith("_left")]
     if tagged:
@@ -148,12 +151,12 @@ def scan_pair_folder(folder: str | Path) -> list[PairRecord]:
             stem = path.stem[: -len("_left")]
             partner = _find_view(root, f"{stem}_right")
             if partner is None:
-                raise ValueError(f"scan_pair_folder: {path} has no partner {stem}_right.* in {root}")
+                raise InputError(f"scan_pair_folder: {path} has no partner {stem}_right.* in {root}")
             records.append(PairRecord(_safe_id(stem), path, partner))
         orphans = [p.name for p in _images(root) if p.stem.endswith("_right")
                    and _find_view(root, p.stem[: -len("_right")] + "_left") is None]
         if orphans:
-            raise ValueError(f"scan_pair_folder: {root}: right image(s) without a left partner: {orphans[:5]}")
+            raise InputError(f"scan_pair_folder: {root}: right image(s) without a left partner: {orphans[:5]}")
         return _unique(sorted(records, key=lambda r: r.id), root)
     single = _scene(root)
     if single is not None:
@@ -161,7 +164,7 @@ def scan_pair_folder(folder: str | Path) -> list[PairRecord]:
     scenes = [rec for sub in sorted(p for p in root.iterdir() if p.is_dir()) if (rec := _scene(sub)) is not None]
     if scenes:
         return _unique(scenes, root)
-    raise ValueError(
+    raise InputError(
         f"scan_pair_folder: no stereo pairs found in {root}; expected left/ + right/ subfolders, "
         "<name>_left.* + <name>_right.* files, im0.* + im1.* files, or scene subfolders holding im0.* + im1.*"
     )
@@ -171,7 +174,7 @@ def _unique(records: list[PairRecord], root: Path) -> list[PairRecord]:
     seen: dict[str, PairRecord] = {}
     for rec in records:
         if rec.id in seen:
-            raise ValueError(f"scan_pair_folder: {root}: {seen[rec.id].left} and {rec.left} map to the same id "
+            raise InputError(f"scan_pair_folder: {root}: {seen[rec.id].left} and {rec.left} map to the same id "
                              f"{rec.id!r}")
         seen[rec.id] = rec
     return records
@@ -191,10 +194,10 @@ class ImagePairDataset(Dataset):  # type: ignore[type-arg]
 
     def __init__(self, records: Sequence[PairRecord], channels: Literal[1, 3] = 3, max_disp: int | None = None) -> None:
         if not records:
-            raise ValueError("ImagePairDataset: no pairs given")
+            raise InputError("ImagePairDataset: no pairs given")
         for rec in records:
             if rec.max_disp is None and max_disp is None:
-                raise ValueError(
+                raise InputError(
                     f"ImagePairDataset: max_disp of pair {rec.id!r} ({rec.left}) is unknown (no calib.txt); pass "
                     "max_disp (e.g. --data.max_disp 128)"
                 )
@@ -215,11 +218,11 @@ class ImagePairDataset(Dataset):  # type: ignore[type-arg]
         views = []
         for path in (rec.left, rec.right):
             if not path.is_file():
-                raise FileNotFoundError(f"ImagePairDataset: pair {rec.id!r}: image {path} not found")
+                raise MissingFileError(f"ImagePairDataset: pair {rec.id!r}: image {path} not found")
             views.append(image_to_tensor(read_image(path), self.channels, what=str(path)))
         left, right = views
         if left.shape != right.shape:
-            raise ValueError(
+            raise InputError(
                 f"ImagePairDataset: pair {rec.id!r}: left {rec.left} is {tuple(left.shape[1:])} but right "
                 f"{rec.right} is {tuple(right.shape[1:])} (H, W); a rectified pair needs equal sizes"
             )
@@ -303,26 +306,28 @@ class PairDataModule(LightningDataModule):
         self,
         split: Literal["all", "train", "val"] = "all",
         ids: list[str] | None = None,
-        max_disp: int | None = None,
+        max_disp: PositiveInt | None = None,
         channels: Literal[1, 3] = 3,
-        crop_bottom: int | None = None,
+        crop_bottom: PositiveInt | None = None,
         downscale: Literal[1, 2] = 1,
-        num_workers: int = 0,
+        num_workers: NonNegativeInt = 0,
     ) -> None:
         super().__init__()
         name = type(self).__name__
         if max_disp is not None and (isinstance(max_disp, bool) or not isinstance(max_disp, int) or max_disp < 1):
-            raise ValueError(f"{name}: max_disp must be a positive int, got {max_disp!r}")
+            raise InputError(f"{name}: max_disp must be a positive int, got {max_disp!r}")
         if channels not in (1, 3):
-            raise ValueError(f"{name}: channels must be 1 or 3, got {channels!r}")
+            raise InputError(f"{name}: channels must be 1 or 3, got {channels!r}")
         if downscale not in (1, 2):
-            raise ValueError(f"{name}: downscale must be 1 or 2, got {downscale!r}")
+            raise InputError(f"{name}: downscale must be 1 or 2, got {downscale!r}")
+        if num_workers < 0:
+            raise InputError(f"{name}: num_workers must be >= 0, got {num_workers!r}")
         if crop_bottom is not None and crop_bottom < 1:
-            raise ValueError(f"{name}: crop_bottom must be a positive row count, got {crop_bottom!r}")
+            raise InputError(f"{name}: crop_bottom must be a positive row count, got {crop_bottom!r}")
         self.split, self.ids = split, ids
-        self.max_disp = max_disp
+        self.max_disp = None if max_disp is None else int(max_disp)
         self.channels: Literal[1, 3] = channels
-        self.crop_bottom = crop_bottom
+        self.crop_bottom = None if crop_bottom is None else int(crop_bottom)
         self.downscale = int(downscale)
         self.num_workers = int(num_workers)
         self._pairs: _PreparedPairs | None = None
@@ -339,10 +344,37 @@ class PairDataModule(LightningDataModule):
         return self._pairs
 
     def setup(self, stage: str | None = None) -> None:
-        """Scan the source (errors surface here, before any network runs)."""
+        """Scan the source and check the files of every pair (:meth:`validate`), before any network runs.
+
+        ``predict`` reads no ground truth (the samples hold the images and ``max_disp``); ``test`` and ``validate``
+        (and ``stage=None``) check and read it.
+        """
         if stage == "fit":
-            raise ValueError(f"{type(self).__name__} serves test/validate/predict only; use a training data module")
-        _ = self.pairs
+            raise InputError(f"{type(self).__name__} serves test/validate/predict only; use a training data module")
+        self.validate(ground_truth=stage != "predict")
+
+    def validate(self, ground_truth: bool = True) -> None:
+        """Check the files of every pair at once: existence, readable headers, left / right (and ground-truth) sizes.
+
+        Args:
+            ground_truth: check and serve the ground truth; ``False`` (``predict``) neither reads nor checks it, but
+                for the scenes whose ``max_disp`` is known only from it.
+
+        Raises:
+            InputError: one error listing each bad scene with its file and what is wrong
+                (:func:`~stereo_lightning.data.checks.validate_dataset`).
+        """
+        base = self.pairs.base
+        if isinstance(base, StereoDataset):
+            if ground_truth:
+                base.with_ground_truth()
+            else:
+                base.images_only(self.max_disp)
+        validate_dataset(base, ground_truth=ground_truth, where=f"{type(self).__name__} ({self.describe_source()})")
+
+    def describe_source(self) -> str:
+        """The source of the pairs, for messages (subclasses name their files)."""
+        return type(self).__name__
 
     def _loader(self) -> DataLoader[Any]:
         return DataLoader(self.pairs, batch_size=1, shuffle=False, num_workers=self.num_workers,
@@ -400,28 +432,33 @@ class StereoPairDataModule(PairDataModule):
         }
         chosen = [name for name, given in sources.items() if given]
         if len(chosen) != 1:
-            raise ValueError(
+            raise InputError(
                 "StereoPairDataModule: give exactly one source among left+right, folder, manifest, dataset+root; "
                 f"got {chosen or 'none'}"
             )
         if sources["left/right"] and (left is None or right is None):
-            raise ValueError(f"StereoPairDataModule: left and right go together (left={left!r}, right={right!r})")
+            raise InputError(f"StereoPairDataModule: left and right go together (left={left!r}, right={right!r})")
         if (include is not None or exclude is not None) and manifest is None:
-            raise ValueError("StereoPairDataModule: include/exclude filter a manifest; pass manifest=...")
+            raise InputError("StereoPairDataModule: include/exclude filter a manifest; pass manifest=...")
         super().__init__(**kwargs)
         self.source = chosen[0]
         self.left, self.right, self.folder, self.manifest = left, right, folder, manifest
         self.include, self.exclude = include, exclude
         self.dataset, self.root = dataset, root
 
+    def describe_source(self) -> str:
+        """``left=... right=...``, ``folder=...``, ``manifest=...`` or ``dataset=... root=...``."""
+        if self.source == "left/right":
+            return f"left={self.left} right={self.right}"
+        if self.source == "dataset":
+            return f"dataset={self.dataset} root={self.root}"
+        return f"{self.source}={getattr(self, self.source)}"
+
     def build_dataset(self) -> Dataset[Any]:
         """The dataset of the chosen source, before cropping / downscaling."""
         if self.source == "left/right":
             assert self.left is not None and self.right is not None
             paths = [Path(self.left).expanduser(), Path(self.right).expanduser()]
-            for path in paths:
-                if not path.is_file():
-                    raise FileNotFoundError(f"StereoPairDataModule: image {path} not found")
             record = PairRecord(_safe_id(paths[0].stem), paths[0], paths[1])
             return ImagePairDataset([record], self.channels, self.max_disp)
         if self.source == "folder":
@@ -432,7 +469,7 @@ class StereoPairDataModule(PairDataModule):
         if self.source == "manifest":
             path = Path(str(self.manifest)).expanduser()
             if not path.is_file():
-                raise FileNotFoundError(f"StereoPairDataModule: manifest {path} not found")
+                raise MissingFileError(f"StereoPairDataModule: manifest {path} not found")
             return make_dataset("manifest", str(path), include=self.include, exclude=self.exclude, ids=self.ids,
                                 channels=self.channels)
         assert self.dataset is not None
@@ -458,6 +495,10 @@ class DatasetPairDataModule(PairDataModule):
     def __init__(self, root: str, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.root = root
+
+    def describe_source(self) -> str:
+        """``root=...``."""
+        return f"root={self.root}"
 
     def dataset_kwargs(self) -> dict[str, Any]:
         """The dataset's own constructor arguments (subclasses return their typed ``__init__`` options)."""

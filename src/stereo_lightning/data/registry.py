@@ -16,6 +16,8 @@ import importlib
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from stereo_lightning.errors import InputError
+
 if TYPE_CHECKING:
     from torch.utils.data import Dataset
 
@@ -75,7 +77,7 @@ def get_entry(name: str) -> DatasetEntry | None:
     """The registry entry of ``name`` (case-insensitive), or ``None`` for an import path."""
     entry = DATASETS.get(name.lower())
     if entry is None and "." not in name:
-        raise ValueError(f"dataset: unknown name {name!r}; expected one of {dataset_names()} or 'module.ClassName'")
+        raise InputError(f"dataset: unknown name {name!r}; expected one of {dataset_names()} or 'module.ClassName'")
     return entry
 
 
@@ -128,7 +130,7 @@ def make_dataset(name: str, root: str | None = None, **kwargs: Any) -> Dataset[A
     """
     entry = get_entry(name)
     if entry is not None and entry.needs_root and root is None:
-        raise ValueError(f"dataset {name!r}: root is required (the dataset folder or manifest file)")
+        raise InputError(f"dataset {name!r}: root is required (the dataset folder or manifest file)")
     cls = get_dataset_class(name)
     options = {key: value for key, value in kwargs.items() if value is not None}
     return cls(root, **options)
@@ -154,5 +156,5 @@ def patch_module_class(name: str) -> type[PatchDataModule]:
         return entry.patch_module_class()
     cls = _import_class(name, "data module")
     if not issubclass(cls, PatchDataModule):
-        raise ValueError(f"dataset {name!r}: expected a registered name or a PatchDataModule subclass, got {cls}")
+        raise InputError(f"dataset {name!r}: expected a registered name or a PatchDataModule subclass, got {cls}")
     return cls

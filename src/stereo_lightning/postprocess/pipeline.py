@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import torch
 from torch import Tensor, nn
 
+from stereo_lightning.argtypes import NonNegativeFloat, NonNegativeInt, PositiveInt
 from stereo_lightning.checks import (
     BACKENDS,
     channel0,
@@ -115,18 +116,18 @@ class StereoPipeline(nn.Module):
 
     def __init__(
         self,
-        cbca_arm_length: int = 0,
-        cbca_tau: float = 0.0,
-        cbca_iterations_pre: int = 0,
-        cbca_iterations_post: int = 0,
+        cbca_arm_length: NonNegativeInt = 0,
+        cbca_tau: NonNegativeFloat = 0.0,
+        cbca_iterations_pre: NonNegativeInt = 0,
+        cbca_iterations_post: NonNegativeInt = 0,
         sgm: bool = True,
-        sgm_penalty_p1: float = 2.3,
-        sgm_penalty_p2: float = 24.3,
+        sgm_penalty_p1: NonNegativeFloat = 2.3,
+        sgm_penalty_p2: NonNegativeFloat = 24.3,
         sgm_q1: float = 4.0,
         sgm_q2: float = 2.0,
         sgm_alpha1: float = 1.5,
         sgm_tau_so: float = 0.08,
-        sgm_iterations: int = 1,
+        sgm_iterations: NonNegativeInt = 1,
         backend: Backend = "auto",
         p2_convention: P2Convention = "kernel",
         swap_right_roles: bool = False,
@@ -141,9 +142,9 @@ class StereoPipeline(nn.Module):
         subpixel: bool = True,
         disparity_offset: float = 0.0,
         median: bool = True,
-        median_size: int = 5,
+        median_size: PositiveInt = 5,
         bilateral: bool = True,
-        blur_sigma: float = 6.0,
+        blur_sigma: NonNegativeFloat = 6.0,
         blur_threshold: float = 2.0,
     ) -> None:
         super().__init__()

@@ -27,6 +27,7 @@ from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 from torch import Tensor
 from torchmetrics import MetricCollection
 
+from stereo_lightning.argtypes import NonNegativeInt
 from stereo_lightning.checks import check_positive_int
 from stereo_lightning.losses.gdn import ReflectiveLoss
 from stereo_lightning.metrics import BadPixelRate, EndPointError
@@ -86,7 +87,7 @@ class GDNTask(StereoTask):
         val_mask: Literal["noc", "all", "nonocc", "valid"] = "noc",
         extra_thresholds: Sequence[float] = (1.0, 2.0),
         calibration_bins: int = 10,
-        num_logged_images: int = 2,
+        num_logged_images: NonNegativeInt = 2,
     ) -> None:
         super().__init__(num_logged_images=num_logged_images)
         self.save_plain_hyperparameters()

@@ -10,6 +10,7 @@ import torch
 from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 from torch import Tensor, nn
 
+from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
 from stereo_lightning.data.transforms import normalize_image
 from stereo_lightning.metrics import BadPixelRate, EndPointError
 from stereo_lightning.metrics.functional import bad_pixel_rate_per_image, end_point_error_per_image
@@ -74,8 +75,8 @@ class MatchingCostTask(StereoTask):
         val_threshold: float = 3.0,
         val_mask: Literal["noc", "all", "nonocc", "valid"] = "noc",
         extra_thresholds: Sequence[float] = (1.0, 2.0),
-        val_chunk: int | None = None,
-        num_logged_images: int = 2,
+        val_chunk: PositiveInt | None = None,
+        num_logged_images: NonNegativeInt = 2,
         skip_loss_above: float = 100.0,
         lambda_weight_decay: bool = True,
     ) -> None:

@@ -21,6 +21,7 @@ import torch.nn.functional as F
 from lightning.pytorch.loggers import TensorBoardLogger
 from torch import Tensor
 
+from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
 from stereo_lightning.checks import check_choice
 from stereo_lightning.metrics import BadPixelRate, D1Error, Density, EndPointError
 from stereo_lightning.models.gdn import Precision
@@ -115,11 +116,11 @@ class PipelineTask(StereoTask):
         gdn_checkpoint: str | None = None,
         gdn_precision: Precision | None = "auto",
         dtype: Literal["float32", "bfloat16", "float16"] | None = None,
-        chunk: int | None = None,
+        chunk: PositiveInt | None = None,
         memory_budget_gb: float | Literal["auto"] | None = "auto",
         thresholds: list[float] | None = None,
         full_resolution: bool = True,
-        num_logged_images: int = 4,
+        num_logged_images: NonNegativeInt = 4,
         stage_progress: bool = True,
         results_file: str | None = None,
     ) -> None:

@@ -6,24 +6,26 @@ import os
 from pathlib import Path
 from typing import Any, Literal
 
+from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
+
 
 def build_cost_patches(
     matching: str,
     dataset: str,
     root: str | None = None,
-    num_disp: int = 228,
+    num_disp: PositiveInt = 228,
     output: str | None = None,
     cache_dir: str = "data/cost_patches",
     validation: bool = True,
-    max_disp: int | None = None,
+    max_disp: PositiveInt | None = None,
     compression: Literal["lzf", "gzip"] | None = "lzf",
     dtype: Literal["float32", "bfloat16", "float16"] = "float32",
     force: bool = False,
     accelerator: str = "auto",
     devices: int | str = 1,
-    num_nodes: int = 1,
+    num_nodes: PositiveInt = 1,
     strategy: str = "auto",
-    num_workers: int = 0,
+    num_workers: NonNegativeInt = 0,
     progress: bool = True,
     **options: Any,
 ) -> str:

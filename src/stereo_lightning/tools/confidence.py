@@ -287,7 +287,9 @@ def confidence(
         from stereo_lightning.postprocess.gdn import GDNSelector
 
         gdn = GDNSelector.from_checkpoint(gdn_checkpoint)
-    pairs = StereoPairDataModule(manifest=manifest, include=include, exclude=exclude, channels=3).pairs
+    data = StereoPairDataModule(manifest=manifest, include=include, exclude=exclude, channels=3)
+    data.setup("test")  # every pair's files, before the first is matched
+    pairs = data.pairs
     count = len(pairs) if max_pairs is None else min(len(pairs), max_pairs)
     fractions = default_fractions()
     rows: list[dict[str, Any]] = []

@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from stereo_lightning.data.checks import validate_dataset
 from stereo_lightning.data.datasets.manifest import ManifestDataset
+from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.io import read_pfm
 from stereo_lightning.reporting import format_metrics_table, pair_metrics, write_rows_json
 
@@ -52,9 +54,10 @@ def score(
     """
     folder = Path(pred_dir)
     if not folder.is_dir():
-        raise FileNotFoundError(f"score: prediction folder {folder} not found")
+        raise MissingFileError(f"score: prediction folder {folder} not found")
     ts = [float(t) for t in (thresholds or [1.0, 2.0, 3.0, 4.0])]
     dataset = ManifestDataset(manifest, include=include, exclude=exclude)
+    validate_dataset(dataset, ground_truth=True, where=f"score (manifest={manifest})")
     rows: list[dict[str, float | str]] = []
     for i in range(len(dataset)):
         sample = dataset[i]
@@ -62,13 +65,13 @@ def score(
             continue
         path = folder / f"{sample['id']}.pfm"
         if not path.is_file():
-            raise FileNotFoundError(f"score: no prediction {path} for scene {sample['id']!r} of {manifest}")
+            raise MissingFileError(f"score: no prediction {path} for scene {sample['id']!r} of {manifest}")
         pred = np.ascontiguousarray(read_pfm(path), dtype=np.float32)
         if pred.ndim == 3:
-            raise ValueError(f"score: {path} is a {pred.shape[2]}-channel PFM; a disparity map has one channel")
+            raise InputError(f"score: {path} is a {pred.shape[2]}-channel PFM; a disparity map has one channel")
         target = sample["disp"]
         if tuple(pred.shape) != tuple(target.shape[-2:]):
-            raise ValueError(f"score: {path} is {pred.shape[1]}x{pred.shape[0]} but the ground truth of scene "
+            raise InputError(f"score: {path} is {pred.shape[1]}x{pred.shape[0]} but the ground truth of scene "
                              f"{sample['id']!r} is {target.shape[-1]}x{target.shape[-2]}")
         p = torch.from_numpy(pred)
         if offset:
@@ -84,7 +87,7 @@ def score(
                         share, int(sample["max_disp"]), float(p[beyond].max()))
         rows.append({"id": sample["id"], **metrics, "beyond_max_disp": share})
     if not rows:
-        raise ValueError(f"score: no scene of {manifest} with ground truth matched include={include!r}")
+        raise InputError(f"score: no scene of {manifest} with ground truth matched include={include!r}")
     for mask in ("all", "noc"):
         print(format_metrics_table(rows, ts, mask, title=f"\n{mask.upper()} pixels ({len(rows)} pairs, {folder})"))
     if json_out:

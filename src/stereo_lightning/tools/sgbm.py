@@ -18,6 +18,8 @@ import cv2
 import numpy as np
 import torch
 
+from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
+
 __all__ = ["background_fill", "sgbm", "sgbm_disparity"]
 
 _MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "hh": cv2.STEREO_SGBM_MODE_HH, "sgbm3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
@@ -138,12 +140,12 @@ def sgbm(
     split: Literal["all", "train", "val"] = "all",
     left: str | None = None,
     right: str | None = None,
-    max_disp: int | None = None,
-    block_size: int = 5,
+    max_disp: PositiveInt | None = None,
+    block_size: PositiveInt = 5,
     mode: Literal["sgbm", "hh", "sgbm3way", "hh4"] = "hh",
-    uniqueness_ratio: int = 10,
-    speckle_window: int = 100,
-    speckle_range: int = 32,
+    uniqueness_ratio: NonNegativeInt = 10,
+    speckle_window: NonNegativeInt = 100,
+    speckle_range: NonNegativeInt = 32,
     disp12_max_diff: int = 1,
     fill: bool = True,
     thresholds: list[float] | None = None,
@@ -190,7 +192,9 @@ def sgbm(
         source = {"dataset": dataset, "root": root, "split": split}
     else:
         source = {"manifest": manifest, "include": include, "exclude": exclude}
-    pairs = StereoPairDataModule(**source, max_disp=max_disp, channels=3).pairs
+    data = StereoPairDataModule(**source, max_disp=max_disp, channels=3)
+    data.setup("test")  # every pair's files, before the first is matched
+    pairs = data.pairs
     ts = [float(t) for t in (thresholds or (1.0, 2.0, 3.0, 4.0))]
     writer = DisparityWriter(output_dir) if output_dir is not None else None
     rows: list[dict[str, Any]] = []

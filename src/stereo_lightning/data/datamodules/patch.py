@@ -20,6 +20,7 @@ import torch
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset, Subset
 
+from stereo_lightning.argtypes import NonNegativeInt, PositiveInt, plain_value
 from stereo_lightning.data.augmentation import PatchAugmentation
 from stereo_lightning.data.checks import (
     check_channels,
@@ -174,13 +175,13 @@ class PatchDataModule(LightningDataModule):
         crop_bottom: int | None = None,
         patch_file: str | None = None,
         augmentation: PatchAugmentation | None = None,
-        patch_size: int = 11,
-        batch_size: int = 64,
-        num_workers: int = 0,
+        patch_size: PositiveInt = 11,
+        batch_size: PositiveInt = 64,
+        num_workers: NonNegativeInt = 0,
         seed: int = 42,
-        max_val_pairs: int | None = None,
+        max_val_pairs: NonNegativeInt | None = None,
         val_crop: tuple[int, int] | None = None,
-        max_disp: int | None = None,
+        max_disp: PositiveInt | None = None,
         in_memory: bool = True,
     ) -> None:
         """See the class docstring."""
@@ -206,6 +207,8 @@ class PatchDataModule(LightningDataModule):
         # Checkpoints are loaded with ``weights_only=True``: keep the hyperparameters plain Python values.
         self.save_hyperparameters(ignore=["augmentation"])
         self.hparams["augmentation"] = None if augmentation is None else dataclasses.asdict(augmentation)
+        for key, value in list(self.hparams.items()):  # command-line numbers are int / float subclasses
+            self.hparams[key] = plain_value(value)
 
         self.root = root
         self.extra_manifests = list(extra_manifests or [])

@@ -31,6 +31,7 @@ from torch.utils.data import Dataset
 from stereo_lightning.data.checks import check_image_pair, check_sample_shapes
 from stereo_lightning.data.splits import select_split
 from stereo_lightning.data.transforms import to_channels
+from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.io import read_disparity, read_gray8, read_image
 from stereo_lightning.types import StereoSample
 
@@ -75,7 +76,7 @@ class DatasetOptions(SplitOptions, total=False):
     num_val: int | None
 
 
-class DatasetLayoutError(ValueError):
+class DatasetLayoutError(InputError):
     """A dataset root exists but does not hold the expected tree (the message shows the layout)."""
 
 
@@ -112,7 +113,7 @@ def image_to_tensor(image: np.ndarray, channels: int, what: str = "image") -> Te
     if image.ndim == 2:
         image = image[:, :, None]
     if image.ndim != 3 or image.shape[2] not in (1, 3):
-        raise ValueError(f"{what}: expected (H,W,1) or (H,W,3) pixels, got shape {image.shape}")
+        raise InputError(f"{what}: expected (H,W,1) or (H,W,3) pixels, got shape {image.shape}")
     t = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32)).permute(2, 0, 1).contiguous()
     return to_channels(t, channels)
 
@@ -126,7 +127,7 @@ def read_nonocc_mask(path: Path, shape: tuple[int, ...]) -> np.ndarray:
     """
     mask = read_gray8(path)
     if mask.shape != tuple(shape):
-        raise ValueError(f"{path}: mask shape {mask.shape} differs from the disparity shape {tuple(shape)}")
+        raise InputError(f"{path}: mask shape {mask.shape} differs from the disparity shape {tuple(shape)}")
     return mask == 255
 
 
@@ -167,7 +168,7 @@ def read_pfm_ground_truth(files: Mapping[str, Path]) -> dict[str, Tensor]:
     if "disp_right" in files:
         disp_right, _ = read_disparity(files["disp_right"], "pfm", invalid="inf")
         if disp_right.shape != disp.shape:
-            raise ValueError(f"{files['disp_right']}: shape {disp_right.shape} differs from {disp.shape}")
+            raise InputError(f"{files['disp_right']}: shape {disp_right.shape} differs from {disp.shape}")
     return gt_fields(disp, valid, nonocc, disp_right)
 
 
@@ -207,13 +208,13 @@ class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
     ) -> None:
         name = type(self).__name__
         if split not in ("all", "train", "val"):
-            raise ValueError(f"{name}: split must be 'all', 'train' or 'val', got {split!r}")
+            raise InputError(f"{name}: split must be 'all', 'train' or 'val', got {split!r}")
         if channels not in (1, 3):
-            raise ValueError(f"{name}: channels must be 1 or 3, got {channels!r}")
+            raise InputError(f"{name}: channels must be 1 or 3, got {channels!r}")
         if not 0.0 <= float(val_fraction) < 1.0:
-            raise ValueError(f"{name}: val_fraction must be in [0, 1), got {val_fraction}")
+            raise InputError(f"{name}: val_fraction must be in [0, 1), got {val_fraction}")
         if num_val is not None and int(num_val) < 0:
-            raise ValueError(f"{name}: num_val must be non-negative, got {num_val}")
+            raise InputError(f"{name}: num_val must be non-negative, got {num_val}")
         if isinstance(ids, str):
             raise TypeError(f"{name}: ids must be a sequence of id strings, not a single string {ids!r}")
         self.split = split
@@ -223,6 +224,8 @@ class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
         self.num_val = None if num_val is None else int(num_val)
         self.requested_ids = None if ids is None else [str(i) for i in ids]
         self.transform = transform
+        self.reads_ground_truth = True
+        self.images_max_disp: int | None = None
         self.root: Path | None = self._resolve_root(root)
         records = self._scan()
         if not records:
@@ -301,6 +304,27 @@ class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
     def __repr__(self) -> str:
         return f"{type(self).__name__}(root={self.root}, split={self.split!r}, n={len(self)})"
 
+    def images_only(self, max_disp: int | None = None) -> None:
+        """Serve the images and ``max_disp`` without the ground truth (``predict``), or again with it.
+
+        The ground-truth files of a sample are then not read, unless the bound of a sample is known only from them
+        (no ``max_disp`` given here, in the record, a ``calib.txt`` or the manifest).
+
+        Args:
+            max_disp: the bound of every sample (the data module's ``max_disp``), or ``None``.
+        """
+        self.reads_ground_truth = False
+        self.images_max_disp = None if max_disp is None else int(max_disp)
+
+    def with_ground_truth(self) -> None:
+        """Serve the ground truth again (the default; undoes :meth:`images_only`)."""
+        self.reads_ground_truth = True
+        self.images_max_disp = None
+
+    def needs_ground_truth_for_max_disp(self, record: SceneRecord) -> bool:
+        """Whether :meth:`images_only` samples still read the ground truth of ``record`` (for its ``max_disp``)."""
+        return not self.reads_ground_truth and self.images_max_disp is None and record.max_disp is None
+
     # ----------------------------------------------------------------------- subclass interface
     @abstractmethod
     def _scan(self) -> list[SceneRecord]:
@@ -322,7 +346,7 @@ class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
                 log.info("%s: scene %r has no max_disp; using %d from its ground truth", type(self).__name__,
                          record.id, inferred)
             return inferred
-        raise ValueError(f"{type(self).__name__}: no max_disp known for sample {record.id!r} and no ground truth; "
+        raise InputError(f"{type(self).__name__}: no max_disp known for sample {record.id!r} and no ground truth; "
                          "pass max_disp")
 
     def _max_disp_from_ground_truth(self, disp: Tensor) -> int:
@@ -356,7 +380,7 @@ class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
             return None
         path = Path(root).expanduser()
         if not path.exists():
-            raise FileNotFoundError(
+            raise MissingFileError(
                 f"{type(self).__name__}: root {path} does not exist. Expected layout:\n{self.layout()}"
             )
         return path
@@ -396,7 +420,7 @@ class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
                 shown = ", ".join(known[:20]) + (", ..." if len(known) > 20 else "")
                 raise KeyError(f"{name}: unknown id(s) {unknown} under {self.root}; available: {shown}")
             if len({r.id for r in chosen}) != len(chosen):
-                raise ValueError(f"{name}: ids select some samples more than once: {self.requested_ids}")
+                raise InputError(f"{name}: ids select some samples more than once: {self.requested_ids}")
             return chosen
         if self.split == "all":
             return list(records)
@@ -445,10 +469,17 @@ class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
 
     def _load(self, record: SceneRecord) -> StereoSample:
         left, right = self._read_pair(record)
-        gt = self._read_disparity(record)
         sample: dict[str, Any] = {"id": record.id, "left": left, "right": right}
-        sample.update(gt)
-        sample["max_disp"] = self._max_disp(record, gt)
+        if self.reads_ground_truth:
+            gt = self._read_disparity(record)
+            sample.update(gt)
+            sample["max_disp"] = self._max_disp(record, gt)
+        elif self.images_max_disp is not None:
+            sample["max_disp"] = self.images_max_disp
+        elif record.max_disp is not None:
+            sample["max_disp"] = int(record.max_disp)
+        else:  # the ground truth is the only source of the bound: read it for that, keep it out of the sample
+            sample["max_disp"] = self._max_disp(record, self._read_disparity(record))
         return sample  # type: ignore[return-value]
 
     def _check_sample(self, sample: Mapping[str, Any], record: SceneRecord) -> None:

@@ -16,6 +16,7 @@ from stereo_lightning.data.datasets.base import (
     Unpack,
     read_pfm_ground_truth,
 )
+from stereo_lightning.errors import InputError
 from stereo_lightning.io import read_middlebury_calib
 
 __all__ = ["ETH3DDataset"]
@@ -56,7 +57,7 @@ class ETH3DDataset(StereoDataset):
         **kwargs: Unpack[DatasetOptions],
     ) -> None:
         if max_disp is not None and max_disp <= 0:
-            raise ValueError(f"ETH3DDataset: max_disp must be positive, got {max_disp}")
+            raise InputError(f"ETH3DDataset: max_disp must be positive, got {max_disp}")
         self.max_disp_override = None if max_disp is None else int(max_disp)
         super().__init__(root, **kwargs)
 

@@ -9,6 +9,7 @@ import torch
 from torch import Tensor
 
 from stereo_lightning.data.datasets.base import SceneRecord, SplitOptions, StereoDataset, Unpack, gt_fields
+from stereo_lightning.errors import InputError
 from stereo_lightning.io import read_gray8, read_kitti_disparity
 
 __all__ = ["Kitti2012Dataset", "Kitti2015Dataset"]
@@ -39,12 +40,12 @@ class _KittiDataset(StereoDataset):
         **kwargs: Unpack[SplitOptions],
     ) -> None:
         if subset not in ("training", "testing"):
-            raise ValueError(f"{type(self).__name__}: subset must be 'training' or 'testing', got {subset!r}")
+            raise InputError(f"{type(self).__name__}: subset must be 'training' or 'testing', got {subset!r}")
         if ground_truth not in ("all", "noc"):
-            raise ValueError(f"{type(self).__name__}: ground_truth must be 'all' or 'noc', got {ground_truth!r}")
+            raise InputError(f"{type(self).__name__}: ground_truth must be 'all' or 'noc', got {ground_truth!r}")
         self.ground_truth = ground_truth
         if max_disp <= 0:
-            raise ValueError(f"{type(self).__name__}: max_disp must be positive, got {max_disp}")
+            raise InputError(f"{type(self).__name__}: max_disp must be positive, got {max_disp}")
         self.subset = subset
         self.max_disp = int(max_disp)
         self._kitti_num_val = num_val
@@ -97,7 +98,7 @@ class _KittiDataset(StereoDataset):
         if "disp_occ" not in files and "disp_noc" not in files:
             return {}
         if self.ground_truth == "noc" and "disp_noc" not in files:
-            raise ValueError(
+            raise InputError(
                 f"{type(self).__name__}: ground_truth='noc' but frame {record.id} has no {self._noc_dir} file"
             )
         if "disp_occ" in files and self.ground_truth == "all":
@@ -108,14 +109,14 @@ class _KittiDataset(StereoDataset):
         if "disp_noc" in files:
             noc_disp, nonocc = read_kitti_disparity(files["disp_noc"])
             if noc_disp.shape != disp.shape:
-                raise ValueError(
+                raise InputError(
                     f"{files['disp_noc']}: shape {noc_disp.shape} differs from {files.get('disp_occ')} {disp.shape}"
                 )
         out = gt_fields(disp, valid, nonocc)
         if "obj_map" in files:
             obj = read_gray8(files["obj_map"])
             if obj.shape != disp.shape:
-                raise ValueError(f"{files['obj_map']}: shape {obj.shape} differs from the disparity {disp.shape}")
+                raise InputError(f"{files['obj_map']}: shape {obj.shape} differs from the disparity {disp.shape}")
             out["obj_map"] = torch.from_numpy(obj > 0)
         return out
 

@@ -12,6 +12,7 @@ from typing import Any
 from torch import Tensor
 
 from stereo_lightning.data.datasets.base import DatasetOptions, SceneRecord, StereoDataset, Unpack, gt_fields
+from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.io import read_disparity, read_gray8
 from stereo_lightning.types import StereoSample
 
@@ -51,6 +52,9 @@ class ManifestDataset(StereoDataset):
         include: regex; keep only scenes whose ``id`` or ``family`` matches (``re.search``).
         exclude: regex; drop scenes whose ``id`` or ``family`` matches.
 
+    The files are not opened at construction: :func:`~stereo_lightning.data.checks.validate_dataset` checks them
+    (existence, headers, sizes) for every scene at once, and each sample reads its own.
+
     Layout::
 
         scenes.json                  {"scenes": [{"id", "left", "right", "disp", ...}, ...]}
@@ -71,7 +75,7 @@ class ManifestDataset(StereoDataset):
             self._include_re = None if include is None else re.compile(include)
             self._exclude_re = None if exclude is None else re.compile(exclude)
         except re.error as err:
-            raise ValueError(f"ManifestDataset: bad include/exclude regex: {err}") from err
+            raise InputError(f"ManifestDataset: bad include/exclude regex: {err}") from err
         super().__init__(root, **kwargs)
 
     def _options(self) -> dict[str, Any]:
@@ -84,16 +88,13 @@ class ManifestDataset(StereoDataset):
     # ------------------------------------------------------------------------------- parsing
     def _error(self, message: str, scene: str | None = None) -> ValueError:
         where = f"{self.root}" + (f", scene {scene!r}" if scene else "")
-        return ValueError(f"ManifestDataset: {where}: {message}")
+        return InputError(f"ManifestDataset: {where}: {message}")
 
     def _path(self, value: Any, field: str, scene: str) -> Path:
         if not isinstance(value, str) or not value:
             raise self._error(f"'{field}' must be a non-empty path string, got {value!r}", scene)
         assert self.root is not None
-        path = (self.root.parent / value).resolve() if not Path(value).is_absolute() else Path(value)
-        if not path.is_file():
-            raise FileNotFoundError(f"ManifestDataset: {self.root}, scene {scene!r}: '{field}' file {path} not found")
-        return path
+        return (self.root.parent / value).resolve() if not Path(value).is_absolute() else Path(value)
 
     def _disp_spec(self, spec: Any, field: str, scene: str) -> tuple[Path, dict[str, Any]]:
         if not isinstance(spec, Mapping):
@@ -193,7 +194,7 @@ class ManifestDataset(StereoDataset):
         if "disp_right" in files:
             disp_right, _ = read_disparity(files["disp_right"], **meta["disp_right"])
             if disp_right.shape != disp.shape:
-                raise ValueError(
+                raise InputError(
                     f"ManifestDataset: {self.root}, scene {record.id!r}: disp_right {files['disp_right']} shape "
                     f"{disp_right.shape} differs from disp {disp.shape}"
                 )
@@ -201,7 +202,7 @@ class ManifestDataset(StereoDataset):
         if "nonocc_mask" in files:
             mask = read_gray8(files["nonocc_mask"])
             if mask.shape != disp.shape:
-                raise ValueError(
+                raise InputError(
                     f"ManifestDataset: {self.root}, scene {record.id!r}: mask {files['nonocc_mask']} shape "
                     f"{mask.shape} differs from disp {disp.shape}"
                 )
@@ -215,14 +216,15 @@ class ManifestDataset(StereoDataset):
         except ValueError as err:
             if str(self.root) in str(err):
                 raise
-            raise ValueError(f"ManifestDataset: {self.root}, scene {record.id!r}: {err}") from err
+            kind = MissingFileError if isinstance(err, FileNotFoundError) else InputError
+            raise kind(f"ManifestDataset: {self.root}, scene {record.id!r}: {err}") from err
 
     def _check_sample(self, sample: Mapping[str, Any], record: SceneRecord) -> None:
         super()._check_sample(sample, record)
         if "disp" in sample and bool(sample["valid"].any()):
             top = float(sample["disp"][0][sample["valid"]].max())
             if top >= sample["max_disp"]:
-                raise ValueError(
+                raise InputError(
                     f"ManifestDataset: {self.root}, scene {record.id!r}: ground truth reaches {top:.3f} but "
                     f"max_disp is {sample['max_disp']} (must be an exclusive bound)"
                 )

@@ -23,6 +23,7 @@ from stereo_lightning.data.datasets.base import (
     read_pfm_ground_truth,
 )
 from stereo_lightning.data.transforms import half_disparity, half_image_array, half_nonocc
+from stereo_lightning.errors import InputError
 from stereo_lightning.io import read_disparity, read_gray8, read_image, read_middlebury_calib
 from stereo_lightning.types import StereoSample
 
@@ -67,7 +68,7 @@ def left_right_consistency(
     d0 = np.asarray(disp_left, dtype=np.float64)
     d1 = np.asarray(disp_right, dtype=np.float64)
     if d0.ndim != 2 or d0.shape != d1.shape or np.shape(valid_left) != d0.shape or np.shape(valid_right) != d0.shape:
-        raise ValueError(
+        raise InputError(
             f"left_right_consistency: disp_left {d0.shape}, valid_left {np.shape(valid_left)}, disp_right "
             f"{d1.shape} and valid_right {np.shape(valid_right)} must all be the same (H,W)"
         )
@@ -154,9 +155,9 @@ class MiddEval3Dataset(StereoDataset):
         **kwargs: Unpack[DatasetOptions],
     ) -> None:
         if resolution not in ("Q", "H", "F"):
-            raise ValueError(f"MiddEval3Dataset: resolution must be 'Q', 'H' or 'F', got {resolution!r}")
+            raise InputError(f"MiddEval3Dataset: resolution must be 'Q', 'H' or 'F', got {resolution!r}")
         if subset not in ("training", "test"):
-            raise ValueError(f"MiddEval3Dataset: subset must be 'training' or 'test', got {subset!r}")
+            raise InputError(f"MiddEval3Dataset: subset must be 'training' or 'test', got {subset!r}")
         self.resolution = resolution
         self.subset = subset
         super().__init__(root, **kwargs)
@@ -249,11 +250,11 @@ class Middlebury2014Dataset(StereoDataset):
         **kwargs: Unpack[DatasetOptions],
     ) -> None:
         if calibration not in ("imperfect", "perfect"):
-            raise ValueError(
+            raise InputError(
                 f"Middlebury2014Dataset: calibration must be 'imperfect' or 'perfect', got {calibration!r}"
             )
         if variant not in ("default", "E", "L", "all", "lightings") and not _AMBIENT.match(variant):
-            raise ValueError(
+            raise InputError(
                 "Middlebury2014Dataset: variant must be 'default', 'E', 'L', 'ambient:L<k>e<j>', 'all' or "
                 f"'lightings', got {variant!r}"
             )
@@ -363,7 +364,7 @@ class Middlebury2014Dataset(StereoDataset):
                 for side, image in zip(("left", "right"), pair, strict=True):
                     if tuple(image.shape) != shape:
                         path = record.meta["lightings"][li][ei][0 if side == "left" else 1]
-                        raise ValueError(f"Middlebury2014Dataset sample {record.id!r}: {path} is "
+                        raise InputError(f"Middlebury2014Dataset sample {record.id!r}: {path} is "
                                          f"{tuple(image.shape)}, but im0.png is {shape}")
 
     def _read_view(self, path: Path) -> Tensor:
@@ -386,13 +387,13 @@ class Middlebury2014Dataset(StereoDataset):
         if "disp_right" in files:
             disp_right, valid_right = self._read_gt(files["disp_right"])
             if disp_right.shape != disp.shape:
-                raise ValueError(f"{files['disp_right']}: shape {disp_right.shape} differs from {files['disp']}")
+                raise InputError(f"{files['disp_right']}: shape {disp_right.shape} differs from {files['disp']}")
         if "mask" in files:
             nonocc = read_gray8(files["mask"]) == 255
             if self.half_size:  # the one rule of data.transforms: all four full-size pixels non-occluded
                 nonocc = half_nonocc(torch.from_numpy(nonocc)).numpy()
             if nonocc.shape != disp.shape:
-                raise ValueError(f"{files['mask']}: mask shape {nonocc.shape} differs from the disparity {disp.shape}")
+                raise InputError(f"{files['mask']}: mask shape {nonocc.shape} differs from the disparity {disp.shape}")
         elif disp_right is not None:
             nonocc = left_right_consistency(disp, valid, disp_right, valid_right)
         return gt_fields(disp, valid, nonocc, disp_right)
@@ -454,11 +455,11 @@ class MiddleburyLegacyDataset(StereoDataset):
         **kwargs: Unpack[DatasetOptions],
     ) -> None:
         if int(year) not in (2001, 2003, 2005, 2006):
-            raise ValueError(f"MiddleburyLegacyDataset: year must be 2001, 2003, 2005 or 2006, got {year!r}")
+            raise InputError(f"MiddleburyLegacyDataset: year must be 2001, 2003, 2005 or 2006, got {year!r}")
         if disp_scale is not None and not disp_scale > 0:
-            raise ValueError(f"MiddleburyLegacyDataset: disp_scale must be positive, got {disp_scale}")
+            raise InputError(f"MiddleburyLegacyDataset: disp_scale must be positive, got {disp_scale}")
         if max_disp is not None and max_disp <= 0:
-            raise ValueError(f"MiddleburyLegacyDataset: max_disp must be positive, got {max_disp}")
+            raise InputError(f"MiddleburyLegacyDataset: max_disp must be positive, got {max_disp}")
         self.year = int(year)
         self.disp_scale = None if disp_scale is None else float(disp_scale)
         self.max_disp_override = None if max_disp is None else int(max_disp)
@@ -540,7 +541,7 @@ class MiddleburyLegacyDataset(StereoDataset):
         if "disp_right" in files:
             disp_right, valid_right = read_disparity(files["disp_right"], "png8", scale=scale, invalid="zero")
             if disp_right.shape != disp.shape:
-                raise ValueError(f"{files['disp_right']}: shape {disp_right.shape} differs from {files['disp']}")
+                raise InputError(f"{files['disp_right']}: shape {disp_right.shape} differs from {files['disp']}")
         if "mask" in files:
             nonocc = read_nonocc_mask(files["mask"], disp.shape)
         elif disp_right is not None and self.lr_check:

@@ -39,6 +39,7 @@ from stereo_lightning.data.datasets.base import (
     gt_fields,
     image_to_tensor,
 )
+from stereo_lightning.errors import InputError
 from stereo_lightning.types import StereoSample
 
 __all__ = ["SyntheticStereoDataset", "render_synthetic_pair"]
@@ -219,15 +220,15 @@ def render_synthetic_pair(
         float32 and ``nonocc`` ``(H, W)`` bool.
     """
     if height < 8 or width < 8:
-        raise ValueError(f"render_synthetic_pair: height and width must be >= 8, got {height}x{width}")
+        raise InputError(f"render_synthetic_pair: height and width must be >= 8, got {height}x{width}")
     if not 2 <= max_disp < width:
-        raise ValueError(f"render_synthetic_pair: max_disp must be in [2, width), got {max_disp} for width {width}")
+        raise InputError(f"render_synthetic_pair: max_disp must be in [2, width), got {max_disp} for width {width}")
     if noise_std < 0 or photometric < 0:
-        raise ValueError(
+        raise InputError(
             f"render_synthetic_pair: noise_std and photometric must be >= 0, got {noise_std}, {photometric}"
         )
     if seed < 0 or index < 0:
-        raise ValueError(f"render_synthetic_pair: seed and index must be >= 0, got {seed}, {index}")
+        raise InputError(f"render_synthetic_pair: seed and index must be >= 0, got {seed}, {index}")
     rng = np.random.default_rng([int(seed), int(index)])
     hi = float(max_disp - 1) - 1e-3
     h, w = float(height), float(width)
@@ -353,9 +354,9 @@ class SyntheticStereoDataset(StereoDataset):
         **kwargs: Unpack[DatasetOptions],
     ) -> None:
         if root is not None:
-            raise ValueError(f"SyntheticStereoDataset: root must be None (pairs are generated), got {root!r}")
+            raise InputError(f"SyntheticStereoDataset: root must be None (pairs are generated), got {root!r}")
         if num_pairs <= 0:
-            raise ValueError(f"SyntheticStereoDataset: num_pairs must be positive, got {num_pairs}")
+            raise InputError(f"SyntheticStereoDataset: num_pairs must be positive, got {num_pairs}")
         # validate the rendering options once, up front
         if height < 8 or width < 8 or not 2 <= max_disp < width or noise_std < 0 or photometric < 0 or seed < 0:
             render_synthetic_pair(height, width, max_disp, seed, 0, noise_std, photometric)
