@@ -19,6 +19,8 @@ from typing import Any, TypeVar
 import numpy as np
 from torch import Tensor
 
+from stereo_lightning.errors import InputError
+
 __all__ = [
     "BACKENDS",
     "channel0",
@@ -65,7 +67,7 @@ def check_choice(value: T, choices: Iterable[Any], name: str, fn: str) -> T:
     """
     options = tuple(choices)
     if isinstance(value, bool) or value not in options:
-        raise ValueError(f"{fn}: {name} must be {format_choices(options)}, got {value!r}")
+        raise InputError(f"{fn}: {name} must be {format_choices(options)}, got {value!r}")
     return value
 
 
@@ -76,7 +78,7 @@ def check_positive_int(value: object, name: str, fn: str, minimum: int = 0) -> i
         ValueError: ``"{fn}: {name} must be an int >= {minimum}, got {value!r}"``.
     """
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{fn}: {name} must be an int >= {minimum}, got {value!r}")
+        raise InputError(f"{fn}: {name} must be an int >= {minimum}, got {value!r}")
     return value
 
 
@@ -87,7 +89,7 @@ def check_max_disp(value: object, fn: str) -> int:
         ValueError: ``"{fn}: max_disp must be a positive int (exclusive bound), got {value!r}"``.
     """
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{fn}: max_disp must be a positive int (exclusive bound), got {value!r}")
+        raise InputError(f"{fn}: max_disp must be a positive int (exclusive bound), got {value!r}")
     return value
 
 
@@ -160,7 +162,7 @@ def check_same_shape(first: Tensor | np.ndarray, second: Tensor | np.ndarray, na
 def check_positive(value: float, name: str, fn: str) -> float:
     """``value`` is a number ``> 0`` (NaN is not); returns it."""
     if not value > 0:
-        raise ValueError(f"{fn}: `{name}` must be positive, got {value}")
+        raise InputError(f"{fn}: `{name}` must be positive, got {value}")
     return value
 
 

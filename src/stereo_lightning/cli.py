@@ -9,12 +9,38 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
+import jsonargparse
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
+from stereo_lightning.cli_errors import pop_traceback_flag, raise_usage_error, run_reporting_errors, unwrap_error
+from stereo_lightning.errors import UsageError
+
 LIGHTNING_VERBS = ("fit", "validate", "test", "predict")
+
+
+class StereoArgumentParser(LightningArgumentParser):
+    """The parser of the Lightning verbs: a bad command line raises a one-line ``UsageError``, not a usage dump."""
+
+    def error(self, message: str, ex: Exception | None = None) -> NoReturn:
+        """Raise :class:`~stereo_lightning.errors.UsageError` with the condensed message (nested parsers: as before)."""
+        if not self.exit_on_error:  # a parser jsonargparse builds for a class inside the config
+            super().error(message, ex)
+        verb = next((word for word in reversed(self.prog.split()) if word in LIGHTNING_VERBS), None)
+        raise_usage_error(message, verb)
+
+
+def _tool_parser(name: str) -> type[jsonargparse.ArgumentParser]:
+    """The parser class of a tool: one-line errors, as :class:`StereoArgumentParser`."""
+
+    def error(self: jsonargparse.ArgumentParser, message: str, ex: Exception | None = None) -> NoReturn:
+        if not self.exit_on_error:
+            jsonargparse.ArgumentParser.error(self, message, ex)
+        raise_usage_error(message, name)
+
+    return type("ToolArgumentParser", (jsonargparse.ArgumentParser,), {"error": error})
 
 
 class StereoLightningCLI(LightningCLI):
@@ -29,6 +55,7 @@ class StereoLightningCLI(LightningCLI):
             **kwargs: forwarded to :class:`lightning.pytorch.cli.LightningCLI`.
         """
         kwargs.setdefault("save_config_kwargs", {"overwrite": True})
+        kwargs.setdefault("parser_class", StereoArgumentParser)
         super().__init__(
             LightningModule,
             LightningDataModule,
@@ -49,6 +76,20 @@ class StereoLightningCLI(LightningCLI):
             help="predict: write <id>.pfm / <id>.png there (adds a DisparityWriter, or sets the configured one's "
             "folder); test/validate: write the per-pair results (results.json / results.md) there",
         )
+
+    def instantiate_classes(self) -> None:
+        """Build the classes; an error of a class's ``__init__`` is raised as itself.
+
+        jsonargparse wraps it in "Does not validate against any of the Union subtypes"
+        (:func:`~stereo_lightning.cli_errors.unwrap_error`).
+        """
+        try:
+            super().instantiate_classes()
+        except ValueError as err:
+            inner = unwrap_error(err)
+            if inner is err:
+                raise
+            raise inner from None
 
     def after_instantiate_classes(self) -> None:
         """Make the patch size of the data follow the network's receptive field; attach ``--output_dir``.
@@ -101,16 +142,27 @@ def _tools() -> dict[str, Callable[..., Any]]:
 def main(args: Sequence[str] | None = None) -> Any:
     """Dispatch on the first token: a Lightning verb or one of the tools.
 
-    Called with ``args`` (from Python) it returns the CLI object or the tool's result; called without (the
-    ``stereo-lightning`` console script, which passes the return value to ``sys.exit``) it returns ``None`` so that
-    a successful run exits with status 0.
+    Called with ``args`` (from Python) it returns the CLI object or the tool's result and raises what fails; called
+    without (the ``stereo-lightning`` console script, which passes the return value to ``sys.exit``) it returns
+    ``None`` so that a successful run exits with status 0, and reports a failure in one line with exit status 2
+    (the user's input) or 1 (anything else; :mod:`stereo_lightning.cli_errors`). ``--traceback`` anywhere on the
+    command line (or ``STEREO_LIGHTNING_TRACEBACK=1``) shows the full trace too.
     """
     from_console = args is None
     argv = list(sys.argv[1:] if args is None else args)
+    show_traceback = pop_traceback_flag(argv)
+    if not from_console:
+        return dispatch(argv, from_console=False)
+    sys.argv[1:] = argv  # LightningCLI reads sys.argv itself
+    return run_reporting_errors(lambda: dispatch(argv, from_console=True), show_traceback)
+
+
+def dispatch(argv: list[str], from_console: bool) -> Any:
+    """Run the verb or tool named by ``argv[0]`` (:func:`main` without the error reporting)."""
     tools = _tools()
     if not argv or argv[0] in ("-h", "--help"):
         names = ", ".join([*LIGHTNING_VERBS, *tools])
-        print(f"usage: stereo-lightning {{{names}}} [--help] ...")
+        print(f"usage: stereo-lightning {{{names}}} [--help] [--traceback] ...")
         return None
     result: Any
     if argv[0] in LIGHTNING_VERBS:
@@ -120,9 +172,9 @@ def main(args: Sequence[str] | None = None) -> Any:
     if argv[0] in tools:
         from jsonargparse import CLI
 
-        result = CLI(tools[argv[0]], args=argv[1:], as_positional=False)
+        result = CLI(tools[argv[0]], args=argv[1:], as_positional=False, parser_class=_tool_parser(argv[0]))
         return None if from_console else result
-    raise SystemExit(f"stereo-lightning: unknown command {argv[0]!r}; expected one of {[*LIGHTNING_VERBS, *tools]}")
+    raise UsageError(f"unknown command {argv[0]!r}; expected one of {[*LIGHTNING_VERBS, *tools]}")
 
 
 if __name__ == "__main__":  # pragma: no cover

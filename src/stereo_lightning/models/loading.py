@@ -18,6 +18,7 @@ import torch
 from torch import Tensor, nn
 
 from stereo_lightning.checks import check_choice
+from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.models.gdn import GlobalDisparityNetwork, Precision
 from stereo_lightning.models.matching.base import MatchingNetwork
 
@@ -47,7 +48,7 @@ def load_weights(network: nn.Module, state: dict[str, Tensor], what: str, owner:
     extra = sorted(set(state) - set(target))
     wrong = [k for k in target if k in state and tuple(state[k].shape) != tuple(target[k].shape)]
     if missing or extra or wrong:
-        raise ValueError(
+        raise InputError(
             f"{owner}: {what} do not fit {type(network).__name__}: missing {missing[:8]}, unexpected "
             f"{extra[:8]}, wrong shape {wrong[:8]}"
         )
@@ -79,14 +80,14 @@ def network_from_checkpoint(network: MatchingNetwork | None, checkpoint: str | P
 
         content = read_torch_file(path, owner, map_location)
         if _is_state_dict(content):
-            raise ValueError(f"{owner}: {path} is a bare state dict, not a Lightning checkpoint: it does not record "
+            raise InputError(f"{owner}: {path} is a bare state dict, not a Lightning checkpoint: it does not record "
                              "its architecture; inject it with --model.network (the weights are then loaded)")
         if not isinstance(content, dict) or "pytorch-lightning_version" not in content:
-            raise ValueError(f"{owner}: {path} is not a Lightning checkpoint (no 'pytorch-lightning_version')")
+            raise InputError(f"{owner}: {path} is not a Lightning checkpoint (no 'pytorch-lightning_version')")
         try:
             task = MatchingCostTask.load_from_checkpoint(path, map_location=map_location)
         except TypeError as err:
-            raise ValueError(
+            raise InputError(
                 f"{owner}: {path} does not record its network's configuration ({err}); inject the "
                 "architecture with --model.network and keep --model.checkpoint for the weights"
             ) from err
@@ -103,15 +104,15 @@ def read_torch_file(path: Path, owner: str, map_location: str = "cpu") -> Any:
     each get their own message; torch's own advice about ``weights_only`` is never passed on.
     """
     if not path.is_file():
-        raise FileNotFoundError(f"{owner}: checkpoint {path} not found")
+        raise MissingFileError(f"{owner}: checkpoint {path} not found")
     try:
         # A checkpoint is a trusted local file here, as for Lightning's ``load_from_checkpoint``.
         return torch.load(path, map_location=map_location, weights_only=False)
     except (pickle.UnpicklingError, UnicodeDecodeError) as err:
-        raise ValueError(f"{owner}: {path} is not a PyTorch checkpoint (its content is not a torch.save file: "
+        raise InputError(f"{owner}: {path} is not a PyTorch checkpoint (its content is not a torch.save file: "
                          f"{_first_line(err)})") from err
     except (RuntimeError, EOFError, OSError, zipfile.BadZipFile) as err:
-        raise ValueError(f"{owner}: {path} is a truncated or corrupt checkpoint ({path.stat().st_size} bytes; "
+        raise InputError(f"{owner}: {path} is a truncated or corrupt checkpoint ({path.stat().st_size} bytes; "
                          f"{_first_line(err)})") from err
 
 
@@ -136,11 +137,11 @@ def _read_checkpoint(path: Path, owner: str, map_location: str, task: str) -> tu
         return {}, {k[len("network."):] if prefixed else k: v for k, v in content.items()}
     state = content.get("state_dict") if isinstance(content, dict) else None
     if not isinstance(state, dict):
-        raise ValueError(f"{owner}: {path} holds a {type(content).__name__} without a 'state_dict' "
+        raise InputError(f"{owner}: {path} holds a {type(content).__name__} without a 'state_dict' "
                          "(not a Lightning checkpoint nor a state dict)")
     weights = {k[len("network."):]: v for k, v in state.items() if k.startswith("network.")}
     if not weights:
-        raise ValueError(f"{owner}: {path} holds no 'network.*' weights (not a {task} checkpoint)")
+        raise InputError(f"{owner}: {path} holds no 'network.*' weights (not a {task} checkpoint)")
     return content, weights
 
 
@@ -170,7 +171,7 @@ def load_gdn(path: str | Path, map_location: str = "cpu", *, precision: Precisio
     """
     path = Path(path).expanduser()
     if not path.is_file():
-        raise FileNotFoundError(f"{owner}: GDN checkpoint {path} not found")
+        raise MissingFileError(f"{owner}: GDN checkpoint {path} not found")
     content, weights = _read_checkpoint(path, owner, map_location, "GDNTask")
     hparams = content.get("hyper_parameters")
     spec = hparams.get("network") if isinstance(hparams, dict) else None
@@ -178,12 +179,12 @@ def load_gdn(path: str | Path, map_location: str = "cpu", *, precision: Precisio
     if isinstance(spec, dict):
         class_path = str(spec.get("class_path", ""))
         if class_path and class_path.rsplit(".", 1)[-1] != GlobalDisparityNetwork.__name__:
-            raise ValueError(f"{owner}: {path} is not a GDNTask checkpoint: its network is {class_path}, not a "
+            raise InputError(f"{owner}: {path} is not a GDNTask checkpoint: its network is {class_path}, not a "
                              "GlobalDisparityNetwork")
         init_args = dict(spec.get("init_args") or {})
     first = weights.get("convs.0.weight")
     if first is None or first.dim() != 4 or first.shape[0] != first.shape[1]:
-        raise ValueError(f"{owner}: {path} is not a GDNTask checkpoint: its network.* weights ({sorted(weights)[:3]}"
+        raise InputError(f"{owner}: {path} is not a GDNTask checkpoint: its network.* weights ({sorted(weights)[:3]}"
                          " ...) are not those of a GlobalDisparityNetwork")
     init_args.setdefault("num_disp", int(first.shape[0]))
     init_args.setdefault("fc_bias", "fc.0.bias" in weights)
@@ -192,12 +193,12 @@ def load_gdn(path: str | Path, map_location: str = "cpu", *, precision: Precisio
     known = set(inspect.signature(GlobalDisparityNetwork.__init__).parameters) - {"self"}
     unknown = sorted(set(init_args) - known)
     if unknown:
-        raise ValueError(f"{owner}: {path} records network options {unknown} that GlobalDisparityNetwork does not "
+        raise InputError(f"{owner}: {path} records network options {unknown} that GlobalDisparityNetwork does not "
                          "take")
     try:
         network = GlobalDisparityNetwork(**init_args)
     except (TypeError, ValueError) as err:
-        raise ValueError(f"{owner}: {path} records a network configuration that does not build ({err})") from err
+        raise InputError(f"{owner}: {path} records a network configuration that does not build ({err})") from err
     load_weights(network, weights, f"the weights of {path}", owner)
     return network.eval()
 
@@ -228,9 +229,9 @@ def build_network(network: MatchingNetwork | None = None, checkpoint: str | None
     if network is not None and not isinstance(network, MatchingNetwork):
         raise TypeError(f"{owner}: network must be a MatchingNetwork, got {type(network).__name__}")
     if pretrained is not None and checkpoint is not None:
-        raise ValueError(f"{owner}: give pretrained or checkpoint, not both")
+        raise InputError(f"{owner}: give pretrained or checkpoint, not both")
     if pretrained_path is not None and pretrained is None:
-        raise ValueError(f"{owner}: pretrained_path needs pretrained='mccnn_fast_mb' or 'mccnn_acrt_mb'")
+        raise InputError(f"{owner}: pretrained_path needs pretrained='mccnn_fast_mb' or 'mccnn_acrt_mb'")
     if pretrained is not None:
         check_choice(pretrained, PRETRAINED_NAMES, "pretrained", owner)
         from stereo_lightning.models.pretrained import load_mccnn_pretrained
@@ -243,5 +244,5 @@ def build_network(network: MatchingNetwork | None = None, checkpoint: str | None
     if checkpoint is not None:
         return network_from_checkpoint(network, checkpoint, owner)
     if network is None:
-        raise ValueError(f"{owner}: no network; pass network (class_path), checkpoint or pretrained")
+        raise InputError(f"{owner}: no network; pass network (class_path), checkpoint or pretrained")
     return network

@@ -48,6 +48,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor
 
+from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.models.matching.mccnn import MCCNNAccurate, MCCNNFast
 
 __all__ = [
@@ -79,7 +80,7 @@ _KEY = re.compile(r"^(conv_blocks|fl_blocks)\.(\d+)\.(weight|bias)$")
 
 def _check_variant(variant: object, fn: str) -> None:
     if variant not in _VARIANTS:
-        raise ValueError(f"{fn}: variant must be one of {_VARIANTS}, got {variant!r}")
+        raise InputError(f"{fn}: variant must be one of {_VARIANTS}, got {variant!r}")
 
 
 def mccnn_weights_path(variant: Variant, dataset: TrainingSet = "mb") -> Path:
@@ -102,7 +103,7 @@ def mccnn_weights_path(variant: Variant, dataset: TrainingSet = "mb") -> Path:
     fn = "mccnn_weights_path"
     _check_variant(variant, fn)
     if dataset not in _DATASETS:
-        raise ValueError(f"{fn}: dataset must be one of {_DATASETS}, got {dataset!r}")
+        raise InputError(f"{fn}: dataset must be one of {_DATASETS}, got {dataset!r}")
     if importlib.util.find_spec(MCCNN_PACKAGE) is None:
         raise ModuleNotFoundError(
             f"{fn}: the pretrained MC-CNN weights come from the CNES 'mccnn' package (import name "
@@ -113,7 +114,7 @@ def mccnn_weights_path(variant: Variant, dataset: TrainingSet = "mb") -> Path:
     resource = importlib.resources.files(MCCNN_PACKAGE).joinpath("weights").joinpath(name)
     path = Path(str(resource))
     if not isinstance(resource, Path) or not path.is_file():
-        raise FileNotFoundError(
+        raise MissingFileError(
             f"{fn}: the installed {MCCNN_PACKAGE!r} package has no weight file {name} on the file system "
             f"(looked at {path}); install the expected version with `{MCCNN_PIP_HINT}`"
         )
@@ -125,7 +126,7 @@ def _indexed(entries: dict[int, dict[str, Tensor]], prefix: str) -> list[dict[st
     indices = sorted(entries)
     expected = list(range(0, 2 * len(indices), 2))
     if indices != expected:
-        raise ValueError(
+        raise InputError(
             f"{prefix} layers sit at Sequential indices {indices}, expected {expected} "
             "(one parametric layer followed by one ReLU, as in the mccnn modules)"
         )
@@ -133,7 +134,7 @@ def _indexed(entries: dict[int, dict[str, Tensor]], prefix: str) -> list[dict[st
     for i in indices:
         missing = {"weight", "bias"} - set(entries[i])
         if missing:
-            raise ValueError(f"{prefix}.{i} has no {sorted(missing)}")
+            raise InputError(f"{prefix}.{i} has no {sorted(missing)}")
         layers.append(entries[i])
     return layers
 
@@ -171,7 +172,7 @@ def convert_mccnn_state_dict(
     if any(isinstance(k, str) and k.startswith("module.") for k in state):
         state = {k.removeprefix("module.") if isinstance(k, str) else k: v for k, v in state.items()}
     if not state:
-        raise ValueError("the state dict is empty")
+        raise InputError("the state dict is empty")
 
     blocks: dict[str, dict[int, dict[str, Tensor]]] = {"conv_blocks": {}, "fl_blocks": {}}
     unmatched = []
@@ -185,18 +186,18 @@ def convert_mccnn_state_dict(
         group, index, param = match.group(1), int(match.group(2)), match.group(3)
         blocks[group].setdefault(index, {})[param] = value
     if unmatched:
-        raise ValueError(
+        raise InputError(
             f"unmatched key(s) {unmatched}: an MC-CNN checkpoint holds only conv_blocks.<i>.weight/bias and "
             "fl_blocks.<i>.weight/bias"
         )
     if not blocks["conv_blocks"]:
-        raise ValueError("no conv_blocks.<i>.weight found: not an MC-CNN checkpoint")
+        raise InputError("no conv_blocks.<i>.weight found: not an MC-CNN checkpoint")
 
     ours: dict[str, Tensor] = {}
     convs = _indexed(blocks["conv_blocks"], "conv_blocks")
     first = convs[0]["weight"]
     if first.dim() != 4 or tuple(first.shape[-2:]) != (3, 3):
-        raise ValueError(f"conv_blocks.0.weight must be (F, C, 3, 3), got {tuple(first.shape)}")
+        raise InputError(f"conv_blocks.0.weight must be (F, C, 3, 3), got {tuple(first.shape)}")
     in_channels, num_features = int(first.shape[1]), int(first.shape[0])
     for i, layer in enumerate(convs):
         c_in = in_channels if i == 0 else num_features
@@ -210,7 +211,7 @@ def convert_mccnn_state_dict(
 
     fcs = _indexed(blocks["fl_blocks"], "fl_blocks")
     if len(fcs) < 2:
-        raise ValueError(f"fl_blocks must hold >= 2 linear layers (hidden + output), got {len(fcs)}")
+        raise InputError(f"fl_blocks must hold >= 2 linear layers (hidden + output), got {len(fcs)}")
     fc_units = int(fcs[0]["weight"].shape[0]) if fcs[0]["weight"].dim() == 2 else -1
     for j, layer in enumerate(fcs):
         last = j == len(fcs) - 1
@@ -228,7 +229,7 @@ def convert_mccnn_state_dict(
 
 def _expect(t: Tensor, shape: tuple[int, ...], key: str) -> None:
     if tuple(t.shape) != shape:
-        raise ValueError(f"{key} has shape {tuple(t.shape)}, expected {shape}")
+        raise InputError(f"{key} has shape {tuple(t.shape)}, expected {shape}")
 
 
 def load_mccnn_pretrained(
@@ -268,24 +269,24 @@ def load_mccnn_pretrained(
     _check_variant(variant, fn)
     file = mccnn_weights_path(variant, dataset) if path is None else Path(path)
     if not file.is_file():
-        raise FileNotFoundError(f"{fn}: weight file {file} not found")
+        raise MissingFileError(f"{fn}: weight file {file} not found")
     try:
         checkpoint = torch.load(file, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises pickle, zip and runtime errors for foreign files
-        raise ValueError(f"{fn}: {file} is not a readable PyTorch checkpoint ({type(err).__name__}: {err})") from err
+        raise InputError(f"{fn}: {file} is not a readable PyTorch checkpoint ({type(err).__name__}: {err})") from err
     try:
         kind, kwargs, state = convert_mccnn_state_dict(checkpoint)
     except (TypeError, ValueError) as err:
-        raise ValueError(f"{fn}: {file} is not an mccnn MC-CNN checkpoint: {err}") from err
+        raise InputError(f"{fn}: {file} is not an mccnn MC-CNN checkpoint: {err}") from err
     if kind != variant:
-        raise ValueError(f"{fn}: {file} holds MC-CNN-{kind} weights, but variant={variant!r} was requested")
+        raise InputError(f"{fn}: {file} holds MC-CNN-{kind} weights, but variant={variant!r} was requested")
     net: MCCNNFast | MCCNNAccurate = MCCNNFast(**kwargs) if kind == "fast" else MCCNNAccurate(**kwargs)
     target = net.state_dict()
     missing = sorted(set(target) - set(state))
     extra = sorted(set(state) - set(target))
     wrong = [k for k in target if k in state and state[k].shape != target[k].shape]
     if missing or extra or wrong:
-        raise ValueError(
+        raise InputError(
             f"{fn}: {file}: the mapped weights do not fit {type(net).__name__}({kwargs}): missing {missing}, "
             f"unexpected {extra}, wrong shape {wrong}"
         )

@@ -4,14 +4,19 @@ from __future__ import annotations
 
 import torch
 
+from stereo_lightning.errors import InputError
+
 __all__ = ["MemoryBudgetError", "available_memory", "check_memory_budget", "estimate_pipeline_memory"]
 
 _OVERHEAD = 128 * 2**20
 """Allocator and library workspaces, which dominate the peak of small pairs."""
 
 
-class MemoryBudgetError(MemoryError):
-    """A stereo pair needs more memory than the configured budget (raised before anything large is allocated)."""
+class MemoryBudgetError(InputError, MemoryError):
+    """A stereo pair needs more memory than the configured budget (raised before anything large is allocated).
+
+    An error of the input (the image size, ``max_disp``, the budget option): the message names the remedies.
+    """
 
 
 def estimate_pipeline_memory(

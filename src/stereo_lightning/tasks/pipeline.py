@@ -23,6 +23,7 @@ from torch import Tensor
 
 from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
 from stereo_lightning.checks import check_choice
+from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.metrics import BadPixelRate, D1Error, Density, EndPointError
 from stereo_lightning.models.gdn import Precision
 from stereo_lightning.models.loading import PretrainedName, build_network, load_gdn
@@ -54,12 +55,12 @@ def _gdn_selector(pipeline: StereoPipeline, checkpoint: str, precision: Precisio
     """The selector of ``gdn_checkpoint``, keeping the options of an injected :class:`GDNSelector`."""
     current = pipeline.selector
     if type(current) is not WinnerTakesAll and not isinstance(current, GDNSelector):
-        raise ValueError(f"{_FN}: give gdn_checkpoint or a custom pipeline.selector "
+        raise InputError(f"{_FN}: give gdn_checkpoint or a custom pipeline.selector "
                          f"({type(current).__name__}), not both")
     try:
         network = load_gdn(checkpoint, "cpu", precision=precision, owner=_FN)
     except FileNotFoundError as err:
-        raise FileNotFoundError(f"{err}: pass a GDNTask checkpoint (--model.gdn_checkpoint <ckpt>)") from None
+        raise MissingFileError(f"{err}: pass a GDNTask checkpoint (--model.gdn_checkpoint <ckpt>)") from None
     if isinstance(current, GDNSelector):
         return GDNSelector(network, pad_cost=current.pad_cost, tile_rows=current.tile_rows, border=current.border,
                            restrict_to_volume=current.restrict_to_volume)
@@ -139,7 +140,7 @@ class PipelineTask(StereoTask):
         self.compute_dtype = _DTYPES[dtype] if dtype is not None else None
         self.chunk = chunk
         if memory_budget_gb is not None and memory_budget_gb != "auto" and not float(memory_budget_gb) > 0:
-            raise ValueError(f"{_FN}: memory_budget_gb must be positive, 'auto' or None, got {memory_budget_gb!r}")
+            raise InputError(f"{_FN}: memory_budget_gb must be positive, 'auto' or None, got {memory_budget_gb!r}")
         self.memory_budget_gb = memory_budget_gb
         self.thresholds = [float(t) for t in (thresholds if thresholds is not None else (1.0, 2.0, 3.0, 4.0))]
         self.full_resolution = bool(full_resolution)
@@ -187,13 +188,13 @@ class PipelineTask(StereoTask):
         """Run the network and the pipeline on one batch (one pair); returns :meth:`StereoPipeline.run_network`'s."""
         left, right = batch["left"], batch["right"]
         if left.shape[0] != 1:
-            raise ValueError(f"PipelineTask: batches hold one pair (images differ in size), got {left.shape[0]}")
+            raise InputError(f"PipelineTask: batches hold one pair (images differ in size), got {left.shape[0]}")
         max_disp = int(torch.as_tensor(batch["max_disp"]).reshape(-1)[0])
         name = pair_id(batch)
         selector = self.pipeline.selector
         if isinstance(selector, GDNSelector) and max_disp > selector.num_disp:
             source = self.gdn_checkpoint if self.gdn_checkpoint is not None else "pipeline.selector"
-            raise ValueError(
+            raise InputError(
                 f"{_FN}: pair {name!r} has max_disp {max_disp} but the Global Disparity Network ({source}) scores "
                 f"num_disp={selector.num_disp}: use a network trained for at least {max_disp} disparities, or "
                 "leave this pair out (e.g. --data.include / --data.exclude)"
@@ -237,7 +238,7 @@ class PipelineTask(StereoTask):
     # -------------------------------------------------------------------------------------------- scoring
     def _score(self, batch: dict[str, Any], stage: str) -> None:
         if "disp" not in batch:
-            raise ValueError(f"{_FN}.{stage}: pair {pair_id(batch)!r} has no ground truth; use predict, or "
+            raise InputError(f"{_FN}.{stage}: pair {pair_id(batch)!r} has no ground truth; use predict, or "
                              "a data source with ground truth")
         out = self.run_pair(batch)
         disp = out["disp"]
