@@ -6,6 +6,7 @@ The Lightning verbs go through :class:`StereoLightningCLI` (``--config``, ``--pr
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -67,6 +68,26 @@ class StereoLightningCLI(LightningCLI):
             **kwargs,
         )
 
+    def parse_arguments(self, parser: LightningArgumentParser, args: Any) -> None:
+        """Parse the command line, with the default pipeline of a bare ``predict`` (:func:`with_predict_defaults`).
+
+        The command line is kept in :attr:`command_line`: the data source it names replaces the config's
+        (:meth:`before_instantiate_classes`).
+        """
+        if isinstance(args, (dict, jsonargparse.Namespace)):
+            self.command_line: list[str] = []
+            super().parse_arguments(parser, args)
+            return
+        self.command_line = list(sys.argv[1:] if args is None else args)
+        self.config = parser.parse_args(with_predict_defaults(self.command_line))
+
+    def before_instantiate_classes(self) -> None:
+        """Drop the config's data source when the command line names another (:func:`replace_config_source`)."""
+        super().before_instantiate_classes()
+        config = self.config.get(self.subcommand) if self.subcommand else self.config
+        if config is not None:
+            replace_config_source(config, getattr(self, "command_line", []))
+
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         """Add ``--output_dir``: where ``predict`` writes disparities (and ``test`` its per-pair results)."""
         parser.add_argument(
@@ -124,6 +145,79 @@ class StereoLightningCLI(LightningCLI):
         elif self.subcommand in ("test", "validate") and hasattr(self.model, "results_file"):
             if getattr(self.model, "results_file", None) is None:
                 self.model.results_file = str(Path(output_dir) / "results.json")
+
+
+def command_line_options(argv: Sequence[str], group: str) -> set[str]:
+    """The options of ``group`` given on a command line: ``--data.left x`` / ``--data.init_args.left=x`` -> ``left``."""
+    prefix = f"--{group}."
+    names = set()
+    for token in argv:
+        if token.startswith(prefix):
+            name = token[len(prefix):].split("=", 1)[0]
+            names.add(name.removeprefix("init_args."))
+    return names
+
+
+def replace_config_source(config: jsonargparse.Namespace, argv: Sequence[str]) -> None:
+    """Set the config's data source options to ``None`` when the command line names another source.
+
+    The rule is :func:`~stereo_lightning.data.pairs.options_replaced_by` (``--data.left`` / ``--data.right``,
+    ``--data.folder``, ``--data.manifest`` or ``--data.dataset`` replace the config's source); data modules without
+    these options are left alone.
+    """
+    from stereo_lightning.data.pairs import options_replaced_by
+
+    init_args = config.get("data.init_args") if config.get("data") is not None else None
+    if init_args is None:
+        return
+    for key in options_replaced_by(command_line_options(argv, "data")):
+        if key in init_args:
+            init_args[key] = None
+
+
+def predict_default_config() -> dict[str, Any]:
+    """The config of ``stereo-lightning predict`` without ``--config``: configs/mb_mccnn_fast.yaml's pipeline.
+
+    The pretrained MC-CNN fast (CNES Middlebury weights) with the Middlebury fast post-processing
+    (``StereoPipeline.preset('middlebury_fast', variant='ours')``) on the pairs of a
+    :class:`~stereo_lightning.data.StereoPairDataModule` (the source comes from the command line).
+    """
+    from stereo_lightning.postprocess.presets import preset_parameters
+
+    return {
+        "trainer": {"accelerator": "auto", "devices": 1, "logger": False, "default_root_dir": "logs/predict"},
+        "model": {"class_path": "stereo_lightning.tasks.PipelineTask",
+                  "init_args": {"pretrained": "mccnn_fast_mb",
+                                "pipeline": {"class_path": "stereo_lightning.postprocess.StereoPipeline",
+                                             "init_args": preset_parameters("middlebury_fast", "ours")},
+                                "memory_budget_gb": "auto"}},
+        "data": {"class_path": "stereo_lightning.data.StereoPairDataModule", "init_args": {"channels": 3}},
+    }
+
+
+def with_predict_defaults(argv: Sequence[str]) -> list[str]:
+    """``argv``, with :func:`predict_default_config` first when it is ``predict`` without ``--config``.
+
+    Raises:
+        UsageError: the default needs the pretrained weights of the ``mccnn`` package, which is not installed (the
+            message gives the pip command and the ``--config`` alternative).
+    """
+    argv = list(argv)
+    if not argv or argv[0] != "predict" or any(a in ("-c", "--config") or a.startswith("--config=") for a in argv):
+        return argv
+    if any(a in ("-h", "--help") or a.startswith("--print_config") for a in argv[1:]) or "--model" in argv:
+        return [argv[0], "--config", json.dumps(predict_default_config()), *argv[1:]]
+    import importlib.util
+
+    from stereo_lightning.models.pretrained import MCCNN_PACKAGE, MCCNN_PIP_HINT
+
+    if importlib.util.find_spec(MCCNN_PACKAGE) is None:
+        raise UsageError(
+            "predict without --config runs the fast Middlebury pipeline on the pretrained MC-CNN weights of the "
+            f"'mccnn' package, which is not installed: `{MCCNN_PIP_HINT}`, or pass a pipeline config "
+            "(e.g. --config configs/mb_mccnn_fast.yaml with --model.checkpoint <matching-cost .ckpt>)"
+        )
+    return [argv[0], "--config", json.dumps(predict_default_config()), *argv[1:]]
 
 
 def _tools() -> dict[str, Callable[..., Any]]:

@@ -33,7 +33,7 @@ full resolution. Batches hold one pair (images differ in size).
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Literal
@@ -50,14 +50,24 @@ from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.io import read_image, read_middlebury_calib
 
 __all__ = [
+    "PAIR_SOURCES",
     "DatasetPairDataModule",
     "ImagePairDataset",
     "PairDataModule",
     "PairRecord",
     "StereoPairDataModule",
     "downscale_sample",
+    "options_replaced_by",
     "scan_pair_folder",
 ]
+
+#: The sources of :class:`StereoPairDataModule`: the options that name each (first) and those that go with it.
+PAIR_SOURCES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "left/right": (("left", "right"), ()),
+    "folder": (("folder",), ()),
+    "manifest": (("manifest",), ("include", "exclude")),
+    "dataset": (("dataset",), ("root",)),
+}
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".pbm", ".bmp", ".tif", ".tiff", ".webp")
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -84,6 +94,27 @@ class PairRecord:
     left: Path
     right: Path
     max_disp: int | None = None
+
+
+def options_replaced_by(given: Iterable[str]) -> list[str]:
+    """The source options a command line replaces: those of every source but the one it names.
+
+    A command line that names one source (``--data.left`` / ``--data.right``, ``--data.folder``,
+    ``--data.manifest`` or ``--data.dataset``) replaces the source of the config: the options of the other sources
+    are dropped (but those given on the command line too). Naming none or several sources replaces nothing.
+
+    Args:
+        given: the data options given on the command line.
+
+    Returns:
+        The options to set to ``None`` in the config's data arguments.
+    """
+    given = set(given)
+    named = [name for name, (keys, _) in PAIR_SOURCES.items() if given & set(keys)]
+    if len(named) != 1:
+        return []
+    return [key for name, (keys, extra) in PAIR_SOURCES.items() if name != named[0] for key in (*keys, *extra)
+            if key not in given]
 
 
 def _images(folder: Path) -> list[Path]:
@@ -396,14 +427,19 @@ class PairDataModule(LightningDataModule):
 class StereoPairDataModule(PairDataModule):
     """Stereo pairs for ``test``, ``validate`` and ``predict`` (module docstring for the sources and layouts).
 
+    On the command line, a source given there replaces the config's: ``--data.left L.png --data.right R.png``
+    with a config that sets ``manifest`` runs that one pair (the config's ``manifest`` / ``include`` /
+    ``exclude`` are dropped; :func:`options_replaced_by`).
+
     Args:
-        left: left image of a single pair (with ``right``).
+        left: left image of a single pair (with ``right``); on the command line it replaces the config's source.
         right: right image of a single pair.
-        folder: a folder of pairs (:func:`scan_pair_folder`).
-        manifest: a ``scenes.json`` manifest.
+        folder: a folder of pairs (:func:`scan_pair_folder`); on the command line it replaces the config's source.
+        manifest: a ``scenes.json`` manifest; on the command line it replaces the config's source.
         include: regex on scene id / family (manifest only).
         exclude: regex on scene id / family (manifest only).
-        dataset: a registered dataset name (``kitti2015``, ``middeval3``, ...) or import path (with ``root``).
+        dataset: a registered dataset name (``kitti2015``, ``middeval3``, ...) or import path (with ``root``); on the
+            command line it replaces the config's source.
         root: the dataset root.
         **kwargs: the :class:`PairDataModule` options (``split``, ``ids``, ``max_disp``, ``channels``,
             ``crop_bottom``, ``downscale``, ``num_workers``).
