@@ -205,7 +205,7 @@ def test_gdn_config_errors(manifest: Path, tmp_path: Path, monkeypatch: pytest.M
     monkeypatch.chdir(tmp_path)
     args = ["predict", "--config", str(GDN_CONFIG), "--data.manifest", str(manifest), "--data.include", "kit_a",
             "--output_dir", str(tmp_path / "out"), "--trainer.logger=false"]
-    # The CLI reports a failed instantiation as a ValueError that quotes the task's message.
+    # A failed instantiation is raised as the task's own error (not inside jsonargparse's Union message).
     with pytest.raises(ValueError, match=r"gdn_middlebury\.ckpt not found.*--model\.gdn_checkpoint"):
         main(args)
     narrow = save_gdn_checkpoint(tmp_path / "narrow.ckpt", num_disp=fixtures.FIXTURE_MAX_DISP - 2)

@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
+from stereo_lightning.data.checks import validate_dataset
 from stereo_lightning.data.datamodules import ValidationPairs
 from stereo_lightning.data.datasets import (
     DatasetLayoutError,
@@ -420,8 +421,11 @@ def test_manifest_validation(tmp_path: Path, trees: dict[str, Path], edit, messa
 
 def test_manifest_file_errors(tmp_path: Path, trees: dict[str, Path]) -> None:
     path = _manifest_with(tmp_path, trees, lambda s: s[1].update(left="files/missing.png"))
+    dataset = ManifestDataset(path)  # the files are checked for every scene at once, not at the first missing one
+    with pytest.raises(FileNotFoundError, match=r"pfm_b.*missing\.png: not found"):
+        validate_dataset(dataset, ground_truth=True, where="ManifestDataset")
     with pytest.raises(FileNotFoundError, match=r"pfm_b.*missing\.png"):
-        ManifestDataset(path)
+        dataset[1]
     (tmp_path / "broken.json").write_text("{not json")
     with pytest.raises(ValueError, match=r"broken\.json.*JSON"):
         ManifestDataset(tmp_path / "broken.json")
