@@ -264,8 +264,17 @@ def test_patch_batch_size_is_checked_and_saved_as_a_plain_int(tmp_path: Path) ->
     }))
     with pytest.raises(UsageError, match=r"--data.batch_size: must be > 0, got -3"):
         main(["fit", "--config", str(config), "--data.batch_size", "-3"])
-    cli = StereoLightningCLI(args=["--config", str(config), "--data.batch_size", "5"], run=False)
-    assert isinstance(cli.datamodule, PatchDataModule) and type(cli.datamodule.hparams["batch_size"]) is int
+    cli = StereoLightningCLI(args=["--config", str(config), "--data.batch_size", "5", "--model.num_logged_images", "3",
+                                   "--model.pipeline", "stereo_lightning.postprocess.StereoPipeline",
+                                   "--model.pipeline.median_size", "3"], run=False)
+    assert isinstance(cli.datamodule, PatchDataModule)
+    for hparams in (cli.datamodule.hparams, cli.datamodule.hparams_initial):  # checkpointed, logged
+        assert type(hparams["batch_size"]) is int
+    for hparams in (cli.model.hparams, cli.model.hparams_initial):
+        assert type(hparams["num_logged_images"]) is int
+        pipeline = hparams.get("pipeline")
+        if isinstance(pipeline, dict):
+            assert type(pipeline["init_args"]["median_size"]) is int
     assert plain_value({"a": [cli.datamodule.hparams["batch_size"]], "b": True}) == {"a": [5], "b": True}
 
 

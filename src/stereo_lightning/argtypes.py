@@ -8,6 +8,7 @@ back into builtins (for hyper-parameters saved in checkpoints, which load with `
 
 from __future__ import annotations
 
+import copy
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -34,6 +35,7 @@ __all__ = [
     "OpenUnitInterval",
     "PositiveFloat",
     "PositiveInt",
+    "plain_hyperparameters",
     "plain_value",
 ]
 
@@ -54,3 +56,14 @@ def plain_value(value: Any) -> Any:
     if isinstance(value, dict):
         return type(value)({k: plain_value(v) for k, v in value.items()})
     return value
+
+
+def plain_hyperparameters(module: Any) -> None:
+    """Replace the number subclasses in a Lightning module's / data module's saved hyper-parameters by builtins.
+
+    Both ``hparams`` (checkpointed) and the initial copy (logged, ``hparams.yaml``) are rewritten.
+    """
+    for key, value in list(module.hparams.items()):
+        module.hparams[key] = plain_value(value)
+    if hasattr(module, "_hparams_initial"):
+        module._hparams_initial = copy.deepcopy(module.hparams)

@@ -25,7 +25,7 @@ from lightning.pytorch import LightningModule
 from torch import Tensor, nn
 from torchmetrics import Metric, MetricCollection
 
-from stereo_lightning.argtypes import plain_value
+from stereo_lightning.argtypes import plain_hyperparameters
 from stereo_lightning.checks import check_choice, check_positive_int
 from stereo_lightning.metrics import BadPixelRate, D1Error, Density
 
@@ -112,8 +112,7 @@ class StereoTask(LightningModule):
         # Saved again without the objects, so that the initial hyper-parameters (logged, checkpointed) hold none.
         self.remove_ignored_hparams(objects)
         self.save_hyperparameters(ignore=[*ignore, *objects], frame=frame)
-        for key, value in list(self.hparams.items()):  # command-line numbers are int / float subclasses
-            self.hparams[key] = plain_value(value)
+        plain_hyperparameters(self)  # command-line numbers are int / float subclasses
 
     # ------------------------------------------------------------------ metrics
     def configure_metrics(self, metrics: Mapping[str, Metric], masks: Sequence[MaskName | None] = (None,),

@@ -20,7 +20,7 @@ import torch
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from stereo_lightning.argtypes import NonNegativeInt, PositiveInt, plain_value
+from stereo_lightning.argtypes import NonNegativeInt, PositiveInt, plain_hyperparameters
 from stereo_lightning.data.augmentation import PatchAugmentation
 from stereo_lightning.data.checks import (
     check_channels,
@@ -207,8 +207,7 @@ class PatchDataModule(LightningDataModule):
         # Checkpoints are loaded with ``weights_only=True``: keep the hyperparameters plain Python values.
         self.save_hyperparameters(ignore=["augmentation"])
         self.hparams["augmentation"] = None if augmentation is None else dataclasses.asdict(augmentation)
-        for key, value in list(self.hparams.items()):  # command-line numbers are int / float subclasses
-            self.hparams[key] = plain_value(value)
+        plain_hyperparameters(self)  # command-line numbers are int / float subclasses
 
         self.root = root
         self.extra_manifests = list(extra_manifests or [])
