@@ -296,3 +296,31 @@ def test_read_middlebury_calib_optional_ndisp(tmp_path: Path) -> None:
     p = tmp_path / "calib.txt"
     p.write_text("width=10\nheight=5\n")
     assert io.read_middlebury_calib(p, required=()) == {"width": 10, "height": 5}
+
+
+# ------------------------------------------------------------------------------------------ header sizes
+def test_image_size_reads_the_headers(tmp_path: Path) -> None:
+    from stereo_lightning.errors import InputError, MissingFileError
+    from stereo_lightning.io import image_size, write_image, write_pfm
+
+    rgb = (np.random.default_rng(0).random((7, 9, 3)) * 255).astype(np.uint8)
+    write_image(tmp_path / "a.png", rgb)
+    write_pfm(tmp_path / "a.pfm", np.zeros((7, 9), np.float32))
+    for suffix, image in ((".ppm", rgb), (".pgm", rgb[:, :, 0]), (".jpg", rgb), (".bmp", rgb)):
+        cv2.imwrite(str(tmp_path / f"a{suffix}"), image)
+    cv2.imwrite(str(tmp_path / "b.pgm"), (np.arange(63).reshape(7, 9) * 1000).astype(np.uint16))
+    np.savez(tmp_path / "a.npz", np.zeros((7, 9), np.float32))
+    for name in ("a.png", "a.pfm", "a.ppm", "a.pgm", "b.pgm", "a.jpg", "a.bmp", "a.npz"):
+        assert image_size(tmp_path / name) == (7, 9), name
+    data = (tmp_path / "a.png").read_bytes()
+    (tmp_path / "cut.png").write_bytes(data[: len(data) // 2])
+    (tmp_path / "cut.pfm").write_bytes((tmp_path / "a.pfm").read_bytes()[:-4])
+    (tmp_path / "cut.ppm").write_bytes((tmp_path / "a.ppm").read_bytes()[:-10])
+    (tmp_path / "garbage.png").write_bytes(b"garbage")
+    (tmp_path / "empty.png").write_bytes(b"")
+    for name, message in (("cut.png", "truncated PNG"), ("cut.pfm", "truncated PFM data"), ("cut.ppm", "truncated P6"),
+                          ("garbage.png", "not a readable image"), ("empty.png", "empty file")):
+        with pytest.raises(InputError, match=message):
+            image_size(tmp_path / name)
+    with pytest.raises(MissingFileError, match=r"missing\.png: no such file"):
+        image_size(tmp_path / "missing.png")
