@@ -328,7 +328,7 @@ def test_predict_without_a_config_and_without_the_weights(monkeypatch: pytest.Mo
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "mc_cnn" else real(name, *a))
-    with pytest.raises(UsageError, match=r"pip install --no-deps mccnn==1\.4\.1.*--config configs/mb_mccnn_fast"):
+    with pytest.raises(UsageError, match=r"pip install --no-deps mccnn==1\.4\.1.*--config configs/pipeline/kitti"):
         with_predict_defaults(["predict", "--data.left", "l.png", "--data.right", "r.png"])
     assert with_predict_defaults(["predict", "--config", "c.yaml"]) == ["predict", "--config", "c.yaml"]
     assert with_predict_defaults(["test", "--data.left", "l.png"]) == ["test", "--data.left", "l.png"]

@@ -205,18 +205,19 @@ def with_predict_defaults(argv: Sequence[str]) -> list[str]:
     argv = list(argv)
     if not argv or argv[0] != "predict" or any(a in ("-c", "--config") or a.startswith("--config=") for a in argv):
         return argv
-    if any(a in ("-h", "--help") or a.startswith("--print_config") for a in argv[1:]) or "--model" in argv:
-        return [argv[0], "--config", json.dumps(predict_default_config()), *argv[1:]]
-    import importlib.util
+    help_only = any(a in ("-h", "--help") or a.startswith("--print_config") for a in argv[1:])
+    if not help_only and "--model" not in argv:
+        import importlib.util
 
-    from stereo_lightning.models.pretrained import MCCNN_PACKAGE, MCCNN_PIP_HINT
+        from stereo_lightning.models.pretrained import MCCNN_PACKAGE, MCCNN_PIP_HINT
 
-    if importlib.util.find_spec(MCCNN_PACKAGE) is None:
-        raise UsageError(
-            "predict without --config runs the fast Middlebury pipeline on the pretrained MC-CNN weights of the "
-            f"'mccnn' package, which is not installed: `{MCCNN_PIP_HINT}`, or pass a pipeline config "
-            "(e.g. --config configs/mb_mccnn_fast.yaml with --model.checkpoint <matching-cost .ckpt>)"
-        )
+        if importlib.util.find_spec(MCCNN_PACKAGE) is None:
+            raise UsageError(
+                "predict without --config runs the fast Middlebury pipeline on the pretrained MC-CNN weights of the "
+                f"'mccnn' package, which is not installed: `{MCCNN_PIP_HINT}`; or pass a pipeline config and a "
+                "matching-cost checkpoint (e.g. --config configs/pipeline/kitti2015_fast.yaml --model.checkpoint "
+                "<ckpt>)"
+            )
     return [argv[0], "--config", json.dumps(predict_default_config()), *argv[1:]]
 
 
