@@ -3,12 +3,12 @@
 :class:`InputError` marks an error the user can fix by changing an argument, a config value or a file (a missing
 image, a malformed manifest, an option out of range); its message names what was wrong. It derives from
 :class:`ValueError`, so code that catches ``ValueError`` keeps working. :class:`MissingFileError` is also a
-:class:`FileNotFoundError`.
+:class:`FileNotFoundError`, :class:`UnknownKeyError` a :class:`KeyError`.
 """
 
 from __future__ import annotations
 
-__all__ = ["InputError", "MissingFileError", "UsageError"]
+__all__ = ["InputError", "MissingFileError", "UnknownKeyError", "UsageError"]
 
 
 class InputError(ValueError):
@@ -21,3 +21,10 @@ class MissingFileError(InputError, FileNotFoundError):
 
 class UsageError(InputError):
     """The command line does not parse (an unknown option, a value of the wrong type or out of range)."""
+
+
+class UnknownKeyError(InputError, KeyError):
+    """An id or name the user asked for is not there (the message lists what is)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""

@@ -31,7 +31,7 @@ from torch.utils.data import Dataset
 from stereo_lightning.data.checks import check_image_pair, check_sample_shapes
 from stereo_lightning.data.splits import select_split
 from stereo_lightning.data.transforms import to_channels
-from stereo_lightning.errors import InputError, MissingFileError
+from stereo_lightning.errors import InputError, MissingFileError, UnknownKeyError
 from stereo_lightning.io import read_disparity, read_gray8, read_image
 from stereo_lightning.types import StereoSample
 
@@ -418,7 +418,7 @@ class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
             if unknown:
                 known = [r.id for r in records]
                 shown = ", ".join(known[:20]) + (", ..." if len(known) > 20 else "")
-                raise KeyError(f"{name}: unknown id(s) {unknown} under {self.root}; available: {shown}")
+                raise UnknownKeyError(f"{name}: unknown id(s) {unknown} under {self.root}; available: {shown}")
             if len({r.id for r in chosen}) != len(chosen):
                 raise InputError(f"{name}: ids select some samples more than once: {self.requested_ids}")
             return chosen
