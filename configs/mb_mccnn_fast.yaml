@@ -8,6 +8,9 @@
 #   stereo-lightning predict --config configs/mb_mccnn_fast.yaml --data.manifest <scenes.json> --output_dir <dir>
 # (predict writes every scene of the manifest; `--data.include Middlebury` restricts both commands to those
 # families, e.g. for the Middlebury table of docs/benchmarks.md).
+# One pair: a source on the command line replaces the config's manifest (and its include / exclude):
+#   stereo-lightning predict --config configs/mb_mccnn_fast.yaml --data.left L.png --data.right R.png \
+#       --data.max_disp 64 --output_dir <dir>
 trainer:
   accelerator: auto
   devices: 1
