@@ -187,6 +187,14 @@ def test_run_reporting_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert info.value.code == 2 and capsys.readouterr().err == "stereo-lightning: error: x.png: no such file\n"
     assert run_reporting_errors(lambda: 7) == 7
 
+    def stop() -> None:
+        raise SystemExit("stereo-lightning: error: --output_dir x is a file, not a folder")
+
+    with pytest.raises(SystemExit) as info:
+        run_reporting_errors(stop)
+    assert info.value.code == 2 and capsys.readouterr().err == "stereo-lightning: error: --output_dir x is a file, " \
+        "not a folder\n"
+
 
 def test_traceback_flag_and_unwrapping(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("STEREO_LIGHTNING_TRACEBACK", raising=False)
