@@ -6,17 +6,43 @@ The Lightning verbs go through :class:`StereoLightningCLI` (``--config``, ``--pr
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
+import jsonargparse
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
+from stereo_lightning.cli_errors import pop_traceback_flag, raise_usage_error, run_reporting_errors, unwrap_error
+from stereo_lightning.errors import UsageError
 from stereo_lightning.signals import StopOnSignal, exit_on_stop, release_sigterm_under_slurm
 
 LIGHTNING_VERBS = ("fit", "validate", "test", "predict")
+
+
+class StereoArgumentParser(LightningArgumentParser):
+    """The parser of the Lightning verbs: a bad command line raises a one-line ``UsageError``, not a usage dump."""
+
+    def error(self, message: str, ex: Exception | None = None) -> NoReturn:
+        """Raise :class:`~stereo_lightning.errors.UsageError` with the condensed message (nested parsers: as before)."""
+        if not self.exit_on_error:  # a parser jsonargparse builds for a class inside the config
+            super().error(message, ex)
+        verb = next((word for word in reversed(self.prog.split()) if word in LIGHTNING_VERBS), None)
+        raise_usage_error(message, verb)
+
+
+def _tool_parser(name: str) -> type[jsonargparse.ArgumentParser]:
+    """The parser class of a tool: one-line errors, as :class:`StereoArgumentParser`."""
+
+    def error(self: jsonargparse.ArgumentParser, message: str, ex: Exception | None = None) -> NoReturn:
+        if not self.exit_on_error:
+            jsonargparse.ArgumentParser.error(self, message, ex)
+        raise_usage_error(message, name)
+
+    return type("ToolArgumentParser", (jsonargparse.ArgumentParser,), {"error": error})
 
 
 class StereoLightningCLI(LightningCLI):
@@ -31,6 +57,7 @@ class StereoLightningCLI(LightningCLI):
             **kwargs: forwarded to :class:`lightning.pytorch.cli.LightningCLI`.
         """
         kwargs.setdefault("save_config_kwargs", {"overwrite": True})
+        kwargs.setdefault("parser_class", StereoArgumentParser)
         super().__init__(
             LightningModule,
             LightningDataModule,
@@ -42,6 +69,26 @@ class StereoLightningCLI(LightningCLI):
             **kwargs,
         )
 
+    def parse_arguments(self, parser: LightningArgumentParser, args: Any) -> None:
+        """Parse the command line, with the default pipeline of a bare ``predict`` (:func:`with_predict_defaults`).
+
+        The command line is kept in :attr:`command_line`: the data source it names replaces the config's
+        (:meth:`before_instantiate_classes`).
+        """
+        if isinstance(args, (dict, jsonargparse.Namespace)):
+            self.command_line: list[str] = []
+            super().parse_arguments(parser, args)
+            return
+        self.command_line = list(sys.argv[1:] if args is None else args)
+        self.config = parser.parse_args(with_predict_defaults(self.command_line))
+
+    def before_instantiate_classes(self) -> None:
+        """Drop the config's data source when the command line names another (:func:`replace_config_source`)."""
+        super().before_instantiate_classes()
+        config = self.config.get(self.subcommand) if self.subcommand else self.config
+        if config is not None:
+            replace_config_source(config, getattr(self, "command_line", []))
+
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         """Add ``--output_dir``: where ``predict`` writes disparities (and ``test`` its per-pair results)."""
         parser.add_argument(
@@ -51,6 +98,20 @@ class StereoLightningCLI(LightningCLI):
             help="predict: write <id>.pfm / <id>.png there (adds a DisparityWriter, or sets the configured one's "
             "folder); test/validate: write the per-pair results (results.json / results.md) there",
         )
+
+    def instantiate_classes(self) -> None:
+        """Build the classes; an error of a class's ``__init__`` is raised as itself.
+
+        jsonargparse wraps it in "Does not validate against any of the Union subtypes"
+        (:func:`~stereo_lightning.cli_errors.unwrap_error`).
+        """
+        try:
+            super().instantiate_classes()
+        except ValueError as err:
+            inner = unwrap_error(err)
+            if inner is err:
+                raise
+            raise inner from None
 
     def after_instantiate_classes(self) -> None:
         """Make the patch size of the data follow the network's receptive field; attach ``--output_dir``.
@@ -94,6 +155,80 @@ class StereoLightningCLI(LightningCLI):
         self.trainer.callbacks.append(StopOnSignal(unit=unit))  # type: ignore[attr-defined]  # last: after writers
 
 
+def command_line_options(argv: Sequence[str], group: str) -> set[str]:
+    """The options of ``group`` given on a command line: ``--data.left x`` / ``--data.init_args.left=x`` -> ``left``."""
+    prefix = f"--{group}."
+    names = set()
+    for token in argv:
+        if token.startswith(prefix):
+            name = token[len(prefix):].split("=", 1)[0]
+            names.add(name.removeprefix("init_args."))
+    return names
+
+
+def replace_config_source(config: jsonargparse.Namespace, argv: Sequence[str]) -> None:
+    """Set the config's data source options to ``None`` when the command line names another source.
+
+    The rule is :func:`~stereo_lightning.data.pairs.options_replaced_by` (``--data.left`` / ``--data.right``,
+    ``--data.folder``, ``--data.manifest`` or ``--data.dataset`` replace the config's source); data modules without
+    these options are left alone.
+    """
+    from stereo_lightning.data.pairs import options_replaced_by
+
+    init_args = config.get("data.init_args") if config.get("data") is not None else None
+    if init_args is None:
+        return
+    for key in options_replaced_by(command_line_options(argv, "data")):
+        if key in init_args:
+            init_args[key] = None
+
+
+def predict_default_config() -> dict[str, Any]:
+    """The config of ``stereo-lightning predict`` without ``--config``: configs/mb_mccnn_fast.yaml's pipeline.
+
+    The pretrained MC-CNN fast (CNES Middlebury weights) with the Middlebury fast post-processing
+    (``StereoPipeline.preset('middlebury_fast', variant='ours')``) on the pairs of a
+    :class:`~stereo_lightning.data.StereoPairDataModule` (the source comes from the command line).
+    """
+    from stereo_lightning.postprocess.presets import preset_parameters
+
+    return {
+        "trainer": {"accelerator": "auto", "devices": 1, "logger": False, "default_root_dir": "logs/predict"},
+        "model": {"class_path": "stereo_lightning.tasks.PipelineTask",
+                  "init_args": {"pretrained": "mccnn_fast_mb",
+                                "pipeline": {"class_path": "stereo_lightning.postprocess.StereoPipeline",
+                                             "init_args": preset_parameters("middlebury_fast", "ours")},
+                                "memory_budget_gb": "auto"}},
+        "data": {"class_path": "stereo_lightning.data.StereoPairDataModule", "init_args": {"channels": 3}},
+    }
+
+
+def with_predict_defaults(argv: Sequence[str]) -> list[str]:
+    """``argv``, with :func:`predict_default_config` first when it is ``predict`` without ``--config``.
+
+    Raises:
+        UsageError: the default needs the pretrained weights of the ``mccnn`` package, which is not installed (the
+            message gives the pip command and the ``--config`` alternative).
+    """
+    argv = list(argv)
+    if not argv or argv[0] != "predict" or any(a in ("-c", "--config") or a.startswith("--config=") for a in argv):
+        return argv
+    help_only = any(a in ("-h", "--help") or a.startswith("--print_config") for a in argv[1:])
+    if not help_only and "--model" not in argv:
+        import importlib.util
+
+        from stereo_lightning.models.pretrained import MCCNN_PACKAGE, MCCNN_PIP_HINT
+
+        if importlib.util.find_spec(MCCNN_PACKAGE) is None:
+            raise UsageError(
+                "predict without --config runs the fast Middlebury pipeline on the pretrained MC-CNN weights of the "
+                f"'mccnn' package, which is not installed: `{MCCNN_PIP_HINT}`; or pass a pipeline config and a "
+                "matching-cost checkpoint (e.g. --config configs/pipeline/kitti2015_fast.yaml --model.checkpoint "
+                "<ckpt>)"
+            )
+    return [argv[0], "--config", json.dumps(predict_default_config()), *argv[1:]]
+
+
 def _tools() -> dict[str, Callable[..., Any]]:
     from stereo_lightning.tools.build_cost_patches import build_cost_patches
     from stereo_lightning.tools.build_patches import build_patches
@@ -110,19 +245,30 @@ def _tools() -> dict[str, Callable[..., Any]]:
 def main(args: Sequence[str] | None = None) -> Any:
     """Dispatch on the first token: a Lightning verb or one of the tools.
 
-    Called with ``args`` (from Python) it returns the CLI object or the tool's result; called without (the
-    ``stereo-lightning`` console script, which passes the return value to ``sys.exit``) it returns ``None`` so that
-    a successful run exits with status 0.
+    Called with ``args`` (from Python) it returns the CLI object or the tool's result and raises what fails; called
+    without (the ``stereo-lightning`` console script, which passes the return value to ``sys.exit``) it returns
+    ``None`` so that a successful run exits with status 0, and reports a failure in one line with exit status 2
+    (the user's input) or 1 (anything else; :mod:`stereo_lightning.cli_errors`). ``--traceback`` anywhere on the
+    command line (or ``STEREO_LIGHTNING_TRACEBACK=1``) shows the full trace too.
 
     SIGINT / SIGTERM stop the command after its current unit of work with one line and status ``128 + signal``
     (:func:`stereo_lightning.signals.exit_on_stop`).
     """
     from_console = args is None
     argv = list(sys.argv[1:] if args is None else args)
+    show_traceback = pop_traceback_flag(argv)
+    if not from_console:
+        return dispatch(argv, from_console=False)
+    sys.argv[1:] = argv  # LightningCLI reads sys.argv itself
+    return run_reporting_errors(lambda: dispatch(argv, from_console=True), show_traceback)
+
+
+def dispatch(argv: list[str], from_console: bool) -> Any:
+    """Run the verb or tool named by ``argv[0]`` (:func:`main` without the error reporting)."""
     tools = _tools()
     if not argv or argv[0] in ("-h", "--help"):
         names = ", ".join([*LIGHTNING_VERBS, *tools])
-        print(f"usage: stereo-lightning {{{names}}} [--help] ...")
+        print(f"usage: stereo-lightning {{{names}}} [--help] [--traceback] ...")
         return None
     result: Any
     if argv[0] in LIGHTNING_VERBS:
@@ -132,9 +278,11 @@ def main(args: Sequence[str] | None = None) -> Any:
     if argv[0] in tools:
         from jsonargparse import CLI
 
-        result = exit_on_stop(lambda: CLI(tools[argv[0]], args=argv[1:], as_positional=False))
+        result = exit_on_stop(
+            lambda: CLI(tools[argv[0]], args=argv[1:], as_positional=False, parser_class=_tool_parser(argv[0]))
+        )
         return None if from_console else result
-    raise SystemExit(f"stereo-lightning: unknown command {argv[0]!r}; expected one of {[*LIGHTNING_VERBS, *tools]}")
+    raise UsageError(f"unknown command {argv[0]!r}; expected one of {[*LIGHTNING_VERBS, *tools]}")
 
 
 if __name__ == "__main__":  # pragma: no cover
