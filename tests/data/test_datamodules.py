@@ -3,19 +3,24 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 from typing import Any
 
+import h5py
 import pytest
 import torch
 from lightning.pytorch import LightningModule, Trainer
 
 from stereo_lightning.data.datamodules import Kitti2015PatchDataModule, SyntheticPatchDataModule, default_patch_path
-from stereo_lightning.data.patch_builder import patch_file_status, read_patch_file_info
+from stereo_lightning.data.patch_builder import ExistingFileError, patch_file_status, read_patch_file_info
 from stereo_lightning.data.patches import EpochShuffleSampler, PatchAugmentation, PatchPairDataset
 from stereo_lightning.data.registry import dataset_names, get_dataset_class, make_dataset, patch_module_class
 from stereo_lightning.tools.build_patches import build_patches
+from tests.data import fixtures
 
 SMALL = {"num_pairs": 6, "height": 32, "width": 64, "max_disp": 12}
 
@@ -224,6 +229,58 @@ def test_build_patches_tool(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cap
         build_patches("synthetic", split="test", progress=False, **SMALL)  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="resolution"):
         build_patches("synthetic", progress=False, resolution="Q")  # not an option of the synthetic pairs
+
+
+def test_a_patch_file_of_other_data_is_only_replaced_with_force_rebuild(tmp_path: Path,
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    first = small_module(tmp_path)
+    first.prepare_data()
+    path = first.patch_path
+    before = path.read_bytes()
+    other = small_module(tmp_path, channels=3)
+    with pytest.raises(ExistingFileError, match=r"p\.h5 holds other data: 4 images.*differs in datasets, channels"):
+        other.prepare_data()
+    with pytest.raises(ExistingFileError):
+        other.setup("fit")
+    assert path.read_bytes() == before
+    forced = small_module(tmp_path, channels=3, force_rebuild=True)
+    forced.prepare_data()
+    forced.setup("fit")
+    assert read_patch_file_info(path)["channels"] == 3 and patch_file_status(path, forced.fingerprint) == "current"
+    # the default cache path is the module's own: a stale file there is rebuilt without asking
+    cached = SyntheticPatchDataModule(**SMALL, batch_size=8)
+    cached.prepare_data()
+    default = cached.patch_path
+    with h5py.File(default, "a") as f:
+        f.attrs["fingerprint"] = "0" * 64  # as if built from other data under the same name
+    cached.prepare_data()
+    assert patch_file_status(default, cached.fingerprint) == "current"
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    repo = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "PYTHONPATH": str(repo / "src"), "OMP_NUM_THREADS": "1"}
+    return subprocess.run([sys.executable, "-m", "stereo_lightning", *args], cwd=cwd, env=env, capture_output=True,
+                          text=True, timeout=300, check=False)
+
+
+def test_build_patches_command_keeps_an_output_of_other_data_unless_forced(tmp_path: Path) -> None:
+    manifest = fixtures.make_manifest(tmp_path / "m")
+    out = tmp_path / "mine.h5"
+    base = ["build-patches", "--dataset", "manifest", "--root", str(manifest), "--split", "all", "--output", str(out),
+            "--progress", "false"]
+    build_patches("manifest", root=str(manifest), split="all", output=str(out), ids=["kit_a", "pfm_b", "png8_c"],
+                  progress=False)
+    before = out.read_bytes()
+    refused = _cli(*base, "--ids", "[kit_a]", cwd=tmp_path)
+    assert refused.returncode != 0
+    assert f"patch file {out} holds other data: 3 images, ids [kit_a, pfm_b, png8_c]" in refused.stderr
+    assert "Asked for: 1 images" in refused.stderr and "--force" in refused.stderr
+    assert out.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["m", "mine.h5"]
+    forced = _cli(*base, "--ids", "[kit_a]", "--force", "true", cwd=tmp_path)
+    assert forced.returncode == 0, forced.stderr[-2000:]
+    assert read_patch_file_info(out)["ids"] == ["kit_a"]
 
 
 # ------------------------------------------------------------------------------------------ benchmark modules

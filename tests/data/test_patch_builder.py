@@ -13,6 +13,7 @@ from torch.utils.data import Dataset, Subset
 
 from stereo_lightning.data.patch_builder import (
     FORMAT_VERSION,
+    ExistingFileError,
     build_patch_file,
     dataset_fingerprint,
     patch_file_fingerprint,
@@ -223,17 +224,59 @@ def test_reuse_rebuild_and_force(tmp_path: Path) -> None:
     build_patch_file(ds, path, force=True, progress=False)
     assert os.stat(path).st_ino != inode
     inode = os.stat(path).st_ino
-    # changing an option or the dataset's fingerprint rebuilds
+    # changing an option or the dataset's fingerprint rebuilds, when the caller allows replacing the file
     assert patch_file_status(path, patch_file_fingerprint(ds, channels=3)) == "stale"
-    build_patch_file(ds, path, channels=3, progress=False)
+    with pytest.raises(ExistingFileError, match="differs in channels"):
+        build_patch_file(ds, path, channels=3, progress=False)
+    assert os.stat(path).st_ino == inode
+    build_patch_file(ds, path, channels=3, overwrite=True, progress=False)
     assert os.stat(path).st_ino != inode and read_patch_file_info(path)["channels"] == 3
     inode = os.stat(path).st_ino
-    build_patch_file(ds, path, channels=3, crop_bottom=8, progress=False)
+    build_patch_file(ds, path, channels=3, crop_bottom=8, overwrite=True, progress=False)
     assert os.stat(path).st_ino != inode
     inode = os.stat(path).st_ino
     ds.fingerprint = lambda: "v2"
-    build_patch_file(ds, path, channels=3, crop_bottom=8, progress=False)
+    build_patch_file(ds, path, channels=3, crop_bottom=8, overwrite=True, progress=False)
     assert os.stat(path).st_ino != inode
+
+
+def test_a_complete_file_of_other_data_is_kept_and_described(tmp_path: Path) -> None:
+    path = tmp_path / "mine.h5"
+    big = PairList([shifted_pair(16, 24, 2, i, f"scene{i}") for i in range(5)], fingerprint="kitti")
+    build_patch_file(big, path, progress=False)
+    before = path.read_bytes()
+    small = PairList([shifted_pair(16, 24, 2, 0, "other")], fingerprint="synthetic")
+    with pytest.raises(ExistingFileError) as err:
+        build_patch_file(small, path, crop_bottom=8, progress=False)
+    message = str(err.value)
+    assert f"patch file {path} holds other data: 5 images" in message
+    assert "ids [scene0, scene1, scene2, scene3, ...]" in message and "PairList:kitti" in message
+    assert "Asked for: 1 images" in message and "PairList:synthetic" in message
+    assert "differs in images, datasets, crop_bottom, fingerprint" in message
+    assert "--force" in message and "--data.force_rebuild true" in message and "--data.patch_file" in message
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["mine.h5"]
+    # force rebuilds it (and implies overwrite)
+    build_patch_file(small, path, crop_bottom=8, force=True, progress=False)
+    assert read_patch_file_info(path)["ids"] == ["other"]
+
+
+def test_files_that_are_not_patch_files_are_kept(tmp_path: Path) -> None:
+    ds = PairList([shifted_pair(16, 24, 2, 0, "a")], fingerprint="v1")
+    text = tmp_path / "notes.h5"
+    text.write_bytes(b"not an hdf5 file")
+    with pytest.raises(ExistingFileError, match="is not an HDF5 file"):
+        build_patch_file(ds, text, progress=False)
+    assert text.read_bytes() == b"not an hdf5 file"
+    foreign = tmp_path / "features.h5"
+    with h5py.File(foreign, "w") as f:
+        f.create_dataset("x", data=np.arange(3))
+    assert patch_file_status(foreign) == "incomplete"
+    with pytest.raises(ExistingFileError, match="is an HDF5 file but not a patch file"):
+        build_patch_file(ds, foreign, progress=False)
+    with h5py.File(foreign, "r") as f:
+        assert list(f) == ["x"]
+    build_patch_file(ds, foreign, overwrite=True, progress=False)
+    assert patch_file_status(foreign, patch_file_fingerprint(ds)) == "current"
 
 
 def test_file_without_complete_is_rebuilt(tmp_path: Path) -> None:
@@ -245,11 +288,11 @@ def test_file_without_complete_is_rebuilt(tmp_path: Path) -> None:
     assert patch_file_status(path, patch_file_fingerprint(ds)) == "incomplete"
     with pytest.raises(ValueError, match="incomplete"):
         read_patch_file_info(path)
-    build_patch_file(ds, path, progress=False)
+    build_patch_file(ds, path, progress=False)  # an interrupted build of this project: rebuilt without asking
     assert patch_file_status(path, patch_file_fingerprint(ds)) == "current"
     path.write_bytes(b"not an hdf5 file")
     assert patch_file_status(path) == "unreadable"
-    build_patch_file(ds, path, progress=False)
+    build_patch_file(ds, path, overwrite=True, progress=False)
     assert patch_file_status(path) == "current"
 
 
@@ -264,7 +307,7 @@ def test_interrupted_build_leaves_no_file_and_keeps_old_one(tmp_path: Path) -> N
     build_patch_file(good, path, progress=False)
     before = path.read_bytes()
     with pytest.raises(RuntimeError, match="disk error"):
-        build_patch_file(PairList(samples, fail_at=2, fingerprint="new"), path, progress=False)
+        build_patch_file(PairList(samples, fail_at=2, fingerprint="new"), path, overwrite=True, progress=False)
     assert path.read_bytes() == before  # the good file is untouched
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.h5"]
 

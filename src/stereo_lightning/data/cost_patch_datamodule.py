@@ -244,7 +244,11 @@ class CostPatchDataModule(pl.LightningDataModule):
         num_disp: ``D`` of the GDN; volumes with fewer disparities are padded, more is an error.
         batch_size: samples per batch (128 in the paper).
         num_workers: data-loader workers (each opens its own HDF5 handle).
-        cost_patches: the cost-patch file; default ``<cache_dir>/<train dataset name>_<fingerprint8>.h5``.
+        cost_patches: the cost-patch file; default ``<cache_dir>/<train dataset name>_<fingerprint8>.h5``. A
+            default-named file is rebuilt whenever it is stale; a file given here that holds another build (or is
+            not a cost-patch file) is an error unless ``force_rebuild`` is set.
+        force_rebuild: recompute the cost-patch files even when they are current, replacing whatever is at
+            ``cost_patches``.
         cache_dir: directory of default-named files.
         crop_bottom: keep the bottom rows of every training image (KITTI: 350); ``None``: whole images.
         max_disp: disparities computed per volume (``None``: every sample's own ``max_disp``).
@@ -271,6 +275,7 @@ class CostPatchDataModule(pl.LightningDataModule):
         num_workers: int = 0,
         cost_patches: str | None = None,
         cache_dir: str = "data/cost_patches",
+        force_rebuild: bool = False,
         crop_bottom: int | None = None,
         max_disp: int | None = None,
         patch_size: int = 9,
@@ -297,6 +302,7 @@ class CostPatchDataModule(pl.LightningDataModule):
         self.matching, self.matching_network, self.pipeline = matching, matching_network, pipeline
         self.train_images, self.val_images = train_dataset, val_dataset
         self.cost_patches, self.cache_dir = cost_patches, cache_dir
+        self.force_rebuild = bool(force_rebuild)
         self.crop_bottom = None if not crop_bottom else int(crop_bottom)
         self.max_disp = max_disp
         self.return_position = bool(return_position)
@@ -348,10 +354,13 @@ class CostPatchDataModule(pl.LightningDataModule):
         """Build (or finish, or reuse) the cost-patch file on one device through the predict loop."""
         from stereo_lightning.tasks.cost_volume_export import build_cost_patch_file
 
-        for images, path in ((self.train_images, self.cost_patch_path), (self.val_images, self.val_volume_path)):
+        jobs = ((self.train_images, self.cost_patch_path, self.cost_patches is None),
+                (self.val_images, self.val_volume_path, True))  # the validation file is always default-named
+        for images, path, default_named in jobs:
             if images is not None and path is not None:
                 build_cost_patch_file(self.network, self.pipeline, images, path, max_disp=self.max_disp,
                                       crop_bottom=self.crop_bottom, compression=self.compression,
+                                      force=self.force_rebuild, overwrite=default_named,
                                       accelerator=self.build_accelerator, devices=1, progress=self.progress)
 
     def setup(self, stage: str | None = None) -> None:

@@ -32,6 +32,10 @@ exists is complete; a killed build resumes from the shards already there (same f
 is open for writing when its process dies is not guaranteed to be readable, which is why the unit of work is one
 file per image rather than one growing file per rank. The final file is written the same way and gets its
 ``complete`` attribute last; :func:`cost_patch_file_status` also checks that every shard is still present.
+A complete file of another build (other network, pipeline, images or options) or a file that is not a cost-patch
+file is only replaced when the build is told to (``overwrite``: the data module's default cache path, ``--force``,
+``--data.force_rebuild``); otherwise the build stops before any work with an
+:class:`~stereo_lightning.data.patch_builder.ExistingFileError` that describes both.
 
 **Padding.** A volume with ``D_k < num_disp`` is padded with :data:`PAD_VALUE` = 0 for ``d >= D_k``: 0 is
 ``1 - tanh(+inf)``, the stored value of an infinitely bad cost, and the limit every real entry stays above
@@ -75,10 +79,12 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CHUNKS",
+    "COST_PATCH_HINT",
     "FORMAT_VERSION",
     "PAD_VALUE",
     "aggregated_left_cost",
     "cost_patch_file_status",
+    "cost_patch_file_summary",
     "cost_patch_fingerprint",
     "image_samples",
     "image_shard",
@@ -89,6 +95,7 @@ __all__ = [
     "shard_dir",
     "shard_path",
     "shard_status",
+    "source_summary",
 ]
 
 #: Bumped whenever the layout or the content changes, so that old files are rebuilt.
@@ -408,6 +415,36 @@ def cost_patch_file_status(path: str | os.PathLike[str], fingerprint: str | None
         return None
 
     return hdf5_file_status(p, fingerprint, FORMAT_VERSION, shards_present)
+
+
+#: How to go on when a cost-patch file is in the way (the message of ``ExistingFileError``).
+COST_PATCH_HINT = ("rebuild it with force (build-cost-patches --force, --data.force_rebuild true) or choose another "
+                   "file (build-cost-patches --output, --data.cost_patches)")
+
+
+def source_summary(source: Mapping[str, Any], num_images: int, fingerprint: str) -> dict[str, Any]:
+    """The creation parameters of a cost-patch build, short enough for a message."""
+    network = str(source.get("network", ""))
+    return {"images": int(num_images), "dataset": source.get("dataset"), "network": network[:12],
+            "pipeline": source.get("pipeline"), "max_disp": source.get("max_disp"),
+            "crop_bottom": source.get("crop_bottom"), "format_version": source.get("format_version"),
+            "fingerprint": fingerprint[:12]}
+
+
+def cost_patch_file_summary(path: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """What an existing cost-patch file holds (:func:`source_summary` keys plus ``ids``); ``None`` if it is none."""
+    try:
+        with h5py.File(path, "r") as f:
+            if "fingerprint" not in f.attrs or "source" not in f.attrs:
+                return None
+            source = json.loads(str(f.attrs["source"]))
+            summary = source_summary(source, int(f.attrs.get("num_images", 0)), str(f.attrs["fingerprint"]))
+            if "meta" in f and "ids" in f["meta"]:
+                ids = [s.decode() if isinstance(s, bytes) else str(s) for s in f["meta"]["ids"][()]]
+                summary["ids"] = ids
+            return summary
+    except (OSError, KeyError, ValueError):
+        return None
 
 
 def read_cost_patch_info(path: str | os.PathLike[str]) -> dict[str, Any]:

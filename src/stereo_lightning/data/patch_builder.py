@@ -33,7 +33,10 @@ Validation does not use this file: it reads full images from the datasets.
 
 Writes are atomic: the file is built as ``<path stem>.tmp-<pid>-<host>.h5`` next to ``path``, the ``complete``
 attribute is set last, the file is synced and then moved over ``path`` with :func:`os.replace`. A file that is
-missing ``complete``, or whose stored fingerprint (input datasets, options, format version) differs, is rebuilt.
+missing ``complete`` (an interrupted build) is rebuilt. A complete file whose stored fingerprint (input datasets,
+options, format version) differs, or a file at ``path`` that is not a patch file at all, is only replaced with
+``overwrite=True`` (the data module's default cache path, ``--force``, ``--data.force_rebuild``); otherwise the
+build stops with an :class:`ExistingFileError` that describes what the file holds and what was asked.
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ import json
 import os
 import re
 import socket
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -306,6 +309,103 @@ def hdf5_file_status(path: str | os.PathLike[str], fingerprint: str | None, form
     return "current"
 
 
+class ExistingFileError(FileExistsError):
+    """A build's target holds a complete file built from other inputs, or a file that this builder did not write."""
+
+
+def needs_overwrite(path: str | os.PathLike[str], status: str) -> bool:
+    """Whether replacing the file at ``path`` in this :func:`hdf5_file_status` state needs an explicit overwrite.
+
+    ``"missing"`` and ``"current"`` files are never replaced by accident; an ``"incomplete"`` file that carries a
+    fingerprint is an interrupted build of this project and may be rebuilt. A ``"stale"`` file (complete, other
+    inputs or format), an ``"unreadable"`` one (not HDF5) and an incomplete HDF5 file without a fingerprint (not
+    written by these builders) hold something else: only an explicit overwrite replaces them.
+    """
+    if status in ("stale", "unreadable"):
+        return True
+    if status != "incomplete":
+        return False
+    try:
+        with h5py.File(path, "r") as f:
+            return "fingerprint" not in f.attrs
+    except (OSError, KeyError, ValueError):
+        return True
+
+
+def _short(value: Any, limit: int = 40) -> str:
+    if isinstance(value, (list, tuple)):
+        items = [_short(item, limit) for item in value[:4]]
+        return "[" + ", ".join(items + (["..."] if len(value) > 4 else [])) + "]"
+    text = "none" if value is None else value if isinstance(value, str) else json.dumps(value, default=str,
+                                                                                         sort_keys=True)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _summary(values: Mapping[str, Any]) -> str:
+    parts = []
+    for key, value in values.items():
+        if key == "images":
+            parts.append(f"{value} images")
+        elif key == "ids":
+            parts.append(f"ids {_short(value, 24)}")
+        else:
+            parts.append(f"{key} {_short(value)}")
+    return ", ".join(parts)
+
+
+def existing_file_error(
+    path: Path, kind: str, status: str, stored: Mapping[str, Any] | None, asked: Mapping[str, Any], hint: str
+) -> ExistingFileError:
+    """The error of a build that would replace ``path`` (see :func:`needs_overwrite`) without being told to.
+
+    Args:
+        path: the target file.
+        kind: what the file should be (``"patch file"``).
+        status: its :func:`hdf5_file_status`.
+        stored: what the file holds (its metadata; ``None`` when it cannot be read).
+        asked: the same keys for the requested build.
+        hint: how to proceed (the options that allow the rebuild, another path).
+    """
+    if status == "unreadable":
+        holds = "is not an HDF5 file"
+    elif stored is None:
+        holds = f"is an HDF5 file but not a {kind} (no fingerprint)"
+    else:
+        holds = f"holds other data: {_summary(stored)}"
+    message = f"{kind} {path} {holds}. Asked for: {_summary(asked)}"
+    differ = [key for key in asked if stored is not None and key in stored and stored[key] != asked[key]]
+    if differ:
+        message += f" (differs in {', '.join(differ)})"
+    return ExistingFileError(f"{message}. The file is kept; {hint}.")
+
+
+def _patch_file_summary(path: Path) -> dict[str, Any] | None:
+    """What a complete patch file holds, with the keys of :func:`_asked_summary`; ``None`` if it is none."""
+    try:
+        with h5py.File(path, "r") as f:
+            if "fingerprint" not in f.attrs:
+                return None
+            options = json.loads(str(f.attrs.get("options", "{}")))
+            meta = f.get("meta")
+            ids: list[str] = []
+            datasets: list[str] = []
+            if meta is not None and "ids" in meta:
+                ids = [s.decode() if isinstance(s, bytes) else str(s) for s in meta["ids"][()]]
+            if meta is not None and "dataset_fingerprints" in meta:
+                datasets = [s.decode() if isinstance(s, bytes) else str(s) for s in meta["dataset_fingerprints"][()]]
+            return {"images": int(f.attrs.get("num_images", len(ids))), "ids": ids, "datasets": datasets,
+                    "channels": options.get("channels"), "crop_bottom": options.get("crop_bottom"),
+                    "format_version": int(f.attrs.get("format_version", -1)),
+                    "fingerprint": str(f.attrs["fingerprint"])[:12]}
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+#: How to go on when a patch file is in the way (the message of :class:`ExistingFileError`).
+PATCH_FILE_HINT = ("rebuild it with force (build-patches --force, --data.force_rebuild true) or choose another file "
+                   "(build-patches --output, --data.patch_file)")
+
+
 def patch_file_status(path: str | os.PathLike[str], fingerprint: str | None = None) -> str:
     """State of a patch file on disk (:func:`hdf5_file_status` with this module's format version)."""
     return hdf5_file_status(path, fingerprint, FORMAT_VERSION)
@@ -462,6 +562,7 @@ def build_patch_file(
     crop_bottom: int | Sequence[int | None] | None = None,
     compression: str | None = DEFAULT_COMPRESSION,
     force: bool = False,
+    overwrite: bool = False,
     progress: bool = True,
 ) -> Path:
     """Write (or reuse) the HDF5 patch file of ``datasets``; see the module docstring for the layout.
@@ -474,13 +575,18 @@ def build_patch_file(
         crop_bottom: keep only the bottom rows of every image (KITTI: 350); one value for all datasets or one per
             dataset; ``None`` or 0 keeps whole images. Images shorter than the crop are kept whole.
         compression: h5py compression of the images (``"lzf"``, ``"gzip"`` or ``None``).
-        force: rebuild even when a current file exists.
+        force: rebuild even when a current file exists, replacing whatever is at ``path`` (implies
+            ``overwrite``).
+        overwrite: replace a complete file built from other inputs, or a file that is not a patch file (the
+            data module passes it for its own default cache path); without it such a file is an error.
         progress: show a progress bar over images (on stderr).
 
     Returns:
         ``path`` as a :class:`~pathlib.Path`.
 
     Raises:
+        ExistingFileError: ``path`` holds a file built from other inputs or not a patch file, and neither
+            ``force`` nor ``overwrite`` is set (checked before any image is read).
         ValueError: bad options, a sample without ground truth or with inconsistent shapes, or no training
             position at all.
     """
@@ -495,8 +601,14 @@ def build_patch_file(
         raise ValueError(f"path: expected a file name with a suffix such as .h5, got {str(out)!r}")
     fingerprints = [dataset_fingerprint(ds) for ds in items]
     fingerprint = _combine_fingerprints(fingerprints, int(channels), crops)
-    if not force and patch_file_status(out, fingerprint) == "current":
+    status = patch_file_status(out, fingerprint)
+    if not force and status == "current":
         return out
+    if not (force or overwrite) and needs_overwrite(out, status):
+        total_images = sum(len(ds) for ds in items)  # type: ignore[arg-type,misc]
+        asked = {"images": total_images, "datasets": fingerprints, "channels": int(channels), "crop_bottom": crops,
+                 "format_version": FORMAT_VERSION, "fingerprint": fingerprint[:12]}
+        raise existing_file_error(out, "patch file", status, _patch_file_summary(out), asked, PATCH_FILE_HINT)
 
     out.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(out.parent, out.stem)

@@ -24,8 +24,10 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from stereo_lightning.data.cost_patches import (
+    COST_PATCH_HINT,
     aggregated_left_cost,
     cost_patch_file_status,
+    cost_patch_file_summary,
     cost_patch_fingerprint,
     image_samples,
     image_shard,
@@ -34,8 +36,9 @@ from stereo_lightning.data.cost_patches import (
     shard_dir,
     shard_path,
     shard_status,
+    source_summary,
 )
-from stereo_lightning.data.patch_builder import remove_stale_temporaries
+from stereo_lightning.data.patch_builder import existing_file_error, needs_overwrite, remove_stale_temporaries
 from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network
 from stereo_lightning.models.matching.base import MatchingNetwork
@@ -171,6 +174,7 @@ def build_cost_patch_file(
     compression: str | None = "lzf",
     dtype: torch.dtype | None = None,
     force: bool = False,
+    overwrite: bool = False,
     accelerator: str = "auto",
     devices: int | str = 1,
     num_nodes: int = 1,
@@ -189,7 +193,10 @@ def build_cost_patch_file(
         crop_bottom: keep the bottom rows of every image (KITTI: 350); ``None`` or 0: whole images.
         compression: ``"lzf"`` (default, measured fastest to read), ``"gzip"`` or ``None``.
         dtype: network compute dtype (e.g. ``torch.bfloat16``); volumes are aggregated in float32.
-        force: rebuild even when a current file exists (every shard is recomputed).
+        force: rebuild even when a current file exists (every shard is recomputed); implies ``overwrite``.
+        overwrite: replace a complete file of another build, or a file that is not a cost-patch file (the data
+            modules pass it for their default cache paths); without it such a file is an error, raised on every
+            rank before any image is computed.
         accelerator: Lightning accelerator of the predict run.
         devices: devices per node; with several, use ``strategy="ddp"``.
         num_nodes: nodes.
@@ -199,6 +206,10 @@ def build_cost_patch_file(
 
     Returns:
         ``path`` as a :class:`~pathlib.Path`, on every rank, once the final file exists.
+
+    Raises:
+        ExistingFileError: ``path`` holds another build's file or not a cost-patch file, and neither ``force``
+            nor ``overwrite`` is set.
     """
     out = Path(path)
     if out.suffix == "":
@@ -210,10 +221,14 @@ def build_cost_patch_file(
     crop = None if not crop_bottom else int(crop_bottom)
     network = load_matching_network(matching)
     fingerprint, source = cost_patch_fingerprint(network, pipeline, dataset, max_disp=max_disp, crop_bottom=crop)
-    if not force and cost_patch_file_status(out, fingerprint) == "current":
+    status = cost_patch_file_status(out, fingerprint)
+    if not force and status == "current":
         return out
-    parts = shard_dir(out, fingerprint)
     num_images = len(dataset)  # type: ignore[arg-type]
+    if not (force or overwrite) and needs_overwrite(out, status):
+        raise existing_file_error(out, "cost-patch file", status, cost_patch_file_summary(out),
+                                  source_summary(source, num_images, fingerprint), COST_PATCH_HINT)
+    parts = shard_dir(out, fingerprint)
     if num_images == 0:
         raise ValueError(f"dataset: {type(dataset).__name__} is empty; nothing to build {out} from")
     trainer = pl.Trainer(accelerator=accelerator, devices=devices, num_nodes=num_nodes, strategy=strategy,

@@ -42,13 +42,15 @@ def build_cost_patches(
             ``eth3d``, ``manifest`` or ``synthetic``.
         root: the dataset root (for ``manifest`` the ``scenes.json`` file).
         num_disp: ``D`` of the GDN that will train on the file.
-        output: the training file (default: the data module's cache path).
+        output: the training file (default: the data module's cache path). An existing ``output`` that holds
+            another build (other network, pipeline, images or options) or is not a cost-patch file is kept and the
+            command stops naming both, unless ``force`` is given; stale default-named files are rebuilt.
         cache_dir: folder of default-named files.
         validation: also write the validation images' volumes.
         max_disp: disparities per volume (``None``: each scene's ``max_disp``).
         compression: compression of the volumes.
         dtype: compute dtype of the matching network.
-        force: recompute every image even when an up-to-date file exists.
+        force: recompute every image even when an up-to-date file exists, replacing whatever is at ``output``.
         accelerator: Lightning accelerator.
         devices: devices per node.
         num_nodes: number of nodes.
@@ -81,15 +83,16 @@ def build_cost_patches(
     else:
         module = module_class(root, matching, **args)  # type: ignore[arg-type]
     compute = None if dtype == "float32" else getattr(torch, dtype)
-    jobs: list[tuple[Any, Path]] = [(module.train_images, module.cost_patch_path)]
+    # The validation file is always default-named (next to the training file); only ``output`` is the user's.
+    jobs: list[tuple[Any, Path, bool]] = [(module.train_images, module.cost_patch_path, output is None)]
     if validation and module.val_images is not None and module.val_volume_path is not None:
-        jobs.append((module.val_images, module.val_volume_path))
+        jobs.append((module.val_images, module.val_volume_path, True))
     written = []
-    for images, path in jobs:
+    for images, path, default_named in jobs:
         written.append(build_cost_patch_file(
             module.network, module.pipeline, images, path, max_disp=max_disp, crop_bottom=module.crop_bottom,
-            compression=compression, dtype=compute, force=force, accelerator=accelerator, devices=devices,
-            num_nodes=num_nodes, strategy=strategy, num_workers=num_workers, progress=progress))
+            compression=compression, dtype=compute, force=force, overwrite=default_named, accelerator=accelerator,
+            devices=devices, num_nodes=num_nodes, strategy=strategy, num_workers=num_workers, progress=progress))
     if getattr(rank_zero_only, "rank", 0) == 0:
         for out in written:
             info = read_cost_patch_info(out)

@@ -35,11 +35,13 @@ def build_patches(
             ``eth3d``, ``manifest``, ``synthetic``, or the import path of a
             :class:`~stereo_lightning.data.PatchDataModule` subclass.
         root: dataset root (for ``manifest``: the JSON file; ``synthetic`` needs none).
-        output: the ``.h5`` file (default ``data/patches/<dataset>_<fingerprint8>.h5``).
+        output: the ``.h5`` file (default ``data/patches/<dataset>_<fingerprint8>.h5``). An existing ``output``
+            that holds a patch file of other data (or is not a patch file) is kept and the command stops naming
+            both, unless ``force`` is given; a stale default-named file is rebuilt.
         channels: 1 (gray) or 3 (RGB).
         crop_bottom: keep the bottom rows (``None``: the dataset default, 350 for KITTI; 0: no crop).
         split: which scenes: ``train``, ``val`` or ``all``.
-        force: rebuild even when an up-to-date file exists.
+        force: rebuild even when an up-to-date file exists, replacing whatever is at ``output``.
         ids: scene ids to use instead of the split's (for ``train``: the training ids, the rest validates).
         val_fraction: validation fraction of the dataset's seeded split.
         split_seed: seed of that split.
@@ -78,7 +80,7 @@ def build_patches(
         path = Path(output) if output is not None else default_patch_path(
             f"{dm.dataset_name}_{split}", patch_file_fingerprint(datasets, channels=channels, crop_bottom=crops))
     out = build_patch_file(datasets, path, channels=channels, crop_bottom=crops, compression=compression,
-                           force=force, progress=progress)
+                           force=force, overwrite=output is None, progress=progress)
     with h5py.File(out, "r") as f:
         images, positions = int(f.attrs["num_images"]), int(f.attrs["num_positions"])
     size_mb = os.path.getsize(out) / 2**20

@@ -141,7 +141,9 @@ class PatchDataModule(LightningDataModule):
         crop_bottom: keep the bottom rows of every image of the main dataset, for patches and validation
             (``None``: the dataset default, 350 for KITTI; 0: no crop).
         patch_file: HDF5 file (default ``data/patches/<dataset>_<fingerprint8>.h5``, relative to the working
-            directory).
+            directory). A default-named file is rebuilt whenever it is stale; a file given here that holds a patch
+            file of other data (or is not a patch file) is an error unless ``force_rebuild`` is set.
+        force_rebuild: rebuild the patch file even when it is current, replacing whatever is at ``patch_file``.
         augmentation: sampling offsets and augmentation (``None``: the ``augmentation_preset``). The benchmark
             classes default to their preset's values, so a config that changes one field (``neg_high: 18``) keeps
             the others of the preset.
@@ -173,6 +175,7 @@ class PatchDataModule(LightningDataModule):
         channels: int = 1,
         crop_bottom: int | None = None,
         patch_file: str | None = None,
+        force_rebuild: bool = False,
         augmentation: PatchAugmentation | None = None,
         patch_size: int = 11,
         batch_size: int = 64,
@@ -219,6 +222,8 @@ class PatchDataModule(LightningDataModule):
         default_crop = self.default_crop_bottom() if crop_bottom is None else crop_bottom
         self.crop_bottom: int | None = default_crop if default_crop else None
         self._patch_file = patch_file
+        self.force_rebuild = bool(force_rebuild)
+        self._rebuilt = False
         self.augmentation = augmentation if augmentation is not None else self.default_augmentation()
         self.patch_size = int(patch_size)
         self.batch_size = int(batch_size)
@@ -335,9 +340,18 @@ class PatchDataModule(LightningDataModule):
         return fn is None or str(getattr(fn, "value", fn)) == "fit"
 
     def build_patches(self, force: bool = False, progress: bool = True) -> Path:
-        """Build (or reuse, unless ``force``) the patch file of :meth:`train_datasets` at :attr:`patch_path`."""
-        return build_patch_file(self.train_datasets(), self.patch_path, channels=self.channels,
-                                crop_bottom=self.train_crops(), force=force, progress=progress)
+        """Build (or reuse, unless ``force``) the patch file of :meth:`train_datasets` at :attr:`patch_path`.
+
+        A stale file at the default cache path is replaced; a file given as ``patch_file`` that holds other data
+        only with ``force`` or ``force_rebuild`` (otherwise
+        :class:`~stereo_lightning.data.patch_builder.ExistingFileError`).
+        """
+        force = force or (self.force_rebuild and not self._rebuilt)
+        out = build_patch_file(self.train_datasets(), self.patch_path, channels=self.channels,
+                               crop_bottom=self.train_crops(), force=force, overwrite=self._patch_file is None,
+                               progress=progress)
+        self._rebuilt = self._rebuilt or force
+        return out
 
     def prepare_data(self) -> None:
         """Build (or reuse) the patch file; Lightning calls this on one process per node before ``setup``."""
