@@ -38,6 +38,7 @@ from stereo_lightning.data.cost_patches import (
     shard_path,
 )
 from stereo_lightning.data.datasets.synthetic import SyntheticStereoDataset
+from stereo_lightning.data.patch_builder import ExistingFileError
 from stereo_lightning.data.patches import EpochShuffleSampler
 from stereo_lightning.models.matching.mccnn import MCCNNFast
 from stereo_lightning.postprocess.pipeline import StereoPipeline
@@ -186,13 +187,56 @@ def test_fingerprint_changes_with_network_preset_and_data(tmp_path: Path) -> Non
     seen = {first}
     for kwargs in ({"net": _net(seed=1)}, {"pipeline": _pipe(sgm_penalty_p1=1.0)},
                    {"data": _data(seed=3)}, {"crop_bottom": 24}):
-        _build(path, **kwargs)
+        _build(path, overwrite=True, **kwargs)
         fp = read_cost_patch_info(path)["fingerprint"]
         assert fp not in seen
         seen.add(fp)
         # The shards of earlier builds of this file are removed after the join.
         assert [p.name for p in tmp_path.glob("c.parts-*")] == [shard_dir(path, fp).name]
     assert read_cost_patch_info(path)["sizes"][0].tolist() == [24, 48]
+
+
+def test_a_file_of_another_build_is_kept_unless_overwrite_or_force(tmp_path: Path) -> None:
+    path = tmp_path / "c.h5"
+    _build(path)
+    first = read_cost_patch_info(path)["fingerprint"]
+    before = path.read_bytes()
+    recording = _Recording(_data(num_pairs=2))
+    with pytest.raises(ExistingFileError) as err:
+        _build(path, net=_net(seed=1), data=recording)
+    message = str(err.value)
+    assert f"cost-patch file {path} holds other data: 3 images" in message
+    assert "Asked for: 2 images" in message and "differs in images, dataset, network, fingerprint" in message
+    assert "--force" in message and "--data.cost_patches" in message
+    assert recording.read == [] and path.read_bytes() == before  # refused before any image was computed
+    assert [p.name for p in tmp_path.glob("c.parts-*")] == [shard_dir(path, first).name]
+    assert read_cost_patch_info(path)["fingerprint"] == first
+    other = tmp_path / "notes.h5"
+    other.write_text("my notes")
+    with pytest.raises(ExistingFileError, match="is not an HDF5 file"):
+        _build(other)
+    assert other.read_text() == "my notes"
+    _build(path, net=_net(seed=1), data=recording, force=True)
+    assert read_cost_patch_info(path)["num_images"] == 2 and recording.read == [0, 1]
+    assert first[:12] not in " ".join(p.name for p in tmp_path.glob("c.parts-*"))
+
+
+def test_datamodule_rebuilds_its_default_file_but_a_given_one_only_with_force_rebuild(tmp_path: Path) -> None:
+    given = tmp_path / "given.h5"
+    _datamodule(tmp_path, cost_patches=str(given)).prepare_data()
+    before = given.read_bytes()
+    with pytest.raises(ExistingFileError, match="given.h5 holds other data"):
+        _datamodule(tmp_path, cost_patches=str(given), matching=_net(seed=1)).prepare_data()
+    assert given.read_bytes() == before
+    forced = _datamodule(tmp_path, cost_patches=str(given), matching=_net(seed=1), force_rebuild=True)
+    forced.prepare_data()
+    assert read_cost_patch_info(given)["fingerprint"] == forced.fingerprint
+    cached = _datamodule(tmp_path)
+    cached.prepare_data()
+    with h5py.File(cached.cost_patch_path, "a") as f:
+        f.attrs["fingerprint"] = "0" * 64  # as if another build had the same default name
+    cached.prepare_data()
+    assert cost_patch_file_status(cached.cost_patch_path, cached.fingerprint) == "current"
 
 
 def test_exception_mid_build_leaves_no_complete_file_and_resume_reads_only_the_rest(tmp_path: Path) -> None:
