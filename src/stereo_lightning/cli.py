@@ -41,14 +41,52 @@ class StereoLightningCLI(LightningCLI):
         )
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
-        """Add ``--output_dir``: where ``predict`` writes disparities (and ``test`` its per-pair results)."""
+        """Add ``--output_dir``, ``--overwrite`` and ``--resume``.
+
+        ``--output_dir`` is where ``predict`` writes disparities (``test`` its per-pair results); ``--overwrite`` and
+        ``--resume`` say what ``predict`` does with a folder that already holds predictions.
+        """
         parser.add_argument(
             "--output_dir",
             type=str | None,
             default=None,
             help="predict: write <id>.pfm / <id>.png there (adds a DisparityWriter, or sets the configured one's "
-            "folder); test/validate: write the per-pair results (results.json / results.md) there",
+            "folder) with a run record run.json; test/validate: write the per-pair results (results.json / "
+            "results.md) there",
         )
+        parser.add_argument(
+            "--overwrite",
+            type=bool,
+            default=False,
+            help="predict: replace the predictions of another run in the output folder (its prediction files are "
+            "deleted when the run starts); without it such a folder is refused before any work",
+        )
+        parser.add_argument(
+            "--resume",
+            type=bool,
+            default=False,
+            help="predict: skip the scenes already complete in the output folder from a run with the same "
+            "configuration and weights (refused when they differ)",
+        )
+
+    def before_instantiate_classes(self) -> None:
+        """``predict``: check the output folder against its run record before the network is built."""
+        super().before_instantiate_classes()
+        self._run_plan = None
+        config = self.config.get(self.subcommand) if self.subcommand else self.config
+        if config is None:
+            return
+        if self.subcommand != "predict":
+            if config.get("overwrite") or config.get("resume"):
+                raise SystemExit(f"stereo-lightning: error: --overwrite / --resume are predict options, not "
+                                 f"{self.subcommand}'s")
+            return
+        from stereo_lightning.callbacks.run_record import OutputDirError, plan_predict_run
+
+        try:
+            self._run_plan = plan_predict_run(config)
+        except (OutputDirError, NotADirectoryError, ValueError) as err:
+            raise SystemExit(f"stereo-lightning: error: {err}") from None
 
     def after_instantiate_classes(self) -> None:
         """Make the patch size of the data follow the network's receptive field; attach ``--output_dir``.
@@ -67,6 +105,8 @@ class StereoLightningCLI(LightningCLI):
         config = self.config.get(self.subcommand) if self.subcommand else self.config
         output_dir = config.get("output_dir") if config is not None else None
         if output_dir is None:
+            if self.subcommand == "predict":
+                self._hand_plan_to_configured_writer()
             return
         if Path(output_dir).exists() and not Path(output_dir).is_dir():  # before any work, not after the first pair
             raise SystemExit(f"stereo-lightning: error: --output_dir {output_dir} is a file, not a folder")
@@ -79,10 +119,24 @@ class StereoLightningCLI(LightningCLI):
                 for writer in writers:
                     writer.output_dir = Path(output_dir)
             else:
-                callbacks.append(DisparityWriter(output_dir))
+                writers = [DisparityWriter(output_dir)]
+                callbacks.extend(writers)
+            for writer in writers:  # the folder was checked before the network was built
+                writer.plan = getattr(self, "_run_plan", None)
         elif self.subcommand in ("test", "validate") and hasattr(self.model, "results_file"):
             if getattr(self.model, "results_file", None) is None:
                 self.model.results_file = str(Path(output_dir) / "results.json")
+
+
+    def _hand_plan_to_configured_writer(self) -> None:
+        plan = getattr(self, "_run_plan", None)
+        if plan is None:
+            return
+        from stereo_lightning.callbacks.writer import DisparityWriter
+
+        for writer in self.trainer.callbacks:  # type: ignore[attr-defined]
+            if isinstance(writer, DisparityWriter) and writer.output_dir == plan.folder:
+                writer.plan = plan
 
 
 def _tools() -> dict[str, Callable[..., Any]]:

@@ -12,9 +12,11 @@ from typing import Any, Literal
 import numpy as np
 from lightning.pytorch import LightningModule, Trainer
 from lightning.pytorch.callbacks import BasePredictionWriter
-from lightning.pytorch.utilities import rank_zero_warn
+from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from torch import Tensor
+from torch.utils.data import DataLoader, Dataset, Subset
 
+from stereo_lightning.callbacks.run_record import RunPlan, RunRecord, plan_run
 from stereo_lightning.io import write_image, write_kitti_disparity, write_pfm
 from stereo_lightning.viz import colorize_disparity
 
@@ -106,6 +108,13 @@ class DisparityWriter(BasePredictionWriter):
     All files of a pair are written to temporary names and renamed over the targets only once all of them were
     written (:func:`commit_files`), so a failure never leaves a partial file or a half-updated pair.
 
+    Next to the files, ``output_dir/run.json`` records the run (:mod:`stereo_lightning.callbacks.run_record`): the
+    configuration, the weights' hashes, and the files of every complete pair; it is rewritten atomically after each
+    pair. A folder that holds predictions of another run (or predictions without a record) is refused before the
+    first pair unless ``overwrite`` (the old prediction files are then deleted) or, for the same run, ``resume``
+    (the pairs already complete are skipped). ``stereo-lightning predict`` checks the folder before it builds the
+    network and hands the result to the writer (:attr:`plan`).
+
     Args:
         output_dir: destination folder.
         layout: ``plain``, ``kitti2012``, ``kitti2015`` or ``middlebury``.
@@ -118,6 +127,8 @@ class DisparityWriter(BasePredictionWriter):
         cost_volume: write ``<id>_cost.npy`` (asks the task for its left post-SGM volume; large).
         method_name: MiddEval3 method name (``disp0<name>.pfm``, ``time<name>.txt``), letters and digits.
         colormap: OpenCV colormap name of the colour image.
+        overwrite: replace the predictions of another run in ``output_dir`` (they are deleted when the run starts).
+        resume: skip the pairs already complete in ``output_dir`` from a run of the same configuration and weights.
     """
 
     def __init__(
@@ -131,8 +142,12 @@ class DisparityWriter(BasePredictionWriter):
         cost_volume: bool = False,
         method_name: str = "StereoLightning",
         colormap: str = "jet",
+        overwrite: bool = False,
+        resume: bool = False,
     ) -> None:
         super().__init__(write_interval="batch")
+        if overwrite and resume:
+            raise ValueError("DisparityWriter: overwrite and resume exclude each other")
         if layout not in _LAYOUTS:
             raise ValueError(f"DisparityWriter: layout must be one of {_LAYOUTS}, got {layout!r}")
         if not re.fullmatch(r"[A-Za-z0-9_]+", method_name):
@@ -146,12 +161,73 @@ class DisparityWriter(BasePredictionWriter):
         self.cost_volume = bool(cost_volume)
         self.method_name = method_name
         self.colormap = colormap
+        self.overwrite = bool(overwrite)
+        self.resume = bool(resume)
         #: Paths written so far (all pairs of this run).
         self.written: list[Path] = []
+        #: What this run does with ``output_dir`` (:func:`~stereo_lightning.callbacks.run_record.plan_run`); set by
+        #: the command line before any work, else made in :meth:`setup` from the task's class, hyperparameters and
+        #: weights.
+        self.plan: RunPlan | None = None
+        #: The run record being written (rank 0).
+        self.record: RunRecord | None = None
+        self._scenes: dict[str, list[Path]] = {}
         self._warned_no_confidence = False
 
+    def file_options(self) -> dict[str, Any]:
+        """The options that decide which files a pair gets (part of the run's fingerprint)."""
+        return {"layout": self.layout, "pfm": self.pfm, "color": self.color, "kitti_png": self.kitti_png,
+                "confidence": self.confidence, "cost_volume": self.cost_volume, "method_name": self.method_name,
+                "colormap": self.colormap}
+
+    def begin_run(self, method: dict[str, Any], config: dict[str, Any] | None = None) -> RunPlan:
+        """Plan the run (unless :attr:`plan` is set) and start its record; for use without a trainer (tools).
+
+        Args:
+            method: what decides the predictions (model, weights, data options); the file options are added.
+            config: the configuration to record.
+
+        Returns:
+            The plan (its ``skip`` lists the scenes to leave out when resuming).
+        """
+        if self.plan is None:
+            self.plan = plan_run(self.output_dir, {**method, "writer": self.file_options()}, config=config,
+                                 overwrite=self.overwrite, resume=self.resume)
+        self.record = self.plan.begin()
+        return self.plan
+
+    def end_run(self) -> None:
+        """Mark the record finished."""
+        if self.record is not None:
+            self.record.finish()
+
+    def setup(self, trainer: Trainer, pl_module: LightningModule, stage: str) -> None:
+        """Check ``output_dir`` before the first pair; when resuming, leave the complete pairs out of the data."""
+        if stage != "predict":
+            return
+        if self.plan is None:
+            from stereo_lightning.data.cost_patches import network_fingerprint
+
+            model = {"class_path": f"{type(pl_module).__module__}.{type(pl_module).__qualname__}",
+                     "hparams": dict(pl_module.hparams)}
+            method = {"model": model, "weights": {"state_dict": network_fingerprint(pl_module)},
+                      "precision": str(trainer.precision), "writer": self.file_options()}
+            self.plan = plan_run(self.output_dir, method, overwrite=self.overwrite, resume=self.resume)
+        skip = self.plan.skip
+        datamodule = getattr(trainer, "datamodule", None)
+        if skip and datamodule is not None:
+            original = datamodule.predict_dataloader
+
+            def predict_dataloader() -> Any:
+                return _without_scenes(original(), skip, self.output_dir)
+
+            datamodule.predict_dataloader = predict_dataloader
+
     def on_predict_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        """Ask the task for cost volumes when they are to be saved."""
+        """Start the run record (deleting a replaced run's files); ask the task for cost volumes if needed."""
+        if self.plan is not None and trainer.is_global_zero:
+            self.record = self.plan.begin()
+        trainer.strategy.barrier("disparity_writer_begin")  # no rank writes before the old files are gone
         if self.cost_volume:
             if not hasattr(pl_module, "return_cost_volume"):
                 raise TypeError(f"DisparityWriter(cost_volume=True): {type(pl_module).__name__} cannot return cost "
@@ -204,10 +280,30 @@ class DisparityWriter(BasePredictionWriter):
         return files
 
     def write_prediction(self, prediction: dict[str, Any]) -> list[Path]:
-        """Write the files of one prediction (all or nothing); returns their paths."""
+        """Write the files of one prediction (all or nothing), then record them; returns their paths."""
         written = commit_files(self.files_for(prediction))
         self.written.extend(written)
+        self._scenes[str(prediction["id"])] = written
+        if self.record is not None:
+            self.record.add(str(prediction["id"]), written)
         return written
+
+    def on_predict_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        """Collect the pairs of every rank into the record and mark it finished."""
+        scenes: list[dict[str, list[Path]]] = [self._scenes]
+        if trainer.world_size > 1:
+            import torch.distributed as dist
+
+            if dist.is_available() and dist.is_initialized():
+                gathered: list[Any] = [None] * trainer.world_size
+                dist.all_gather_object(gathered, self._scenes)
+                scenes = [g for g in gathered if g]
+        if self.record is not None:
+            for part in scenes:
+                for scene_id, files in part.items():
+                    self.record.scenes[scene_id] = sorted(str(Path(f).relative_to(self.output_dir)) for f in files)
+            self.record.finish()
+        self.plan, self._scenes = None, {}  # a later predict call plans again (the folder then holds this run)
 
     def write_on_batch_end(
         self,
@@ -226,6 +322,19 @@ class DisparityWriter(BasePredictionWriter):
                 raise TypeError("DisparityWriter: predictions must be dicts with 'id' and 'disp' (PipelineTask)")
             self.write_prediction(item)
             item.pop("cost_volume", None)
+
+
+def _without_scenes(loader: DataLoader[Any], skip: set[str], folder: Path) -> DataLoader[Any]:
+    """``loader`` without the items whose id is in ``skip`` (ids from ``dataset.ids`` or, failing that, the items)."""
+    dataset: Dataset[Any] = loader.dataset
+    ids = getattr(dataset, "ids", None)
+    if ids is None:
+        ids = [dataset[i]["id"] for i in range(len(dataset))]  # type: ignore[arg-type]
+    keep = [i for i, scene in enumerate(ids) if str(scene) not in skip]
+    rank_zero_info(f"DisparityWriter: resuming in {folder}: {len(ids) - len(keep)} of {len(ids)} pairs are complete, "
+                   f"{len(keep)} to run")
+    return DataLoader(Subset(dataset, keep), batch_size=loader.batch_size, num_workers=loader.num_workers,
+                      collate_fn=loader.collate_fn, pin_memory=loader.pin_memory)
 
 
 def _map(value: Any, name: str, pair_id: str) -> np.ndarray:
