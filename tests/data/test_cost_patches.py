@@ -225,7 +225,7 @@ def test_datamodule_rebuilds_its_default_file_but_a_given_one_only_with_force_re
     given = tmp_path / "given.h5"
     _datamodule(tmp_path, cost_patches=str(given)).prepare_data()
     before = given.read_bytes()
-    with pytest.raises(ExistingFileError, match="given.h5 holds other data"):
+    with pytest.raises(ExistingFileError, match=r"given\.h5 holds other data"):
         _datamodule(tmp_path, cost_patches=str(given), matching=_net(seed=1)).prepare_data()
     assert given.read_bytes() == before
     forced = _datamodule(tmp_path, cost_patches=str(given), matching=_net(seed=1), force_rebuild=True)

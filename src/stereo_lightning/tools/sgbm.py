@@ -149,6 +149,8 @@ def sgbm(
     thresholds: list[float] | None = None,
     output_dir: str | None = None,
     json_out: str | None = None,
+    overwrite: bool = False,
+    resume: bool = False,
 ) -> list[dict[str, Any]]:
     """Run OpenCV SGBM on stereo pairs with ground truth and print the per-pair table (ALL and NOC masks).
 
@@ -174,12 +176,18 @@ def sgbm(
         disp12_max_diff: left-right tolerance (-1 disables).
         fill: background-fill invalid pixels (else they are holes, counted wrong).
         thresholds: bad-pixel thresholds (default 1, 2, 3, 4).
-        output_dir: write ``<id>.pfm`` and ``<id>.png`` (colourised) there.
+        output_dir: write ``<id>.pfm`` and ``<id>.png`` (colourised) there, with the run record ``run.json``
+            (:mod:`~stereo_lightning.callbacks.run_record`); a folder holding predictions of another run is refused
+            before any pair runs.
         json_out: write the rows as JSON there.
+        overwrite: replace the predictions of another run in ``output_dir`` (they are deleted first).
+        resume: skip the pairs already complete in ``output_dir`` from a run with the same settings (their rows
+            are then missing from the table).
 
     Returns:
         One row per pair: ``id``, ``seconds`` and the :func:`~stereo_lightning.reporting.pair_metrics` keys.
     """
+    from stereo_lightning.callbacks.run_record import SCENE_SELECTION_KEYS
     from stereo_lightning.callbacks.writer import DisparityWriter
     from stereo_lightning.data.pairs import StereoPairDataModule
     from stereo_lightning.reporting import format_metrics_table, pair_metrics, threshold_key, write_rows_json
@@ -192,9 +200,20 @@ def sgbm(
         source = {"manifest": manifest, "include": include, "exclude": exclude}
     pairs = StereoPairDataModule(**source, max_disp=max_disp, channels=3).pairs
     ts = [float(t) for t in (thresholds or (1.0, 2.0, 3.0, 4.0))]
-    writer = DisparityWriter(output_dir) if output_dir is not None else None
+    writer = DisparityWriter(output_dir, overwrite=overwrite, resume=resume) if output_dir is not None else None
+    skip: set[str] = set()
+    if writer is not None:
+        settings = {"block_size": block_size, "mode": mode, "uniqueness_ratio": uniqueness_ratio,
+                    "speckle_window": speckle_window, "speckle_range": speckle_range,
+                    "disp12_max_diff": disp12_max_diff, "fill": fill}
+        method = {"model": {"class_path": "stereo_lightning.tools.sgbm.sgbm_disparity", "init_args": settings},
+                  "data": {**{k: v for k, v in source.items() if k not in SCENE_SELECTION_KEYS}, "max_disp": max_disp},
+                  "weights": {}}
+        skip = writer.begin_run(method, config={**method, "output_dir": output_dir}).skip
     rows: list[dict[str, Any]] = []
-    for index in range(len(pairs)):
+    for index, pair_id in enumerate(pairs.ids):
+        if pair_id in skip:
+            continue
         sample = pairs[index]
         start = time.perf_counter()
         disp = sgbm_disparity(sample["left"], sample["right"], int(sample["max_disp"]), block_size=block_size,
@@ -209,6 +228,10 @@ def sgbm(
         if writer is not None:
             writer.write_prediction({"id": sample["id"], "disp": pred, "max_disp": int(sample["max_disp"]),
                                      "seconds": seconds})
+    if writer is not None:
+        writer.end_run()
+        if skip:
+            print(f"{len(skip)} pairs already complete in {output_dir} were skipped")
     scored = [r for r in rows if f"{threshold_key(ts[0])}_all" in r]
     if scored:
         for mask in ("all", "noc"):
