@@ -119,15 +119,15 @@ def test_overwrite_replaces_the_old_run_and_its_stale_files(manifest: Path, tmp_
     out = tmp_path / "out"
     predict(config, manifest, out)
     (out / "notes.txt").write_text("mine")
-    predict(config, manifest, out, "--data.include", "kit_a", "--overwrite", "true", *OTHER_NETWORK)
+    predict(config, manifest, out, "--data.include", "kit_a", "--overwrite", *OTHER_NETWORK)
     assert sorted(p.name for p in out.iterdir()) == ["kit_a.pfm", "kit_a.png", "notes.txt", RUN_RECORD]
     record = read_run_record(out)
     assert record is not None and list(record["scenes"]) == ["kit_a"]
     assert record["method"]["model"]["init_args"]["network"]["init_args"]["num_features"] == 4
     with pytest.raises(SystemExit, match="exclude each other"):
-        predict(config, manifest, out, "--overwrite", "true", "--resume", "true")
+        predict(config, manifest, out, "--overwrite", "true", "--resume")
     with pytest.raises(SystemExit, match="--overwrite / --resume are predict options"):
-        main(["test", "--config", str(config), "--data.manifest", str(manifest), "--resume", "true"])
+        main(["test", "--config", str(config), "--data.manifest", str(manifest), "--resume"])
 
 
 def test_resume_skips_the_complete_scenes_of_the_same_run(manifest: Path, tmp_path: Path,
@@ -150,7 +150,7 @@ def test_resume_skips_the_complete_scenes_of_the_same_run(manifest: Path, tmp_pa
     record = read_run_record(out)
     assert record is not None and record["finished"] is None and sorted(record["scenes"]) == ["kit_a", "pfm_b"]
     done = snapshot(out)
-    cli = predict(config, manifest, out, "--resume", "true")
+    cli = predict(config, manifest, out, "--resume")
     after = snapshot(out)
     for name in ("kit_a.pfm", "kit_a.png", "pfm_b.pfm", "pfm_b.png"):
         assert after[name] == done[name]  # not written again
@@ -159,7 +159,7 @@ def test_resume_skips_the_complete_scenes_of_the_same_run(manifest: Path, tmp_pa
     assert sorted({p.stem for p in writer.written}) == ["nogt_e", "npz_d", "png8_c"]  # only the missing scenes ran
     # a run with other weights or options is not resumed there
     with pytest.raises(SystemExit, match=r"--resume: .* was written by another run"):
-        predict(config, manifest, out, "--resume", "true", *OTHER_NETWORK)
+        predict(config, manifest, out, "--resume", *OTHER_NETWORK)
 
 
 def test_plan_run_deletes_only_files_inside_the_folder(tmp_path: Path) -> None:

@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from jsonargparse import ActionYesNo
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
@@ -56,14 +57,16 @@ class StereoLightningCLI(LightningCLI):
         )
         parser.add_argument(
             "--overwrite",
-            type=bool,
+            action=ActionYesNo,
+            nargs="?",
             default=False,
             help="predict: replace the predictions of another run in the output folder (its prediction files are "
             "deleted when the run starts); without it such a folder is refused before any work",
         )
         parser.add_argument(
             "--resume",
-            type=bool,
+            action=ActionYesNo,
+            nargs="?",
             default=False,
             help="predict: skip the scenes already complete in the output folder from a run with the same "
             "configuration and weights (refused when they differ)",
@@ -126,7 +129,6 @@ class StereoLightningCLI(LightningCLI):
         elif self.subcommand in ("test", "validate") and hasattr(self.model, "results_file"):
             if getattr(self.model, "results_file", None) is None:
                 self.model.results_file = str(Path(output_dir) / "results.json")
-
 
     def _hand_plan_to_configured_writer(self) -> None:
         plan = getattr(self, "_run_plan", None)
