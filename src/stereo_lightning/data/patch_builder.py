@@ -369,7 +369,7 @@ def existing_file_error(
     if status == "unreadable":
         holds = "is not an HDF5 file"
     elif stored is None:
-        holds = f"is an HDF5 file but not a {kind} (no fingerprint)"
+        holds = f"is an HDF5 file but not a {kind}"
     else:
         holds = f"holds other data: {_summary(stored)}"
     message = f"{kind} {path} {holds}. Asked for: {_summary(asked)}"
