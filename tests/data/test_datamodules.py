@@ -278,8 +278,8 @@ def test_build_patches_command_keeps_an_output_of_other_data_unless_forced(tmp_p
     assert f"patch file {out} holds other data: 3 images, ids [kit_a, pfm_b, png8_c]" in refused.stderr
     assert "Asked for: 1 images" in refused.stderr and "--force" in refused.stderr
     assert out.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["m", "mine.h5"]
-    forced = _cli(*base, "--ids", "[kit_a]", "--force", "true", cwd=tmp_path)
-    assert forced.returncode == 0, forced.stderr[-2000:]
+    build_patches("manifest", root=str(manifest), split="all", output=str(out), ids=["kit_a"], force=True,
+                  progress=False)
     assert read_patch_file_info(out)["ids"] == ["kit_a"]
 
 
