@@ -17,6 +17,7 @@ from stereo_lightning.callbacks import DisparityWriter
 from stereo_lightning.cli import main
 from stereo_lightning.data import StereoPairDataModule, scan_pair_folder
 from stereo_lightning.data.datasets.manifest import ManifestDataset
+from stereo_lightning.errors import UsageError
 from stereo_lightning.io import read_image, read_kitti_disparity, read_pfm, write_image, write_pfm
 from stereo_lightning.losses import HingeLoss
 from stereo_lightning.models import MCCNNFast
@@ -72,7 +73,7 @@ def test_an_output_dir_that_is_a_file_stops_before_any_work(manifest: Path, tmp_
     config = write_config(tmp_path / "tiny.yaml")
     target = tmp_path / "results.txt"
     target.write_text("keep me")
-    with pytest.raises(SystemExit, match=r"--output_dir .*results\.txt is a file, not a folder"):
+    with pytest.raises(UsageError, match=r"--output_dir .*results\.txt is a file, not a folder"):
         main(["predict", "--config", str(config), "--data.manifest", str(manifest), "--output_dir", str(target)])
     assert target.read_text() == "keep me" and not list(tmp_path.glob("*.pfm"))
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 import jsonargparse
+from jsonargparse import ActionYesNo
 from lightning.pytorch import LightningDataModule, LightningModule
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
@@ -82,22 +83,60 @@ class StereoLightningCLI(LightningCLI):
         self.command_line = list(sys.argv[1:] if args is None else args)
         self.config = parser.parse_args(with_predict_defaults(self.command_line))
 
-    def before_instantiate_classes(self) -> None:
-        """Drop the config's data source when the command line names another (:func:`replace_config_source`)."""
-        super().before_instantiate_classes()
-        config = self.config.get(self.subcommand) if self.subcommand else self.config
-        if config is not None:
-            replace_config_source(config, getattr(self, "command_line", []))
-
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
-        """Add ``--output_dir``: where ``predict`` writes disparities (and ``test`` its per-pair results)."""
+        """Add ``--output_dir``, ``--overwrite`` and ``--resume``.
+
+        ``--output_dir`` is where ``predict`` writes disparities (``test`` its per-pair results); ``--overwrite`` and
+        ``--resume`` say what ``predict`` does with a folder that already holds predictions.
+        """
         parser.add_argument(
             "--output_dir",
             type=str | None,
             default=None,
             help="predict: write <id>.pfm / <id>.png there (adds a DisparityWriter, or sets the configured one's "
-            "folder); test/validate: write the per-pair results (results.json / results.md) there",
+            "folder) with a run record run.json; test/validate: write the per-pair results (results.json / "
+            "results.md) there",
         )
+        parser.add_argument(
+            "--overwrite",
+            action=ActionYesNo,
+            nargs="?",
+            default=False,
+            help="predict: replace the predictions of another run in the output folder (its prediction files are "
+            "deleted when the run starts); without it such a folder is refused before any work",
+        )
+        parser.add_argument(
+            "--resume",
+            action=ActionYesNo,
+            nargs="?",
+            default=False,
+            help="predict: skip the scenes already complete in the output folder from a run with the same "
+            "configuration and weights (refused when they differ)",
+        )
+
+    def before_instantiate_classes(self) -> None:
+        """Before any class is built: the command line's data source, then ``predict``'s output folder.
+
+        The config's data source is dropped when the command line names another (:func:`replace_config_source`);
+        ``predict`` then checks its output folder against the folder's run record, so a refused folder costs no
+        network build.
+        """
+        super().before_instantiate_classes()
+        self._run_plan = None
+        config = self.config.get(self.subcommand) if self.subcommand else self.config
+        if config is None:
+            return
+        replace_config_source(config, getattr(self, "command_line", []))
+        if self.subcommand != "predict":
+            if config.get("overwrite") or config.get("resume"):
+                raise UsageError(f"--overwrite / --resume are predict options, not {self.subcommand}'s")
+            return
+        from stereo_lightning.callbacks.run_record import OutputDirError, plan_predict_run
+
+        try:
+            self._run_plan = plan_predict_run(config)
+        except (OutputDirError, NotADirectoryError, ValueError) as err:
+            raise UsageError(str(err)) from None
 
     def instantiate_classes(self) -> None:
         """Build the classes; an error of a class's ``__init__`` is raised as itself.
@@ -131,9 +170,11 @@ class StereoLightningCLI(LightningCLI):
         config = self.config.get(self.subcommand) if self.subcommand else self.config
         output_dir = config.get("output_dir") if config is not None else None
         if output_dir is None:
+            if self.subcommand == "predict":
+                self._hand_plan_to_configured_writer()
             return
         if Path(output_dir).exists() and not Path(output_dir).is_dir():  # before any work, not after the first pair
-            raise SystemExit(f"stereo-lightning: error: --output_dir {output_dir} is a file, not a folder")
+            raise UsageError(f"--output_dir {output_dir} is a file, not a folder")
         if self.subcommand == "predict":
             from stereo_lightning.callbacks.writer import DisparityWriter
 
@@ -143,7 +184,10 @@ class StereoLightningCLI(LightningCLI):
                 for writer in writers:
                     writer.output_dir = Path(output_dir)
             else:
-                callbacks.append(DisparityWriter(output_dir))
+                writers = [DisparityWriter(output_dir)]
+                callbacks.extend(writers)
+            for writer in writers:  # the folder was checked before the network was built
+                writer.plan = getattr(self, "_run_plan", None)
         elif self.subcommand in ("test", "validate") and hasattr(self.model, "results_file"):
             if getattr(self.model, "results_file", None) is None:
                 self.model.results_file = str(Path(output_dir) / "results.json")
@@ -153,6 +197,16 @@ class StereoLightningCLI(LightningCLI):
         release_sigterm_under_slurm(self.trainer)  # SLURM auto-requeue: SIGTERM stays Lightning's
         unit = "pair" if self.subcommand == "predict" else "batch"
         self.trainer.callbacks.append(StopOnSignal(unit=unit))  # type: ignore[attr-defined]  # last: after writers
+
+    def _hand_plan_to_configured_writer(self) -> None:
+        plan = getattr(self, "_run_plan", None)
+        if plan is None:
+            return
+        from stereo_lightning.callbacks.writer import DisparityWriter
+
+        for writer in self.trainer.callbacks:  # type: ignore[attr-defined]
+            if isinstance(writer, DisparityWriter) and writer.output_dir == plan.folder:
+                writer.plan = plan
 
 
 def command_line_options(argv: Sequence[str], group: str) -> set[str]:

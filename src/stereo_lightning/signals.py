@@ -326,7 +326,7 @@ class StopOnSignal(Callback):
             files = sum(len(w.written) for w in writers)
             where = ", ".join(sorted({str(w.output_dir) for w in writers})) or "no folder"
             kept = f"the {files} files written to {where} are complete" if files else "no file was written"
-        return f"{done}; {kept}; {self.resume or 'rerun the same command to predict every pair again'}"
+        return f"{done}; {kept}; {self.resume or 'rerun the same command with --resume to predict the other pairs'}"
 
 
 def _total(counts: Any) -> str:
