@@ -102,7 +102,8 @@ class PipelineTask(StereoTask):
         num_logged_images: pairs whose disparity and error images are kept for
             :class:`~stereo_lightning.callbacks.LogDisparityImages`.
         stage_progress: show the running stage on the progress bar (or log a line per stage without one).
-        results_file: write the per-pair rows there (``.json``; a ``.md`` table is written next to it).
+        results_file: write the per-pair rows there (``.json``; ``test`` / ``validate`` also write a ``.md`` table
+            next to it); ``predict`` writes one row per pair with its size, ``seconds`` and per-stage ``timings``.
     """
 
     def __init__(
@@ -231,7 +232,20 @@ class PipelineTask(StereoTask):
         }
         if self.return_cost_volume:
             result["cost_volume"] = out["cost_left"][0].to(torch.float16).cpu()
+        if self.results_file is not None:
+            self.pair_rows.append({"id": result["id"], "height": int(disp.shape[-2]), "width": int(disp.shape[-1]),
+                                   "max_disp": result["max_disp"], "seconds": result["seconds"],
+                                   "timings": {k: round(v, 4) for k, v in out["timings"].items()}})
         return result
+
+    def on_predict_epoch_start(self) -> None:
+        """Forget the rows of a previous run."""
+        self._start_epoch()
+
+    def on_predict_epoch_end(self) -> None:
+        """Write the per-pair timing rows to :attr:`results_file` (when set)."""
+        if self.results_file is not None and self.global_rank == 0:
+            write_rows_json(Path(self.results_file), self.pair_rows)
 
     # -------------------------------------------------------------------------------------------- scoring
     def _score(self, batch: dict[str, Any], stage: str) -> None:
