@@ -27,7 +27,7 @@ from stereo_lightning.postprocess.disparity import (
     winner_takes_all,
 )
 from tests.postprocess import reference as ref
-from tests.postprocess.helpers import SHAPES, ad_volume, shifted_pair
+from tests.postprocess.helpers import BACKENDS, NATIVE, SHAPES, ad_volume, shifted_pair
 
 
 def random_maps(shape: tuple[int, int, int, int], seed: int, fractional: bool = False):
@@ -270,24 +270,60 @@ def test_subpixel_recovers_a_parabola_and_skips_borders() -> None:
 # --- median and gated Gaussian ------------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("shape", SHAPES)
 @pytest.mark.parametrize("size", [1, 3, 5, 7])
-def test_median_matches_reference(shape: tuple[int, int, int, int], size: int) -> None:
+def test_median_matches_reference(shape: tuple[int, int, int, int], size: int, backend: str) -> None:
     disp, _, _, _ = random_maps(shape, sum(shape) + size, fractional=True)
-    out = median_filter(disp, size)
+    out = median_filter(disp, size, backend)  # type: ignore[arg-type]
     np.testing.assert_array_equal(out.numpy(), ref.median_reference(disp.numpy(), size))
     if size == 5:
-        torch.testing.assert_close(MedianFilter()(disp), out)
+        torch.testing.assert_close(MedianFilter(backend=backend)(disp), out)  # type: ignore[arg-type]
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("shape", SHAPES)
 @pytest.mark.parametrize(("sigma", "threshold"), [(0.7, 2.0), (1.3, 3.5), (2.0, 0.5)])
-def test_gated_gaussian_matches_reference(shape: tuple[int, int, int, int], sigma: float, threshold: float) -> None:
+def test_gated_gaussian_matches_reference(shape: tuple[int, int, int, int], sigma: float, threshold: float,
+                                          backend: str) -> None:
     disp, _, _, _ = random_maps(shape, sum(shape), fractional=True)
-    out = gated_gaussian_filter(disp, sigma, threshold)
+    out = gated_gaussian_filter(disp, sigma, threshold, backend)  # type: ignore[arg-type]
     np.testing.assert_allclose(out.numpy(), ref.gated_gaussian_reference(disp.numpy(), sigma, threshold),
                                rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(GatedGaussianFilter(sigma, threshold)(disp), out)
+    torch.testing.assert_close(GatedGaussianFilter(sigma, threshold, backend)(disp), out)  # type: ignore[arg-type]
+
+
+@NATIVE
+@pytest.mark.parametrize("shape", [(1, 1, 40, 57), (2, 1, 23, 300)])
+def test_native_filters_equal_the_tensor_code_on_larger_maps(shape: tuple[int, int, int, int]) -> None:
+    g = torch.Generator().manual_seed(7)
+    disp = (torch.rand(shape, generator=g) * 12).round(decimals=1)  # ties, so the sort order matters too
+    for size in (3, 5, 9):
+        torch.testing.assert_close(median_filter(disp, size, "native"), median_filter(disp, size, "torch"),
+                                   rtol=0, atol=0)
+    for sigma, threshold in ((2.0, 1.5), (6.0, 2.0)):
+        torch.testing.assert_close(gated_gaussian_filter(disp, sigma, threshold, "native"),
+                                   gated_gaussian_filter(disp, sigma, threshold, "torch"), rtol=0, atol=0)
+
+
+@NATIVE
+def test_filters_fall_back_to_the_tensor_code_where_the_native_kernels_do_not_apply() -> None:
+    disp = torch.rand(1, 1, 9, 12, dtype=torch.float64) * 5
+    # float64: "auto" runs the tensor code, "native" says what it needs.
+    torch.testing.assert_close(median_filter(disp, 5), median_filter(disp, 5, "torch"))
+    torch.testing.assert_close(gated_gaussian_filter(disp, 1.0, 2.0), gated_gaussian_filter(disp, 1.0, 2.0, "torch"))
+    with pytest.raises(ValueError, match="median_filter: backend='native' needs float32 CPU"):
+        median_filter(disp, 5, "native")
+    with pytest.raises(ValueError, match="gated_gaussian_filter: backend='native' needs float32 CPU"):
+        gated_gaussian_filter(disp, 1.0, 2.0, "native")
+    # NaN sorts last in the tensor median; "auto" keeps that behaviour.
+    holes = disp.float()
+    holes[0, 0, 4, 5] = float("nan")
+    torch.testing.assert_close(median_filter(holes, 3), median_filter(holes, 3, "torch"), equal_nan=True)
+    with pytest.raises(ValueError, match="without NaN"):
+        median_filter(holes, 3, "native")
+    with pytest.raises(ValueError, match="backend must be"):
+        median_filter(holes, 3, "cuda")  # type: ignore[arg-type]
 
 
 def test_gated_gaussian_keeps_a_step_edge() -> None:

@@ -20,12 +20,18 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from stereo_lightning.checks import (
+    BACKENDS,
     check_choice,
     check_cost_volume,
     check_float_tensor,
     check_max_disp,
     check_shape,
 )
+from stereo_lightning.postprocess import native
+
+Backend = Literal["auto", "torch", "native"]
+"""Implementation of the median and gated Gaussian filters: ``auto`` (the native CPU kernels for float32 CPU maps
+where they build, else the tensor code), ``torch`` (the tensor code, every device) or ``native``."""
 
 __all__ = [
     "CORRECT",
@@ -230,15 +236,35 @@ def left_right_labels(
         c_left = conf_left[:, 0]
         c_right = conf_right[:, 0].gather(-1, idx)
         correct |= above(c_left, tau_confidence) & above(c_left - c_right, tau_margin)
-    # Some d' is consistent at x: |d' - D_R(x - d')| within τ4 for x >= d'.
-    any_consistent = torch.zeros_like(occluded)
-    for d in range(min(max_disp, width)):
-        any_consistent[..., d:] |= within((right[..., : width - d] - d).abs(), tau_mismatch)
+    any_consistent = _any_consistent(right, max_disp, tau_mismatch, within)
     labels = torch.full_like(left, OCCLUSION, dtype=torch.int8)
     labels[any_consistent] = MISMATCH
     labels[correct] = CORRECT
     labels[occluded] = OCCLUSION
     return labels
+
+
+def _any_consistent(right: Tensor, max_disp: int, tau: float, within: Callable[[Tensor, float], Tensor]) -> Tensor:
+    """``(B, H, W)`` bool: some ``d' in [0, max_disp)`` with ``x - d' >= 0`` has ``|d' - D_R(x - d')|`` within ``τ``.
+
+    Scattered from the right view: a right pixel ``u`` makes ``x = u + d'`` consistent for the few ``d'`` near
+    ``D_R(u)`` that pass the test (at most ``2τ + 1`` of them), so the work is a handful of whole-map ops instead of
+    one per disparity. The test is the same float32 ``|D_R(u) - d'|`` comparison.
+    """
+    width = right.shape[-1]
+    rows = right.reshape(-1, width)
+    hits = torch.zeros(rows.shape, dtype=torch.uint8, device=right.device)
+    # Candidate d' around D_R(u); NaN / inf (never consistent) and far values are clamped for the indexing only.
+    span = math.ceil(abs(tau)) + 1
+    guide = torch.nan_to_num(rows.float(), nan=-2.0 * span, posinf=max_disp + 2.0 * span, neginf=-2.0 * span)
+    base = guide.clamp(-2.0 * span, max_disp + 2.0 * span).floor().long()
+    cols = torch.arange(width, device=right.device)
+    for offset in range(-span, span + 1):
+        cand = base + offset
+        target = cols + cand
+        ok = (cand >= 0) & (cand < max_disp) & (target < width) & within((rows - cand.to(rows.dtype)).abs(), tau)
+        hits.scatter_reduce_(1, torch.where(ok, target, 0), ok.to(torch.uint8), reduce="amax")
+    return hits.view(right.shape).bool()
 
 
 def interpolate_occlusions(disp: Tensor, labels: Tensor) -> Tensor:
@@ -384,7 +410,7 @@ def _check_odd_size(size: int, fn: str) -> None:
         raise ValueError(f"{fn}: size must be an odd int >= 1, got {size!r}")
 
 
-def median_filter(disp: Tensor, size: int = 5) -> Tensor:
+def median_filter(disp: Tensor, size: int = 5, backend: Backend = "auto") -> Tensor:
     """``size x size`` median using only the in-image samples: ``sorted(window)[n // 2]``.
 
     Near the border the window holds fewer samples (``n < size²``); for even ``n`` this is the upper median, as
@@ -393,9 +419,15 @@ def median_filter(disp: Tensor, size: int = 5) -> Tensor:
     Args:
         disp: ``(B, 1, H, W)`` disparities.
         size: odd window size (5 in the pipeline).
+        backend: ``"auto"`` (the native CPU kernel, a sorting network vectorised along each row, for float32 CPU
+            maps without NaN and ``size <= 15`` where it builds; else the tensor code), ``"torch"`` or
+            ``"native"``. Both give the same values.
 
     Returns:
         A new ``(B, 1, H, W)`` tensor.
+
+    Raises:
+        ValueError: a bad ``size`` or ``backend``, or ``backend="native"`` for a map it does not take.
     """
     fn = "median_filter"
     _check_disp(disp, "disp", fn)
@@ -403,7 +435,11 @@ def median_filter(disp: Tensor, size: int = 5) -> Tensor:
     batch, _, height, width = disp.shape
     radius = size // 2
     if radius == 0:
+        check_choice(backend, BACKENDS, "backend", fn)
         return disp.clone()
+    if _native_map(backend, disp, fn, size <= native.MEDIAN_MAX_SIZE and not bool(torch.isnan(disp).any()),
+                   f"float32 CPU disparities without NaN and size <= {native.MEDIAN_MAX_SIZE}"):
+        return native.median(disp, size)
     padded = F.pad(disp, (radius, radius, radius, radius), value=float("inf"))
     windows = padded.unfold(2, size, 1).unfold(3, size, 1).reshape(batch, 1, height, width, size * size)
     ordered = windows.sort(dim=-1).values
@@ -416,6 +452,15 @@ def median_filter(disp: Tensor, size: int = 5) -> Tensor:
     return ordered.gather(-1, index).squeeze(-1)
 
 
+def _native_map(backend: Backend, disp: Tensor, fn: str, takes: bool, needs: str) -> bool:
+    """Whether ``backend`` runs a native refinement kernel on ``disp`` (``takes``: the kernel's other conditions)."""
+    check_choice(backend, BACKENDS, "backend", fn)
+    applies = disp.device.type == "cpu" and disp.dtype == torch.float32 and takes
+    if backend == "native" and not applies:
+        raise ValueError(f"{fn}: backend='native' needs {needs}, got {disp.dtype} on {disp.device}")
+    return backend == "native" or (backend == "auto" and applies and native.available())
+
+
 def _gaussian_window(sigma: float, device: torch.device | None = None) -> Tensor:
     """Unnormalised Gaussian ``exp(-(x² + y²) / (2σ²))`` on a ``(2⌈3σ⌉+1)²`` grid (float64)."""
     radius = math.ceil(3 * sigma)
@@ -424,7 +469,7 @@ def _gaussian_window(sigma: float, device: torch.device | None = None) -> Tensor
     return torch.exp(-sq / (2 * sigma * sigma))
 
 
-def gated_gaussian_filter(disp: Tensor, sigma: float, threshold: float) -> Tensor:
+def gated_gaussian_filter(disp: Tensor, sigma: float, threshold: float, backend: Backend = "auto") -> Tensor:
     """The pipeline's "bilateral" filter (``mean2d``): a Gaussian mean with a hard disparity gate.
 
     ``out(p) = Σ_q G_σ(q - p)·D(q) / Σ_q G_σ(q - p)`` over the in-image ``q`` of the ``(2⌈3σ⌉+1)²`` window with
@@ -435,9 +480,16 @@ def gated_gaussian_filter(disp: Tensor, sigma: float, threshold: float) -> Tenso
         disp: ``(B, 1, H, W)`` finite disparities.
         sigma: σ (``blur_sigma``) of the spatial Gaussian, in pixels.
         threshold: ``blur_t``, the disparity gate (strict ``<``).
+        backend: ``"auto"`` (the native CPU kernel, one pass over the window per row, for float32 CPU maps where it
+            builds; else the tensor code, one whole-map op per window tap), ``"torch"`` or ``"native"``. Both sum
+            the taps in the same order in float32.
 
     Returns:
         A new ``(B, 1, H, W)`` tensor.
+
+    Raises:
+        ValueError: a non-positive ``sigma`` or ``threshold``, non-finite disparities, a bad ``backend``, or
+            ``backend="native"`` for a map that is not float32 on the CPU.
     """
     fn = "gated_gaussian_filter"
     _check_disp(disp, "disp", fn)
@@ -447,8 +499,11 @@ def gated_gaussian_filter(disp: Tensor, sigma: float, threshold: float) -> Tenso
         raise ValueError(f"{fn}: threshold must be > 0, got {threshold!r}")
     if not bool(torch.isfinite(disp).all()):
         raise ValueError(f"{fn}: disp must be finite")
+    window = _gaussian_window(sigma)
+    if _native_map(backend, disp, fn, True, "float32 CPU disparities"):
+        return native.gated_gaussian(disp, window, threshold)
     _, _, height, width = disp.shape
-    weights = _gaussian_window(sigma).tolist()
+    weights = window.tolist()
     radius = math.ceil(3 * sigma)
     work = disp.float() if disp.dtype in (torch.float16, torch.bfloat16) else disp
     # Outside the image: a finite value that always fails the gate, so 0 * value stays 0.
@@ -528,20 +583,22 @@ class MedianFilter(nn.Module):
 
     Args:
         size: odd window size (5).
+        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`median_filter`).
     """
 
-    def __init__(self, size: int = 5) -> None:
+    def __init__(self, size: int = 5, backend: Backend = "auto") -> None:
         super().__init__()
         _check_odd_size(size, "MedianFilter")
         self.size = size
+        self.backend: Backend = check_choice(backend, BACKENDS, "backend", "MedianFilter")
 
     def forward(self, disp: Tensor) -> Tensor:
         """Filter ``(B, 1, H, W)`` disparities."""
-        return median_filter(disp, self.size)
+        return median_filter(disp, self.size, self.backend)
 
     def extra_repr(self) -> str:
         """Hyperparameters shown by ``print(module)``."""
-        return f"size={self.size}"
+        return f"size={self.size}, backend={self.backend!r}"
 
 
 class GatedGaussianFilter(nn.Module):
@@ -550,9 +607,10 @@ class GatedGaussianFilter(nn.Module):
     Args:
         sigma: σ (``blur_sigma``), e.g. 4.64 for KITTI 2015 fast.
         threshold: ``blur_t``, e.g. 5.
+        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`gated_gaussian_filter`).
     """
 
-    def __init__(self, sigma: float, threshold: float) -> None:
+    def __init__(self, sigma: float, threshold: float, backend: Backend = "auto") -> None:
         super().__init__()
         if not sigma > 0:
             raise ValueError(f"GatedGaussianFilter: sigma must be > 0, got {sigma!r}")
@@ -560,11 +618,12 @@ class GatedGaussianFilter(nn.Module):
             raise ValueError(f"GatedGaussianFilter: threshold must be > 0, got {threshold!r}")
         self.sigma = float(sigma)
         self.threshold = float(threshold)
+        self.backend: Backend = check_choice(backend, BACKENDS, "backend", "GatedGaussianFilter")
 
     def forward(self, disp: Tensor) -> Tensor:
         """Filter ``(B, 1, H, W)`` disparities."""
-        return gated_gaussian_filter(disp, self.sigma, self.threshold)
+        return gated_gaussian_filter(disp, self.sigma, self.threshold, self.backend)
 
     def extra_repr(self) -> str:
         """Hyperparameters shown by ``print(module)``."""
-        return f"sigma={self.sigma}, threshold={self.threshold}"
+        return f"sigma={self.sigma}, threshold={self.threshold}, backend={self.backend!r}"

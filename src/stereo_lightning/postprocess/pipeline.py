@@ -80,8 +80,8 @@ class StereoPipeline(nn.Module):
         sgm_alpha1: α1 (``sgm_V``).
         sgm_tau_so: τ_so (``sgm_D``).
         sgm_iterations: ``sgm_i`` (1 in every published configuration).
-        backend: implementation of CBCA and SGM: ``"auto"`` (the native CPU kernels for float32 CPU volumes where
-            they build, else the tensor code), ``"torch"`` or ``"native"``; see
+        backend: implementation of CBCA, SGM, the median and the gated Gaussian: ``"auto"`` (the native CPU kernels
+            for float32 CPU tensors where they build, else the tensor code), ``"torch"`` or ``"native"``; see
             :func:`~stereo_lightning.postprocess.sgm.semi_global_matching`.
         p2_convention: ``"kernel"`` (P2 = π2, the reference kernels) or ``"jmlr"`` (P2 = π1·π2).
         swap_right_roles: on the right volume, use the right image's arms / gradients at ``p`` (geometrically
@@ -174,9 +174,9 @@ class StereoPipeline(nn.Module):
         self.interpolate = bool(interpolate)
         self.subpixel = bool(subpixel)
         self.disparity_offset = float(disparity_offset)
-        self.median: MedianFilter | None = MedianFilter(median_size) if median else None
+        self.median: MedianFilter | None = MedianFilter(median_size, backend) if median else None
         self.bilateral: GatedGaussianFilter | None = (
-            GatedGaussianFilter(blur_sigma, blur_threshold) if bilateral else None
+            GatedGaussianFilter(blur_sigma, blur_threshold, backend) if bilateral else None
         )
 
     # ------------------------------------------------------------------ construction

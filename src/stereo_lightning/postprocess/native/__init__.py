@@ -2,7 +2,7 @@
 
 The tensor implementations in :mod:`stereo_lightning.postprocess` are the reference and run on every device;
 these kernels are a faster CPU path for the steps whose tensor form is a long chain of small ops (the SGM
-recursion, and CBCA's per-disparity prefix sums). They are built from the C sources next to this file with
+recursion, CBCA's per-disparity prefix sums, and the gated Gaussian and median filters' per-tap window ops). They are built from the C sources next to this file with
 ``cc -O3 -march=native -fopenmp`` into ``$STEREO_LIGHTNING_CACHE`` (default ``~/.cache/stereo_lightning``), keyed
 by the source, the compiler flags and the CPU, so a cache shared between machines never runs code built for another
 CPU. Where no compiler is found, the build fails, or ``STEREO_LIGHTNING_NATIVE=0`` is set, :func:`available` is
@@ -27,9 +27,19 @@ from torch import Tensor
 
 from stereo_lightning.checks import BACKENDS, check_choice
 
-__all__ = ["NativeUnavailableError", "available", "cbca", "cbca_arms", "sgm4", "unavailable_reason", "use_native"]
+__all__ = [
+    "NativeUnavailableError",
+    "available",
+    "cbca",
+    "cbca_arms",
+    "gated_gaussian",
+    "median",
+    "sgm4",
+    "unavailable_reason",
+    "use_native",
+]
 
-_SOURCES = ("sgm.c", "cbca.c")
+_SOURCES = ("sgm.c", "cbca.c", "refine.c")
 _FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
 
 _lock = threading.Lock()
@@ -105,6 +115,10 @@ def _load() -> ctypes.CDLL | None:
         lib.sl_sgm4.restype = i
         lib.sl_cbca.argtypes = [p, p, p, p, i, i, i, i, i, i]
         lib.sl_cbca.restype = i
+        lib.sl_gated_gaussian.argtypes = [p, p, i, i, i, p, i, f, i]
+        lib.sl_gated_gaussian.restype = i
+        lib.sl_median.argtypes = [p, p, i, i, i, i, i]
+        lib.sl_median.restype = i
         _library = lib
         return _library
 
@@ -185,4 +199,43 @@ def cbca(cost: Tensor, ref_bounds: Tensor, other_bounds: Tensor, direction: int)
                          num_disp, height, width, int(direction), max(1, torch.get_num_threads()))
     if status != 0:
         raise MemoryError("cbca: could not allocate the per-thread work buffers")
+    return out
+
+
+def gated_gaussian(disp: Tensor, weights: Tensor, threshold: float) -> Tensor:
+    """Gated Gaussian of float32 CPU disparities; the arguments of :func:`..disparity.gated_gaussian_filter`.
+
+    ``disp`` is ``(B, 1, H, W)`` (finite), ``weights`` the ``(2r+1, 2r+1)`` window. Returns a new float32 tensor.
+    """
+    lib = _require()
+    disp = disp.contiguous()
+    window = weights.to(torch.float32).contiguous()
+    batch, _, height, width = disp.shape
+    out = torch.empty_like(disp)
+    status = lib.sl_gated_gaussian(disp.data_ptr(), out.data_ptr(), batch, height, width, window.data_ptr(),
+                                   window.shape[0] // 2, float(threshold), max(1, torch.get_num_threads()))
+    if status != 0:
+        raise MemoryError("gated_gaussian: could not allocate the per-thread work buffers")
+    return out
+
+
+#: Largest window side of :func:`median` (the sorting network holds at most 256 keys).
+MEDIAN_MAX_SIZE = 15
+
+
+def median(disp: Tensor, size: int) -> Tensor:
+    """``size x size`` border-aware median of float32 CPU disparities (:func:`..disparity.median_filter`).
+
+    ``disp`` is ``(B, 1, H, W)`` without NaN; ``size`` odd, at most :data:`MEDIAN_MAX_SIZE`. Returns a new tensor.
+    """
+    lib = _require()
+    if size > MEDIAN_MAX_SIZE:
+        raise ValueError(f"median: size must be at most {MEDIAN_MAX_SIZE}, got {size}")
+    disp = disp.contiguous()
+    batch, _, height, width = disp.shape
+    out = torch.empty_like(disp)
+    status = lib.sl_median(disp.data_ptr(), out.data_ptr(), batch, height, width, int(size),
+                           max(1, torch.get_num_threads()))
+    if status != 0:
+        raise MemoryError("median: could not allocate the per-thread work buffers")
     return out
