@@ -43,7 +43,7 @@ from stereo_lightning import postprocess as pp
 
 DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
 STEPS = ("cross", "cbca", "cbca_torch", "sgm", "sgm_torch", "wta", "lr_check", "occlusion", "mismatch", "subpixel",
-         "median", "bilateral")
+         "median", "median_torch", "bilateral", "bilateral_torch")
 LOW_PRECISION_STEPS = ("cbca", "cbca_torch", "sgm", "sgm_torch")
 
 
@@ -196,8 +196,12 @@ def run_setting(setting: Setting, device: torch.device, dtypes: list[str], steps
             "occlusion": lambda: pp.interpolate_occlusions(data["disp_l"], labels),
             "mismatch": lambda: pp.interpolate_mismatches(filled, labels),
             "subpixel": lambda cost=cost: pp.subpixel_refinement(data["disp_l"], cost),
+            # "median" / "bilateral": the default backend (native kernels for float32 CPU maps); "*_torch": tensor code.
             "median": lambda: pp.median_filter(data["disp_l"], 5),
+            "median_torch": lambda: pp.median_filter(data["disp_l"], 5, backend="torch"),
             "bilateral": lambda: pp.gated_gaussian_filter(data["disp_l"], setting.blur_sigma, setting.blur_t),
+            "bilateral_torch": lambda: pp.gated_gaussian_filter(data["disp_l"], setting.blur_sigma, setting.blur_t,
+                                                                backend="torch"),
         }
         for step in steps:
             if dtype != torch.float32 and step not in LOW_PRECISION_STEPS:

@@ -262,3 +262,48 @@ def test_a_gdn_narrower_than_a_pair_fails_naming_it(manifest: Path, tmp_path: Pa
     data = StereoPairDataModule(manifest=str(manifest), include="pfm_b")
     with pytest.raises(ValueError, match=rf"pair 'pfm_b' has max_disp {fixtures.FIXTURE_MAX_DISP}.*gdn\.ckpt"):
         trainer(tmp_path).predict(task, datamodule=data)
+
+
+@pytest.mark.parametrize(("native", "expected"), [(True, torch.bfloat16), (False, None)])
+def test_auto_dtype_is_bfloat16_only_where_the_device_runs_it_natively(
+        monkeypatch: pytest.MonkeyPatch, native: bool, expected: torch.dtype | None) -> None:
+    import stereo_lightning.models.gdn as gdn_module
+    import stereo_lightning.tasks.pipeline as task_module
+
+    seen: list[torch.device] = []
+
+    def fake_native_bf16(device: torch.device | str) -> bool:
+        seen.append(torch.device(device))
+        return native
+
+    monkeypatch.setattr(task_module, "native_bf16", fake_native_bf16)
+    task = PipelineTask(network=tiny_network())
+    assert task.network_dtype == "auto" and task.compute_dtype is expected and seen == [torch.device("cpu")]
+    # An explicit dtype is never overridden by the detection.
+    assert PipelineTask(network=tiny_network(), dtype="float32").compute_dtype is torch.float32
+    assert PipelineTask(network=tiny_network(), dtype=None).compute_dtype is None
+    assert PipelineTask(network=tiny_network(), dtype="bfloat16").compute_dtype is torch.bfloat16
+    with pytest.raises(ValueError, match="dtype must be"):
+        PipelineTask(network=tiny_network(), dtype="int8")  # type: ignore[arg-type]
+    # The CPU rule: the AVX512-BF16 / AMX-BF16 flags of /proc/cpuinfo when torch has no capability probe.
+    monkeypatch.setattr(gdn_module.torch, "cpu", None, raising=False)
+    for flags, want in ((" fpu avx2 fma", False), (" fpu avx512f avx512_bf16", True), (" fpu amx_bf16 amx_tile", True)):
+        gdn_module._cpu_native_bf16.cache_clear()
+        monkeypatch.setattr("builtins.open", lambda *a, _f=flags, **k: __import__("io").StringIO(f"flags\t:{_f}\n"))
+        assert gdn_module.native_bf16("cpu") is want
+    monkeypatch.undo()
+    gdn_module._cpu_native_bf16.cache_clear()
+
+
+def test_predict_writes_timing_rows_to_the_results_file(manifest: Path, tmp_path: Path) -> None:
+    rows_file = tmp_path / "rows.json"
+    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("kitti2015_fast"),
+                        results_file=str(rows_file))
+    data = StereoPairDataModule(manifest=str(manifest))
+    trainer(tmp_path).predict(task, datamodule=data)
+    rows = json.loads(rows_file.read_text())
+    assert [row["id"] for row in rows] == data.pairs.ids
+    first = rows[0]
+    assert (first["height"], first["width"]) == fixtures.FIXTURE_SHAPE
+    assert {"cost_volume", "sgm", "median", "bilateral", "total"} <= set(first["timings"])
+    assert first["seconds"] >= first["timings"]["sgm"] > 0

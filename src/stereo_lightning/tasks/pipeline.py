@@ -23,7 +23,7 @@ from torch import Tensor
 
 from stereo_lightning.checks import check_choice
 from stereo_lightning.metrics import BadPixelRate, D1Error, Density, EndPointError
-from stereo_lightning.models.gdn import Precision
+from stereo_lightning.models.gdn import Precision, native_bf16
 from stereo_lightning.models.loading import PretrainedName, build_network, load_gdn
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.disparity import WinnerTakesAll
@@ -92,7 +92,11 @@ class PipelineTask(StereoTask):
             network's ``num_disp``.
         gdn_precision: compute precision of that network: ``"auto"`` (bfloat16 where the CPU / GPU runs it
             natively, else float32), ``"bf16"``, ``"fp32"``, or ``None`` for the checkpoint's setting.
-        dtype: compute dtype of the network (``bfloat16`` is 2-3x faster on CPUs with AVX-512-BF16).
+        dtype: compute dtype of the network: ``"auto"`` (bfloat16 where the network's device runs it natively,
+            :func:`~stereo_lightning.models.gdn.native_bf16`: CPUs with AVX512-BF16 / AMX, CUDA compute capability
+            8.0 and later, where the MC-CNN towers run 2-3x faster; float32 elsewhere, e.g. on AVX2-only CPUs where
+            bfloat16 is emulated and slower), ``"float32"``, ``"bfloat16"``, ``"float16"``, or ``None`` (float32).
+            The volumes and the post-processing stay float32.
         chunk: disparities per decision-network step (accurate networks; bounds their memory).
         memory_budget_gb: memory a pair may use, in GiB; ``"auto"`` = free memory of the device; ``None`` = no check.
             A pair over budget fails before its volumes are allocated.
@@ -115,7 +119,7 @@ class PipelineTask(StereoTask):
         pipeline: StereoPipeline | None = None,
         gdn_checkpoint: str | None = None,
         gdn_precision: Precision | None = "auto",
-        dtype: Literal["float32", "bfloat16", "float16"] | None = None,
+        dtype: Literal["auto", "float32", "bfloat16", "float16"] | None = "auto",
         chunk: int | None = None,
         memory_budget_gb: float | Literal["auto"] | None = "auto",
         thresholds: list[float] | None = None,
@@ -135,8 +139,8 @@ class PipelineTask(StereoTask):
         if gdn_checkpoint is not None:
             self.pipeline.selector = _gdn_selector(self.pipeline, gdn_checkpoint, gdn_precision)
         if dtype is not None:
-            check_choice(dtype, tuple(_DTYPES), "dtype", _FN)
-        self.compute_dtype = _DTYPES[dtype] if dtype is not None else None
+            check_choice(dtype, ("auto", *_DTYPES), "dtype", _FN)
+        self.network_dtype = dtype
         self.chunk = chunk
         if memory_budget_gb is not None and memory_budget_gb != "auto" and not float(memory_budget_gb) > 0:
             raise ValueError(f"{_FN}: memory_budget_gb must be positive, 'auto' or None, got {memory_budget_gb!r}")
@@ -152,6 +156,15 @@ class PipelineTask(StereoTask):
         self.configure_metrics(metrics, masks=MASKS)
 
     # -------------------------------------------------------------------------------------------- running
+    @property
+    def compute_dtype(self) -> torch.dtype | None:
+        """The network's compute dtype on its current device (``None``: float32); resolves ``dtype="auto"``."""
+        if self.network_dtype is None:
+            return None
+        if self.network_dtype == "auto":
+            return torch.bfloat16 if native_bf16(next(self.network.parameters()).device) else None
+        return _DTYPES[self.network_dtype]
+
     def _budget(self) -> int | Literal["auto"] | None:
         if self.memory_budget_gb is None or self.memory_budget_gb == "auto":
             return self.memory_budget_gb

@@ -2,7 +2,9 @@
 
 The tensor implementations in :mod:`stereo_lightning.postprocess` are the reference and run on every device;
 these kernels are a faster CPU path for the steps whose tensor form is a long chain of small ops (the SGM
-recursion, CBCA's per-disparity prefix sums, and the gated Gaussian and median filters' per-tap window ops). They are built from the C sources next to this file with
+recursion, CBCA's per-disparity prefix sums, the median's sort and the gated Gaussian's one op per window tap).
+Each kernel is one OpenMP region with a dynamic schedule, so a thread preempted by another process does not stall
+the others at thousands of barriers. They are built from the C sources next to this file with
 ``cc -O3 -march=native -fopenmp`` into ``$STEREO_LIGHTNING_CACHE`` (default ``~/.cache/stereo_lightning``), keyed
 by the source, the compiler flags and the CPU, so a cache shared between machines never runs code built for another
 CPU. Where no compiler is found, the build fails, or ``STEREO_LIGHTNING_NATIVE=0`` is set, :func:`available` is
