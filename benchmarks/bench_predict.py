@@ -11,7 +11,8 @@ writer's PFM / PNG files, the data loader and the Lightning loop).
 ``--load`` picks the conditions: ``quiet``, and ``busy`` with one competing CPU-bound process started by this
 script (``--competitor spin``: a pure-Python busy loop; ``matmul``: a one-thread numpy matrix-multiply loop),
 stopped when the run ends. The machine should otherwise be idle; the numbers of a shared machine are noisy, compare
-ratios taken in one invocation.
+ratios taken in one invocation. The last row is OpenCV StereoSGBM (HH, block 5, background fill;
+``stereo_lightning.tools.sgbm``) on the same pair in this process under the same condition, image decoding excluded.
 
 Usage::
 
@@ -90,6 +91,24 @@ def measure(config: Path, pair: str, small: int, large: int, work: Path, extra: 
             "outside": per_pair - inside}
 
 
+def time_sgbm(pair: str, repeats: int = 2) -> float:
+    """Best wall-clock seconds of OpenCV StereoSGBM on ``pair`` (images decoded once, outside the clock)."""
+    if str(ROOT / "src") not in sys.path:
+        sys.path.insert(0, str(ROOT / "src"))
+    from stereo_lightning.io import read_image
+    from stereo_lightning.tools.sgbm import sgbm_disparity
+
+    scene = next(s for s in json.loads(REALDATA.read_text())["scenes"] if s["id"] == pair)
+    left = read_image(REALDATA.parent / scene["left"])
+    right = read_image(REALDATA.parent / scene["right"])
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        sgbm_disparity(left, right, int(scene["max_disp"]))
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
 def main() -> None:
     """Parse the arguments, run the measurements and print the table."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -116,6 +135,7 @@ def main() -> None:
                     competitor = subprocess.Popen([sys.executable, "-c", COMPETITORS[args.competitor]])
                 try:
                     results[load].append(measure(config, args.pair, args.small, args.large, work, args.extra))
+                    results[load][-1]["sgbm"] = time_sgbm(args.pair)
                 finally:
                     if competitor is not None:
                         competitor.kill()
@@ -141,6 +161,7 @@ def main() -> None:
     line("stages, sum", [b["inside"] for b in best.values()])
     line("outside the stages", [b["outside"] for b in best.values()])
     line("**per pair**", [b["per_pair"] for b in best.values()])
+    line("OpenCV StereoSGBM (HH, block 5)", [b["sgbm"] for b in best.values()])
     if args.json is not None:
         args.json.write_text(json.dumps({"config": str(args.config), "pair": args.pair, "runs": results}, indent=2))
 
