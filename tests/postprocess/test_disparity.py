@@ -202,14 +202,16 @@ def random_labels(shape: tuple[int, int, int], seed: int, weights: tuple[float, 
                              generator=g).view(shape).to(torch.int8)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("shape", SHAPES)
 @pytest.mark.parametrize("weights", [(0.5, 0.25, 0.25), (0.1, 0.45, 0.45), (0.0, 0.5, 0.5), (0.0, 1.0, 0.0)])
-def test_interpolation_matches_reference(shape: tuple[int, int, int, int], weights: tuple[float, float, float]) -> None:
+def test_interpolation_matches_reference(shape: tuple[int, int, int, int], weights: tuple[float, float, float],
+                                         backend: str) -> None:
     disp, _, _, _ = random_maps(shape, sum(shape), fractional=True)
     labels = random_labels((shape[0], shape[2], shape[3]), sum(shape) + 1, weights)
     occ = interpolate_occlusions(disp, labels)
     np.testing.assert_array_equal(occ.numpy(), ref.interpolate_occlusions_reference(disp.numpy(), labels.numpy()))
-    mis = interpolate_mismatches(occ, labels)
+    mis = interpolate_mismatches(occ, labels, backend)  # type: ignore[arg-type]
     np.testing.assert_array_equal(mis.numpy(), ref.interpolate_mismatches_reference(occ.numpy(), labels.numpy()))
     torch.testing.assert_close(OutlierInterpolation()(disp, labels), mis)
 
@@ -222,22 +224,35 @@ def test_occlusions_walk_left_then_right() -> None:
     assert out.flatten().tolist() == [3.0, 3.0, 3.0, 3.0, 5.0, 3.0]
 
 
-def test_mismatch_rounding_is_half_away_from_zero() -> None:
+@NATIVE
+def test_native_mismatch_interpolation_equals_the_tensor_code_on_a_larger_map() -> None:
+    disp, _, _, _ = random_maps((2, 40, 33, 71), 5, fractional=True)
+    labels = random_labels((2, 33, 71), 6, (0.2, 0.7, 0.1))
+    assert torch.equal(interpolate_mismatches(disp, labels, "native"), interpolate_mismatches(disp, labels, "torch"))
+    # int64 labels: "auto" runs the tensor code, "native" names what it needs.
+    torch.testing.assert_close(interpolate_mismatches(disp, labels.long()), interpolate_mismatches(disp, labels))
+    with pytest.raises(ValueError, match="int8 CPU labels"):
+        interpolate_mismatches(disp, labels.long(), "native")
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_mismatch_rounding_is_half_away_from_zero(backend: str) -> None:
     # From (x=1, y=0) the direction (-0.5, 1) visits x = round(0.5) = 1 (C round), not 0 (banker's rounding).
     disp = torch.arange(12, dtype=torch.float32).view(1, 1, 3, 4)
     labels = torch.full((1, 3, 4), MISMATCH, dtype=torch.int8)
     labels[0, 1, 1] = CORRECT  # reached by (0, 1), (-0.5, 1) and (0.5, 1) from (1, 0)
     labels[0, 1, 0] = CORRECT
-    out = interpolate_mismatches(disp, labels)
+    out = interpolate_mismatches(disp, labels, backend)  # type: ignore[arg-type]
     expected = ref.interpolate_mismatches_reference(disp.numpy(), labels.numpy())
     np.testing.assert_array_equal(out.numpy(), expected)
     assert out[0, 0, 0, 1] == 5.0
 
 
-def test_mismatch_without_any_reachable_pixel_keeps_its_value() -> None:
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_mismatch_without_any_reachable_pixel_keeps_its_value(backend: str) -> None:
     disp = torch.rand(1, 1, 4, 5)
     labels = torch.full((1, 4, 5), MISMATCH, dtype=torch.int8)
-    assert torch.equal(interpolate_mismatches(disp, labels), disp)
+    assert torch.equal(interpolate_mismatches(disp, labels, backend), disp)  # type: ignore[arg-type]
 
 
 # --- sub-pixel refinement -----------------------------------------------------------------------------------------

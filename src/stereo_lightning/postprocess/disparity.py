@@ -296,7 +296,7 @@ def interpolate_occlusions(disp: Tensor, labels: Tensor) -> Tensor:
     return out.unsqueeze(1)
 
 
-def interpolate_mismatches(disp: Tensor, labels: Tensor) -> Tensor:
+def interpolate_mismatches(disp: Tensor, labels: Tensor, backend: Backend = "auto") -> Tensor:
     """Replace mismatched pixels by the median of the first non-mismatch pixel in each of 16 directions.
 
     From every mismatch pixel the walk steps ``(x, y) + t·(dx, dy)``, ``t = 1, 2, ...`` over
@@ -311,6 +311,9 @@ def interpolate_mismatches(disp: Tensor, labels: Tensor) -> Tensor:
     Args:
         disp: ``(B, 1, H, W)`` disparities, normally the output of :func:`interpolate_occlusions`.
         labels: ``(B, H, W)`` labels from :func:`left_right_labels`.
+        backend: ``"auto"`` (the native CPU kernel, one task per row walking each pixel's 16 directions, for
+            float32 CPU disparities with int8 labels where it builds; else the tensor code), ``"torch"`` or
+            ``"native"``. Both give the same values.
 
     Returns:
         A new ``(B, 1, H, W)`` tensor.
@@ -318,6 +321,10 @@ def interpolate_mismatches(disp: Tensor, labels: Tensor) -> Tensor:
     fn = "interpolate_mismatches"
     _check_disp(disp, "disp", fn)
     _check_labels(labels, disp, fn)
+    if _native_map(backend, disp, fn, labels.dtype == torch.int8 and labels.device.type == "cpu",
+                   "float32 CPU disparities and int8 CPU labels"):
+        steps = torch.tensor([[int(2 * dx), int(2 * dy)] for dx, dy in MISMATCH_DIRECTIONS], dtype=torch.int32)
+        return native.mismatch_interpolation(disp, labels, steps)
     _batch, _, height, width = disp.shape
     device = disp.device
     out = disp.clone()

@@ -326,7 +326,7 @@ class StereoPipeline(nn.Module):
             clock.end()
             if self.interpolate:
                 clock.begin("interpolation")
-                disp = interpolate_mismatches(interpolate_occlusions(disp, labels), labels)
+                disp = interpolate_mismatches(interpolate_occlusions(disp, labels), labels, self.backend)
                 clock.end()
         if self.subpixel:
             clock.begin("subpixel")

@@ -36,6 +36,7 @@ __all__ = [
     "cbca_arms",
     "gated_gaussian",
     "median",
+    "mismatch_interpolation",
     "sgm4",
     "unavailable_reason",
     "use_native",
@@ -121,6 +122,8 @@ def _load() -> ctypes.CDLL | None:
         lib.sl_gated_gaussian.restype = i
         lib.sl_median.argtypes = [p, p, i, i, i, i, i]
         lib.sl_median.restype = i
+        lib.sl_mismatch.argtypes = [p, p, p, i, i, i, p, p, i, i]
+        lib.sl_mismatch.restype = i
         _library = lib
         return _library
 
@@ -240,4 +243,23 @@ def median(disp: Tensor, size: int) -> Tensor:
                            max(1, torch.get_num_threads()))
     if status != 0:
         raise MemoryError("median: could not allocate the per-thread work buffers")
+    return out
+
+
+def mismatch_interpolation(disp: Tensor, labels: Tensor, directions: Tensor) -> Tensor:
+    """:func:`..disparity.interpolate_mismatches` of float32 CPU disparities with int8 ``(B, H, W)`` labels.
+
+    ``directions`` is the ``(K, 2)`` int32 tensor of doubled ``(dx, dy)`` steps (``K <= 64``). Returns a new tensor.
+    """
+    lib = _require()
+    disp = disp.contiguous()
+    labels = labels.contiguous()
+    steps = directions.to(torch.int32)
+    dx2, dy2 = steps[:, 0].contiguous(), steps[:, 1].contiguous()
+    batch, _, height, width = disp.shape
+    out = torch.empty_like(disp)
+    status = lib.sl_mismatch(disp.data_ptr(), labels.data_ptr(), out.data_ptr(), batch, height, width,
+                             dx2.data_ptr(), dy2.data_ptr(), int(steps.shape[0]), max(1, torch.get_num_threads()))
+    if status != 0:
+        raise ValueError("mismatch_interpolation: at most 64 directions")
     return out

@@ -176,3 +176,47 @@ int sl_median(const float *disp, float *out, int batch, int height, int width, i
     free(pairs);
     return failed;
 }
+
+/*
+ * Mismatch interpolation: every pixel labelled 1 (mismatch) takes sorted(values)[n / 2] of the first pixel whose
+ * label is not 1 along each of the 16 directions (dx2, dy2: doubled steps), positions rounded half away from zero;
+ * a walk that leaves the image contributes nothing, a pixel without any value keeps its own. Reads disp and labels,
+ * writes out (a copy of disp for the other pixels). labels: int8 (B, H, W).
+ */
+int sl_mismatch(const float *disp, const signed char *labels, float *out, int batch, int height, int width,
+                const int *dx2, const int *dy2, int n_dir, int threads) {
+    const size_t plane = (size_t)height * width;
+    if (n_dir > 64) return 2;
+#pragma omp parallel for schedule(dynamic, 4) num_threads(threads)
+    for (long t = 0; t < (long)batch * height; ++t) {
+        const long b = t / height, y = t % height;
+        const float *d = disp + b * plane;
+        const signed char *lab = labels + b * plane;
+        float *o = out + b * plane + y * width;
+        float vals[64];
+        for (int x = 0; x < width; ++x) {
+            o[x] = d[y * width + x];
+            if (lab[y * width + x] != 1) continue;
+            int n = 0;
+            for (int k = 0; k < n_dir; ++k) {
+                for (long step = 1;; ++step) {
+                    const long xi = lround(x + 0.5 * (double)(step * dx2[k]));
+                    const long yi = lround(y + 0.5 * (double)(step * dy2[k]));
+                    if (xi < 0 || xi >= width || yi < 0 || yi >= height) break;
+                    if (lab[yi * width + xi] != 1) {
+                        float v = d[yi * width + xi];
+                        int i = n++;
+                        while (i > 0 && vals[i - 1] > v) {
+                            vals[i] = vals[i - 1];
+                            --i;
+                        }
+                        vals[i] = v;
+                        break;
+                    }
+                }
+            }
+            if (n > 0) o[x] = vals[n / 2];
+        }
+    }
+    return 0;
+}
