@@ -337,3 +337,10 @@ def test_pipeline_runs_on_cuda_like_on_cpu() -> None:
     cpu = pipe.run_network(net, left, right, 6)["disp"]
     gpu = pipe.to("cuda").run_network(net.to("cuda"), left, right, 6)["disp"]
     assert torch.allclose(cpu, gpu.cpu(), atol=1e-3)
+
+
+def test_the_pipeline_backend_reaches_the_refinement_filters() -> None:
+    pipe = StereoPipeline(backend="torch")
+    assert pipe.median is not None and pipe.median.backend == "torch"
+    assert pipe.bilateral is not None and pipe.bilateral.backend == "torch"
+    assert "backend='auto'" in repr(StereoPipeline().median)
