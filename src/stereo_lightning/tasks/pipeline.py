@@ -25,7 +25,7 @@ from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
 from stereo_lightning.checks import check_choice
 from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.metrics import BadPixelRate, D1Error, Density, EndPointError
-from stereo_lightning.models.gdn import Precision
+from stereo_lightning.models.gdn import Precision, native_bf16
 from stereo_lightning.models.loading import PretrainedName, build_network, load_gdn
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.disparity import WinnerTakesAll
@@ -94,7 +94,11 @@ class PipelineTask(StereoTask):
             network's ``num_disp``.
         gdn_precision: compute precision of that network: ``"auto"`` (bfloat16 where the CPU / GPU runs it
             natively, else float32), ``"bf16"``, ``"fp32"``, or ``None`` for the checkpoint's setting.
-        dtype: compute dtype of the network (``bfloat16`` is 2-3x faster on CPUs with AVX-512-BF16).
+        dtype: compute dtype of the network: ``"auto"`` (bfloat16 where the network's device runs it natively,
+            :func:`~stereo_lightning.models.gdn.native_bf16`: CPUs with AVX512-BF16 / AMX, CUDA compute capability
+            8.0 and later, where the MC-CNN towers run 2-3x faster; float32 elsewhere, e.g. on AVX2-only CPUs where
+            bfloat16 is emulated and slower), ``"float32"``, ``"bfloat16"``, ``"float16"``, or ``None`` (float32).
+            The volumes and the post-processing stay float32.
         chunk: disparities per decision-network step (accurate networks; bounds their memory).
         memory_budget_gb: memory a pair may use, in GiB; ``"auto"`` = free memory of the device; ``None`` = no check.
             A pair over budget fails before its volumes are allocated.
@@ -104,7 +108,8 @@ class PipelineTask(StereoTask):
         num_logged_images: pairs whose disparity and error images are kept for
             :class:`~stereo_lightning.callbacks.LogDisparityImages`.
         stage_progress: show the running stage on the progress bar (or log a line per stage without one).
-        results_file: write the per-pair rows there (``.json``; a ``.md`` table is written next to it).
+        results_file: write the per-pair rows there (``.json``; ``test`` / ``validate`` also write a ``.md`` table
+            next to it); ``predict`` writes one row per pair with its size, ``seconds`` and per-stage ``timings``.
     """
 
     def __init__(
@@ -116,7 +121,7 @@ class PipelineTask(StereoTask):
         pipeline: StereoPipeline | None = None,
         gdn_checkpoint: str | None = None,
         gdn_precision: Precision | None = "auto",
-        dtype: Literal["float32", "bfloat16", "float16"] | None = None,
+        dtype: Literal["auto", "float32", "bfloat16", "float16"] | None = "auto",
         chunk: PositiveInt | None = None,
         memory_budget_gb: float | Literal["auto"] | None = "auto",
         thresholds: list[float] | None = None,
@@ -136,8 +141,8 @@ class PipelineTask(StereoTask):
         if gdn_checkpoint is not None:
             self.pipeline.selector = _gdn_selector(self.pipeline, gdn_checkpoint, gdn_precision)
         if dtype is not None:
-            check_choice(dtype, tuple(_DTYPES), "dtype", _FN)
-        self.compute_dtype = _DTYPES[dtype] if dtype is not None else None
+            check_choice(dtype, ("auto", *_DTYPES), "dtype", _FN)
+        self.network_dtype = dtype
         self.chunk = chunk
         if memory_budget_gb is not None and memory_budget_gb != "auto" and not float(memory_budget_gb) > 0:
             raise InputError(f"{_FN}: memory_budget_gb must be positive, 'auto' or None, got {memory_budget_gb!r}")
@@ -153,6 +158,15 @@ class PipelineTask(StereoTask):
         self.configure_metrics(metrics, masks=MASKS)
 
     # -------------------------------------------------------------------------------------------- running
+    @property
+    def compute_dtype(self) -> torch.dtype | None:
+        """The network's compute dtype on its current device (``None``: float32); resolves ``dtype="auto"``."""
+        if self.network_dtype is None:
+            return None
+        if self.network_dtype == "auto":
+            return torch.bfloat16 if native_bf16(next(self.network.parameters()).device) else None
+        return _DTYPES[self.network_dtype]
+
     def _budget(self) -> int | Literal["auto"] | None:
         if self.memory_budget_gb is None or self.memory_budget_gb == "auto":
             return self.memory_budget_gb
@@ -233,7 +247,20 @@ class PipelineTask(StereoTask):
         }
         if self.return_cost_volume:
             result["cost_volume"] = out["cost_left"][0].to(torch.float16).cpu()
+        if self.results_file is not None:
+            self.pair_rows.append({"id": result["id"], "height": int(disp.shape[-2]), "width": int(disp.shape[-1]),
+                                   "max_disp": result["max_disp"], "seconds": result["seconds"],
+                                   "timings": {k: round(v, 4) for k, v in out["timings"].items()}})
         return result
+
+    def on_predict_epoch_start(self) -> None:
+        """Forget the rows of a previous run."""
+        self._start_epoch()
+
+    def on_predict_epoch_end(self) -> None:
+        """Write the per-pair timing rows to :attr:`results_file` (when set)."""
+        if self.results_file is not None and self.global_rank == 0:
+            write_rows_json(Path(self.results_file), self.pair_rows)
 
     # -------------------------------------------------------------------------------------------- scoring
     def _score(self, batch: dict[str, Any], stage: str) -> None:
