@@ -11,8 +11,8 @@ cost, as in the resmatch code; MC-CNN's NaN fill caused its known border bug).
 
 * :func:`dot_product_cost_volume`: ``-<u_L, u_R>`` (MC-CNN-fast, ResMatch-fast), as tiled batched matrix
   products whose diagonal band is read out through a strided view.
-* :func:`decision_cost_volume`: the decision network of the accurate/hybrid architectures applied as 1×1
-  convolutions; the first layer is linear in ``concat(u_L, u_R)`` and is applied once per image.
+* :func:`decision_cost_volume`: the decision network of the accurate/hybrid architectures as matrix products
+  over (pairs, channels) rows; the first layer is linear in ``concat(u_L, u_R)`` and is applied once per pixel.
 * :func:`fix_border`: MC-CNN's ``fixBorder``.
 """
 
@@ -21,12 +21,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from stereo_lightning.checks import check_max_disp
 
-__all__ = ["decision_cost_volume", "dot_product_cost_volume", "fill_invalid", "fix_border"]
+__all__ = ["decision_cost_volume", "decision_step_plan", "dot_product_cost_volume", "fill_invalid", "fix_border"]
 
 _CPU_STEP_BYTES = 24 * 2**20
 """Activation budget of one decision step on CPU: small enough that the step stays in the last-level cache
@@ -231,10 +230,70 @@ def _decision_layers(decision_net: nn.Module, num_features: int) -> list[nn.Line
     return list(layers)
 
 
-def _as_1x1(layer: nn.Linear, dtype: torch.dtype) -> tuple[Tensor, Tensor | None]:
-    weight = layer.weight.detach().to(dtype)[:, :, None, None].contiguous(memory_format=torch.channels_last)
-    bias = layer.bias.detach().to(dtype) if layer.bias is not None else None
-    return weight, bias
+_fused_linear_failed: set[torch.dtype] = set()
+"""Compute dtypes for which the oneDNN linear + ReLU primitive is unavailable on this CPU (e.g. bfloat16
+without AVX-512); they use the unfused GEMM + in-place ReLU."""
+
+
+def _linear_relu(x: Tensor, weight: Tensor, weight_t: Tensor, bias: Tensor | None, out: Tensor) -> Tensor:
+    """``relu(x @ weight^T + bias)`` for ``(N, in)`` rows, written into ``out`` unless fused.
+
+    On the CPU the oneDNN linear primitive with the ReLU as a post-op computes it in one parallel pass (the
+    bias and the ReLU inside the GEMM); elsewhere, or when the primitive is unavailable for the dtype, an
+    ``addmm`` into the preallocated ``out`` then an in-place ReLU. Both give the same values within rounding.
+    """
+    if x.device.type == "cpu" and x.dtype not in _fused_linear_failed:
+        op = getattr(torch.ops.mkldnn, "_linear_pointwise", None)
+        if op is not None:
+            try:
+                return op(x, weight, bias, "relu", [], "")
+            except (RuntimeError, TypeError):  # no such kernel for this dtype/CPU, or another signature
+                pass
+        _fused_linear_failed.add(x.dtype)
+    y = torch.mm(x, weight_t, out=out) if bias is None else torch.addmm(bias, x, weight_t, out=out)
+    return y.relu_()
+
+
+def _add_relu(a: Tensor, b: Tensor, out: Tensor) -> None:
+    """``out = relu(a + b)``, in one pass where the backend has the fused kernel (CPU, float32)."""
+    if out.device.type == "cpu" and out.dtype == torch.float32:
+        torch.ops.aten._add_relu(a, b, out=out)
+    else:
+        torch.add(a, b, out=out).relu_()
+
+
+def decision_step_plan(
+    height: int, width: int, max_disp: int, hidden: int, itemsize: int, budget: int, chunk: int | None = None
+) -> tuple[int, int]:
+    """Disparities and rows of one step of :func:`decision_cost_volume`.
+
+    A step scores ``rows`` image rows × ``chunk`` disparities: at most ``max_pairs = budget / (3 · hidden ·
+    itemsize)`` pairs (two activation buffers of ``hidden`` channels plus the band's first-layer products), at
+    least one row of one disparity. A step over disparities ``[d0, d0 + chunk)`` scores the ``W - d0`` columns
+    of its first disparity for all of them (one rectangular block, so that it is one operation); the
+    ``(chunk - 1) / 2`` columns per disparity without a partner are wasted work, so the default ``chunk`` is kept
+    below ``1/16`` of the narrowest block (≲ 3 % waste).
+
+    Args:
+        height: image rows ``H``.
+        width: image columns ``W``.
+        max_disp: ``D``.
+        hidden: the widest hidden layer.
+        itemsize: bytes per element of the compute dtype.
+        budget: activation bytes of one step.
+        chunk: disparities per step, or ``None`` to choose as above.
+
+    Returns:
+        ``(chunk, rows)``, with ``chunk <= min(D, W)``.
+    """
+    max_pairs = max(width, budget // (3 * hidden * itemsize))
+    num_valid_d = max(1, min(max_disp, width))
+    if chunk is None:
+        narrowest = width - num_valid_d + 1
+        chunk = max(1, min(num_valid_d, max_pairs // width, 1 + narrowest // 16))
+    chunk = min(chunk, num_valid_d)
+    rows = max(1, min(height, max_pairs // (chunk * width)))
+    return chunk, rows
 
 
 def decision_cost_volume(
@@ -251,22 +310,29 @@ def decision_cost_volume(
 ) -> tuple[Tensor, Tensor]:
     r"""Cost volumes of a decision network, ``C = sigmoid(net(concat(u_L(x), u_R(x - d))))``, both views.
 
-    The fully connected layers act as 1×1 convolutions. The first one is linear in the concatenation, so its
-    weight is split into left/right halves applied once per image, ``A = W_l U_L + b`` and ``B = W_r U_R``;
-    a pair's first hidden layer is then ``relu(A(x) + B(x - d))``. Pairs are processed in steps of ``chunk``
-    disparities × a band of rows (sized so the step's activations stay below ``max_chunk_bytes``), run through
-    the remaining layers and written to ``C_L[d, y, x]`` and ``C_R[d, y, x - d]``: one pass fills both views.
+    The fully connected layers of the decision network (Žbontar & LeCun, JMLR 2016, §3.2) act on every pixel
+    and disparity as matrix products over ``(pairs, channels)`` rows. The first one is linear in the
+    concatenation, so its weight ``[W_l, W_r]`` is split: ``A = U_L W_l^T + b`` and ``B = U_R W_r^T`` are computed
+    once per pixel (per band of rows), and a pair's first hidden layer is ``relu(A(x) + B(x - d))``: an add
+    instead of a product, without the concatenation. The image is processed in bands of ``rows`` rows; in a
+    band, a step over the disparities ``[d0, d0 + chunk)`` reads ``A(j + d)`` for all of them through one strided
+    view of the band's ``A`` (``B(j)`` broadcast) and adds them into one preallocated ``(pairs, hidden)``
+    buffer (with the ReLU), runs the remaining hidden layers as GEMMs (bias and ReLU fused on the CPU), the
+    output layer as a matrix-vector product and an in-place sigmoid, and writes each score to
+    ``C_L[d, y, x]`` and ``C_R[d, y, x - d]``: one pass fills both views. A step is a handful of large
+    operations, whatever ``chunk``, so the decision layers' GEMMs dominate; only tensor operations are used,
+    so the same code runs on any device.
 
     Args:
         decision_net: a module with ``layers``: hidden ``nn.Linear`` layers (each followed by a ReLU) and a
             final ``nn.Linear`` to one logit, e.g. :class:`stereo_lightning.models.layers.DecisionMLP`.
-        feat_l: ``(B, F, H, W)`` left descriptors.
+        feat_l: ``(B, F, H, W)`` left descriptors (channels-last avoids one copy).
         feat_r: ``(B, F, H, W)`` right descriptors.
         max_disp: ``D``, exclusive bound of the disparities.
-        chunk: disparities per step (default: as many as fit in ``max_chunk_bytes``, at least 1).
+        chunk: disparities per step (default: see :func:`decision_step_plan`).
         dtype: compute dtype (default: the features' dtype); the output is always float32.
-        max_chunk_bytes: activation budget of one step (default: 24 MiB on CPU, which keeps a step in cache,
-            1 GiB on accelerators).
+        max_chunk_bytes: activation budget of one step (default: 24 MiB on CPU, which keeps a step in the
+            last-level cache, 1 GiB on accelerators); see :func:`decision_step_plan`.
         invalid_value: value of the entries without a partner pixel.
         out: optional preallocated ``(cost_left, cost_right)`` float32 contiguous ``(B, D, H, W)`` tensors.
 
@@ -286,57 +352,69 @@ def decision_cost_volume(
     layers = _decision_layers(decision_net, nf)
     work = dtype or feat_l.dtype
     cost_l, cost_r = _check_out(out, (bsz, max_disp, height, width), feat_l.device, fn)
-    hidden = layers[0].out_features
+    widest = max(layer.out_features for layer in layers[:-1])
     itemsize = torch.empty((), dtype=work).element_size()
     budget = max_chunk_bytes or (_CPU_STEP_BYTES if feat_l.device.type == "cpu" else _DEVICE_STEP_BYTES)
-    # Three live activation buffers of `hidden` channels per pair (the input and output of a layer, plus
-    # the add buffer) bound the memory of a step.
-    max_pairs = max(width, budget // (3 * hidden * itemsize))
-    if chunk is None:
-        chunk = max(1, min(max_disp, max_pairs // (height * width)))
-    rows = max(1, min(height, max_pairs // (chunk * width)))
+    chunk, rows = decision_step_plan(height, width, max_disp, widest, itemsize, budget, chunk)
     num_valid_d = min(max_disp, width)
 
     with torch.no_grad():
         first = layers[0]
+        hidden = first.out_features
         w1 = first.weight.detach().to(work)
+        w_left, w_right = w1[:, :nf].t().contiguous(), w1[:, nf:].t().contiguous()  # (F, hidden) each
         b1 = first.bias.detach().to(work) if first.bias is not None else None
-        w_left = w1[:, :nf, None, None].contiguous(memory_format=torch.channels_last)
-        w_right = w1[:, nf:, None, None].contiguous(memory_format=torch.channels_last)
-        cl = torch.channels_last
-        # (B, H, W, hidden) contiguous views of the channels-last 1x1-convolution outputs.
-        a_map = F.conv2d(feat_l.to(work).contiguous(memory_format=cl), w_left, b1)
-        a_map = a_map.permute(0, 2, 3, 1).contiguous()
-        b_map = F.conv2d(feat_r.to(work).contiguous(memory_format=cl), w_right)
-        b_map = b_map.permute(0, 2, 3, 1).contiguous()
-        rest = [_as_1x1(layer, work) for layer in layers[1:]]
-        buf = a_map.new_empty((chunk * rows * width, hidden))
+        middle = []
+        for layer in layers[1:-1]:
+            weight = layer.weight.detach().to(work).contiguous()
+            middle.append((weight, weight.t(), layer.bias.detach().to(work) if layer.bias is not None else None))
+        w_out = layers[-1].weight.detach().to(work)[0]  # (hidden,): the output layer is a matrix-vector product
+        b_out = layers[-1].bias.detach().to(work) if layers[-1].bias is not None else None
+        # (B, H, W, F) rows; free views when the descriptors are channels-last (as the networks return them).
+        lrows = _channels_last_rows(feat_l, work)
+        rrows = _channels_last_rows(feat_r, work)
+        # A of a band, row after row, then chunk - 1 zero rows: A(j + d) of a step's last columns (pairs without
+        # a partner, overwritten by fill_invalid) may run past the band's last pixel.
+        a_buf = lrows.new_empty((rows * width + chunk - 1, hidden))
+        a_buf[rows * width :] = 0
+        b_buf = lrows.new_empty((rows * width, hidden))
+        max_pairs = rows * chunk * width
+        ping = lrows.new_empty(max_pairs * widest)
+        pong = lrows.new_empty(max_pairs * widest)
+        scores = lrows.new_empty(max_pairs)
         for b in range(bsz):
-            for d0 in range(0, num_valid_d, chunk):
-                ds = range(d0, min(num_valid_d, d0 + chunk))
-                for y0 in range(0, height, rows):
-                    y1 = min(height, y0 + rows)
-                    n_rows = y1 - y0
-                    offset = 0
-                    spans = []
-                    for d in ds:
-                        n = n_rows * (width - d)
-                        torch.add(
-                            a_map[b, y0:y1, d:],
-                            b_map[b, y0:y1, : width - d],
-                            out=buf[offset : offset + n].view(n_rows, width - d, hidden),
-                        )
-                        spans.append((d, offset, n))
-                        offset += n
-                    # (1, hidden, 1, N) channels-last view: the layers become 1x1 convolutions.
-                    x = buf[:offset].relu_().view(1, 1, offset, hidden).permute(0, 3, 1, 2)
-                    for i, (weight, bias) in enumerate(rest):
-                        x = F.conv2d(x, weight, bias)
-                        x = x.relu_() if i < len(rest) - 1 else x.sigmoid_()
-                    scores = x.reshape(offset)
-                    for d, start, n in spans:
-                        s = scores[start : start + n].view(n_rows, width - d)
-                        cost_l[b, d, y0:y1, d:] = s
-                        cost_r[b, d, y0:y1, : width - d] = s
+            for y0 in range(0, height, rows):
+                y1 = min(height, y0 + rows)
+                n_rows = y1 - y0
+                band = n_rows * width
+                a_map = a_buf[:band]
+                if b1 is None:
+                    torch.mm(lrows[b, y0:y1].reshape(band, nf), w_left, out=a_map)
+                else:
+                    torch.addmm(b1, lrows[b, y0:y1].reshape(band, nf), w_left, out=a_map)
+                b_map = torch.mm(rrows[b, y0:y1].reshape(band, nf), w_right, out=b_buf[:band])
+                for d0 in range(0, num_valid_d, chunk):
+                    ds = range(d0, min(num_valid_d, d0 + chunk))
+                    cols = width - d0  # block columns j: pairs (x = j + d, x - d = j), valid for j < W - d
+                    shape = (n_rows, len(ds), cols, hidden)
+                    # a_view[y, k, j] = A(y, j + d0 + k), b_view[y, k, j] = B(y, j)
+                    a_view = a_buf.as_strided(shape, (width * hidden, hidden, hidden, 1), d0 * hidden)
+                    b_view = b_map.view(n_rows, 1, width, hidden)[:, :, :cols].expand(shape)
+                    num = n_rows * len(ds) * cols
+                    x = ping[: num * hidden].view(num, hidden)
+                    _add_relu(a_view, b_view, x.view(shape))
+                    for i, (weight, weight_t, bias) in enumerate(middle):  # ping -> pong -> ping ...
+                        y = (pong, ping)[i % 2][: num * weight.shape[0]].view(num, weight.shape[0])
+                        x = _linear_relu(x, weight, weight_t, bias, y)
+                    s = scores[:num]
+                    if b_out is None:
+                        torch.mv(x, w_out, out=s)
+                    else:
+                        torch.addmv(b_out, x, w_out, out=s)
+                    block = s.sigmoid_().view(n_rows, len(ds), cols)
+                    for k, d in enumerate(ds):
+                        sv = block[:, k, : width - d]
+                        cost_l[b, d, y0:y1, d:] = sv
+                        cost_r[b, d, y0:y1, : width - d] = sv
         fill_invalid(cost_l, cost_r, invalid_value)  # also covers planes d >= W (no valid entry at all)
     return cost_l, cost_r
