@@ -10,6 +10,7 @@ from stereo_lightning.models.layers import DecisionMLP, l2_normalize
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.cost_volume import (
     decision_cost_volume,
+    decision_step_plan,
     dot_product_cost_volume,
     fill_invalid,
     fix_border,
@@ -213,6 +214,86 @@ def test_decision_volume_chunked_equals_unchunked() -> None:
     # more disparities than columns: the extra planes are entirely invalid
     cl, cr = decision_cost_volume(mlp, fl[..., :5], fr[..., :5], 8)
     assert torch.all(cl[:, 5:] == 1) and torch.all(cr[:, 5:] == 1)
+
+
+@pytest.mark.parametrize("name", ["mccnn_accurate", "resmatch_accurate", "resmatch_hybrid"])
+@pytest.mark.parametrize("kw", [{}, {"chunk": 3}, {"chunk": 9, "max_chunk_bytes": 1}, {"max_chunk_bytes": 2**20}])
+def test_accurate_volume_equals_straightforward_decision(name: str, kw: dict[str, int]) -> None:
+    # every accurate architecture's whole decision head (the hybrid's has 6 layers; its dot-product head is a
+    # training loss only), evaluated on concat(u_L(x), u_R(x - d)) pixel by pixel, disparity by disparity
+    net = NETS[name]
+    assert net.decision is not None
+    g = torch.Generator().manual_seed(7)
+    left = torch.randn(2, net.in_channels, 6, 17, generator=g)
+    right = torch.randn(2, net.in_channels, 6, 17, generator=g)
+    max_disp = 11
+    net.eval()
+    with torch.no_grad():
+        ul, ur = net.describe(left, same_padding=True), net.describe(right, same_padding=True)
+        ref_l, ref_r = _naive_decision_volumes(net.decision, ul, ur, max_disp)
+        cl = torch.channels_last
+        got = [decision_cost_volume(net.decision, ul.contiguous(memory_format=cl), ur.contiguous(memory_format=cl),
+                                    max_disp, **kw)]
+    net.train()
+    if not kw:
+        got.append(net.cost_volume(left, right, max_disp, border_fix=False))
+    for cost_l, cost_r in got:
+        torch.testing.assert_close(cost_l, ref_l, atol=1e-6, rtol=1e-5)
+        torch.testing.assert_close(cost_r, ref_r, atol=1e-6, rtol=1e-5)
+
+
+class _BiasFreeDecision(torch.nn.Module):
+    def __init__(self, num_features: int) -> None:
+        super().__init__()
+        self.layers = torch.nn.ModuleList(
+            [torch.nn.Linear(2 * num_features, 7, bias=False), torch.nn.Linear(7, 5), torch.nn.Linear(5, 1, bias=False)]
+        )
+
+    def forward(self, desc_left: torch.Tensor, desc_right: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([desc_left, desc_right], dim=1)
+        for layer in self.layers[:-1]:
+            x = torch.relu(layer(x))
+        return self.layers[-1](x).squeeze(1)
+
+
+def test_decision_volume_bias_free_layers_of_different_widths() -> None:
+    torch.manual_seed(2)
+    mlp = _BiasFreeDecision(4)
+    fl, fr = torch.randn(1, 4, 5, 13), torch.randn(1, 4, 5, 13)
+    with torch.no_grad():
+        ref_l, ref_r = _naive_decision_volumes(mlp, fl, fr, 6)  # type: ignore[arg-type]
+    for chunk in (None, 2, 6):
+        cl, cr = decision_cost_volume(mlp, fl, fr, 6, chunk=chunk)
+        torch.testing.assert_close(cl, ref_l, atol=1e-6, rtol=1e-5)
+        torch.testing.assert_close(cr, ref_r, atol=1e-6, rtol=1e-5)
+
+
+def test_decision_volume_unfused_path_equals_fused(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the addmm + in-place ReLU path (accelerators, or CPUs without the fused oneDNN primitive)
+    from stereo_lightning.postprocess import cost_volume
+
+    torch.manual_seed(4)
+    mlp = DecisionMLP(6, hidden=10, num_hidden=3)
+    fl, fr = torch.randn(1, 6, 7, 19), torch.randn(1, 6, 7, 19)
+    fused = decision_cost_volume(mlp, fl, fr, 9, chunk=4)
+    monkeypatch.setattr(cost_volume, "_fused_linear_failed", {torch.float32})
+    monkeypatch.setattr(cost_volume, "_add_relu", lambda a, b, out: torch.add(a, b, out=out).relu_())
+    plain = decision_cost_volume(mlp, fl, fr, 9, chunk=4)
+    torch.testing.assert_close(plain[0], fused[0], atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(plain[1], fused[1], atol=1e-6, rtol=1e-5)
+
+
+def test_decision_step_plan() -> None:
+    # Middlebury half size, MC-CNN accurate: 48 MiB -> 10922 pairs per step: 15 disparities of one row
+    assert decision_step_plan(555, 695, 128, 384, 4, 48 * 2**20) == (15, 1)
+    # a step over the disparities [d0, d0 + chunk) also scores chunk - 1 columns without a partner: the default
+    # chunk stays below 1/16 of the narrowest block
+    assert decision_step_plan(100, 40, 30, 8, 4, 2**30) == (1, 100)
+    chunk, rows = decision_step_plan(16, 400, 64, 8, 4, 2**30)
+    assert chunk == 1 + (400 - 64 + 1) // 16 and rows == 16
+    # an explicit chunk is kept (clamped to the valid disparities); one row of one disparity at least
+    assert decision_step_plan(10, 20, 50, 384, 4, 1, chunk=30) == (20, 1)
+    assert decision_step_plan(10, 20, 5, 384, 4, 1) == (1, 1)
 
 
 def test_network_chunked_equals_unchunked() -> None:

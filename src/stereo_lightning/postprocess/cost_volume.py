@@ -27,9 +27,10 @@ from stereo_lightning.checks import check_max_disp
 
 __all__ = ["decision_cost_volume", "decision_step_plan", "dot_product_cost_volume", "fill_invalid", "fix_border"]
 
-_CPU_STEP_BYTES = 24 * 2**20
-"""Activation budget of one decision step on CPU: small enough that the step stays in the last-level cache
-(measured: ~2.5x faster in bfloat16 than 1 GiB steps)."""
+_CPU_STEP_BYTES = 48 * 2**20
+"""Activation budget of one decision step on CPU: about the size of a last-level cache (1 GiB steps were ~2.5x
+slower in bfloat16), large enough that a step's GEMMs, not its synchronisation points, dominate (24 MiB steps
+were up to 1.3x slower on a loaded 2-core machine)."""
 _DEVICE_STEP_BYTES = 2**30
 """Activation budget of one decision step on accelerators (≲ 1 GiB)."""
 
@@ -331,8 +332,8 @@ def decision_cost_volume(
         max_disp: ``D``, exclusive bound of the disparities.
         chunk: disparities per step (default: see :func:`decision_step_plan`).
         dtype: compute dtype (default: the features' dtype); the output is always float32.
-        max_chunk_bytes: activation budget of one step (default: 24 MiB on CPU, which keeps a step in the
-            last-level cache, 1 GiB on accelerators); see :func:`decision_step_plan`.
+        max_chunk_bytes: activation budget of one step (default: 48 MiB on CPU, about a last-level cache,
+            1 GiB on accelerators); see :func:`decision_step_plan`.
         invalid_value: value of the entries without a partner pixel.
         out: optional preallocated ``(cost_left, cost_right)`` float32 contiguous ``(B, D, H, W)`` tensors.
 
@@ -363,13 +364,13 @@ def decision_cost_volume(
         hidden = first.out_features
         w1 = first.weight.detach().to(work)
         w_left, w_right = w1[:, :nf].t().contiguous(), w1[:, nf:].t().contiguous()  # (F, hidden) each
-        b1 = first.bias.detach().to(work) if first.bias is not None else None
+        b1: Tensor | None = first.bias.detach().to(work) if first.bias is not None else None
         middle = []
         for layer in layers[1:-1]:
             weight = layer.weight.detach().to(work).contiguous()
             middle.append((weight, weight.t(), layer.bias.detach().to(work) if layer.bias is not None else None))
         w_out = layers[-1].weight.detach().to(work)[0]  # (hidden,): the output layer is a matrix-vector product
-        b_out = layers[-1].bias.detach().to(work) if layers[-1].bias is not None else None
+        b_out: Tensor | None = layers[-1].bias.detach().to(work) if layers[-1].bias is not None else None
         # (B, H, W, F) rows; free views when the descriptors are channels-last (as the networks return them).
         lrows = _channels_last_rows(feat_l, work)
         rrows = _channels_last_rows(feat_r, work)
