@@ -16,7 +16,8 @@ hidden ``384 -> 384`` layers and the ``384 -> 1`` output layer. The first layer 
 ``concat(u_L, u_R)``) runs once per pixel, not per pair (its weight is split into a left and a right half), so
 it is not in that count; the "effective" column also counts it per pair, as a straightforward evaluation would
 run it. Times are the best of ``--repeats`` rounds; the CPU column is the process CPU time divided by the
-threads (≈ the wall time on an idle machine; much smaller means other processes held the cores).
+threads (≈ the wall time on an idle machine; much smaller means other processes held the cores, and it then
+estimates the idle-machine time, an optimistic one since waiting threads may spin).
 ``--breakdown`` adds the share of each tensor operation in one crop volume (``torch.profiler``).
 
 Examples::
@@ -129,7 +130,7 @@ def main(argv: list[str] | None = None) -> None:
           f"D={max_disp}, load average at start {os.getloadavg()[0]:.2f}\n")
     print("| arch | dtype | MACs/pair (per-pair layers) | GEMM N×384·384 (GFLOP/s) | GEMM N×2F·384 (GFLOP/s) "
           "| crop | crop volume wall / CPU (s) | achieved (GFLOP/s) | % of GEMM | effective incl. 1st layer "
-          "(GFLOP/s) | whole pair (s, extrapolated) |")
+          "(GFLOP/s) | whole pair (s, extrapolated): wall / CPU |")
     print("|---|---|---:|---:|---:|---|---:|---:|---:|---:|---:|")
     breakdowns = []
     for arch in args.archs:
@@ -179,7 +180,8 @@ def main(argv: list[str] | None = None) -> None:
             effective = 2.0 * macs_first * pairs / wall / 1e9
             print(f"| {arch} | {dname} | {macs / 1e3:.1f} k | {rate_hidden:.1f} | {rate_first:.1f} | {rows}×{width} "
                   f"| {wall:.2f} / {cpu_s / threads:.2f} | {achieved:.1f} | {100 * achieved / rate_hidden:.0f} % "
-                  f"| {effective:.1f} | ≈ {wall * height / rows:.0f} |", flush=True)
+                  f"| {effective:.1f} | ≈ {wall * height / rows:.0f} / {cpu_s / threads * height / rows:.0f} |",
+                  flush=True)
     print(f"\nload average at end {os.getloadavg()[0]:.2f} (other processes on the machine inflate the times)")
     for title, table in breakdowns:
         print(f"\n## {title}: operations of one crop volume\n\n```\n{table}\n```")

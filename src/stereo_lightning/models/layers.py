@@ -306,8 +306,8 @@ class DecisionMLP(nn.Module):
     """Decision network: ``concat(u_L, u_R) → num_hidden × [Linear + ReLU] → Linear(1)``.
 
     Outputs the pre-sigmoid logit; ``sigmoid(logit)`` is the matching *cost* (positive pair → 0). At test time
-    the layers act as 1×1 convolutions; :func:`stereo_lightning.postprocess.cost_volume.decision_cost_volume`
-    uses :attr:`layers` directly and splits the first layer into its left and right halves.
+    :func:`stereo_lightning.postprocess.cost_volume.decision_cost_volume` uses :attr:`layers` directly, as
+    matrix products over (pairs, channels) rows, and splits the first layer into its left and right halves.
     """
 
     def __init__(self, num_features: int, hidden: int = 384, num_hidden: int = 4) -> None:

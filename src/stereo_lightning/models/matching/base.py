@@ -248,8 +248,9 @@ class MatchingNetwork(nn.Module):
             chunk: disparities per decision step (accurate/hybrid; default: sized to ≲ 1 GiB, or to the cache
                 on CPU).
             border_fix: apply the border fix (``fix_border``).
-            dtype: compute dtype, e.g. ``torch.bfloat16`` (~2-3x faster on CPUs with AVX-512-BF16); default
-                the parameters' dtype. The volumes are always float32.
+            dtype: compute dtype, e.g. ``torch.bfloat16`` (~2-3x faster on CPUs with AVX-512-BF16, but ~10x
+                slower than float32 on CPUs that only emulate it, e.g. AVX2-only); default the parameters' dtype.
+                The volumes are always float32.
             out: optional preallocated float32 contiguous ``(B, D, H, W)`` pair to write into (saves the
                 allocation and first touch of two large tensors per call, ~0.1-0.2 s each for KITTI on CPU).
 
