@@ -4,8 +4,9 @@
 # sigma 1.67 / t 2), variant "ours": the right view is processed too, with the left-right check and the occlusion /
 # mismatch interpolation (`--model.pipeline.left_right_check false --model.pipeline.interpolate false` = reference behaviour,
 # left view only).
-# The decision network runs in bfloat16 (2-3x faster on CPUs with AVX-512-BF16; the volumes stay float32;
-# `--model.dtype float32` for full precision). Scores / writes the pairs of the manifest:
+# The network runs in bfloat16 where the device runs it natively (2-3x faster on CPUs with AVX-512-BF16 / AMX and on
+# CUDA; the volumes stay float32), in float32 elsewhere (emulated bfloat16 is ~10x slower); `--model.dtype float32`
+# forces full precision. Scores / writes the pairs of the manifest:
 #   stereo-lightning test --config configs/mb_mccnn_acrt.yaml
 #   stereo-lightning predict --config configs/mb_mccnn_acrt.yaml --data.manifest <scenes.json> --output_dir <dir>
 # (predict writes every scene of the manifest; `--data.include Middlebury` restricts both commands to those
@@ -40,7 +41,7 @@ model:
         blur_threshold: 2.0
         left_right_check: true
         interpolate: true
-    dtype: bfloat16
+    dtype: auto                  # bfloat16 where the device runs it natively (AMX / AVX-512-BF16 CPUs, CUDA), else float32
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]
 data:

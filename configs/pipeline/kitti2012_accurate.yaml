@@ -41,7 +41,7 @@ model:
         blur_threshold: 6.0
         left_right_check: true
         interpolate: true
-    dtype: bfloat16              # decision network in bfloat16 (volumes stay float32); float32 for full precision
+    dtype: auto                  # bfloat16 towers + decision network where the device runs it natively, else float32
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]
 data:
