@@ -385,3 +385,19 @@ def make_manifest(root: str | Path) -> Path:
     manifest = root / "scenes.json"
     manifest.write_text(json.dumps({"about": "test manifest", "scenes": scenes}, indent=1))
     return manifest
+
+
+# ------------------------------------------------------------------------------------ Middlebury 2001-2014
+def make_middlebury_tree(root: str | Path, years: tuple[int, ...] = (2001, 2003, 2005, 2006, 2014)) -> Path:
+    """Every Middlebury year in one folder: ``root/2014`` (:func:`make_middlebury2014_tree`) and ``root/<year>``
+    (:func:`make_legacy_tree`), the layout of :class:`~stereo_lightning.data.MiddleburyPatchDataModule`.
+
+    Returns ``root``.
+    """
+    root = Path(root)
+    for year in years:
+        if year == 2014:
+            make_middlebury2014_tree(root / "2014")
+        else:
+            make_legacy_tree(root / str(year), year)
+    return root

@@ -4,20 +4,31 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, Literal
 
 import torch
 from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 from torch import Tensor, nn
+from torchmetrics import MetricCollection
 
 from stereo_lightning.data.transforms import normalize_image
 from stereo_lightning.metrics import BadPixelRate, EndPointError
 from stereo_lightning.metrics.functional import bad_pixel_rate_per_image, end_point_error_per_image
 from stereo_lightning.models.layers import LambdaScale
+from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.disparity import winner_takes_all
+from stereo_lightning.postprocess.pipeline import StereoPipeline
+from stereo_lightning.postprocess.presets import PresetVariant, canonical_preset_name
 from stereo_lightning.reporting import threshold_key
-from stereo_lightning.tasks.base import StereoTask, batch_mask, pair_id, resolve_mask
+from stereo_lightning.tasks.base import MASKS, StereoTask, batch_mask, pair_id, resolve_mask
+from stereo_lightning.tasks.precision import (
+    TrainingPrecision,
+    apply_channels_last,
+    autocast_context,
+    resolve_training_precision,
+)
 
 
 def _default_optimizer(params: Any) -> torch.optim.Optimizer:
@@ -60,6 +71,25 @@ class MatchingCostTask(StereoTask):
             also aborts on NaN: a non-finite loss raises).
         lambda_weight_decay: apply the optimizer's weight decay to the λ shortcut weights too (the reference
             code's behaviour); ``False`` follows the paper ("no regularization is applied to this term").
+        init_weights: start ``fit`` from these weights instead of the random initialisation: a
+            ``MatchingCostTask`` checkpoint (``.ckpt``; its ``network.*`` weights must fit ``network``) or a
+            pretrained name (``mccnn_fast_mb``, ``mccnn_acrt_mb``: the CNES MC-CNN Middlebury weights, for an
+            ``MCCNNFast`` / ``MCCNNAccurate`` of the same shape). Loaded once when ``fit`` starts from scratch
+            (a resumed run, ``--ckpt_path``, keeps its own weights), so a checkpoint of the fine-tuned task loads
+            without the source file.
+        val_pipeline: also score every validation pair through the whole post-processing chain of this
+            :class:`~stereo_lightning.postprocess.StereoPipeline` preset (``middlebury_fast``, ``kitti2015_accurate``,
+            ...): both volumes, CBCA / SGM, left-right check, refinement, as ``stereo-lightning test`` does, logged as
+            ``val/pipeline_bad<t>`` (every ground-truth pixel) and ``val/pipeline_bad<t>_noc`` for each of
+            ``val_pipeline_thresholds``. ``None``: winner-takes-all only.
+        val_pipeline_variant: the preset's variant (``"ours"``: with the left-right check on every dataset;
+            ``"parity"``: the reference code's Middlebury processing).
+        val_pipeline_thresholds: bad-pixel thresholds of the pipeline scores.
+        precision: compute precision of training and validation: ``"auto"`` (bfloat16 autocast and channels-last
+            where the device runs bfloat16 natively: CUDA with bf16 support, CPUs with AVX-512-BF16 or AMX; float32
+            elsewhere), ``"bf16"`` or ``"fp32"``.
+        channels_last: train with channels-last weights and patches (``None``: with bfloat16 only). On the AVX2
+            CPU of docs/training.md it also speeds float32 training up (1.3-2x for MC-CNN fast, 11x11 patches).
     """
 
     monitor = "val/bad"
@@ -78,10 +108,33 @@ class MatchingCostTask(StereoTask):
         num_logged_images: int = 2,
         skip_loss_above: float = 100.0,
         lambda_weight_decay: bool = True,
+        init_weights: str | None = None,
+        val_pipeline: str | None = None,
+        val_pipeline_variant: PresetVariant = "ours",
+        val_pipeline_thresholds: Sequence[float] = (1.0, 2.0, 3.0, 4.0),
+        precision: TrainingPrecision = "auto",
+        channels_last: bool | None = None,
     ) -> None:
         super().__init__(num_logged_images=num_logged_images)
         self.save_plain_hyperparameters()
         self.network = network
+        self.init_weights = _check_init_weights(init_weights)
+        # Held in a tuple, not registered as a submodule: the pipeline is configuration, not checkpointed state.
+        self._val_pipeline: tuple[StereoPipeline, ...] = ()
+        if val_pipeline is not None:
+            self._val_pipeline = (StereoPipeline.preset(canonical_preset_name(val_pipeline), val_pipeline_variant),)
+        self.pipeline_thresholds = [float(t) for t in val_pipeline_thresholds]
+        self.pipeline_metrics = nn.ModuleDict({
+            mask: MetricCollection({threshold_key(t): BadPixelRate(threshold=t) for t in self.pipeline_thresholds},
+                                   prefix="val/pipeline_", postfix="" if mask == "all" else f"_{mask}",
+                                   compute_groups=False)
+            for mask in MASKS
+        } if self._val_pipeline else {})
+        resolve_training_precision(precision, "cpu")  # checks the name now; the device is known at fit start
+        self.precision_choice = precision
+        self.channels_last_choice = channels_last
+        self._bf16 = False
+        self._channels_last = False
         self.loss = loss
         self.optimizer_factory = optimizer
         self.scheduler_factory = lr_scheduler
@@ -91,6 +144,39 @@ class MatchingCostTask(StereoTask):
         metrics["epe"] = EndPointError()
         self.configure_metrics(metrics)
 
+    @property
+    def val_pipeline(self) -> StereoPipeline | None:
+        """The post-processing chain of ``val_pipeline`` (``None``: winner-takes-all validation only)."""
+        return self._val_pipeline[0] if self._val_pipeline else None
+
+    @property
+    def bf16(self) -> bool:
+        """Whether training and validation run in bfloat16 autocast (resolved from ``precision`` at fit start)."""
+        return self._bf16
+
+    # ------------------------------------------------------------------ set-up
+    def setup(self, stage: str) -> None:
+        """Load ``init_weights`` when ``fit`` starts from scratch and resolve the training precision."""
+        if stage == "fit" and self.init_weights is not None and not self._resuming():
+            load_init_weights(self.network, self.init_weights)
+        self._bf16 = resolve_training_precision(self.precision_choice, self.device)
+
+    def _resuming(self) -> bool:
+        trainer = self._trainer
+        return trainer is not None and getattr(trainer, "ckpt_path", None) is not None
+
+    def on_fit_start(self) -> None:
+        """Channels-last weights for bfloat16 training (the precision is resolved on the training device)."""
+        self._bf16 = resolve_training_precision(self.precision_choice, self.device)
+        choice = self.channels_last_choice
+        self._channels_last = self._bf16 if choice is None else bool(choice)
+        if self._channels_last:
+            apply_channels_last(self.network)
+
+    def on_validation_start(self) -> None:
+        """Resolve the precision on the validation device (also for ``validate`` without ``fit``)."""
+        self._bf16 = resolve_training_precision(self.precision_choice, self.device)
+
     # ------------------------------------------------------------------ training
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor | None:
         """One step on a batch of (left, positive, negative) patches."""
@@ -98,7 +184,13 @@ class MatchingCostTask(StereoTask):
         b = left.shape[0]
         # One forward pass over both pairs: the description net sees each left patch twice, which is cheaper than
         # two passes with half-size batches on every device we measured.
-        out = self.network(torch.cat([left, left]), torch.cat([pos, neg]))
+        lefts, rights = torch.cat([left, left]), torch.cat([pos, neg])
+        if self._channels_last:
+            lefts = lefts.contiguous(memory_format=torch.channels_last)
+            rights = rights.contiguous(memory_format=torch.channels_last)
+        with autocast_context(self.device, self._bf16):
+            out = self.network(lefts, rights)
+        out = {k: v.float() for k, v in out.items()}
         out_pos = {k: v[:b] for k, v in out.items()}
         out_neg = {k: v[b:] for k, v in out.items()}
         terms = self.loss(out_pos, out_neg)
@@ -140,7 +232,8 @@ class MatchingCostTask(StereoTask):
             ``(disp, cost_left)``: ``(B, 1, H, W)`` disparity and the ``(B, D, H, W)`` left cost volume.
         """
         cost_left, _ = self.network.cost_volume(
-            normalize_image(left), normalize_image(right), max_disp, chunk=self.hparams["val_chunk"]
+            normalize_image(left), normalize_image(right), max_disp, chunk=self.hparams["val_chunk"],
+            dtype=torch.bfloat16 if self._bf16 else None,
         )
         return winner_takes_all(cost_left), cost_left
 
@@ -165,8 +258,29 @@ class MatchingCostTask(StereoTask):
         return {**row, "disp": disp}
 
     def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
-        """Full-image cost volume, WTA and error of one validation pair."""
+        """Full-image cost volume, WTA and error of one validation pair (and the pipeline's, with ``val_pipeline``)."""
         self._score(batch, "val")
+        if self.val_pipeline is not None:
+            self._score_pipeline(batch, self.val_pipeline)
+
+    def _score_pipeline(self, batch: dict[str, Any], pipeline: StereoPipeline) -> dict[str, float]:
+        """Run the whole post-processing chain on one validation pair and update the pipeline metrics."""
+        max_disp = int(torch.as_tensor(batch["max_disp"]).reshape(-1)[0])
+        out = pipeline.run_network(self.network, batch["left"], batch["right"], max_disp,
+                                   chunk=self.hparams["val_chunk"], dtype=torch.bfloat16 if self._bf16 else None)
+        disp, target = out["disp"], batch["disp"]
+        scores: dict[str, float] = {}
+        for mask in MASKS:
+            valid = batch_mask(batch, mask)
+            collection = self.pipeline_metrics[mask]
+            assert isinstance(collection, MetricCollection)
+            collection.update(pred=disp, target=target, valid=valid)
+            for t in self.pipeline_thresholds:
+                rate = bad_pixel_rate_per_image(disp, target, valid, t).mean()
+                scores[f"pipeline_{threshold_key(t)}{'' if mask == 'all' else '_' + mask}"] = 100.0 * float(rate)
+        if self.pair_rows:
+            self.pair_rows[-1].update(scores)
+        return scores
 
     def test_step(self, batch: dict[str, Any], batch_idx: int) -> dict[str, Any]:
         """Score one pair like :meth:`validation_step`: its row (``id``, ``bad``, ``epe``, ``seconds``) and ``disp``."""
@@ -175,6 +289,11 @@ class MatchingCostTask(StereoTask):
     def on_validation_epoch_end(self) -> None:
         """Log the bad-pixel rates (in percent, like the paper's tables) and the end-point error."""
         self.log_stage_metrics("val", prog_bar=("val/bad",))
+        for collection in self.pipeline_metrics.values():
+            assert isinstance(collection, MetricCollection)
+            for name, value in collection.compute().items():
+                self.log(name, 100.0 * value, prog_bar=name == "val/pipeline_bad2", sync_dist=True)
+            collection.reset()
 
     def on_test_epoch_end(self) -> None:
         """Log the test bad-pixel rates and end-point error."""
@@ -194,9 +313,36 @@ class MatchingCostTask(StereoTask):
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
 
 
+def _check_init_weights(source: str | None) -> str | None:
+    """``init_weights`` as given.
+
+    The file is checked when ``fit`` loads it, not here, so that a checkpoint of the fine-tuned task loads without it.
+    """
+    if source is not None and not isinstance(source, str):
+        raise TypeError(f"MatchingCostTask: init_weights must be a checkpoint path or a pretrained name "
+                        f"({', '.join(PRETRAINED_NAMES)}), got {type(source).__name__}")
+    return source
+
+
+def load_init_weights(network: MatchingNetwork, source: str) -> MatchingNetwork:
+    """Fill ``network`` with the weights of a pretrained name or a ``MatchingCostTask`` checkpoint (in place).
+
+    Raises:
+        FileNotFoundError: a checkpoint path that does not exist.
+        ValueError: weights that do not fit ``network`` (the message lists the mismatches).
+    """
+    owner = "MatchingCostTask.init_weights"
+    if source in PRETRAINED_NAMES:
+        return build_network(network, pretrained=source, owner=owner)  # type: ignore[arg-type]
+    if not Path(source).expanduser().is_file():
+        raise FileNotFoundError(f"{owner}: {source!r} is neither a pretrained name ({', '.join(PRETRAINED_NAMES)}) "
+                                "nor an existing MatchingCostTask checkpoint")
+    return build_network(network, checkpoint=source, owner=owner)
+
+
 def count_parameters(module: nn.Module) -> int:
     """Number of trainable parameters (used in logs and the benchmark)."""
     return sum(p.numel() for p in module.parameters() if p.requires_grad)
 
 
-__all__ = ["MatchingCostTask", "count_parameters"]
+__all__ = ["MatchingCostTask", "count_parameters", "load_init_weights"]

@@ -18,6 +18,8 @@ classes' arguments (``--data.root``, ``--data.channels``, ...).
 
 from __future__ import annotations
 
+import warnings
+from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 from torch.utils.data import Dataset
@@ -29,6 +31,7 @@ from stereo_lightning.data.datasets.kitti import KITTI_NUM_VAL
 from stereo_lightning.data.pairs import DatasetPairDataModule
 
 __all__ = [
+    "MIDDLEBURY_YEARS",
     "ETH3DPairDataModule",
     "ETH3DPatchDataModule",
     "Kitti2012PairDataModule",
@@ -42,6 +45,7 @@ __all__ = [
     "Middlebury2014PatchDataModule",
     "MiddleburyLegacyPairDataModule",
     "MiddleburyLegacyPatchDataModule",
+    "MiddleburyPatchDataModule",
     "SyntheticPatchDataModule",
 ]
 
@@ -50,6 +54,8 @@ KITTI_AUGMENTATION = PatchAugmentation.kitti()
 MIDDLEBURY_AUGMENTATION = PatchAugmentation.middlebury()
 
 Year = Literal[2001, 2003, 2005, 2006]
+#: The Middlebury years with ground truth that :class:`MiddleburyPatchDataModule` reads.
+MIDDLEBURY_YEARS: tuple[int, ...] = (2001, 2003, 2005, 2006, 2014)
 
 
 # -------------------------------------------------------------------------------- dataset options (shared)
@@ -273,6 +279,151 @@ class ManifestPatchDataModule(_MiddleburyPatchDataModule):
     def dataset_kwargs(self) -> dict[str, Any]:
         """``include`` and ``exclude``."""
         return {"include": self.include, "exclude": self.exclude}
+
+
+class MiddleburyPatchDataModule(_MiddleburyPatchDataModule):
+    """Patch training on every Middlebury scene with ground truth, 2001-2014 (Shaked & Wolf 2017, §6.1).
+
+    The λ-ResMatch / MC-CNN recipe: the 2014 scenes (imperfect calibration, half size, every ambient lighting and
+    exposure, so that the ``d_exp`` / ``d_light`` augmentation of the right view has other images to draw from)
+    and the 2001, 2003, 2005 and 2006 scenes train; validation is the first ``val_scenes`` 2014 scenes in sorted
+    order with the right image ``im1``, plus scene ``val_variant_scene`` (1-based) again with ``im1E`` (other
+    exposure) and ``im1L`` (other lighting). The validation scenes are not trained on. MiddEval3 is left out: its
+    training pairs are 2014 / 2005 / 2006 scenes already here (``MiddEval3PatchDataModule`` trains on it alone).
+
+    Args:
+        root: the folder holding one sub-folder per year (``years``).
+        years: which years to read (a subset of 2001, 2003, 2005, 2006, 2014).
+        calibration: the 2014 rectification, ``imperfect`` (the reference's) or ``perfect``.
+        lightings: train on the 2014 ambient lightings and exposures (``False``: ``im0`` / ``im1`` only).
+        val_scenes: how many 2014 scenes (the first ones, sorted) validate.
+        val_variant_scene: the 1-based validation scene also validated with ``im1E`` and ``im1L`` (``None``: none).
+        augmentation: the Middlebury preset by default.
+        **kwargs: the :class:`~stereo_lightning.data.datamodules.patch.PatchDataModule` arguments (the split is
+            fixed by ``val_scenes``: no ``train_ids`` / ``val_ids``).
+
+    Layout::
+
+        root/
+          2014/<Scene>-imperfect/           im0.png im1.png im1E.png im1L.png disp0.pfm disp1.pfm calib.txt ambient/
+          2001/<scene>/                     as MiddleburyLegacyDataset, year 2001 (sawtooth, tsukuba, ...)
+          2003/<scene>/                     conesH, teddyH, ...
+          2005/<Scene>/                     half size: view1.png view5.png disp1.png disp5.png
+          2006/<Scene>/                     half size
+    """
+
+    dataset_class: ClassVar[type[Dataset[Any]] | None] = None
+    dataset_name: ClassVar[str] = "middlebury"
+
+    def __init__(
+        self,
+        root: str,
+        *,
+        years: list[int] | None = None,
+        calibration: Literal["imperfect", "perfect"] = "imperfect",
+        lightings: bool = True,
+        val_scenes: int = 10,
+        val_variant_scene: int | None = 5,
+        **kwargs: Any,
+    ) -> None:
+        chosen = list(MIDDLEBURY_YEARS) if years is None else [int(y) for y in years]
+        bad = [y for y in chosen if y not in MIDDLEBURY_YEARS]
+        if bad or not chosen or len(set(chosen)) != len(chosen):
+            raise ValueError(f"MiddleburyPatchDataModule: years must be distinct values of {list(MIDDLEBURY_YEARS)}, "
+                             f"got {years}")
+        for name in ("train_ids", "val_ids"):
+            if kwargs.get(name) is not None:
+                raise ValueError(f"MiddleburyPatchDataModule: the split is fixed (2014 scenes 1-val_scenes validate); "
+                                 f"{name} is not an option here (use val_scenes / val_variant_scene)")
+        if int(val_scenes) < 0:
+            raise ValueError(f"MiddleburyPatchDataModule: val_scenes must be >= 0, got {val_scenes}")
+        if val_variant_scene is not None and not 1 <= int(val_variant_scene) <= int(val_scenes):
+            raise ValueError(f"MiddleburyPatchDataModule: val_variant_scene must be in 1..val_scenes ({val_scenes}) "
+                             f"or null, got {val_variant_scene}")
+        self.years, self.calibration, self.lightings = chosen, calibration, bool(lightings)
+        self.val_scenes = int(val_scenes)
+        self.val_variant_scene = None if val_variant_scene is None else int(val_variant_scene)
+        super().__init__(root, **kwargs)
+
+    def year_root(self, year: int) -> Path:
+        """The folder of one year's scenes (``<root>/<year>``).
+
+        Raises:
+            FileNotFoundError: the folder does not exist (the message names it and the ``years`` option).
+        """
+        assert self.root is not None
+        folder = Path(self.root) / str(year)
+        if not folder.is_dir():
+            raise FileNotFoundError(f"MiddleburyPatchDataModule: {folder} not found (the {year} scenes); "
+                                    f"leave {year} out of --data.years if you do not have it")
+        return folder
+
+    def _common(self) -> dict[str, Any]:
+        return {"channels": self.channels, "val_fraction": self.val_fraction, "split_seed": self.split_seed}
+
+    def _mb2014(self, variant: str, ids: list[str] | None = None) -> Dataset[Any]:
+        return datasets.Middlebury2014Dataset(self.year_root(2014), split="all", ids=ids, variant=variant,
+                                              calibration=self.calibration, **self._common())
+
+    def scene_split(self) -> tuple[list[str], list[str]]:
+        """The 2014 ``(training, validation)`` scene names (validation: the first ``val_scenes`` in sorted order)."""
+        if 2014 not in self.years:
+            return [], []
+        scenes = sorted(str(i) for i in self._mb2014("default").ids)  # type: ignore[attr-defined]
+        if self.val_scenes > len(scenes) or (self.val_variant_scene or 0) > len(scenes):
+            raise ValueError(f"MiddleburyPatchDataModule: val_scenes={self.val_scenes} (val_variant_scene="
+                             f"{self.val_variant_scene}) but {self.year_root(2014)} holds {len(scenes)} scenes")
+        return scenes[self.val_scenes:], scenes[: self.val_scenes]
+
+    def split_datasets(self) -> tuple[Dataset[Any], Dataset[Any]]:
+        """The 2014 training scenes and the validation pairs (created once)."""
+        if self._splits is None:
+            train_scenes, val_scenes = self.scene_split()
+            val_ids = list(val_scenes)
+            if val_scenes and self.val_variant_scene is not None:
+                scene = val_scenes[self.val_variant_scene - 1]
+                val_ids += [f"{scene}_E", f"{scene}_L"]
+            train = self._mb2014("lightings" if self.lightings else "default", train_scenes) if train_scenes else None
+            val = self._mb2014("all", val_ids) if val_ids else None
+            if val is None:
+                warnings.warn("MiddleburyPatchDataModule: no 2014 validation scene (val_scenes 0 or no 2014): no "
+                              "validation pairs", stacklevel=2)
+            self._splits = (train if train is not None else _EmptyPairs(), val if val is not None else _EmptyPairs())
+        return self._splits
+
+    def train_datasets(self) -> list[Dataset[Any]]:
+        """The 2014 training scenes, then every scene of the other years, then the extra manifests."""
+        if self._train_sets is None:
+            train, _ = self.split_datasets()
+            main = [train] if len(train) else []  # type: ignore[arg-type]
+            legacy: list[Dataset[Any]] = [
+                datasets.MiddleburyLegacyDataset(self.year_root(year), year, split="all",  # type: ignore[arg-type]
+                                                 **self._common())
+                for year in self.years if year != 2014
+            ]
+            val_ids = set(self.val_ids) if len(self.split_datasets()[1]) else set()  # type: ignore[arg-type]
+            sets = [*main, *legacy, *self._extra_datasets(val_ids)]
+            if not sets:
+                raise ValueError(f"MiddleburyPatchDataModule: no training scene under {self.root} (years "
+                                 f"{self.years}, val_scenes {self.val_scenes})")
+            self._train_sets = sets
+        return self._train_sets
+
+    def train_crops(self) -> list[int | None]:
+        """No bottom crop on Middlebury."""
+        return [None] * len(self.train_datasets())
+
+
+class _EmptyPairs(Dataset[Any]):
+    """No pair (a split side without scenes)."""
+
+    ids: ClassVar[list[str]] = []
+
+    def __len__(self) -> int:
+        return 0
+
+    def __getitem__(self, index: int) -> Any:
+        raise IndexError(index)
 
 
 class SyntheticPatchDataModule(PatchDataModule):
