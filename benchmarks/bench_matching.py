@@ -58,35 +58,69 @@ def _peak_rss_gb() -> float:
 
 
 # ---------------------------------------------------------------------------------------------- workers
-def _worker_train(arch: str, in_channels: int, batch: int, steps: int) -> dict[str, Any]:
+TRAIN_VARIANTS = ("fp32", "fp32_cl", "bf16_cl")
+
+
+def _worker_train(arch: str, in_channels: int, batch: int, steps: int, variant: str = "fp32") -> dict[str, Any]:
+    """Training step throughput of one architecture in one variant (``fp32``, ``fp32_cl``, ``bf16_cl``).
+
+    ``_cl``: channels-last weights and patches; ``bf16``: bfloat16 autocast (as ``MatchingCostTask(precision=
+    "bf16")``). Also counts the step's floating-point operations (``torch.utils.flop_counter``) and measures the
+    machine's rate on one large 3x3 convolution in the same variant, so the step's efficiency can be read against it.
+    """
     import torch
+    from torch.utils.flop_counter import FlopCounterMode
 
     from stereo_lightning.losses import BCELoss, HingeLoss, HybridLoss
 
     torch.manual_seed(0)
+    channels_last, bf16 = variant.endswith("_cl"), variant.startswith("bf16")
     net = _build(arch, in_channels).train()
+    if channels_last:
+        net = net.to(memory_format=torch.channels_last)
     loss_fn = {"fast": HingeLoss(), "accurate": BCELoss(), "hybrid": HybridLoss()}[net.kind]
     opt = torch.optim.SGD(net.parameters(), lr=1e-3, momentum=0.9)
     p, half = net.patch_size, batch // 2
-    left, pos, neg = (torch.randn(half, in_channels, p, p) for _ in range(3))
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    left, pos, neg = (torch.randn(half, in_channels, p, p).contiguous(memory_format=fmt) for _ in range(3))
 
     def step() -> None:
-        out_pos, out_neg = net.forward_triplet(left, pos, neg)
-        loss = loss_fn(out_pos, out_neg)["loss"]
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            out_pos, out_neg = net.forward_triplet(left, pos, neg)
+        loss = loss_fn({k: v.float() for k, v in out_pos.items()}, {k: v.float() for k, v in out_neg.items()})["loss"]
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
 
-    for _ in range(3):
+    with FlopCounterMode(display=False) as counter:
         step()
-    best = float("inf")
+    step_flop = counter.get_total_flops()
+    for _ in range(2):
+        step()
+    best, best_cpu = float("inf"), float("inf")
     for _ in range(3):  # best of three rounds: other processes on the machine only ever slow a round down
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         for _ in range(steps):
             step()
         best = min(best, time.perf_counter() - start)
+        best_cpu = min(best_cpu, time.process_time() - cpu)
+    # The machine's convolution rate: one 3x3 convolution, 112 -> 112 maps on 64 x 32 x 32 inputs, same variant.
+    x = torch.randn(64, 112, 32, 32).contiguous(memory_format=fmt)
+    w = torch.randn(112, 112, 3, 3).contiguous(memory_format=fmt)
+    conv_flop = 2 * 64 * 30 * 30 * 112 * 112 * 9
+    conv_best = float("inf")
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        torch.nn.functional.conv2d(x, w)
+        for _ in range(3):
+            start = time.perf_counter()
+            torch.nn.functional.conv2d(x, w)
+            conv_best = min(conv_best, time.perf_counter() - start)
     return {
         "pairs_per_s": 2 * half * steps / best,
+        "pairs_per_cpu_s": 2 * half * steps / best_cpu,
+        "step_gflop": step_flop / 1e9,
+        "step_gflops": step_flop * steps / best / 1e9,
+        "conv_gflops": conv_flop / conv_best / 1e9,
         "params": sum(q.numel() for q in net.parameters()),
         "patch": p,
     }
@@ -227,6 +261,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--subset-disp", type=int, default=16, help="disparities timed for extrapolation")
     parser.add_argument("--accurate-full", action="store_true", help="time accurate/hybrid volumes in full")
     parser.add_argument("--no-train", action="store_true", help="skip the training throughput")
+    parser.add_argument("--train-variants", default="fp32,fp32_cl",
+                        help=f"comma-separated subset of {','.join(TRAIN_VARIANTS)} for the training table "
+                             "(_cl: channels-last; bf16: bfloat16 autocast, fast only on CPUs with AVX-512-BF16 / AMX)")
     parser.add_argument("--no-volume", action="store_true", help="skip the full-image measurements")
     parser.add_argument("--quick", action="store_true", help="tiny smoke run (64x128, D=16, few steps)")
     parser.add_argument(
@@ -273,14 +310,18 @@ def main(argv: list[str] | None = None) -> None:
     print("| arch | params | patch | train pairs/s (fp32) | dtype | descriptors, 2 images: wall / CPU (s) "
           "| cost volume, 2 views: wall / CPU (s) | peak RSS (GB) | idle RSS (GB) | note |")
     print("|---|---|---|---|---|---|---|---|---|---|")
+    variants = [v.strip() for v in args.train_variants.split(",") if v.strip()]
+    for v in variants:
+        if v not in TRAIN_VARIANTS:
+            parser.error(f"--train-variants: unknown variant {v!r} (choose from {', '.join(TRAIN_VARIANTS)})")
+    trains: dict[str, dict[str, dict[str, Any]]] = {}
     for arch in archs:
         train = None
         if not args.no_train:
-            train = _run_worker(
-                "train",
-                {"arch": arch, "in_channels": args.in_channels, "batch": args.batch, "steps": args.train_steps},
-                env,
-            )
+            trains[arch] = {v: _run_worker("train", {"arch": arch, "in_channels": args.in_channels,
+                                                     "batch": args.batch, "steps": args.train_steps,
+                                                     "variant": v}, env) for v in variants}
+            train = trains[arch][variants[0]] if variants else None
         rows = [] if args.no_volume else [(d, _volume_row(args, arch, d, env)) for d in dtypes]
         head = (
             f"| {arch} | {train['params'] / 1e6:.2f} M | {train['patch']} | {train['pairs_per_s']:.0f} "
@@ -297,6 +338,17 @@ def main(argv: list[str] | None = None) -> None:
                 f"| {r['baseline_gb']:.2f} | {r['note']} |",
                 flush=True,
             )
+    if trains:
+        print("\nTraining step (forward + backward + SGD, batch of pairs) against the machine's convolution rate "
+              "(one 3x3 convolution 112 -> 112 maps, 64 x 32 x 32, same variant):\n")
+        print("| arch | variant | pairs/s | pairs per CPU-s | GFLOP / step | step GFLOP/s | conv GFLOP/s "
+              "| step / conv |")
+        print("|---|---|---:|---:|---:|---:|---:|---:|")
+        for arch, by_variant in trains.items():
+            for v, t in by_variant.items():
+                ratio = t["step_gflops"] / t["conv_gflops"]
+                print(f"| {arch} | {v} | {t['pairs_per_s']:.0f} | {t['pairs_per_cpu_s']:.0f} | {t['step_gflop']:.2f} "
+                      f"| {t['step_gflops']:.1f} | {t['conv_gflops']:.1f} | {ratio:.2f} |")
     print(f"\nload average at end {os.getloadavg()[0]:.2f} (other processes on the machine inflate the times)")
 
 

@@ -1,4 +1,7 @@
 # MC-CNN accurate baseline on Middlebury (5 convs x 112, 3 FC x 384, BCE; MC-CNN uses neg_high 18 here).
+# Training: the Middlebury 2001-2014 scenes with ground truth (2014 at half size with every ambient lighting and
+# exposure, so d_exp / d_light apply); validation: the 2014 scenes 1-10 in sorted order (im1) plus scene 5 with
+# im1E and im1L, bad-1 px on all GT pixels (the half-size proxy of bad-2). --data.years [2014] etc. reads fewer years.
 # Values: PIPELINE_SPEC.md (resmatch / MC-CNN reference code); train with
 #   stereo-lightning fit --config configs/mccnn_acrt_middlebury.yaml --data.root <dataset root>
 seed_everything: 42
@@ -33,10 +36,9 @@ model:
     val_threshold: 1.0
     val_mask: all
 data:
-  class_path: stereo_lightning.data.MiddEval3PatchDataModule   # whole images, the Middlebury augmentation preset
+  class_path: stereo_lightning.data.MiddleburyPatchDataModule   # whole images, the Middlebury augmentation preset
   init_args:
-    root: data/MiddEval3       # the folder holding trainingH/ (override with --data.root)
-    resolution: H
+    root: data/middlebury      # the folder holding 2001/ 2003/ 2005/ 2006/ 2014/ (override with --data.root)
     channels: 1
     augmentation:
       neg_high: 18.0           # MC-CNN accurate; the other fields keep the Middlebury preset (neg_high 6)

@@ -1,4 +1,7 @@
-# λ-ResMatch hybrid on Middlebury (MiddEval3 half size); validation = bad-1 px on all GT pixels (half-size proxy of bad-2).
+# λ-ResMatch hybrid on Middlebury, colour input (RGB, as the paper's colour table).
+# Training: the Middlebury 2001-2014 scenes with ground truth (2014 at half size with every ambient lighting and
+# exposure, so d_exp / d_light apply); validation: the 2014 scenes 1-10 in sorted order (im1) plus scene 5 with
+# im1E and im1L, bad-1 px on all GT pixels (the half-size proxy of bad-2). --data.years [2014] etc. reads fewer years.
 # Values: PIPELINE_SPEC.md (resmatch / MC-CNN reference code); train with
 #   stereo-lightning fit --config configs/middlebury_mcnn.yaml --data.root <dataset root>
 seed_everything: 6
@@ -21,7 +24,7 @@ model:
   init_args:
     network:
       class_path: stereo_lightning.models.ResMatchHybrid
-      init_args: {in_channels: 1, fc_layers: 4}   # Middlebury: one decision layer fewer than KITTI
+      init_args: {in_channels: 3, fc_layers: 4}   # Middlebury: one decision layer fewer than KITTI
     loss:
       class_path: stereo_lightning.losses.HybridLoss
       init_args: {alpha: 0.8, margin: 0.2}
@@ -34,10 +37,9 @@ model:
     val_threshold: 1.0
     val_mask: all
 data:
-  class_path: stereo_lightning.data.MiddEval3PatchDataModule   # whole images, the Middlebury augmentation preset
+  class_path: stereo_lightning.data.MiddleburyPatchDataModule   # whole images, the Middlebury augmentation preset
   init_args:
-    root: data/MiddEval3       # the folder holding trainingH/ (override with --data.root)
-    resolution: H
-    channels: 1
+    root: data/middlebury      # the folder holding 2001/ 2003/ 2005/ 2006/ 2014/ (override with --data.root)
+    channels: 3
     batch_size: 64
     num_workers: 2

@@ -26,6 +26,7 @@ TREES = {
     "middeval3": fixtures.make_middeval3_tree,
     "eth3d": fixtures.make_eth3d_tree,
     "manifest": fixtures.make_manifest,
+    "middlebury": fixtures.make_middlebury_tree,
 }
 
 
@@ -33,7 +34,10 @@ def test_every_config_is_listed() -> None:
     assert len(CONFIGS) >= 8
     names = {c.name for c in CONFIGS}
     for required in ("kitti15_mcnn.yaml", "kitti12_mcnn.yaml", "middlebury_mcnn.yaml", "quickstart.yaml",
-                     "mccnn_fast_kitti2015.yaml", "mccnn_acrt_kitti2015.yaml", "resmatch_fast_kitti2015.yaml"):
+                     "mccnn_fast_kitti2015.yaml", "mccnn_acrt_kitti2015.yaml", "resmatch_fast_kitti2015.yaml",
+                     "mccnn_acrt_kitti2012.yaml", "resmatch_fast_kitti2012.yaml", "resmatch_fast_middlebury.yaml",
+                     "resmatch_acrt_kitti2015.yaml", "resmatch_hybrid_middeval3.yaml",
+                     "mccnn_fast_realdata_finetune.yaml"):
         assert required in names
 
 
@@ -50,9 +54,13 @@ def test_config_fast_dev_run(config: Path, tmp_path: Path, monkeypatch: pytest.M
     if name in TREES:
         root = TREES[name](tmp_path / name)
         args.append(f"--data.root={root}")
-        # The fixture trees hold 3-4 pairs: validate on one, train on the others.
-        ids = sorted(fixtures_ids(name, root))
-        args += [f"--data.val_ids={json.dumps(ids[:1])}", f"--data.train_ids={json.dumps(ids[1:])}"]
+        if name == "middlebury":  # a fixed split: 2014 scene 1 (also with im1E / im1L) validates
+            args += ["--data.val_scenes=1", "--data.val_variant_scene=1"]
+        else:  # The fixture trees hold 3-4 pairs: validate on one, train on the others.
+            ids = sorted(i for i in fixtures_ids(name, root) if not i.startswith("nogt"))  # patches need GT
+            args += [f"--data.val_ids={json.dumps(ids[:1])}", f"--data.train_ids={json.dumps(ids[1:])}"]
+        if spec["model"]["init_args"].get("init_weights") in ("mccnn_fast_mb", "mccnn_acrt_mb"):
+            pytest.importorskip("mc_cnn", reason="pretrained weights: `pip install --no-deps mccnn==1.4.1`")
     cli = main(args)
     assert cli.trainer.state.finished
     assert "val/bad" in cli.trainer.callback_metrics
@@ -108,13 +116,50 @@ def test_print_config_shows_no_pipeline_options(config: Path, capsys: pytest.Cap
 
 def test_middlebury_configs_share_the_preset() -> None:
     """The Middlebury augmentation is the data module's default, not a block copied into each config."""
-    from stereo_lightning.data import MiddEval3PatchDataModule, PatchAugmentation
+    from stereo_lightning.data import MiddEval3PatchDataModule, MiddleburyPatchDataModule, PatchAugmentation
 
-    for name in ("middlebury_mcnn.yaml", "mccnn_fast_middlebury.yaml", "mccnn_acrt_middlebury.yaml"):
+    for name in ("middlebury_mcnn.yaml", "mccnn_fast_middlebury.yaml", "mccnn_acrt_middlebury.yaml",
+                 "resmatch_fast_middlebury.yaml", "resmatch_hybrid_middeval3.yaml"):
         data = yaml.safe_load((CONFIG_DIR / name).read_text())["data"]
-        assert data["class_path"].endswith("MiddEval3PatchDataModule")
+        assert data["class_path"].endswith(("MiddleburyPatchDataModule", "MiddEval3PatchDataModule"))
         assert set(data["init_args"].get("augmentation", {})) <= {"neg_high"}
     assert MiddEval3PatchDataModule(root="x").augmentation == PatchAugmentation.middlebury()
+    assert MiddleburyPatchDataModule(root="x").augmentation == PatchAugmentation.middlebury()
+
+
+def test_middlebury_configs_train_on_every_year_in_colour_for_resmatch() -> None:
+    """The paper's Middlebury recipe: 2001-2014 pairs, RGB input for λ-ResMatch; MiddEval3 alone stays available."""
+    for name in ("middlebury_mcnn.yaml", "mccnn_fast_middlebury.yaml", "mccnn_acrt_middlebury.yaml",
+                 "resmatch_fast_middlebury.yaml"):
+        spec = yaml.safe_load((CONFIG_DIR / name).read_text())
+        assert spec["data"]["class_path"].endswith(".MiddleburyPatchDataModule")
+        channels = 3 if "ResMatch" in spec["model"]["init_args"]["network"]["class_path"] else 1
+        assert spec["data"]["init_args"]["channels"] == channels
+        assert spec["model"]["init_args"]["network"]["init_args"]["in_channels"] == channels
+    spec = yaml.safe_load((CONFIG_DIR / "resmatch_hybrid_middeval3.yaml").read_text())
+    assert spec["data"]["class_path"].endswith(".MiddEval3PatchDataModule")
+    assert spec["data"]["init_args"]["channels"] == 3
+
+
+TABLE3_SHORTCUTS = {  # Shaked & Wolf (CVPR 2017) Table 3 rows expressible by the shortcut options
+    "resmatch_acrt_kitti2015.yaml": ("lambda", "lambda"),
+    "resmatch_acrt_kitti2015_inner_a_outer_a.yaml": ("identity", "identity"),
+    "resmatch_acrt_kitti2015_inner_lambda_outer_a.yaml": ("lambda", "identity"),
+    "resmatch_acrt_kitti2015_inner_a_outer_lambda.yaml": ("identity", "lambda"),
+    "resmatch_acrt_kitti2015_resnet_a.yaml": ("identity", "none"),
+    "resmatch_acrt_kitti2015_resnet_lambda.yaml": ("lambda", "none"),
+    "resmatch_acrt_kitti2015_ror_a_c.yaml": ("identity", "conv"),
+    "resmatch_acrt_kitti2015_ror_lambda_lambdac.yaml": ("lambda", "conv_lambda"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(TABLE3_SHORTCUTS))
+def test_table3_configs(name: str) -> None:
+    spec = yaml.safe_load((CONFIG_DIR / name).read_text())
+    network = spec["model"]["init_args"]["network"]
+    assert network["class_path"].endswith(".ResMatchAccurate")
+    assert (network["init_args"]["inner_shortcut"], network["init_args"]["outer_shortcut"]) == TABLE3_SHORTCUTS[name]
+    assert spec["model"]["init_args"]["loss"]["class_path"].endswith(".BCELoss")  # no hybrid loss
 
 
 def fixtures_ids(name: str, root: Path) -> list[str]:
