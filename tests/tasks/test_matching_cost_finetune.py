@@ -37,7 +37,7 @@ def test_init_weights_from_a_checkpoint_are_loaded_at_fit_start(tmp_path: Path) 
 
 def test_init_weights_errors_name_the_source(tmp_path: Path) -> None:
     task = MatchingCostTask(_net(0), HingeLoss(), init_weights=str(tmp_path / "missing.ckpt"))
-    with pytest.raises(FileNotFoundError, match="missing.ckpt"):
+    with pytest.raises(FileNotFoundError, match=r"missing\.ckpt"):
         task.setup("fit")
     other = MCCNNFast(in_channels=1, num_layers=5, num_features=8)
     path = tmp_path / "other.pt"
