@@ -67,7 +67,7 @@ from stereo_lightning.checks import (
 from stereo_lightning.postprocess import native
 from stereo_lightning.types import TensorOptions
 
-__all__ = ["SemiGlobalMatching", "semi_global_matching"]
+__all__ = ["SemiGlobalMatching", "image_roles", "penalty_constants", "semi_global_matching"]
 
 #: Gradient assigned to ``D2`` when the matching pixel (or its predecessor on the path) is outside the image.
 OUT_OF_BOUNDS_GRADIENT = 10.0
@@ -211,6 +211,32 @@ def _scan_pair(cost_v: Tensor, out_v: Tensor, pens: _Penalties, k_lo: Tensor | f
         outs[bwd].add_(prev_b, alpha=0.25)
 
 
+def penalty_constants(penalty_p1: float, penalty_p2: float, q1: float, q2: float, alpha1: float,
+                      p2_convention: P2Convention, fn: str) -> tuple[float, float]:
+    """Check the penalties and return ``(P2, P1 / P2)``: the absolute large penalty and the ratio of the small one.
+
+    Raises:
+        ValueError: a bad ``p2_convention``, non-positive divisors or penalties.
+    """
+    check_choice(p2_convention, P2_CONVENTIONS, "p2_convention", fn)
+    for name, value in (("q1", q1), ("q2", q2), ("alpha1", alpha1)):
+        if not value > 0:
+            raise ValueError(f"{fn}: {name} must be > 0, got {value!r}")
+    if not penalty_p1 >= 0:
+        raise ValueError(f"{fn}: penalty_p1 must be >= 0, got {penalty_p1!r}")
+    p2 = float(penalty_p2) if p2_convention == "kernel" else float(penalty_p1) * float(penalty_p2)
+    if not p2 > 0:
+        raise ValueError(f"{fn}: the large penalty P2 must be > 0, got {p2!r} (penalty_p2={penalty_p2!r})")
+    return p2, float(penalty_p1) / p2  # P1 and P2 share the divisor, so P1 = ratio * P2
+
+
+def image_roles(image_left: Tensor, image_right: Tensor, direction: int, swap_right_roles: bool) -> tuple[Tensor, Tensor]:
+    """``(ref, other)``: the images of ``D1`` and ``D2`` for the view of ``direction`` (module docstring)."""
+    if swap_right_roles and direction == 1:
+        return image_right, image_left
+    return image_left, image_right
+
+
 def semi_global_matching(
     cost: Tensor,
     image_left: Tensor,
@@ -266,23 +292,10 @@ def semi_global_matching(
                              f"(B, D, H, W) = {tuple(cost.shape)}, got {tuple(img.shape)}")
         if img.device != cost.device:
             raise ValueError(f"{fn}: {name} is on {img.device} but cost is on {cost.device}")
-    check_choice(p2_convention, P2_CONVENTIONS, "p2_convention", fn)
     run_native = native.use_native(backend, cost, fn)
-    for name, value in (("q1", q1), ("q2", q2), ("alpha1", alpha1)):
-        if not value > 0:
-            raise ValueError(f"{fn}: {name} must be > 0, got {value!r}")
-    if not penalty_p1 >= 0:
-        raise ValueError(f"{fn}: penalty_p1 must be >= 0, got {penalty_p1!r}")
-    p2 = float(penalty_p2) if p2_convention == "kernel" else float(penalty_p1) * float(penalty_p2)
-    if not p2 > 0:
-        raise ValueError(f"{fn}: the large penalty P2 must be > 0, got {p2!r} (penalty_p2={penalty_p2!r})")
-    ratio = float(penalty_p1) / p2  # P1 and P2 share the divisor, so P1 = ratio * P2
+    p2, ratio = penalty_constants(penalty_p1, penalty_p2, q1, q2, alpha1, p2_convention, fn)
     tau = float(tau_so)
-
-    if swap_right_roles and direction == 1:
-        ref, other = image_right, image_left
-    else:
-        ref, other = image_left, image_right
+    ref, other = image_roles(image_left, image_right, direction, swap_right_roles)
     if run_native:
         return native.sgm4(cost, ref, other, direction, p2, ratio, q1, q2, alpha1, tau)
     ref = ref.float() if ref.dtype in (torch.float16, torch.bfloat16) else ref

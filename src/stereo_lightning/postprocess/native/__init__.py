@@ -27,9 +27,18 @@ from torch import Tensor
 
 from stereo_lightning.checks import BACKENDS, check_choice
 
-__all__ = ["NativeUnavailableError", "available", "cbca", "cbca_arms", "sgm4", "unavailable_reason", "use_native"]
+__all__ = [
+    "NativeUnavailableError",
+    "available",
+    "cbca",
+    "cbca_arms",
+    "sgm4",
+    "sgm4_one_volume",
+    "unavailable_reason",
+    "use_native",
+]
 
-_SOURCES = ("sgm.c", "cbca.c")
+_SOURCES = ("sgm.c", "sgm_one_volume.c", "cbca.c")
 _FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
 
 _lock = threading.Lock()
@@ -103,6 +112,8 @@ def _load() -> ctypes.CDLL | None:
         f, i, p = ctypes.c_float, ctypes.c_int, ctypes.c_void_p
         lib.sl_sgm4.argtypes = [p, p, p, p, i, i, i, i, i, f, f, f, f, f, f, i]
         lib.sl_sgm4.restype = i
+        lib.sl_sgm4_one_volume.argtypes = [p, p, p, p, p, i, i, i, i, i, i, i, f, f, f, f, f, f, f, i, i, i]
+        lib.sl_sgm4_one_volume.restype = i
         lib.sl_cbca.argtypes = [p, p, p, p, i, i, i, i, i, i]
         lib.sl_cbca.restype = i
         _library = lib
@@ -164,6 +175,39 @@ def sgm4(cost: Tensor, ref: Tensor, other: Tensor, direction: int, p2: float, ra
     if status != 0:
         raise MemoryError("sgm4: could not allocate the per-thread work buffers")
     return out
+
+
+def sgm4_one_volume(cost: Tensor, acc: Tensor, ref: Tensor, other: Tensor, direction: int, border: int,
+                    invalid: float, p2: float, ratio: float, q1: float, q2: float, alpha1: float, tau: float, *,
+                    normalize: bool, write_back: bool) -> Tensor:
+    """Four-path SGM of one view of the raw left volume ``cost``, fused with winner-takes-all.
+
+    ``cost`` and ``acc`` are contiguous ``(B, D, H, W)`` CPU tensors of the same dtype (float32 or float16):
+    ``cost`` the left-reference volume without the border fix, ``acc`` the work volume, which holds the post-SGM
+    volume of the view afterwards when ``write_back`` is set (shifted by its per-pixel minimum with
+    ``normalize``). ``direction`` picks the view (``-1`` left, ``+1`` right, read through the index map of
+    :mod:`~stereo_lightning.postprocess.one_volume`), ``border`` the columns of the border fix, ``invalid`` the
+    cost of the entries without a partner pixel; the penalties are those of :func:`sgm4`. Returns the
+    ``(B, 1, H, W)`` float32 arg-min disparities (first minimum).
+    """
+    lib = _require()
+    if cost.dtype not in (torch.float32, torch.float16) or acc.dtype != cost.dtype or acc.shape != cost.shape:
+        raise ValueError(f"sgm4_one_volume: cost and acc must be float32 or float16 volumes of one shape and dtype, "
+                         f"got {cost.dtype} {tuple(cost.shape)} and {acc.dtype} {tuple(acc.shape)}")
+    if not cost.is_contiguous() or not acc.is_contiguous() or cost.device.type != "cpu":
+        raise ValueError("sgm4_one_volume: cost and acc must be contiguous CPU tensors")
+    ref = ref.to(torch.float32).contiguous()
+    other = other.to(torch.float32).contiguous()
+    batch, num_disp, height, width = cost.shape
+    disp = torch.empty((batch, 1, height, width), dtype=torch.float32)
+    status = lib.sl_sgm4_one_volume(cost.data_ptr(), acc.data_ptr(), disp.data_ptr(), ref.data_ptr(),
+                                    other.data_ptr(), int(cost.dtype == torch.float16), batch, num_disp, height,
+                                    width, int(direction), int(border), float(invalid), float(p2), float(ratio),
+                                    float(q1), float(q2), float(alpha1), float(tau), int(normalize),
+                                    int(write_back), max(1, torch.get_num_threads()))
+    if status != 0:
+        raise MemoryError("sgm4_one_volume: could not allocate the per-thread work buffers")
+    return disp
 
 
 def cbca_arms(arms: Tensor) -> Tensor:

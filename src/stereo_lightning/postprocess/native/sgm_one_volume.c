@@ -1,0 +1,364 @@
+/*
+ * Four-path semi-global matching of either view from the one left-reference volume, fused with the
+ * winner-takes-all selection: the native kernel of stereo_lightning.postprocess.one_volume. Same recursion and
+ * penalties as sgm.c (the rules are in the docstring of stereo_lightning.postprocess.sgm).
+ *
+ * Input: cost, the raw left-reference volume (B, D, H, W) in float32 or float16 storage, with the entries
+ * without a partner pixel already set but *without* the border fix. Both views are read through an index map
+ * that applies the border fix of n = border columns on the fly (MC-CNN fixBorder):
+ *   left view  (direction -1): C_L(d, y, x) = cost(d, y, min(x, W - n - 1))
+ *   right view (direction +1): C_R(d, y, x) = cost(d, y, max(x, n) + d)   (invalid where max(x, n) + d >= W)
+ * since the two views hold the same pair scores (C_R(d, y, x) = C_L(d, y, x + d)).
+ *
+ * Passes: the vertical paths run first, one tile of TILE columns per task, and store 0.25 (L_tb + L_bt) in
+ * acc (same storage type as cost); then one task per image row runs the horizontal paths, adds the row of acc
+ * and writes the arg-min (first minimum) to disp; with write_back it also stores the aggregated row into acc,
+ * which then holds the post-SGM volume of the view. Everything is computed in float32; with normalize each
+ * path (and the stored result) is shifted by its per-pixel minimum over d first, which changes neither the
+ * arg-min nor the parabola of the sub-pixel step but keeps the values near the winner small, where float16
+ * is most precise.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define OUT_OF_BOUNDS_GRADIENT 10.0f
+#define TILE 64
+
+typedef _Float16 half;
+
+typedef struct {
+    float tau, p2, c0, p2_both;
+} penalties;
+
+typedef struct {
+    const void *cost;
+    void *acc;
+    int is_half, n_disp, height, width, direction, border;
+    float invalid;
+} volume_view;
+
+static inline float p2_of(const penalties *pen, float d1, float d2) {
+    float below = d2 < pen->tau ? pen->p2 : pen->c0;
+    float above = d2 > pen->tau ? pen->p2_both : pen->c0;
+    return d1 < pen->tau ? below : (d1 > pen->tau ? above : pen->c0);
+}
+
+/* n contiguous storage values from element index i on, converted to float32. */
+static inline void load_run(float *restrict dst, const void *src, int is_half, size_t i, int n) {
+    if (is_half) {
+        const half *s = (const half *)src + i;
+#pragma omp simd
+        for (int j = 0; j < n; ++j) dst[j] = (float)s[j];
+    } else {
+        memcpy(dst, (const float *)src + i, sizeof(float) * (size_t)n);
+    }
+}
+
+static inline float load_one(const void *src, int is_half, size_t i) {
+    return is_half ? (float)((const half *)src + i)[0] : ((const float *)src)[i];
+}
+
+static inline void store_run(void *dst, int is_half, size_t i, const float *restrict src, int n) {
+    if (is_half) {
+        half *t = (half *)dst + i;
+#pragma omp simd
+        for (int j = 0; j < n; ++j) t[j] = (half)src[j];
+    } else {
+        memcpy((float *)dst + i, src, sizeof(float) * (size_t)n);
+    }
+}
+
+/* Columns x0 .. x0 + nx - 1 of the view's plane d, row y (batch offset base), through the border index map. */
+static void load_view_row(float *restrict dst, const volume_view *v, size_t base, int d, int y, int x0, int nx) {
+    const int w = v->width, n = v->border;
+    const size_t row = base + ((size_t)d * v->height + y) * w;
+    if (v->direction < 0) {
+        int last = w - n - 1; /* columns >= W - n repeat column W - n - 1 */
+        int run = last + 1 - x0;
+        run = run < 0 ? 0 : (run > nx ? nx : run);
+        load_run(dst, v->cost, v->is_half, row + x0, run);
+        if (run < nx) {
+            float fill = load_one(v->cost, v->is_half, row + last);
+            for (int j = run; j < nx; ++j) dst[j] = fill;
+        }
+        return;
+    }
+    int j = 0;
+    if (x0 < n) { /* columns < n repeat column n */
+        int end = n - x0 < nx ? n - x0 : nx;
+        float fill = n + d < w ? load_one(v->cost, v->is_half, row + n + d) : v->invalid;
+        for (; j < end; ++j) dst[j] = fill;
+    }
+    /* column x reads x + d while it is inside the image */
+    int stop = w - d - x0; /* first j with x0 + j + d >= W */
+    stop = stop < j ? j : (stop > nx ? nx : stop);
+    if (stop > j) load_run(dst + j, v->cost, v->is_half, row + (size_t)(x0 + j + d), stop - j);
+    for (j = stop; j < nx; ++j) dst[j] = v->invalid;
+}
+
+/* ----------------------------------------------------------------------------------------- vertical paths */
+static inline __attribute__((always_inline)) void v_row(float *restrict cv, const float *restrict pv,
+                                                        const float *restrict src, const float *restrict low,
+                                                        const float *restrict d1, const float *g,
+                                                        const penalties *pen, float k_lo, float k_hi, int nx, int lo,
+                                                        int hi) {
+#pragma omp simd
+    for (int j = 0; j < nx; ++j) {
+        float p = p2_of(pen, d1[j], g[j]);
+        float a = pv[j] - low[j];
+        float best = a < p ? a : p;
+        if (lo) {
+            float t = (pv[j - TILE] - low[j]) + k_lo * p;
+            best = t < best ? t : best;
+        }
+        if (hi) {
+            float t = (pv[j + TILE] - low[j]) + k_hi * p;
+            best = t < best ? t : best;
+        }
+        cv[j] = src[j] + best;
+    }
+}
+
+/* Add 0.25 * (path - shift) of one row (D x TILE state) into acc (first pass: assign). */
+static void v_store(const volume_view *v, size_t base, int y, int x0, int nx, const float *state, const float *low,
+                    int normalize, int first, float *tmp) {
+    const size_t plane = (size_t)v->height * v->width;
+    for (int d = 0; d < v->n_disp; ++d) {
+        const float *s = state + d * TILE;
+        size_t at = base + d * plane + (size_t)y * v->width + x0;
+        if (!first) load_run(tmp, v->acc, v->is_half, at, nx);
+#pragma omp simd
+        for (int j = 0; j < nx; ++j) {
+            float val = 0.25f * (normalize ? s[j] - low[j] : s[j]);
+            tmp[j] = first ? val : tmp[j] + val;
+        }
+        store_run(v->acc, v->is_half, at, tmp, nx);
+    }
+}
+
+static void vertical_tile(const volume_view *v, size_t base, const float *ref, const float *other,
+                          const penalties *pen, float ratio, float alpha1, int normalize, int x0, int nx, float *buf) {
+    const int n_disp = v->n_disp, height = v->height, width = v->width, direction = v->direction;
+    /* buf: prev, cur, src (D*TILE each) | low, d1, tmp (TILE each) | padded gradient row (TILE + 2D) */
+    float *prev = buf, *cur = buf + n_disp * TILE, *src = cur + n_disp * TILE;
+    float *low = src + n_disp * TILE, *d1 = low + TILE, *tmp = d1 + TILE, *grow = tmp + TILE;
+    const int lo_m = x0 - n_disp;
+    const int n_m = nx + 2 * n_disp;
+    for (int pass = 0; pass < 2; ++pass) {
+        float k_lo = pass == 0 ? ratio / alpha1 : ratio, k_hi = pass == 0 ? ratio : ratio / alpha1;
+        int start = pass == 0 ? 0 : height - 1, step = pass == 0 ? 1 : -1;
+        for (int d = 0; d < n_disp; ++d) load_view_row(prev + d * TILE, v, base, d, start, x0, nx);
+        for (int j = 0; j < nx; ++j) low[j] = INFINITY;
+        for (int d = 0; d < n_disp; ++d)
+            for (int j = 0; j < nx; ++j) low[j] = prev[d * TILE + j] < low[j] ? prev[d * TILE + j] : low[j];
+        v_store(v, base, start, x0, nx, prev, low, normalize, pass == 0, tmp);
+        for (int i = 1; i < height; ++i) {
+            int y = start + i * step;
+            int e = pass == 0 ? y : y + 1;
+            const float *r1 = ref + (size_t)e * width + x0, *r0 = ref + (size_t)(e - 1) * width + x0;
+            const float *o1 = other + (size_t)e * width, *o0 = other + (size_t)(e - 1) * width;
+            for (int j = 0; j < nx; ++j) d1[j] = fabsf(r1[j] - r0[j]);
+            for (int k = 0; k < n_m; ++k) {
+                int m = lo_m + k;
+                grow[k] = (m >= 0 && m < width) ? fabsf(o1[m] - o0[m]) : OUT_OF_BOUNDS_GRADIENT;
+            }
+            for (int d = 0; d < n_disp; ++d) load_view_row(src + d * TILE, v, base, d, y, x0, nx);
+            /* low holds min_d of prev */
+            for (int d = 0; d < n_disp; ++d) {
+                const float *pv = prev + d * TILE;
+                const float *g = grow + n_disp + d * direction;
+                float *cv = cur + d * TILE;
+                const float *s = src + d * TILE;
+                if (n_disp == 1)
+                    v_row(cv, pv, s, low, d1, g, pen, k_lo, k_hi, nx, 0, 0);
+                else if (d == 0)
+                    v_row(cv, pv, s, low, d1, g, pen, k_lo, k_hi, nx, 0, 1);
+                else if (d == n_disp - 1)
+                    v_row(cv, pv, s, low, d1, g, pen, k_lo, k_hi, nx, 1, 0);
+                else
+                    v_row(cv, pv, s, low, d1, g, pen, k_lo, k_hi, nx, 1, 1);
+            }
+            for (int j = 0; j < nx; ++j) low[j] = INFINITY;
+            for (int d = 0; d < n_disp; ++d) {
+                const float *cv = cur + d * TILE;
+#pragma omp simd
+                for (int j = 0; j < nx; ++j) low[j] = cv[j] < low[j] ? cv[j] : low[j];
+            }
+            v_store(v, base, y, x0, nx, cur, low, normalize, pass == 0, tmp);
+            float *t = prev; prev = cur; cur = t;
+        }
+    }
+}
+
+/* --------------------------------------------------------------------------------------- horizontal paths */
+static inline __attribute__((always_inline)) void h_one(float *restrict cur, const float *restrict prev,
+                                                        const float *restrict cost, float *restrict acc,
+                                                        const float *g, int direction, const penalties *pen,
+                                                        float d1, float low, float k, int d, int lo, int hi,
+                                                        int first) {
+    float p = p2_of(pen, d1, g[d * direction]);
+    float a = prev[d] - low;
+    float best = a < p ? a : p;
+    if (lo) {
+        float t = (prev[d - 1] - low) + k * p;
+        best = t < best ? t : best;
+    }
+    if (hi) {
+        float t = (prev[d + 1] - low) + k * p;
+        best = t < best ? t : best;
+    }
+    float v = cost[d] + best;
+    cur[d] = v;
+    acc[d] = first ? 0.25f * v : acc[d] + 0.25f * v;
+}
+
+static inline __attribute__((always_inline)) float min_of(const float *x, int n) {
+    float low = INFINITY;
+#pragma omp simd reduction(min : low)
+    for (int d = 0; d < n; ++d) low = x[d] < low ? x[d] : low;
+    return low;
+}
+
+/* One step; acc receives 0.25 * (cur - shift) where shift is min(cur) (normalize) or 0. */
+static inline __attribute__((always_inline)) void h_step(float *restrict cur, const float *restrict prev,
+                                                         const float *restrict cost, float *restrict acc,
+                                                         const float *g, int direction, const penalties *pen,
+                                                         float d1, float k, int n_disp, int first, int normalize) {
+    float low = min_of(prev, n_disp);
+    if (n_disp == 1) {
+        h_one(cur, prev, cost, acc, g, direction, pen, d1, low, k, 0, 0, 0, first);
+    } else {
+        h_one(cur, prev, cost, acc, g, direction, pen, d1, low, k, 0, 0, 1, first);
+#pragma omp simd
+        for (int d = 1; d < n_disp - 1; ++d)
+            h_one(cur, prev, cost, acc, g, direction, pen, d1, low, k, d, 1, 1, first);
+        h_one(cur, prev, cost, acc, g, direction, pen, d1, low, k, n_disp - 1, 1, 0, first);
+    }
+    if (normalize) {
+        float shift = 0.25f * min_of(cur, n_disp);
+#pragma omp simd
+        for (int d = 0; d < n_disp; ++d) acc[d] -= shift;
+    }
+}
+
+/* The first path value of a row end: acc = 0.25 * (c - shift) (assign) or acc += that. */
+static void h_first(float *restrict acc, const float *restrict c, int n_disp, int first, int normalize) {
+    float shift = normalize ? min_of(c, n_disp) : 0.0f;
+    for (int d = 0; d < n_disp; ++d) {
+        float val = 0.25f * (c[d] - shift);
+        acc[d] = first ? val : acc[d] + val;
+    }
+}
+
+static void horizontal_row(const volume_view *v, size_t base, int y, const float *ref, const float *other,
+                           const penalties *pen, float ratio, int normalize, int write_back, float *disp_row,
+                           float *buf) {
+    const int n_disp = v->n_disp, width = v->width, direction = v->direction;
+    const size_t plane = (size_t)v->height * width;
+    /* buf: costs (W*D) | acc (W*D) | prev, cur (D each) | padded gradient (W + 2D) | row (W) */
+    float *c = buf, *acc = buf + (size_t)width * n_disp;
+    float *prev = acc + (size_t)width * n_disp, *cur = prev + n_disp;
+    float *grad = cur + 2 * n_disp;
+    float *row = grad + width + n_disp;
+    /* (D, W) -> (W, D): one plane row at a time through a W-float buffer (still in L1/L2). */
+    for (int d = 0; d < n_disp; ++d) {
+        load_view_row(row, v, base, d, y, 0, width);
+        for (int x = 0; x < width; ++x) c[(size_t)x * n_disp + d] = row[x];
+    }
+    for (int m = -n_disp; m < width + n_disp; ++m)
+        grad[m] = (m >= 1 && m < width) ? fabsf(other[m] - other[m - 1]) : OUT_OF_BOUNDS_GRADIENT;
+    /* left -> right */
+    memcpy(prev, c, sizeof(float) * n_disp);
+    h_first(acc, prev, n_disp, 1, normalize);
+    for (int x = 1; x < width; ++x) {
+        float d1 = fabsf(ref[x] - ref[x - 1]);
+        if (direction > 0)
+            h_step(cur, prev, c + (size_t)x * n_disp, acc + (size_t)x * n_disp, grad + x, 1, pen, d1, ratio, n_disp,
+                   1, normalize);
+        else
+            h_step(cur, prev, c + (size_t)x * n_disp, acc + (size_t)x * n_disp, grad + x, -1, pen, d1, ratio, n_disp,
+                   1, normalize);
+        float *t = prev; prev = cur; cur = t;
+    }
+    /* right -> left */
+    const float *last = c + (size_t)(width - 1) * n_disp;
+    memcpy(prev, last, sizeof(float) * n_disp);
+    h_first(acc + (size_t)(width - 1) * n_disp, prev, n_disp, 0, normalize);
+    for (int x = width - 2; x >= 0; --x) {
+        float d1 = fabsf(ref[x + 1] - ref[x]);
+        if (direction > 0)
+            h_step(cur, prev, c + (size_t)x * n_disp, acc + (size_t)x * n_disp, grad + x + 1, 1, pen, d1, ratio,
+                   n_disp, 0, normalize);
+        else
+            h_step(cur, prev, c + (size_t)x * n_disp, acc + (size_t)x * n_disp, grad + x + 1, -1, pen, d1, ratio,
+                   n_disp, 0, normalize);
+        float *t = prev; prev = cur; cur = t;
+    }
+    /* add the vertical paths: acc (W, D) += vertical (D, W), one plane row at a time; c is free now */
+    for (int d = 0; d < n_disp; ++d) {
+        load_run(row, v->acc, v->is_half, base + d * plane + (size_t)y * width, width);
+        for (int x = 0; x < width; ++x) acc[(size_t)x * n_disp + d] += row[x];
+    }
+    /* winner-takes-all (first minimum), and the shift of the stored row */
+    for (int x = 0; x < width; ++x) {
+        const float *a = acc + (size_t)x * n_disp;
+        float low = a[0];
+        int arg = 0;
+        for (int d = 1; d < n_disp; ++d)
+            if (a[d] < low) {
+                low = a[d];
+                arg = d;
+            }
+        disp_row[x] = (float)arg;
+        c[x] = normalize ? low : 0.0f;
+    }
+    if (!write_back) return;
+    for (int d = 0; d < n_disp; ++d) {
+        for (int x = 0; x < width; ++x) row[x] = acc[(size_t)x * n_disp + d] - c[x];
+        store_run(v->acc, v->is_half, base + d * plane + (size_t)y * width, row, width);
+    }
+}
+
+/* Returns 0 on success, 1 when a work buffer could not be allocated. disp is (B, H, W) float32. */
+int sl_sgm4_one_volume(const void *cost, void *acc, float *disp, const float *ref, const float *other, int is_half,
+                 int batch, int n_disp, int height, int width, int direction, int border, float invalid, float p2,
+                 float ratio, float q1, float q2, float alpha1, float tau, int normalize, int write_back,
+                 int threads) {
+    penalties pen = {tau, p2, p2 / q1, p2 / (q1 * q2)};
+    volume_view view = {cost, acc, is_half, n_disp, height, width, direction, border, invalid};
+    const size_t plane = (size_t)height * width, volume = (size_t)n_disp * plane;
+    int failed = 0;
+    const size_t hbuf = 2 * (size_t)width * n_disp + 4 * (size_t)n_disp + 2 * (size_t)width;
+    const size_t vbuf = 3 * (size_t)n_disp * TILE + 4 * TILE + 2 * (size_t)n_disp;
+    const int tiles = (width + TILE - 1) / TILE;
+#pragma omp parallel num_threads(threads)
+    {
+        float *buf = malloc(sizeof(float) * (hbuf > vbuf ? hbuf : vbuf));
+        if (buf == NULL) {
+#pragma omp atomic write
+            failed = 1;
+        }
+#pragma omp barrier
+        if (!failed) {
+#pragma omp for schedule(dynamic, 1)
+            for (long t = 0; t < (long)batch * tiles; ++t) {
+                long b = t / tiles;
+                int x0 = (int)(t % tiles) * TILE;
+                int nx = width - x0 < TILE ? width - x0 : TILE;
+                vertical_tile(&view, b * volume, ref + b * plane, other + b * plane, &pen, ratio, alpha1, normalize,
+                              x0, nx, buf);
+            }
+            /* implicit barrier: the rows add the vertical paths */
+#pragma omp for schedule(dynamic, 4)
+            for (long t = 0; t < (long)batch * height; ++t) {
+                long b = t / height, y = t % height;
+                horizontal_row(&view, b * volume, (int)y, ref + b * plane + y * width, other + b * plane + y * width,
+                               &pen, ratio, normalize, write_back, disp + b * plane + y * width, buf);
+            }
+        }
+        free(buf);
+    }
+    return failed;
+}
