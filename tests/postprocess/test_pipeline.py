@@ -274,10 +274,12 @@ def tiny_network() -> MCCNNFast:
     return MCCNNFast(in_channels=1, num_layers=2, num_features=8)
 
 
-def test_run_network_matches_forward_and_reports_stages() -> None:
+@pytest.mark.parametrize("storage", ["float32", "float16"])
+def test_run_network_matches_forward_and_reports_stages(storage: str) -> None:
     left, right = shifted_texture(12, 30, 3, channels=3)
     net = tiny_network()
-    pipe = StereoPipeline.preset("kitti2015_fast")
+    pipe = StereoPipeline.preset("kitti2015_fast", volume_storage=storage)
+    assert pipe.uses_one_volume(net)
     seen: list[tuple[str, float | None]] = []
     out = pipe.run_network(net, left, right, 6, stage_callback=lambda s, t: seen.append((s, t)),
                            memory_budget="auto")
@@ -285,36 +287,59 @@ def test_run_network_matches_forward_and_reports_stages() -> None:
     timings = out["timings"]
     assert next(iter(timings)) == "cost_volume" and timings["total"] >= timings["sgm"] > 0
     assert set(timings) - {"total"} <= set(STAGES)
-    assert {"sgm", "selection", "left_right", "interpolation", "subpixel", "median", "bilateral"} <= set(timings)
+    # The one-volume chain selects inside SGM: no separate selection stage.
+    assert {"sgm", "left_right", "interpolation", "subpixel", "median", "bilateral"} <= set(timings)
     starts = [s for s, t in seen if t is None]
     ends = [s for s, t in seen if t is not None]
     assert starts == ends and starts[0] == "cost_volume" and starts.count("sgm") == 2
-    # Same result as computing the volumes by hand (gray, normalised) and calling forward.
+    # Same result as computing both volumes by hand (gray, normalised) and calling forward.
     from stereo_lightning.data.transforms import normalize_image, to_gray
 
     lg, rg = normalize_image(to_gray(left)), normalize_image(to_gray(right))
     cost_l, cost_r = net.cost_volume(lg, rg, 6)
     ref = pipe(cost_l.clone(), cost_r.clone(), lg, rg, 6)
-    assert torch.equal(out["disp"], ref["disp"]) and torch.equal(out["labels"], ref["labels"])
+    if storage == "float32":  # float32 rounding (the four paths are summed in another order)
+        torch.testing.assert_close(out["disp"], ref["disp"], atol=1e-4, rtol=0)
+        assert torch.equal(out["labels"], ref["labels"])
+    else:  # float16 storage: a few pixels may change
+        assert (out["disp"] - ref["disp"]).abs().gt(0.5).float().mean() < 0.05
+
+
+def test_run_network_two_volume_chain_reports_selection() -> None:
+    left, right = shifted_texture(12, 30, 3)
+    net = tiny_network()
+    pipe = StereoPipeline.preset("kitti2015_accurate")
+    assert not pipe.uses_one_volume(net)
+    out = pipe.run_network(net, left, right, 6)
+    assert {"cbca_pre", "sgm", "cbca_post", "selection"} <= set(out["timings"])
 
 
 class ExplodingNetwork(MCCNNFast):
     def cost_volume(self, *args: object, **kwargs: object) -> tuple[Tensor, Tensor]:
         raise AssertionError("the volumes must not be computed when the budget is exceeded")
 
+    def left_cost_volume(self, *args: object, **kwargs: object) -> Tensor:
+        raise AssertionError("the volume must not be computed when the budget is exceeded")
 
-def test_memory_budget_fails_before_allocating() -> None:
+
+@pytest.mark.parametrize("preset", ["middlebury_fast", "middlebury_accurate"])
+def test_memory_budget_fails_before_allocating(preset: str) -> None:
     torch.manual_seed(0)
     net = ExplodingNetwork(in_channels=1, num_layers=2, num_features=8)
     left = torch.rand(1, 1, 40, 50)
-    pipe = StereoPipeline.preset("middlebury_fast")
+    pipe = StereoPipeline.preset(preset)
     need = pipe.memory_estimate(net, 40, 50, 16)
-    assert need == estimate_pipeline_memory(40, 50, 16, num_features=8)
-    assert need > 5 * 16 * 40 * 50 * 4
+    one = pipe.uses_one_volume(net)
+    assert one == (preset == "middlebury_fast")
+    assert need == estimate_pipeline_memory(40, 50, 16, num_features=8, one_volume="float16" if one else None)
+    assert need > (2 * 16 * 40 * 50 * 2 if one else 5 * 16 * 40 * 50 * 4)
     with pytest.raises(MemoryBudgetError, match=r"40x50 pair with max_disp=16 needs about .* budget"):
         pipe.run_network(net, left, left, 16, memory_budget=need - 1)
-    parity = StereoPipeline.preset("middlebury_fast", "parity")
-    assert parity.memory_estimate(net, 40, 50, 16) < need
+    parity = StereoPipeline.preset(preset, "parity")
+    if one:  # the two views share the work volume: the right view adds nothing
+        assert parity.memory_estimate(net, 40, 50, 16) == need
+    else:
+        assert parity.memory_estimate(net, 40, 50, 16) < need
 
 
 def test_run_network_input_errors() -> None:

@@ -11,6 +11,8 @@ cost, as in the resmatch code; MC-CNN's NaN fill caused its known border bug).
 
 * :func:`dot_product_cost_volume`: ``-<u_L, u_R>`` (MC-CNN-fast, ResMatch-fast), as tiled batched matrix
   products whose diagonal band is read out through a strided view.
+* :func:`dot_product_left_volume`: the left volume alone, raw (no border fix), in float32 or float16 storage, for
+  the one-volume chain of :mod:`~stereo_lightning.postprocess.one_volume`.
 * :func:`decision_cost_volume`: the decision network of the accurate/hybrid architectures applied as 1×1
   convolutions; the first layer is linear in ``concat(u_L, u_R)`` and is applied once per image.
 * :func:`fix_border`: MC-CNN's ``fixBorder``.
@@ -26,7 +28,7 @@ from torch import Tensor, nn
 
 from stereo_lightning.checks import check_max_disp
 
-__all__ = ["decision_cost_volume", "dot_product_cost_volume", "fill_invalid", "fix_border"]
+__all__ = ["decision_cost_volume", "dot_product_cost_volume", "dot_product_left_volume", "fill_invalid", "fix_border"]
 
 _CPU_STEP_BYTES = 24 * 2**20
 """Activation budget of one decision step on CPU: small enough that the step stays in the last-level cache
@@ -204,6 +206,82 @@ def dot_product_cost_volume(
             cost_l[:, d, :, d:] = cost_r[:, d, :, : width - d]
         fill_invalid(cost_l, cost_r, invalid_value)  # also covers planes d >= W (no valid entry at all)
     return cost_l, cost_r
+
+
+def dot_product_left_volume(
+    feat_l: Tensor,
+    feat_r: Tensor,
+    max_disp: int,
+    *,
+    dtype: torch.dtype | None = None,
+    storage: torch.dtype = torch.float32,
+    invalid_value: float = 1.0,
+    block_rows: int = 32,
+    block_cols: int = 64,
+) -> Tensor:
+    r"""The left-reference dot-product volume ``C_L[d, y, x] = -<u_L(x), u_R(x - d)>`` alone, without border fix.
+
+    The same tiled products as :func:`dot_product_cost_volume` (equal values), but each tile's diagonal band is
+    written straight into its place in ``C_L``: the band entry ``(d, y, i)`` of the tile at right column ``x0`` is
+    ``C_L[d, y, x0 + i + d]``, a view of strides ``(H·W + 1, W, 1)``. Entries with ``x0 + i + d >= W`` run into the
+    first ``d`` columns of the next row (or of the next plane), which are entries without a partner pixel
+    (set afterwards), or, past the last plane of a batch item, into the first row of the next item, which that
+    item's own tiles overwrite later; a few slack elements after the volume take the very end. One volume is
+    written once, in ``storage``.
+
+    Args:
+        feat_l: ``(B, F, H, W)`` left descriptors.
+        feat_r: ``(B, F, H, W)`` right descriptors.
+        max_disp: ``D``.
+        dtype: dtype of the products (default: the features').
+        storage: dtype of the volume, ``torch.float32`` or ``torch.float16``.
+        invalid_value: value of the entries without a partner pixel.
+        block_rows: tile height.
+        block_cols: tile width.
+
+    Returns:
+        ``(B, D, H, W)`` contiguous volume of dtype ``storage``.
+
+    Raises:
+        ValueError: on mismatched features, a bad ``max_disp``, block size or storage dtype.
+    """
+    fn = "dot_product_left_volume"
+    _check_features(feat_l, feat_r, max_disp, fn)
+    if block_rows < 1 or block_cols < 1:
+        raise ValueError(f"{fn}: block_rows and block_cols must be >= 1, got {block_rows}, {block_cols}")
+    if storage not in (torch.float32, torch.float16):
+        raise ValueError(f"{fn}: storage must be torch.float32 or torch.float16, got {storage}")
+    bsz, _nf, height, width = feat_l.shape
+    num_d = max_disp
+    plane = height * width
+    numel = bsz * num_d * plane
+    flat = torch.empty(numel + num_d, dtype=storage, device=feat_l.device)
+    cost_l = flat[:numel].view(bsz, num_d, height, width)
+    work = dtype or feat_l.dtype
+    with torch.no_grad():
+        lrows = _channels_last_rows(feat_l, work)
+        rrows = _channels_last_rows(feat_r, work)
+        for b in range(bsz):
+            for y0 in range(0, height, block_rows):
+                y1 = min(height, y0 + block_rows)
+                rows = slice(y0, y1)
+                for x0 in range(0, width, block_cols):
+                    bx = min(block_cols, width - x0)
+                    nc = bx + num_d - 1
+                    avail = min(nc, width - x0)
+                    right_t = rrows[b, rows, x0 : x0 + bx].neg().transpose(1, 2)
+                    if avail == nc:
+                        prod = torch.bmm(lrows[b, rows, x0 : x0 + nc], right_t)
+                    else:
+                        prod = lrows.new_zeros((y1 - y0, nc, bx))
+                        prod[:, :avail] = torch.bmm(lrows[b, rows, x0 : x0 + avail], right_t)
+                    band = prod.as_strided((num_d, y1 - y0, bx), (bx, nc * bx, bx + 1), prod.storage_offset())
+                    target = flat.as_strided((num_d, y1 - y0, bx), (plane + 1, width, 1),
+                                             b * num_d * plane + y0 * width + x0)
+                    target.copy_(band)
+        del lrows, rrows
+        fill_invalid(cost_l, None, invalid_value)
+    return cost_l
 
 
 def _channels_last_rows(feat: Tensor, dtype: torch.dtype) -> Tensor:

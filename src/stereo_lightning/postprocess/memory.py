@@ -10,6 +10,9 @@ _OVERHEAD = 128 * 2**20
 """Allocator and library workspaces, which dominate the peak of small pairs."""
 
 
+_STORAGE_BYTES = {"float32": 4, "float16": 2}
+
+
 class MemoryBudgetError(MemoryError):
     """A stereo pair needs more memory than the configured budget (raised before anything large is allocated)."""
 
@@ -24,6 +27,8 @@ def estimate_pipeline_memory(
     num_features: int = 112,
     work_bytes: int = 4,
     decision_chunk_bytes: int = 0,
+    one_volume: str | None = None,
+    threads: int | None = None,
 ) -> int:
     """Peak memory estimate, in bytes, of :meth:`.StereoPipeline.run_network` on one batch.
 
@@ -32,6 +37,12 @@ def estimate_pipeline_memory(
     ``V = B·D·H·W·4`` (``4 V`` when only the left view is processed, since the right raw volume is released
     first), plus the two descriptor maps, one step of the decision network and a fixed 128 MiB for allocator and
     library workspaces. Measured peaks stay below this estimate (``docs/pipeline.md``).
+
+    The one-volume chain (``one_volume`` = the storage dtype, see
+    :mod:`~stereo_lightning.postprocess.one_volume`) peaks either while the volume is computed (the descriptor
+    maps, one more map of the tower or the normalisation, and the raw volume ``V_s = B·D·H·W·s`` with ``s`` the
+    storage bytes) or during SGM (the raw and the work volume, ``2 V_s``, plus the kernel's per-thread rows of
+    ``2·W·D`` floats), whichever is larger.
 
     Args:
         height: image rows.
@@ -42,13 +53,23 @@ def estimate_pipeline_memory(
         num_features: descriptor channels of the network.
         work_bytes: bytes per element of the network's compute dtype.
         decision_chunk_bytes: activation budget of one decision-network step (0 for fast networks).
+        one_volume: ``"float16"`` or ``"float32"`` for the one-volume chain, ``None`` for the two-volume chain.
+        threads: threads of the native kernels (default: ``torch.get_num_threads()``).
 
     Returns:
         The estimate in bytes.
     """
-    volume = batch * max_disp * height * width * 4
     descriptors = 2 * batch * num_features * height * width * work_bytes
     per_pixel = batch * height * width * 64  # arms, prefix sums, maps of the refinement steps
+    if one_volume is not None:
+        if one_volume not in _STORAGE_BYTES:
+            raise ValueError(f"estimate_pipeline_memory: one_volume must be one of {sorted(_STORAGE_BYTES)} or None, "
+                             f"got {one_volume!r}")
+        stored = batch * max_disp * height * width * _STORAGE_BYTES[one_volume]
+        rows = (threads or torch.get_num_threads()) * 2 * width * max_disp * 4
+        network = descriptors * 3 // 2 + stored
+        return max(network, 2 * stored + rows) + per_pixel + _OVERHEAD
+    volume = batch * max_disp * height * width * 4
     return (5 if left_right_check else 4) * volume + descriptors + decision_chunk_bytes + per_pixel + _OVERHEAD
 
 

@@ -49,6 +49,7 @@ from stereo_lightning.postprocess.disparity import (
     subpixel_refinement,
 )
 from stereo_lightning.postprocess.memory import available_memory, check_memory_budget
+from stereo_lightning.postprocess.one_volume import STORAGE_DTYPES, select_view
 from stereo_lightning.postprocess.presets import PresetVariant, preset_parameters
 from stereo_lightning.postprocess.runner import network_input, network_memory_estimate
 from stereo_lightning.postprocess.sgm import Backend, P2Convention, SemiGlobalMatching
@@ -57,9 +58,12 @@ from stereo_lightning.postprocess.timing import StageCallback, StageClock
 if TYPE_CHECKING:
     from stereo_lightning.models.matching.base import MatchingNetwork
 
-__all__ = ["StereoPipeline"]
+__all__ = ["StereoPipeline", "VolumeStorage"]
 
 _FN = "StereoPipeline"
+
+#: Storage of the volumes of the one-volume chain.
+VolumeStorage = Literal["float16", "float32"]
 
 
 class StereoPipeline(nn.Module):
@@ -111,6 +115,11 @@ class StereoPipeline(nn.Module):
         bilateral: the gated Gaussian filter (``blur_sigma``, ``blur_threshold``).
         blur_sigma: σ of the gated Gaussian, in pixels.
         blur_threshold: ``blur_t``, its disparity gate.
+        volume_storage: ``"float16"`` or ``"float32"``, the storage of the volumes of the one-volume chain of
+            :meth:`run_network` (fast networks, no CBCA, one SGM pass, winner-takes-all: every fast preset), which
+            reads both views from the one left volume (:mod:`~stereo_lightning.postprocess.one_volume`); SGM
+            computes in float32 either way. float16 halves the peak memory (about ``2·B·D·H·W·2`` bytes); float32
+            gives the results of :meth:`forward` on the network's volumes up to float32 rounding.
     """
 
     def __init__(
@@ -145,6 +154,7 @@ class StereoPipeline(nn.Module):
         bilateral: bool = True,
         blur_sigma: float = 6.0,
         blur_threshold: float = 2.0,
+        volume_storage: VolumeStorage = "float16",
     ) -> None:
         super().__init__()
         self.cbca_arm_length = check_positive_int(cbca_arm_length, "cbca_arm_length", _FN)
@@ -178,6 +188,8 @@ class StereoPipeline(nn.Module):
         self.bilateral: GatedGaussianFilter | None = (
             GatedGaussianFilter(blur_sigma, blur_threshold) if bilateral else None
         )
+        self.volume_storage: VolumeStorage = check_choice(volume_storage, tuple(STORAGE_DTYPES), "volume_storage",
+                                                          _FN)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -438,12 +450,50 @@ class StereoPipeline(nn.Module):
         return self._chain([cost_left, cost_right], image_left, image_right, max_disp,
                            timings if timings is not None else {}, stage_callback)
 
+    def uses_one_volume(self, network: MatchingNetwork) -> bool:
+        """Whether :meth:`run_network` takes the one-volume chain for ``network``.
+
+        It does for a fast (dot-product) network and a chain of one SGM pass and winner-takes-all, without CBCA
+        (every fast preset): both views are then read from the one raw left volume, stored as
+        :attr:`volume_storage` (:mod:`~stereo_lightning.postprocess.one_volume`).
+        """
+        return (not network.has_decision and self.sgm is not None and self.sgm.iterations == 1
+                and self.cbca_iterations_pre == 0 and self.cbca_iterations_post == 0
+                and type(self.selector) is WinnerTakesAll)
+
+    def _chain_one_volume(self, raw: Tensor, border: int, image_left: Tensor, image_right: Tensor, max_disp: int,
+                          timings: dict[str, float], stage_callback: StageCallback | None) -> dict[str, Any]:
+        """The chain on the raw left volume: right view, then left view, SGM fused with winner-takes-all."""
+        assert self.sgm is not None
+        left0 = channel0(image_left, "image_left", _FN).to(raw.device, torch.float32)
+        right0 = channel0(image_right, "image_right", _FN).to(raw.device, torch.float32)
+        clock = StageClock(raw.device, stage_callback, timings)
+        work: Tensor | None = None
+        if raw.device.type == "cpu" and self.backend != "torch":
+            work = torch.empty_like(raw)  # shared by both views: the vertical paths, then the left post-SGM volume
+        disp_right = None
+        if self.needs_right_volume:
+            clock.begin("sgm")
+            disp_right, _ = select_view(raw, work, left0, right0, 1, self.sgm, border, backend=self.backend)
+            clock.end()
+        clock.begin("sgm")
+        disp, post_left = select_view(raw, work, left0, right0, -1, self.sgm, border, write_back=True,
+                                      backend=self.backend)
+        clock.end()
+        del raw, work
+        assert post_left is not None
+        disp, labels = self.refine(disp, post_left, max_disp, disp_right, timings=timings,
+                                   stage_callback=stage_callback)
+        return {"disp": disp, "confidence": None, "labels": labels, "cost_left": post_left, "disp_right": disp_right}
+
     # ------------------------------------------------------------------ end to end
     def memory_estimate(self, network: MatchingNetwork, height: int, width: int, max_disp: int, batch: int = 1,
                         dtype: torch.dtype | None = None) -> int:
         """:func:`~stereo_lightning.postprocess.memory.estimate_pipeline_memory` for this pipeline and ``network``."""
+        one = self.uses_one_volume(network)
         return network_memory_estimate(network, height, width, max_disp, batch=batch, dtype=dtype,
-                                       left_right_check=self.needs_right_volume)
+                                       left_right_check=self.needs_right_volume,
+                                       one_volume=self.volume_storage if one else None)
 
     def run_network(
         self,
@@ -501,11 +551,19 @@ class StereoPipeline(nn.Module):
         start = time.perf_counter()
         clock.begin("cost_volume")
         images = [network_input(network, image) for image in (left, right)]
-        volumes: list[Tensor | None] = list(network.cost_volume(images[0], images[1], max_disp, chunk=chunk,
-                                                                dtype=dtype))
-        clock.end()
-        with torch.inference_mode():
-            out = self._chain(volumes, images[0], images[1], max_disp, timings, stage_callback)
+        if self.uses_one_volume(network):
+            raw = network.left_cost_volume(images[0], images[1], max_disp, dtype=dtype,
+                                           storage=STORAGE_DTYPES[self.volume_storage])
+            clock.end()
+            with torch.inference_mode():
+                out = self._chain_one_volume(raw, network.border_width, images[0], images[1], max_disp, timings,
+                                             stage_callback)
+        else:
+            volumes: list[Tensor | None] = list(network.cost_volume(images[0], images[1], max_disp, chunk=chunk,
+                                                                    dtype=dtype))
+            clock.end()
+            with torch.inference_mode():
+                out = self._chain(volumes, images[0], images[1], max_disp, timings, stage_callback)
         if device.type == "cuda":
             torch.cuda.synchronize()
         timings["total"] = time.perf_counter() - start
@@ -517,4 +575,5 @@ class StereoPipeline(nn.Module):
         return (f"cbca_arm_length={self.cbca_arm_length}, cbca_tau={self.cbca_tau}, "
                 f"cbca_iterations=({self.cbca_iterations_pre}, {self.cbca_iterations_post}), "
                 f"interpolate={self.interpolate}, subpixel={self.subpixel}, disparity_offset={self.disparity_offset}, "
-                f"swap_right_roles={self.swap_right_roles}, backend={self.backend!r}")
+                f"swap_right_roles={self.swap_right_roles}, backend={self.backend!r}, "
+                f"volume_storage={self.volume_storage!r}")

@@ -24,7 +24,8 @@ _FN = "StereoPipeline.run_network"
 
 
 def network_memory_estimate(network: MatchingNetwork, height: int, width: int, max_disp: int, *, batch: int = 1,
-                            dtype: torch.dtype | None = None, left_right_check: bool = True) -> int:
+                            dtype: torch.dtype | None = None, left_right_check: bool = True,
+                            one_volume: str | None = None) -> int:
     """:func:`~stereo_lightning.postprocess.memory.estimate_pipeline_memory` for ``network``'s size and dtype.
 
     Args:
@@ -35,6 +36,7 @@ def network_memory_estimate(network: MatchingNetwork, height: int, width: int, m
         batch: pairs per batch.
         dtype: the network's compute dtype (default: that of its parameters).
         left_right_check: whether the right view is processed too.
+        one_volume: the storage dtype name of the one-volume chain, or ``None`` for the two-volume chain.
 
     Returns:
         The estimate in bytes.
@@ -46,7 +48,7 @@ def network_memory_estimate(network: MatchingNetwork, height: int, width: int, m
         chunk_bytes = 24 * 2**20 if param.device.type == "cpu" else 2**30
     return estimate_pipeline_memory(height, width, max_disp, batch=batch, left_right_check=left_right_check,
                                     num_features=network.num_features, work_bytes=work_bytes,
-                                    decision_chunk_bytes=chunk_bytes)
+                                    decision_chunk_bytes=chunk_bytes, one_volume=one_volume)
 
 
 def network_input(network: MatchingNetwork, image: Tensor) -> Tensor:

@@ -21,7 +21,12 @@ import torch
 from torch import Tensor, nn
 
 from stereo_lightning.models.layers import DecisionMLP, l2_normalize
-from stereo_lightning.postprocess.cost_volume import decision_cost_volume, dot_product_cost_volume, fix_border
+from stereo_lightning.postprocess.cost_volume import (
+    decision_cost_volume,
+    dot_product_cost_volume,
+    dot_product_left_volume,
+    fix_border,
+)
 
 __all__ = ["MatchingNetwork", "NetworkKind"]
 
@@ -292,6 +297,60 @@ class MatchingNetwork(nn.Module):
         finally:
             self.train(was_training)
         return cost_l, cost_r
+
+    @property
+    def border_width(self) -> int:
+        """``n = (patch_size - 1) // 2``, the columns of the border fix (``fix_border``)."""
+        return (self.patch_size - 1) // 2
+
+    def left_cost_volume(
+        self,
+        left: Tensor,
+        right: Tensor,
+        max_disp: int,
+        *,
+        dtype: torch.dtype | None = None,
+        storage: torch.dtype = torch.float32,
+    ) -> Tensor:
+        """The raw left-reference volume of a fast network: no border fix, in ``storage`` (one volume only).
+
+        Both views and the border fix are read from it through the index map of
+        :mod:`~stereo_lightning.postprocess.one_volume` (:attr:`border_width` columns); the values are those of
+        :meth:`cost_volume` (Zbontar & LeCun 2016, §3) before ``fix_border``.
+
+        Args:
+            left: ``(B, C, H, W)`` normalised left image.
+            right: ``(B, C, H, W)`` normalised right image.
+            max_disp: ``D``.
+            dtype: compute dtype of the tower and the products (default: the parameters').
+            storage: ``torch.float32`` or ``torch.float16``, the dtype of the volume.
+
+        Returns:
+            ``(B, D, H, W)`` inference tensor of dtype ``storage``.
+
+        Raises:
+            ValueError: on mismatched images, a bad ``max_disp``, or a network with a decision head.
+        """
+        name = type(self).__name__
+        if self.has_decision:
+            raise ValueError(f"{name}.left_cost_volume: only fast (dot-product) networks; use cost_volume")
+        if left.dim() != 4 or left.shape[1] != self.in_channels or right.shape != left.shape:
+            raise ValueError(f"{name}.left_cost_volume: left and right must be (B, {self.in_channels}, H, W) images "
+                             f"of one shape, got {tuple(left.shape)} and {tuple(right.shape)}")
+        param = next(self.parameters())
+        work = dtype or param.dtype
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.inference_mode():
+                images = (left.to(param.device, work), right.to(param.device, work))
+                ul = self.similarity_features(self.describe(images[0].contiguous(memory_format=torch.channels_last),
+                                                            True))
+                ur = self.similarity_features(self.describe(images[1].contiguous(memory_format=torch.channels_last),
+                                                            True))
+                return dot_product_left_volume(ul, ur, max_disp, dtype=work, storage=storage)
+        finally:
+            self.train(was_training)
 
     # ------------------------------------------------------------------ λ reporting
     def lambda_values(self) -> dict[str, float]:
