@@ -7,6 +7,9 @@ Cases (``--cases``):
 * ``mb_acrt``: the same pair with MC-CNN accurate (bfloat16 decision network) and the Middlebury accurate preset
   (CBCA 2 + 16 passes); ``kitti_acrt``: the KITTI pair with MC-CNN accurate and the KITTI 2015 accurate preset.
   The accurate cases take minutes on a 2-core CPU (the decision network), so they are not in the default set there.
+* ``mb_full``: a MiddEval3-full / Middlebury 2014 size pair (2900 x 2000, D = 400): ``mb2005h_art`` upscaled
+  (bilinear, disparities scaled) with MC-CNN fast and the Middlebury fast preset; about 10 GiB and minutes on a
+  2-core CPU, so not in the default set (no SGBM row: its full-size buffers alone take about 5 GiB).
 
 Pairs: ``kitti2012_000070`` and ``mb2005h_art`` of ``../shared/realdata/scenes.json`` when present, otherwise
 synthetic pairs of the same size. Networks: the pretrained CNES Middlebury MC-CNN weights when ``mccnn`` is
@@ -23,7 +26,7 @@ Usage::
 
     python benchmarks/bench_pipeline.py [--cases kitti_fast mb_fast mb_acrt kitti_acrt] [--device cpu|cuda] \
         [--threads N]
-        [--quick] [--bf16] [--json results.json]
+        [--quick] [--bf16] [--storage float16|float32] [--json results.json]
 """
 
 from __future__ import annotations
@@ -56,6 +59,8 @@ CASES = {
                 "preset": "middlebury_accurate", "bad": 2.0},
     "kitti_acrt": {"pair": "kitti2012_000070", "size": (375, 1242), "max_disp": 228, "network": "accurate",
                    "preset": "kitti2015_accurate", "bad": 3.0},
+    "mb_full": {"pair": "mb2005h_art", "size": (2000, 2900), "max_disp": 400, "network": "fast",
+                "preset": "middlebury_fast", "bad": 2.0, "upscale": True, "sgbm": False},
 }
 MIB = 2**20
 
@@ -68,6 +73,13 @@ class MemoryProbe:
         self.cuda = device.type == "cuda"
         self.baseline = 0
         self.available = self.cuda or Path("/proc/self/clear_refs").exists()
+
+    @staticmethod
+    def process_peak() -> int:
+        """Peak resident memory of the process since start (``VmHWM`` is reset per stage; ``ru_maxrss`` is not)."""
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
     @staticmethod
     def _status(key: str) -> int:
@@ -112,8 +124,9 @@ def load_pair(case: dict[str, Any], quick: bool) -> dict[str, Any]:
 
         dataset = make_dataset("manifest", str(REALDATA), ids=[case["pair"]])
         sample = dataset[0]
-        return {"id": case["pair"], "left": sample["left"], "right": sample["right"], "max_disp": case["max_disp"],
+        pair = {"id": case["pair"], "left": sample["left"], "right": sample["right"], "max_disp": case["max_disp"],
                 "disp": sample.get("disp"), "valid": sample.get("valid")}
+        return upscale_pair(pair, case["size"]) if case.get("upscale") else pair
     height, width = (64, 160) if quick else case["size"]
     max_disp = 32 if quick else case["max_disp"]
     scene = render_synthetic_pair(height, width, max_disp, seed=1, index=0)
@@ -124,6 +137,23 @@ def load_pair(case: dict[str, Any], quick: bool) -> dict[str, Any]:
     return {"id": f"synthetic_{height}x{width}", "left": to_t(scene["left"]), "right": to_t(scene["right"]),
             "max_disp": max_disp, "disp": torch.from_numpy(scene["disp"]).float()[None],
             "valid": torch.from_numpy(np.isfinite(scene["disp"]) & (scene["disp"] > 0))}
+
+
+def upscale_pair(pair: dict[str, Any], size: tuple[int, int]) -> dict[str, Any]:
+    """``pair`` resized to ``size = (H, W)``: images bilinear, disparities nearest and scaled by the width ratio."""
+    import torch.nn.functional as F
+
+    height, width = size
+    scale = width / pair["left"].shape[-1]
+    out = dict(pair, id=f"{pair['id']}_x{scale:.2f}")
+    for key in ("left", "right"):
+        out[key] = F.interpolate(pair[key][None], size=size, mode="bilinear", align_corners=False)[0].clamp(0, 1)
+    if pair.get("disp") is not None and pair.get("valid") is not None:
+        disp = F.interpolate(pair["disp"].reshape(1, 1, *pair["disp"].shape[-2:]), size=size, mode="nearest")
+        valid = F.interpolate(pair["valid"].reshape(1, 1, *pair["valid"].shape[-2:]).float(), size=size,
+                              mode="nearest")
+        out["disp"], out["valid"] = (disp * scale)[0], valid[0, 0].bool()
+    return out
 
 
 def make_network(kind: str) -> tuple[torch.nn.Module, str]:
@@ -140,12 +170,13 @@ def make_network(kind: str) -> tuple[torch.nn.Module, str]:
 
 
 # ----------------------------------------------------------------------------------------------- runs
-def run_case(name: str, device: torch.device, quick: bool, bf16: bool = False) -> dict[str, Any]:
+def run_case(name: str, device: torch.device, quick: bool, bf16: bool = False,
+             storage: str = "float16") -> dict[str, Any]:
     case = CASES[name]
     pair = load_pair(case, quick)
     network, network_name = make_network(case["network"])
     network = network.to(device)
-    pipe = StereoPipeline.preset(case["preset"], "ours").to(device)
+    pipe = StereoPipeline.preset(case["preset"], "ours", volume_storage=storage).to(device)
     dtype = torch.bfloat16 if case["network"] == "accurate" or bf16 else None
     probe = MemoryProbe(device)
     stage_peaks: dict[str, float] = {}
@@ -170,24 +201,32 @@ def run_case(name: str, device: torch.device, quick: bool, bf16: bool = False) -
     result: dict[str, Any] = {
         "case": name, "pair": pair["id"], "size": [int(width), int(height)], "max_disp": max_disp,
         "network": network_name, "preset": case["preset"], "dtype": str(dtype or "float32"),
+        "chain": f"one volume, {storage}" if pipe.uses_one_volume(network) else "two volumes, float32",
         "timings": out["timings"], "peak_mib": stage_peaks, "estimate_mib": estimate,
     }
     if out["labels"] is not None:
         result["labels"] = {k: float((out["labels"] == v).float().mean()) for k, v in
                             (("correct", 0), ("mismatch", 1), ("occlusion", 2))}
-    # OpenCV SGBM on the same pair (CPU, 8-bit RGB).
-    probe_cpu = MemoryProbe(torch.device("cpu"))
-    probe_cpu.start_pair()
-    probe_cpu.begin()
-    start = time.perf_counter()
-    sgbm = sgbm_disparity(pair["left"], pair["right"], max_disp)
-    result["sgbm"] = {"seconds": time.perf_counter() - start, "peak_mib": probe_cpu.peak()}
+    result["rss_peak_mib"] = MemoryProbe.process_peak() / MIB
+    del out["cost_left"]
+    disp = out["disp"].cpu()
+    del out
+    sgbm = None
+    if case.get("sgbm", True):  # OpenCV SGBM on the same pair (CPU, 8-bit RGB).
+        probe_cpu = MemoryProbe(torch.device("cpu"))
+        probe_cpu.start_pair()
+        probe_cpu.begin()
+        start = time.perf_counter()
+        sgbm = sgbm_disparity(pair["left"], pair["right"], max_disp)
+        result["sgbm"] = {"seconds": time.perf_counter() - start, "peak_mib": probe_cpu.peak()}
     if pair.get("disp") is not None:
         target, valid = pair["disp"][None], pair["valid"][None]
         threshold = case["bad"]
         result["bad_threshold"] = threshold
-        result["bad"] = 100 * float(bad_pixel_rate(out["disp"].cpu(), target, valid, threshold))
-        result["sgbm"]["bad"] = 100 * float(bad_pixel_rate(torch.from_numpy(sgbm)[None], target, valid, threshold))
+        result["bad"] = 100 * float(bad_pixel_rate(disp, target, valid, threshold))
+        if sgbm is not None:
+            result["sgbm"]["bad"] = 100 * float(bad_pixel_rate(torch.from_numpy(sgbm)[None], target, valid,
+                                                               threshold))
     return result
 
 
@@ -199,7 +238,7 @@ def report(results: list[dict[str, Any]]) -> str:
     lines = []
     for r in results:
         lines.append(f"### {r['case']}: {r['pair']} ({r['size'][0]}x{r['size'][1]}, D = {r['max_disp']}), "
-                     f"{r['network']}, {r['dtype']}, preset {r['preset']}")
+                     f"{r['network']}, {r['dtype']}, preset {r['preset']}, {r['chain']}")
         lines += ["", "| stage | time s | peak MiB |", "|---|---:|---:|"]
         for stage in STAGES:
             if stage in r["timings"]:
@@ -207,10 +246,13 @@ def report(results: list[dict[str, Any]]) -> str:
         peak = max(r["peak_mib"].values()) if r["peak_mib"] else None
         lines.append(f"| **total** | **{r['timings']['total']:.2f}** | **{fmt(peak, 0)}** "
                      f"(estimate {r['estimate_mib']:.0f}) |")
-        lines.append(f"| OpenCV SGBM (MODE_HH, CPU) | {r['sgbm']['seconds']:.2f} | {fmt(r['sgbm']['peak_mib'], 0)} |")
+        lines.append(f"| process peak RSS (ru_maxrss) | | {r['rss_peak_mib']:.0f} |")
+        if "sgbm" in r:
+            lines.append(f"| OpenCV SGBM (MODE_HH, CPU) | {r['sgbm']['seconds']:.2f} | "
+                         f"{fmt(r['sgbm']['peak_mib'], 0)} |")
         if "bad" in r:
-            lines.append(f"\nbad-{r['bad_threshold']:g} (all GT pixels): pipeline {r['bad']:.2f} %, "
-                         f"SGBM {r['sgbm']['bad']:.2f} %")
+            sgbm_bad = f", SGBM {r['sgbm']['bad']:.2f} %" if "sgbm" in r else ""
+            lines.append(f"\nbad-{r['bad_threshold']:g} (all GT pixels): pipeline {r['bad']:.2f} %{sgbm_bad}")
         if "labels" in r:
             lab = r["labels"]
             lines.append(f"labels: {100 * lab['correct']:.1f} % correct, {100 * lab['mismatch']:.1f} % mismatch, "
@@ -227,6 +269,8 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     parser.add_argument("--quick", action="store_true", help="small synthetic pairs (a smoke run)")
     parser.add_argument("--bf16", action="store_true", help="run the fast networks' towers in bfloat16 too")
+    parser.add_argument("--storage", choices=["float16", "float32"], default="float16",
+                        help="volume storage of the one-volume chain (fast presets)")
     parser.add_argument("--json", default=None, help="write the results there")
     args = parser.parse_args(argv)
     if args.threads:
@@ -236,7 +280,7 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, device {device}"
           + (f" ({torch.cuda.get_device_name(device)})" if device.type == "cuda" else ""), file=sys.stderr)
-    results = [run_case(name, device, args.quick, args.bf16) for name in cases]
+    results = [run_case(name, device, args.quick, args.bf16, args.storage) for name in cases]
     print(report(results))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
