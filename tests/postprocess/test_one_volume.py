@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -133,3 +139,47 @@ def test_network_left_volume_gives_both_border_fixed_views() -> None:
     assert net.border_width == 3
     assert torch.equal(view_volume(raw, -1, net.border_width), cost_l)
     assert torch.equal(view_volume(raw, 1, net.border_width), cost_r)
+
+
+_MEASURE = """
+import json, sys, torch
+from stereo_lightning.models import MCCNNFast
+from stereo_lightning.postprocess import StereoPipeline
+
+
+def status(key):
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(key):
+                return int(line.split()[1]) * 1024
+    raise KeyError(key)
+
+
+torch.manual_seed(0)
+net = MCCNNFast(in_channels=1, num_layers=4, num_features=16)
+pipe = StereoPipeline.preset("middlebury_fast", volume_storage=sys.argv[1])
+g = torch.Generator().manual_seed(0)
+pipe.run_network(net, torch.rand(1, 1, 16, 40, generator=g), torch.rand(1, 1, 16, 40, generator=g), 8)  # warm-up
+height, width, max_disp = 160, 240, 160
+left, right = torch.rand(1, 1, height, width, generator=g), torch.rand(1, 1, height, width, generator=g)
+with open("/proc/self/clear_refs", "w") as fh:
+    fh.write("5")  # VmHWM := VmRSS
+base = status("VmRSS:")
+pipe.run_network(net, left, right, max_disp)
+print(json.dumps({"peak": status("VmHWM:") - base, "estimate": pipe.memory_estimate(net, height, width, max_disp)}))
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="needs Linux /proc/self/clear_refs")
+@pytest.mark.parametrize("storage", ["float16", "float32"])
+def test_memory_estimate_matches_the_measured_peak(storage: str) -> None:
+    # Random images: almost every pixel is a mismatch, the worst case the estimate budgets for.
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2] / "src")}
+    run = subprocess.run([sys.executable, "-c", _MEASURE, storage], capture_output=True, text=True, env=env,
+                         check=False, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    result = json.loads(run.stdout.strip().splitlines()[-1])
+    peak, scaled = result["peak"], result["estimate"] - 128 * 2**20  # without the fixed allocator allowance
+    # The estimate covers the peak above the process baseline, and its size-dependent part is within 1.5x of it.
+    assert peak <= result["estimate"]
+    assert scaled <= 1.5 * peak

@@ -11,6 +11,8 @@ _OVERHEAD = 128 * 2**20
 
 
 _STORAGE_BYTES = {"float32": 4, "float16": 2}
+_REFINE_PIXEL_BYTES = 1024
+"""Worst case of the refinement steps per pixel: the mismatch interpolation walks 16 directions per mismatch."""
 
 
 class MemoryBudgetError(MemoryError):
@@ -41,8 +43,9 @@ def estimate_pipeline_memory(
     The one-volume chain (``one_volume`` = the storage dtype, see
     :mod:`~stereo_lightning.postprocess.one_volume`) peaks either while the volume is computed (the descriptor
     maps, one more map of the tower or the normalisation, and the raw volume ``V_s = B·D·H·W·s`` with ``s`` the
-    storage bytes) or during SGM (the raw and the work volume, ``2 V_s``, plus the kernel's per-thread rows of
-    ``2·W·D`` floats), whichever is larger.
+    storage bytes), during SGM (the raw and the work volume, ``2 V_s``, plus the kernel's per-thread rows of
+    ``2·W·D`` floats) or in the refinement steps (the left post-SGM volume ``V_s`` and the mismatch
+    interpolation's walks, up to about 1 KiB per pixel when every pixel is a mismatch), whichever is largest.
 
     Args:
         height: image rows.
@@ -68,7 +71,8 @@ def estimate_pipeline_memory(
         stored = batch * max_disp * height * width * _STORAGE_BYTES[one_volume]
         rows = (threads or torch.get_num_threads()) * 2 * width * max_disp * 4
         network = descriptors * 3 // 2 + stored
-        return max(network, 2 * stored + rows) + per_pixel + _OVERHEAD
+        refine = stored + batch * height * width * _REFINE_PIXEL_BYTES
+        return max(network, 2 * stored + rows, refine) + per_pixel + _OVERHEAD
     volume = batch * max_disp * height * width * 4
     return (5 if left_right_check else 4) * volume + descriptors + decision_chunk_bytes + per_pixel + _OVERHEAD
 

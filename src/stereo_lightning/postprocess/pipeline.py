@@ -461,10 +461,15 @@ class StereoPipeline(nn.Module):
                 and self.cbca_iterations_pre == 0 and self.cbca_iterations_post == 0
                 and type(self.selector) is WinnerTakesAll)
 
-    def _chain_one_volume(self, raw: Tensor, border: int, image_left: Tensor, image_right: Tensor, max_disp: int,
-                          timings: dict[str, float], stage_callback: StageCallback | None) -> dict[str, Any]:
-        """The chain on the raw left volume: right view, then left view, SGM fused with winner-takes-all."""
+    def _chain_one_volume(self, volumes: list[Tensor], border: int, image_left: Tensor, image_right: Tensor,
+                          max_disp: int, timings: dict[str, float],
+                          stage_callback: StageCallback | None) -> dict[str, Any]:
+        """The chain on the raw left volume: right view, then left view, SGM fused with winner-takes-all.
+
+        ``volumes = [raw]`` is emptied, so the raw volume is freed before the refinement steps.
+        """
         assert self.sgm is not None
+        raw = volumes.pop()
         left0 = channel0(image_left, "image_left", _FN).to(raw.device, torch.float32)
         right0 = channel0(image_right, "image_right", _FN).to(raw.device, torch.float32)
         clock = StageClock(raw.device, stage_callback, timings)
@@ -552,8 +557,8 @@ class StereoPipeline(nn.Module):
         clock.begin("cost_volume")
         images = [network_input(network, image) for image in (left, right)]
         if self.uses_one_volume(network):
-            raw = network.left_cost_volume(images[0], images[1], max_disp, dtype=dtype,
-                                           storage=STORAGE_DTYPES[self.volume_storage])
+            raw = [network.left_cost_volume(images[0], images[1], max_disp, dtype=dtype,
+                                            storage=STORAGE_DTYPES[self.volume_storage])]
             clock.end()
             with torch.inference_mode():
                 out = self._chain_one_volume(raw, network.border_width, images[0], images[1], max_disp, timings,
