@@ -143,7 +143,7 @@ def upscale_pair(pair: dict[str, Any], size: tuple[int, int]) -> dict[str, Any]:
     """``pair`` resized to ``size = (H, W)``: images bilinear, disparities nearest and scaled by the width ratio."""
     import torch.nn.functional as F
 
-    height, width = size
+    width = size[1]
     scale = width / pair["left"].shape[-1]
     out = dict(pair, id=f"{pair['id']}_x{scale:.2f}")
     for key in ("left", "right"):

@@ -65,7 +65,7 @@ def view_volume(raw: Tensor, direction: int, border: int, invalid_value: float =
     fn = "view_volume"
     check_cost_volume(raw, fn)
     check_direction(direction, fn)
-    batch, num_disp, height, width = raw.shape
+    num_disp, width = raw.shape[1], raw.shape[3]
     if isinstance(border, bool) or not isinstance(border, int) or not 0 <= border < width:
         raise ValueError(f"{fn}: border must be an int in [0, W = {width}), got {border!r}")
     cols = torch.arange(width, device=raw.device)

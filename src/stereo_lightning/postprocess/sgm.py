@@ -230,7 +230,8 @@ def penalty_constants(penalty_p1: float, penalty_p2: float, q1: float, q2: float
     return p2, float(penalty_p1) / p2  # P1 and P2 share the divisor, so P1 = ratio * P2
 
 
-def image_roles(image_left: Tensor, image_right: Tensor, direction: int, swap_right_roles: bool) -> tuple[Tensor, Tensor]:
+def image_roles(image_left: Tensor, image_right: Tensor, direction: int,
+                swap_right_roles: bool) -> tuple[Tensor, Tensor]:
     """``(ref, other)``: the images of ``D1`` and ``D2`` for the view of ``direction`` (module docstring)."""
     if swap_right_roles and direction == 1:
         return image_right, image_left
