@@ -38,6 +38,7 @@ model:
         blur_threshold: 2.0
         left_right_check: true
         interpolate: true
+        volume_storage: float16    # both views from one float16 volume (docs/pipeline.md, "One volume")
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]
 data:
