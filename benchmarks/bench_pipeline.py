@@ -75,13 +75,6 @@ class MemoryProbe:
         self.available = self.cuda or Path("/proc/self/clear_refs").exists()
 
     @staticmethod
-    def process_peak() -> int:
-        """Peak resident memory of the process since start (``VmHWM`` is reset per stage; ``ru_maxrss`` is not)."""
-        import resource
-
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-
-    @staticmethod
     def _status(key: str) -> int:
         with open("/proc/self/status", encoding="ascii") as fh:
             for line in fh:
@@ -207,7 +200,6 @@ def run_case(name: str, device: torch.device, quick: bool, bf16: bool = False,
     if out["labels"] is not None:
         result["labels"] = {k: float((out["labels"] == v).float().mean()) for k, v in
                             (("correct", 0), ("mismatch", 1), ("occlusion", 2))}
-    result["rss_peak_mib"] = MemoryProbe.process_peak() / MIB
     del out["cost_left"]
     disp = out["disp"].cpu()
     del out
@@ -246,7 +238,6 @@ def report(results: list[dict[str, Any]]) -> str:
         peak = max(r["peak_mib"].values()) if r["peak_mib"] else None
         lines.append(f"| **total** | **{r['timings']['total']:.2f}** | **{fmt(peak, 0)}** "
                      f"(estimate {r['estimate_mib']:.0f}) |")
-        lines.append(f"| process peak RSS (ru_maxrss) | | {r['rss_peak_mib']:.0f} |")
         if "sgbm" in r:
             lines.append(f"| OpenCV SGBM (MODE_HH, CPU) | {r['sgbm']['seconds']:.2f} | "
                          f"{fmt(r['sgbm']['peak_mib'], 0)} |")
