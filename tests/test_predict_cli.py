@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import re
 import sys
@@ -21,7 +22,7 @@ from stereo_lightning.errors import UsageError
 from stereo_lightning.io import read_image, read_kitti_disparity, read_pfm, write_image, write_pfm
 from stereo_lightning.losses import HingeLoss
 from stereo_lightning.models import MCCNNFast
-from stereo_lightning.postprocess import preset_parameters
+from stereo_lightning.postprocess import StereoPipeline, preset_parameters
 from stereo_lightning.tasks import MatchingCostTask
 from stereo_lightning.tools.score import score
 from stereo_lightning.tools.sgbm import background_fill, sgbm, sgbm_disparity
@@ -489,5 +490,11 @@ def test_config_pipelines_match_their_preset(config: Path) -> None:
         return
     match = re.search(r"pipeline: +# StereoPipeline.preset\('(\w+)', variant='(\w+)'\)", text)
     assert match, f"{config.name}: name the preset of the pipeline in a comment"
-    assert pipeline["init_args"] == preset_parameters(match.group(1), match.group(2))  # type: ignore[arg-type]
+    preset = preset_parameters(match.group(1), match.group(2))  # type: ignore[arg-type]
+    values = dict(pipeline["init_args"])
+    # Options outside the preset (e.g. the volume storage) may be spelled out at StereoPipeline's default.
+    defaults = {k: p.default for k, p in inspect.signature(StereoPipeline.__init__).parameters.items()}
+    extra = {k: values.pop(k) for k in set(values) - set(preset)}
+    assert extra == {k: defaults[k] for k in extra}, f"{config.name}: {extra} are not StereoPipeline defaults"
+    assert values == preset
 
