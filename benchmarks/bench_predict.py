@@ -64,7 +64,7 @@ def run_predict(config: Path, manifest: Path, work: Path, extra: list[str]) -> t
     results = work / f"{tag}_rows.json"
     cmd = [sys.executable, "-m", "stereo_lightning", "predict", "--config", str(config),
            "--data.manifest", str(manifest), "--output_dir", str(work / f"out_{tag}"),
-           "--model.results_file", str(results), *extra]
+           "--model.results_file", str(results), "--overwrite", *extra]  # the folders are reused per condition
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     start = time.perf_counter()

@@ -81,6 +81,19 @@ def test_weights_are_fingerprinted_by_content(manifest: Path, tmp_path: Path, mo
     assert sorted(read_run_record(out)["scenes"]) == ["kit_a"]  # type: ignore[index]
 
 
+def test_a_results_file_is_not_a_weight(tmp_path: Path) -> None:
+    """A file the run writes (``results_file``) changes between runs; it must not make the same method another run."""
+    from stereo_lightning.callbacks.run_record import weights_fingerprint
+
+    ckpt, rows = tmp_path / "net.ckpt", tmp_path / "rows.json"
+    ckpt.write_bytes(b"weights")
+    rows.write_text("[]")
+    config = {"init_args": {"checkpoint": str(ckpt), "results_file": str(rows)}}
+    first = weights_fingerprint(config)
+    rows.write_text('[{"id": "a"}]')  # the first run wrote its rows
+    assert weights_fingerprint(config) == first and list(first) == ["model.init_args.checkpoint"]
+
+
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "OMP_NUM_THREADS": "1"}
     return subprocess.run([sys.executable, "-m", "stereo_lightning", *args], cwd=cwd, env=env, capture_output=True,

@@ -58,6 +58,8 @@ RUN_RECORD = "run.json"
 RECORD_FORMAT = 1
 #: Data options that only choose which scenes run (not how): they may differ between runs into one folder.
 SCENE_SELECTION_KEYS = ("include", "exclude", "ids", "split", "num_workers")
+#: Model options that name files a run writes, not weights it reads (never hashed into the weights fingerprint).
+OUTPUT_FILE_KEYS = ("results_file",)
 #: Suffixes of the files the prediction writers produce (disparities, colour images, cost volumes).
 PREDICTION_SUFFIXES = (".pfm", ".png", ".npy")
 
@@ -97,7 +99,8 @@ def weights_fingerprint(model_config: Any, ckpt_path: str | None = None) -> dict
     """SHA-256 of the weight files a model configuration names, by where they are named.
 
     Every string value of the configuration that names an existing file (``checkpoint``, ``gdn_checkpoint``,
-    ``pretrained_path``, ...) is hashed, and a ``pretrained`` name maps to the hash of the weight file it loads.
+    ``pretrained_path``, ...) is hashed, except the files a run writes (:data:`OUTPUT_FILE_KEYS`), and a
+    ``pretrained`` name maps to the hash of the weight file it loads.
 
     Args:
         model_config: the ``model`` part of a configuration (nested dicts / lists).
@@ -117,6 +120,8 @@ def weights_fingerprint(model_config: Any, ckpt_path: str | None = None) -> dict
             for i, v in enumerate(value):
                 walk(v, f"{key}.{i}")
         elif isinstance(value, str) and value:
+            if key.rsplit(".", 1)[-1] in OUTPUT_FILE_KEYS:
+                return
             if key.rsplit(".", 1)[-1] == "pretrained":
                 path = _pretrained_file(value)
                 out[key] = f"{value} sha256:{file_digest(path)}" if path is not None else f"{value} (file not found)"
