@@ -36,11 +36,11 @@ __all__ = [
     "fix_border",
 ]
 
-_CPU_STEP_BYTES = 48 * 2**20
+CPU_STEP_BYTES = 48 * 2**20
 """Activation budget of one decision step on CPU: about the size of a last-level cache (1 GiB steps were ~2.5x
 slower in bfloat16), large enough that a step's GEMMs, not its synchronisation points, dominate (24 MiB steps
 were up to 1.3x slower on a loaded 2-core machine)."""
-_DEVICE_STEP_BYTES = 2**30
+DEVICE_STEP_BYTES = 2**30
 """Activation budget of one decision step on accelerators (≲ 1 GiB)."""
 
 
@@ -440,7 +440,7 @@ def decision_cost_volume(
     cost_l, cost_r = _check_out(out, (bsz, max_disp, height, width), feat_l.device, fn)
     widest = max(layer.out_features for layer in layers[:-1])
     itemsize = torch.empty((), dtype=work).element_size()
-    budget = max_chunk_bytes or (_CPU_STEP_BYTES if feat_l.device.type == "cpu" else _DEVICE_STEP_BYTES)
+    budget = max_chunk_bytes or (CPU_STEP_BYTES if feat_l.device.type == "cpu" else DEVICE_STEP_BYTES)
     chunk, rows = decision_step_plan(height, width, max_disp, widest, itemsize, budget, chunk)
     num_valid_d = min(max_disp, width)
 

@@ -13,6 +13,7 @@ import torch
 from torch import Tensor
 
 from stereo_lightning.data.transforms import normalize_image, to_channels
+from stereo_lightning.postprocess.cost_volume import CPU_STEP_BYTES, DEVICE_STEP_BYTES
 from stereo_lightning.postprocess.memory import estimate_pipeline_memory
 
 if TYPE_CHECKING:
@@ -45,7 +46,7 @@ def network_memory_estimate(network: MatchingNetwork, height: int, width: int, m
     work_bytes = torch.empty((), dtype=dtype or param.dtype).element_size()
     chunk_bytes = 0
     if network.has_decision:
-        chunk_bytes = 24 * 2**20 if param.device.type == "cpu" else 2**30
+        chunk_bytes = CPU_STEP_BYTES if param.device.type == "cpu" else DEVICE_STEP_BYTES
     return estimate_pipeline_memory(height, width, max_disp, batch=batch, left_right_check=left_right_check,
                                     num_features=network.num_features, work_bytes=work_bytes,
                                     decision_chunk_bytes=chunk_bytes, one_volume=one_volume)
