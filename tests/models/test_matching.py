@@ -348,3 +348,23 @@ def test_bfloat16_describe_without_copying_the_network() -> None:
     assert got.is_contiguous(memory_format=torch.channels_last)
     assert next(net.parameters()).dtype == torch.float32
     assert (got.float() - ref).abs().max() < 0.05 * ref.abs().max()
+
+
+def test_a_failed_fused_convolution_relu_is_turned_off_for_its_dtype_only(monkeypatch: pytest.MonkeyPatch) -> None:
+    import torch
+
+    from stereo_lightning.models import layers
+
+    monkeypatch.setattr(layers, "_fused_relu_failed", set())
+
+    def fake(x: torch.Tensor, *args: object) -> torch.Tensor:
+        if x.dtype == torch.bfloat16:
+            raise RuntimeError("no bf16 kernel")
+        return x + 1
+
+    monkeypatch.setattr(torch.ops.mkldnn, "_convolution_pointwise", fake, raising=False)
+    w = torch.zeros(1, 1, 1, 1)
+    assert layers._fused_conv_relu(torch.zeros(1, 1, 2, 2, dtype=torch.bfloat16), w, None, 0) is None
+    out = layers._fused_conv_relu(torch.zeros(1, 1, 2, 2), w, None, 0)  # float32 still takes the fused path
+    assert out is not None and torch.equal(out, torch.ones(1, 1, 2, 2))
+    assert layers._fused_relu_failed == {torch.bfloat16}

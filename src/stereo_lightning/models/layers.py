@@ -73,19 +73,22 @@ def l2_normalize(x: Tensor, dim: int = 1, eps: float = 1e-5) -> Tensor:
     return (acc * inv).to(x.dtype)
 
 
-_fused_relu_ok = True
+_fused_relu_failed: set[torch.dtype] = set()
+"""Dtypes for which the oneDNN fused convolution + ReLU failed once (e.g. bfloat16 on a CPU without it)."""
 
 
 def _fused_conv_relu(x: Tensor, weight: Tensor, bias: Tensor | None, padding: int) -> Tensor | None:
-    """Run a oneDNN convolution with the ReLU as a post-op (one pass less over the output); ``None`` if unavailable."""
-    global _fused_relu_ok
-    op = getattr(torch.ops.mkldnn, "_convolution_pointwise", None) if _fused_relu_ok else None
+    """Run a oneDNN convolution with the ReLU as a post-op (one pass less over the output); ``None`` if unavailable.
+
+    A failure turns the fused path off for that dtype only, so a bfloat16 failure keeps the float32 one.
+    """
+    op = getattr(torch.ops.mkldnn, "_convolution_pointwise", None) if x.dtype not in _fused_relu_failed else None
     if op is None:
         return None
     try:
         return op(x, weight, bias, [padding, padding], [1, 1], [1, 1], 1, "relu", [], "")
-    except (RuntimeError, TypeError):  # an older / newer signature, or a build without oneDNN
-        _fused_relu_ok = False
+    except (RuntimeError, TypeError):  # an older / newer signature, or a build without oneDNN for this dtype
+        _fused_relu_failed.add(x.dtype)
         return None
 
 
