@@ -44,6 +44,7 @@ __all__ = [
 ]
 
 _SOURCES = ("sgm.c", "sgm_one_volume.c", "cbca.c", "refine.c")
+_HEADERS = ("sgm_common.h",)
 _FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
 
 _lock = threading.Lock()
@@ -74,7 +75,7 @@ def _build(compiler: str) -> Path:
     here = Path(__file__).parent
     sources = [here / name for name in _SOURCES]
     digest = hashlib.sha256()
-    for path in sources:
+    for path in [*sources, *(here / name for name in _HEADERS)]:
         digest.update(path.read_bytes())
     digest.update(" ".join((compiler, *_FLAGS)).encode())
     digest.update(_cpu_signature().encode())

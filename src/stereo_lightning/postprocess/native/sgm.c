@@ -16,44 +16,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#define OUT_OF_BOUNDS_GRADIENT 10.0f
-#define TILE 64
-
-typedef struct {
-    float tau, p2, c0, p2_both;
-} penalties;
-
-/* P2 for reference gradient d1 and other-image gradient d2 (the table of the module docstring), branch-free. */
-static inline float p2_of(const penalties *pen, float d1, float d2) {
-    float below = d2 < pen->tau ? pen->p2 : pen->c0;
-    float above = d2 > pen->tau ? pen->p2_both : pen->c0;
-    return d1 < pen->tau ? below : (d1 > pen->tau ? above : pen->c0);
-}
-
-/* One horizontal step over D contiguous disparities:
- *   cur[d] = cost[d] + min(a[d], a[d-1] + k P2[d], a[d+1] + k P2[d], P2[d]),  a = prev - min(prev),
- * with P2[d] from the reference gradient d1 and the other image's gradient g[d * direction]; then
- * acc[d] = 0.25 cur[d] (first pass) or acc[d] += 0.25 cur[d]. Rows of a few hundred floats: all in L1. */
-static inline __attribute__((always_inline)) void h_one(float *restrict cur, const float *restrict prev,
-                                                        const float *restrict cost, float *restrict acc,
-                                                        const float *g, int direction, const penalties *pen,
-                                                        float d1, float low, float k, int d, int lo, int hi,
-                                                        int first) {
-    float p = p2_of(pen, d1, g[d * direction]);
-    float a = prev[d] - low;
-    float best = a < p ? a : p;
-    if (lo) {
-        float t = (prev[d - 1] - low) + k * p;
-        best = t < best ? t : best;
-    }
-    if (hi) {
-        float t = (prev[d + 1] - low) + k * p;
-        best = t < best ? t : best;
-    }
-    float v = cost[d] + best;
-    cur[d] = v;
-    acc[d] = first ? 0.25f * v : acc[d] + 0.25f * v;
-}
+#include "sgm_common.h"
 
 static inline __attribute__((always_inline)) void h_step(float *restrict cur, const float *restrict prev,
                                                          const float *restrict cost, float *restrict acc,

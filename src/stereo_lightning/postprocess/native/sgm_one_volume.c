@@ -23,14 +23,9 @@
 #include <stdlib.h>
 #include <string.h>
 
-#define OUT_OF_BOUNDS_GRADIENT 10.0f
-#define TILE 64
+#include "sgm_common.h"
 
 typedef _Float16 half;
-
-typedef struct {
-    float tau, p2, c0, p2_both;
-} penalties;
 
 typedef struct {
     const void *cost;
@@ -38,12 +33,6 @@ typedef struct {
     int is_half, n_disp, height, width, direction, border;
     float invalid;
 } volume_view;
-
-static inline float p2_of(const penalties *pen, float d1, float d2) {
-    float below = d2 < pen->tau ? pen->p2 : pen->c0;
-    float above = d2 > pen->tau ? pen->p2_both : pen->c0;
-    return d1 < pen->tau ? below : (d1 > pen->tau ? above : pen->c0);
-}
 
 /* n contiguous storage values from element index i on, converted to float32. */
 static inline void load_run(float *restrict dst, const void *src, int is_half, size_t i, int n) {
@@ -193,27 +182,6 @@ static void vertical_tile(const volume_view *v, size_t base, const float *ref, c
 }
 
 /* --------------------------------------------------------------------------------------- horizontal paths */
-static inline __attribute__((always_inline)) void h_one(float *restrict cur, const float *restrict prev,
-                                                        const float *restrict cost, float *restrict acc,
-                                                        const float *g, int direction, const penalties *pen,
-                                                        float d1, float low, float k, int d, int lo, int hi,
-                                                        int first) {
-    float p = p2_of(pen, d1, g[d * direction]);
-    float a = prev[d] - low;
-    float best = a < p ? a : p;
-    if (lo) {
-        float t = (prev[d - 1] - low) + k * p;
-        best = t < best ? t : best;
-    }
-    if (hi) {
-        float t = (prev[d + 1] - low) + k * p;
-        best = t < best ? t : best;
-    }
-    float v = cost[d] + best;
-    cur[d] = v;
-    acc[d] = first ? 0.25f * v : acc[d] + 0.25f * v;
-}
-
 static inline __attribute__((always_inline)) float min_of(const float *x, int n) {
     float low = INFINITY;
 #pragma omp simd reduction(min : low)

@@ -1,0 +1,48 @@
+/*
+ * The recursion step and penalties shared by the SGM kernels (sgm.c: one volume per view, float32;
+ * sgm_one_volume.c: both views from the left volume, float32 or float16 storage). The rules are in the docstring
+ * of stereo_lightning.postprocess.sgm.
+ */
+#ifndef STEREO_LIGHTNING_SGM_COMMON_H
+#define STEREO_LIGHTNING_SGM_COMMON_H
+
+#define OUT_OF_BOUNDS_GRADIENT 10.0f
+#define TILE 64
+
+typedef struct {
+    float tau, p2, c0, p2_both;
+} penalties;
+
+/* P2 for reference gradient d1 and other-image gradient d2 (the table of the module docstring), branch-free. */
+static inline float p2_of(const penalties *pen, float d1, float d2) {
+    float below = d2 < pen->tau ? pen->p2 : pen->c0;
+    float above = d2 > pen->tau ? pen->p2_both : pen->c0;
+    return d1 < pen->tau ? below : (d1 > pen->tau ? above : pen->c0);
+}
+
+/* One horizontal step over D contiguous disparities:
+ *   cur[d] = cost[d] + min(a[d], a[d-1] + k P2[d], a[d+1] + k P2[d], P2[d]),  a = prev - min(prev),
+ * with P2[d] from the reference gradient d1 and the other image's gradient g[d * direction]; then
+ * acc[d] = 0.25 cur[d] (first pass) or acc[d] += 0.25 cur[d]. Rows of a few hundred floats: all in L1. */
+static inline __attribute__((always_inline)) void h_one(float *restrict cur, const float *restrict prev,
+                                                        const float *restrict cost, float *restrict acc,
+                                                        const float *g, int direction, const penalties *pen,
+                                                        float d1, float low, float k, int d, int lo, int hi,
+                                                        int first) {
+    float p = p2_of(pen, d1, g[d * direction]);
+    float a = prev[d] - low;
+    float best = a < p ? a : p;
+    if (lo) {
+        float t = (prev[d - 1] - low) + k * p;
+        best = t < best ? t : best;
+    }
+    if (hi) {
+        float t = (prev[d + 1] - low) + k * p;
+        best = t < best ? t : best;
+    }
+    float v = cost[d] + best;
+    cur[d] = v;
+    acc[d] = first ? 0.25f * v : acc[d] + 0.25f * v;
+}
+
+#endif
