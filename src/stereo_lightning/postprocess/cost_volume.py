@@ -20,7 +20,7 @@ cost, as in the resmatch code; MC-CNN's NaN fill caused its known border bug).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -192,22 +192,8 @@ def dot_product_cost_volume(
         # (B, H, W, F) rows; free views when the descriptors are channels-last (as the networks return them).
         lrows = _channels_last_rows(feat_l, work)
         rrows = _channels_last_rows(feat_r, work)
-        for b in range(bsz):
-            for y0 in range(0, height, block_rows):
-                y1 = min(height, y0 + block_rows)
-                rows = slice(y0, y1)
-                for x0 in range(0, width, block_cols):
-                    bx = min(block_cols, width - x0)
-                    nc = bx + num_d - 1
-                    avail = min(nc, width - x0)  # left columns beyond the image give invalid entries
-                    right_t = rrows[b, rows, x0 : x0 + bx].neg().transpose(1, 2)  # cost = -similarity
-                    if avail == nc:
-                        prod = torch.bmm(lrows[b, rows, x0 : x0 + nc], right_t)
-                    else:
-                        prod = lrows.new_zeros((y1 - y0, nc, bx))
-                        prod[:, :avail] = torch.bmm(lrows[b, rows, x0 : x0 + avail], right_t)
-                    band = prod.as_strided((num_d, y1 - y0, bx), (bx, nc * bx, bx + 1), prod.storage_offset())
-                    cost_r[b, :, rows, x0 : x0 + bx].copy_(band)
+        for b, y0, x0, band in _dot_product_bands(lrows, rrows, num_d, block_rows, block_cols):
+            cost_r[b, :, y0 : y0 + band.shape[1], x0 : x0 + band.shape[2]].copy_(band)
         del lrows, rrows
         for d in range(min(num_d, width)):
             cost_l[:, d, :, d:] = cost_r[:, d, :, : width - d]
@@ -268,27 +254,40 @@ def dot_product_left_volume(
     with torch.no_grad():
         lrows = _channels_last_rows(feat_l, work)
         rrows = _channels_last_rows(feat_r, work)
-        for b in range(bsz):
-            for y0 in range(0, height, block_rows):
-                y1 = min(height, y0 + block_rows)
-                rows = slice(y0, y1)
-                for x0 in range(0, width, block_cols):
-                    bx = min(block_cols, width - x0)
-                    nc = bx + num_d - 1
-                    avail = min(nc, width - x0)
-                    right_t = rrows[b, rows, x0 : x0 + bx].neg().transpose(1, 2)
-                    if avail == nc:
-                        prod = torch.bmm(lrows[b, rows, x0 : x0 + nc], right_t)
-                    else:
-                        prod = lrows.new_zeros((y1 - y0, nc, bx))
-                        prod[:, :avail] = torch.bmm(lrows[b, rows, x0 : x0 + avail], right_t)
-                    band = prod.as_strided((num_d, y1 - y0, bx), (bx, nc * bx, bx + 1), prod.storage_offset())
-                    target = flat.as_strided((num_d, y1 - y0, bx), (plane + 1, width, 1),
-                                             b * num_d * plane + y0 * width + x0)
-                    target.copy_(band)
+        for b, y0, x0, band in _dot_product_bands(lrows, rrows, num_d, block_rows, block_cols):
+            target = flat.as_strided(band.shape, (plane + 1, width, 1), b * num_d * plane + y0 * width + x0)
+            target.copy_(band)
         del lrows, rrows
         fill_invalid(cost_l, None, invalid_value)
     return cost_l
+
+
+def _dot_product_bands(
+    lrows: Tensor, rrows: Tensor, num_d: int, block_rows: int, block_cols: int
+) -> Iterator[tuple[int, int, int, Tensor]]:
+    """The tiles of the dot-product volume: ``(b, y0, x0, band)`` per block of rows and of right columns.
+
+    ``band[d, y - y0, i] = -<u_L(x0 + i + d), u_R(x0 + i)>`` (``(D, y1 - y0, bx)``, a strided view of one batched
+    matrix product), i.e. ``C_R[d, y, x0 + i]`` and ``C_L[d, y, x0 + i + d]``; left columns beyond the image give
+    zeros there (entries without a partner pixel, set by the caller).
+    """
+    bsz, height, width, _ = lrows.shape
+    for b in range(bsz):
+        for y0 in range(0, height, block_rows):
+            y1 = min(height, y0 + block_rows)
+            rows = slice(y0, y1)
+            for x0 in range(0, width, block_cols):
+                bx = min(block_cols, width - x0)
+                nc = bx + num_d - 1
+                avail = min(nc, width - x0)  # left columns beyond the image give invalid entries
+                right_t = rrows[b, rows, x0 : x0 + bx].neg().transpose(1, 2)  # cost = -similarity
+                if avail == nc:
+                    prod = torch.bmm(lrows[b, rows, x0 : x0 + nc], right_t)
+                else:
+                    prod = lrows.new_zeros((y1 - y0, nc, bx))
+                    prod[:, :avail] = torch.bmm(lrows[b, rows, x0 : x0 + avail], right_t)
+                yield b, y0, x0, prod.as_strided((num_d, y1 - y0, bx), (bx, nc * bx, bx + 1),
+                                                 prod.storage_offset())
 
 
 def _channels_last_rows(feat: Tensor, dtype: torch.dtype) -> Tensor:
