@@ -15,6 +15,8 @@ zero-padded to keep ``H × W`` and scores all disparities.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from typing import Literal
 
 import torch
@@ -277,27 +279,36 @@ class MatchingNetwork(nn.Module):
             )
         if isinstance(max_disp, bool) or not isinstance(max_disp, int) or max_disp < 1:
             raise ValueError(f"{name}.cost_volume: max_disp must be a positive int, got {max_disp!r}")
-        param = next(self.parameters())
-        work = dtype or param.dtype
+        work = dtype or next(self.parameters()).dtype
+        with self._inference():
+            ul, ur = self._full_image_descriptors(left, right, work)
+            if self.has_decision:
+                assert self.decision is not None
+                cost_l, cost_r = decision_cost_volume(self.decision, ul, ur, max_disp, chunk=chunk, dtype=work, out=out)
+            else:
+                ul, ur = self.similarity_features(ul), self.similarity_features(ur)
+                cost_l, cost_r = dot_product_cost_volume(ul, ur, max_disp, dtype=work, out=out)
+            if border_fix:
+                fix_border(cost_l, cost_r, self.border_width)
+        return cost_l, cost_r
+
+    @contextlib.contextmanager
+    def _inference(self) -> Iterator[None]:
+        """Evaluation mode and ``torch.inference_mode`` for a full-image pass; the training flag is restored."""
         was_training = self.training
         self.eval()
         try:
             with torch.inference_mode():
-                images = (left.to(param.device, work), right.to(param.device, work))
-                ul, ur = (self.describe(x.contiguous(memory_format=torch.channels_last), True) for x in images)
-                if self.has_decision:
-                    assert self.decision is not None
-                    cost_l, cost_r = decision_cost_volume(
-                        self.decision, ul, ur, max_disp, chunk=chunk, dtype=work, out=out
-                    )
-                else:
-                    ul, ur = self.similarity_features(ul), self.similarity_features(ur)
-                    cost_l, cost_r = dot_product_cost_volume(ul, ur, max_disp, dtype=work, out=out)
-                if border_fix:
-                    fix_border(cost_l, cost_r, (self.patch_size - 1) // 2)
+                yield
         finally:
             self.train(was_training)
-        return cost_l, cost_r
+
+    def _full_image_descriptors(self, left: Tensor, right: Tensor, work: torch.dtype) -> tuple[Tensor, Tensor]:
+        """The same-padded towers of both images on the network's device, in ``work``, channels-last."""
+        device = next(self.parameters()).device
+        ul, ur = (self.describe(x.to(device, work).contiguous(memory_format=torch.channels_last), True)
+                  for x in (left, right))
+        return ul, ur
 
     @property
     def border_width(self) -> int:
@@ -338,20 +349,11 @@ class MatchingNetwork(nn.Module):
         if left.dim() != 4 or left.shape[1] != self.in_channels or right.shape != left.shape:
             raise ValueError(f"{name}.left_cost_volume: left and right must be (B, {self.in_channels}, H, W) images "
                              f"of one shape, got {tuple(left.shape)} and {tuple(right.shape)}")
-        param = next(self.parameters())
-        work = dtype or param.dtype
-        was_training = self.training
-        self.eval()
-        try:
-            with torch.inference_mode():
-                images = (left.to(param.device, work), right.to(param.device, work))
-                ul = self.similarity_features(self.describe(images[0].contiguous(memory_format=torch.channels_last),
-                                                            True))
-                ur = self.similarity_features(self.describe(images[1].contiguous(memory_format=torch.channels_last),
-                                                            True))
-                return dot_product_left_volume(ul, ur, max_disp, dtype=work, storage=storage)
-        finally:
-            self.train(was_training)
+        work = dtype or next(self.parameters()).dtype
+        with self._inference():
+            ul, ur = self._full_image_descriptors(left, right, work)
+            ul, ur = self.similarity_features(ul), self.similarity_features(ur)
+            return dot_product_left_volume(ul, ur, max_disp, dtype=work, storage=storage)
 
     # ------------------------------------------------------------------ λ reporting
     def lambda_values(self) -> dict[str, float]:
