@@ -55,6 +55,10 @@ ROWS: tuple[Row, ...] = (
         paper="MB 9.60 (Table 3)"),
     Row("resmatch_hybrid", "λ-ResMatch hybrid (0.8 BCE + 0.2 hinge)", "accurate", "resmatch_hybrid", "test_acrt",
         paper="MB 9.53 (Table 3)"),
+    Row("mccnn_acrt_he", "MC-CNN accurate, He initialisation", "accurate", "mccnn_acrt_he", "test_acrt",
+        paper="(not in the paper)"),
+    Row("resmatch_acrt_he", "λ-ResMatch accurate (λ/λ, BCE), He initialisation", "accurate", "resmatch_acrt_he",
+        "test_acrt", paper="(not in the paper)"),
     Row("gdn_wta", "winner-takes-all", "gdn", gdn="wta", paper="KITTI 2015 fast 3.69 (Table 2)"),
     Row("gdn", "GDN (confidence clause off)", "gdn", gdn="gdn", paper="KITTI 2015 fast 3.18"),
     Row("gdn_cr", "GDN + confidence refinement", "gdn", gdn="gdn_cr", paper="KITTI 2015 fast 3.16"),
@@ -261,6 +265,7 @@ def verdicts(stats: dict[str, dict[str, Any]]) -> list[str]:
     claims = [
         ("λ-ResMatch fast beats MC-CNN fast", "resmatch_fast", "mccnn_fast"),
         ("λ-ResMatch accurate (λ/λ) beats MC-CNN accurate", "resmatch_acrt", "mccnn_acrt"),
+        ("... also with the He initialisation for both", "resmatch_acrt_he", "mccnn_acrt_he"),
         ("the hybrid loss improves λ-ResMatch accurate", "resmatch_hybrid", "resmatch_acrt"),
         ("λ/λ beats A/A", "resmatch_acrt", "resmatch_acrt_inner_a_outer_a"),
         ("λ/λ beats λ/A", "resmatch_acrt", "resmatch_acrt_inner_lambda_outer_a"),

@@ -118,3 +118,36 @@ def test_auto_precision_without_native_bf16_stays_fp32(monkeypatch: pytest.Monke
     explicit.on_fit_start()
     assert not explicit.bf16
     assert explicit.network.convs[1].weight.is_contiguous(memory_format=torch.channels_last)  # type: ignore[index]
+
+
+def _first_conv_grad(task: MatchingCostTask) -> float:
+    torch.manual_seed(5)
+    left, pos, neg = (torch.randn(16, 1, 11, 11) for _ in range(3))
+    out = task.network(torch.cat([left, left]), torch.cat([pos, neg]))
+    terms = task.loss({k: v[:16] for k, v in out.items()}, {k: v[16:] for k, v in out.items()})
+    terms["loss"].backward()
+    conv = next(m for m in task.network.modules() if isinstance(m, torch.nn.Conv2d))
+    assert conv.weight.grad is not None
+    return float(conv.weight.grad.norm())
+
+
+def test_weight_init_he_redraws_the_layers_and_keeps_mccnn_accurate_off_the_plateau() -> None:
+    from stereo_lightning.losses import BCELoss
+    from stereo_lightning.models import MCCNNAccurate
+
+    def task(init: str) -> MatchingCostTask:
+        seed_everything(3)
+        return MatchingCostTask(MCCNNAccurate(1, 5, 32, 2, 128), BCELoss(), weight_init=init)  # type: ignore[arg-type]
+
+    torch7, he = task("torch7"), task("he")
+    convs = [m for m in he.network.modules() if isinstance(m, (torch.nn.Conv2d, torch.nn.Linear))]
+    assert all(m.bias is not None and not m.bias.any() for m in convs)  # He: zero biases
+    for m in convs:  # variance 2 / fan_in (uniform bound sqrt(6 / fan_in))
+        fan_in = m.weight[0].numel()
+        assert float(m.weight.abs().max()) <= (6.0 / fan_in) ** 0.5 + 1e-6
+        assert abs(float(m.weight.var()) / (2.0 / fan_in) - 1.0) < 0.25
+    assert not torch.equal(next(torch7.network.parameters()), next(he.network.parameters()))
+    # the Torch-7 default shrinks the signal through the plain stack: a first-layer gradient 100x smaller
+    assert _first_conv_grad(he) > 100 * _first_conv_grad(torch7)
+    with pytest.raises(ValueError, match="weight_init must be one of"):
+        task("xavier")

@@ -1,6 +1,7 @@
 """Building blocks of the matching-cost networks.
 
 * :func:`torch7_init_`: the Torch-7 default initialisation used by every matching-cost network.
+* :func:`he_init_`: He et al. (2015) initialisation, an option for training from scratch on short budgets.
 * :func:`l2_normalize`: per-pixel descriptor normalisation ``x / sqrt(sum(x^2) + eps)``.
 * :class:`LambdaScale`: a learnable scalar gate ``lambda * x`` (the "constant highway" of λ-ResMatch).
 * :class:`InnerResidualBlock` / :class:`OuterResidualBlock`: the two levels of λ-residual blocks.
@@ -51,6 +52,29 @@ def torch7_init_(module: nn.Module) -> nn.Module:
                 m.weight.uniform_(-bound, bound)
                 if m.bias is not None:
                     m.bias.uniform_(-bound, bound)
+    return module
+
+
+def he_init_(module: nn.Module) -> nn.Module:
+    """Initialise every convolution and linear layer of ``module`` as He et al. (ICCV 2015) for ReLU networks.
+
+    Weights from ``U(-sqrt(6 / fan_in), sqrt(6 / fan_in))`` (variance ``2 / fan_in``, which keeps the activation
+    scale through ReLU layers), biases zero. The Torch-7 default (:func:`torch7_init_`) has a third of the
+    variance of a linear layer's input and shrinks the signal at every layer of a plain stack: MC-CNN accurate
+    then starts on the BCE plateau (loss ln 2) with gradients around 1e-4 and stays there for thousands of steps.
+    λ gates are not touched (they start at 1).
+
+    Args:
+        module: any module; its ``nn.Conv2d`` and ``nn.Linear`` submodules are re-initialised in place.
+
+    Returns:
+        ``module`` itself.
+    """
+    for m in module.modules():
+        if isinstance(m, (nn.Conv2d, nn.Linear)):
+            nn.init.kaiming_uniform_(m.weight, nonlinearity="relu")
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
     return module
 
 

@@ -16,7 +16,7 @@ from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
 from stereo_lightning.data.transforms import normalize_image
 from stereo_lightning.metrics import BadPixelRate, EndPointError
 from stereo_lightning.metrics.functional import bad_pixel_rate_per_image, end_point_error_per_image
-from stereo_lightning.models.layers import LambdaScale
+from stereo_lightning.models.layers import LambdaScale, he_init_, torch7_init_
 from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.disparity import winner_takes_all
@@ -91,6 +91,11 @@ class MatchingCostTask(StereoTask):
             elsewhere), ``"bf16"`` or ``"fp32"``.
         channels_last: train with channels-last weights and patches (``None``: with bfloat16 only). On the AVX2
             CPU of docs/training.md it also speeds float32 training up (1.3-2x for MC-CNN fast, 11x11 patches).
+        weight_init: random initialisation of the network's convolutions and linear layers: ``"torch7"`` (the
+            reference code's Torch-7 default, as the network is built) or ``"he"`` (He et al. 2015; biases zero),
+            which lets plain stacks such as MC-CNN accurate leave the BCE plateau within a short budget
+            (docs/ablation.md). Drawn when the task is built, so ``seed_everything`` fixes it; ``init_weights``
+            and a resumed checkpoint replace it.
     """
 
     monitor = "val/bad"
@@ -115,10 +120,16 @@ class MatchingCostTask(StereoTask):
         val_pipeline_thresholds: Sequence[float] = (1.0, 2.0, 3.0, 4.0),
         precision: TrainingPrecision = "auto",
         channels_last: bool | None = None,
+        weight_init: Literal["torch7", "he"] = "torch7",
     ) -> None:
         super().__init__(num_logged_images=num_logged_images)
         self.save_plain_hyperparameters()
+        if weight_init not in _WEIGHT_INITS:
+            raise ValueError(f"MatchingCostTask: weight_init must be one of {sorted(_WEIGHT_INITS)}, "
+                             f"got {weight_init!r}")
         self.network = network
+        if weight_init == "he":
+            _WEIGHT_INITS[weight_init](self.network)
         self.init_weights = _check_init_weights(init_weights)
         # Held in a tuple, not registered as a submodule: the pipeline is configuration, not checkpointed state.
         self._val_pipeline: tuple[StereoPipeline, ...] = ()
@@ -312,6 +323,10 @@ class MatchingCostTask(StereoTask):
         optimizer = self.optimizer_factory(params)
         scheduler = self.scheduler_factory(optimizer)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+
+
+#: ``weight_init`` names and their initialisers (``torch7`` is how the networks are built).
+_WEIGHT_INITS = {"torch7": torch7_init_, "he": he_init_}
 
 
 def _check_init_weights(source: str | None) -> str | None:
