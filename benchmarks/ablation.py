@@ -173,10 +173,10 @@ def _run_job(job: Job, workdir: Path, threads: int) -> float:
     return seconds
 
 
-def run(workdir: Path, jobs: list[Job], parallel: int) -> None:
-    """Run the jobs not done yet, ``parallel`` at a time, each after the jobs it needs."""
+def run(workdir: Path, jobs: list[Job], parallel: int, threads: int | None = None) -> None:
+    """Run the jobs not done yet, ``parallel`` at a time (``threads`` each: the cores split), after their needs."""
     (workdir / "results").mkdir(parents=True, exist_ok=True)
-    threads = max(1, (os.cpu_count() or 1) // parallel)
+    threads = threads or max(1, (os.cpu_count() or 1) // parallel)
     pending = [job for job in jobs if not job.done()]
     finished = {job.key for job in jobs if job.done()}
     failed: set[str] = set()
@@ -426,13 +426,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rows", nargs="+", default=[row.name for row in ROWS], choices=[row.name for row in ROWS])
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
     parser.add_argument("--jobs", type=int, default=1, help="jobs at once (threads split between them)")
+    parser.add_argument("--threads", type=int, default=None, help="threads per job (default: the cores split)")
     parser.add_argument("--steps", type=int, default=None, help="training steps (default: the configs' 1500)")
     parser.add_argument("--gdn-steps", type=int, default=None, help="GDN steps (default: gdn.yaml's 1500)")
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
     if args.command in ("run", "all"):
-        run(args.workdir, plan(args.workdir, args.rows, args.seeds, args.steps, args.gdn_steps), args.jobs)
+        run(args.workdir, plan(args.workdir, args.rows, args.seeds, args.steps, args.gdn_steps), args.jobs,
+            args.threads)
     if args.command in ("report", "all"):
         print(report(args.workdir, args.out))
 
