@@ -48,8 +48,8 @@ class Row:
 
 
 ROWS: tuple[Row, ...] = (
-    Row("mccnn_fast", "MC-CNN fast", "fast", "mccnn_fast", paper="MB fast 9.87 (Table 2)"),
-    Row("resmatch_fast", "λ-ResMatch fast", "fast", "resmatch_fast", paper="MB fast 9.08 (Table 2)"),
+    Row("mccnn_fast", "MC-CNN fast", "fast", "mccnn_fast", paper="MB fast 9.87 (component table)"),
+    Row("resmatch_fast", "λ-ResMatch fast", "fast", "resmatch_fast", paper="MB fast 9.08 (component table)"),
     Row("mccnn_acrt", "MC-CNN accurate", "accurate", "mccnn_acrt", "test_acrt", paper="MB 9.73 (Table 3)"),
     Row("resmatch_acrt", "λ-ResMatch accurate (λ/λ, BCE only)", "accurate", "resmatch_acrt", "test_acrt",
         paper="MB 9.60 (Table 3)"),
@@ -59,9 +59,9 @@ ROWS: tuple[Row, ...] = (
         paper="(not in the paper)"),
     Row("resmatch_acrt_he", "λ-ResMatch accurate (λ/λ, BCE), He initialisation", "accurate", "resmatch_acrt_he",
         "test_acrt", paper="(not in the paper)"),
-    Row("gdn_wta", "winner-takes-all", "gdn", gdn="wta", paper="KITTI 2015 fast 3.69 (Table 2)"),
-    Row("gdn", "GDN (confidence clause off)", "gdn", gdn="gdn", paper="KITTI 2015 fast 3.18"),
-    Row("gdn_cr", "GDN + confidence refinement", "gdn", gdn="gdn_cr", paper="KITTI 2015 fast 3.16"),
+    Row("gdn_wta", "winner-takes-all", "gdn", gdn="wta", paper="KITTI 2015 fast 3.69 (component table)"),
+    Row("gdn", "GDN (confidence clause off)", "gdn", gdn="gdn", paper="KITTI 2015 fast 3.18 (component table)"),
+    Row("gdn_cr", "GDN + confidence refinement", "gdn", gdn="gdn_cr", paper="KITTI 2015 fast 3.16 (component table)"),
     Row("resmatch_acrt_inner_a_outer_a", "inner / outer A / A", "table3", "resmatch_acrt_inner_a_outer_a",
         "test_acrt", paper="MB 9.63 (Table 3)"),
     Row("resmatch_acrt_inner_lambda_outer_a", "inner / outer λ / A", "table3", "resmatch_acrt_inner_lambda_outer_a",
@@ -265,7 +265,9 @@ def verdicts(stats: dict[str, dict[str, Any]]) -> list[str]:
     claims = [
         ("λ-ResMatch fast beats MC-CNN fast", "resmatch_fast", "mccnn_fast"),
         ("λ-ResMatch accurate (λ/λ) beats MC-CNN accurate", "resmatch_acrt", "mccnn_acrt"),
-        ("... also with the He initialisation for both", "resmatch_acrt_he", "mccnn_acrt_he"),
+        ("λ-ResMatch accurate (λ/λ) beats MC-CNN accurate with the He initialisation", "resmatch_acrt",
+         "mccnn_acrt_he"),
+        ("the He initialisation helps MC-CNN accurate (not a claim of the paper)", "mccnn_acrt_he", "mccnn_acrt"),
         ("the hybrid loss improves λ-ResMatch accurate", "resmatch_hybrid", "resmatch_acrt"),
         ("λ/λ beats A/A", "resmatch_acrt", "resmatch_acrt_inner_a_outer_a"),
         ("λ/λ beats λ/A", "resmatch_acrt", "resmatch_acrt_inner_lambda_outer_a"),
@@ -353,15 +355,15 @@ the five pairs, then mean ± sample standard deviation over three seeds.
 
 **Scale.** 32 feature maps (the paper: 112), decision networks of 2 hidden layers × 128 units (the paper: 3-5 ×
 384), 192 k training examples (the paper: 14 epochs of KITTI or Middlebury, tens of millions), Adam at 0.001 (the
-paper: SGD at 0.003 with momentum; at this budget SGD leaves both accurate heads at the BCE plateau, loss 0.693, for
-the 600 steps tried with lr 0.003 and 0.02). Differences of a few tenths of a point between rows are within the
-seed spread; read the verdicts below with the standard deviations beside them. The paper column gives the paper's
-validation errors (Middlebury "MB" bad-2 at full resolution; the GDN was not run on Middlebury there, so its rows
-quote KITTI 2015): other data, other scale, given only to name the claim each row tests.
+paper: SGD at 0.003 with momentum, with which both accurate heads stayed at the BCE plateau, loss 0.693, for all the
+steps tried: 200 for λ-ResMatch, 600 for MC-CNN, also at lr 0.02). Differences of a few tenths of a point between
+rows are within the seed spread; read the verdicts below with the standard deviations beside them. The paper column
+gives the paper's validation errors (Middlebury "MB" bad-2 at full resolution; the GDN was not run on Middlebury
+there, so its rows quote KITTI 2015): other data, other scale, given only to name the claim each row tests.
 """
 
 FAST_TEXT = """
-## Fast networks (Table 1 / 2 of the paper): the Middlebury fast pipeline, held-out pairs at their size on disk
+## Fast networks (the paper's component table): the Middlebury fast pipeline, held-out pairs at their size on disk
 
 `configs/ablation/test_fast.yaml` (max disparity 128). MC-CNN fast: 5 convolutions; λ-ResMatch fast: 5 [scaling
 convolution + inner λ-block] stacks; both a normalised dot product trained with the hinge loss (margin 0.2).
@@ -374,6 +376,12 @@ ACRT_TEXT = """
 by the data module (a quarter of the full size, max disparity 64) and the disparities upsampled ×2 and scored
 against the ground truth on disk (as the MiddEval3 SDK scores half-resolution results): these numbers are not
 comparable with the fast table. CBCA (L 14, τ 0.02, 2 + 16 passes) and SGM with the Middlebury accurate values.
+
+The first three rows use the reference code's Torch-7 initialisation. The two "He initialisation" rows
+(`--model.weight_init he`, docs/training.md) are not in the paper: they check whether a plain stack that stays on
+the BCE plateau with the Torch-7 initialisation trains when its signal is not shrunk at every layer. He et al.'s
+variance 2 / fan_in is derived for plain ReLU stacks; in a residual tower every λ / identity sum adds the branch's
+variance to its input's, so the λ-ResMatch row with it tests how that tower copes with a too large start.
 """
 
 TABLE3_TEXT = """
@@ -386,7 +394,7 @@ not expressible by the shortcut options (docs/training.md).
 """
 
 GDN_TEXT = """
-## Global Disparity Network (Table 5 of the paper): λ-ResMatch fast volumes, Middlebury fast pipeline
+## Global Disparity Network (the paper's component table): λ-ResMatch fast volumes, Middlebury fast pipeline
 
 For each seed a GDN (D = 128, reflective confidence loss, 1500 SGD steps of 128 cost patches) trains on the 9×9×D
 cost patches of that seed's λ-ResMatch fast network after SGM (the eleven training pairs of

@@ -25,8 +25,9 @@ trainer:
 model:
   class_path: stereo_lightning.tasks.MatchingCostTask
   init_args:
-    # Adam for every row: with the papers' SGD (lr 0.003, momentum 0.9) the accurate heads stay on the BCE plateau
-    # (loss 0.693) for the whole budget; the same optimizer for all rows keeps the comparison equal
+    # Adam for every row: with the paper's SGD (lr 0.003, momentum 0.9) the accurate heads stayed on the BCE plateau
+    # (loss 0.693) for all the steps tried (200 for λ-ResMatch, 600 for MC-CNN, also at lr 0.02); the same optimizer
+    # for all rows keeps the comparison equal
     optimizer:
       class_path: torch.optim.Adam
       init_args: {lr: 0.001}

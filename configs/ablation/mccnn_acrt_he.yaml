@@ -1,5 +1,5 @@
-# MC-CNN accurate as mccnn_acrt.yaml, initialised as He et al. (2015) instead of the Torch-7 default: with the
-# default the plain stack starts with gradients around 1e-4 and stays on the BCE plateau (loss ln 2) for the budget.
+# MC-CNN accurate as mccnn_acrt.yaml, initialised as He et al. (2015) instead of the Torch-7 default, with which
+# the plain stack starts with first-layer gradients around 1e-4 (under SGD it stays on the BCE plateau, loss ln 2).
 model:
   init_args:
     network:

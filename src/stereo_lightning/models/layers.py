@@ -61,7 +61,8 @@ def he_init_(module: nn.Module) -> nn.Module:
     Weights from ``U(-sqrt(6 / fan_in), sqrt(6 / fan_in))`` (variance ``2 / fan_in``, which keeps the activation
     scale through ReLU layers), biases zero. The Torch-7 default (:func:`torch7_init_`) has a third of the
     variance of a linear layer's input and shrinks the signal at every layer of a plain stack: MC-CNN accurate
-    then starts on the BCE plateau (loss ln 2) with gradients around 1e-4 and stays there for thousands of steps.
+    then starts with first-layer gradients around 1e-4 and, under SGD, stays on the BCE plateau (loss ln 2) for the
+    600 steps tried. Meant for plain stacks: in a residual tower every shortcut sum adds the branch's variance.
     λ gates are not touched (they start at 1).
 
     Args:

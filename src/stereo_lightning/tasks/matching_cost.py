@@ -93,9 +93,9 @@ class MatchingCostTask(StereoTask):
             CPU of docs/training.md it also speeds float32 training up (1.3-2x for MC-CNN fast, 11x11 patches).
         weight_init: random initialisation of the network's convolutions and linear layers: ``"torch7"`` (the
             reference code's Torch-7 default, as the network is built) or ``"he"`` (He et al. 2015; biases zero),
-            which lets plain stacks such as MC-CNN accurate leave the BCE plateau within a short budget
-            (docs/ablation.md). Drawn when the task is built, so ``seed_everything`` fixes it; ``init_weights``
-            and a resumed checkpoint replace it.
+            with which plain stacks such as MC-CNN accurate leave the BCE plateau sooner under SGD
+            (docs/training.md; not for residual towers, which it makes diverge: docs/ablation.md). Drawn when the
+            task is built, so ``seed_everything`` fixes it; ``init_weights`` and a resumed checkpoint replace it.
     """
 
     monitor = "val/bad"
