@@ -24,6 +24,7 @@ import math
 import os
 import subprocess
 import sys
+import textwrap
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -261,7 +262,7 @@ def _seeds(summary: dict[str, Any] | None) -> str:
 
 
 def verdicts(stats: dict[str, dict[str, Any]]) -> list[str]:
-    """One sentence per claim of the paper: holds or not at this scale, with the means."""
+    """One sentence per claim: "holds" (better in every seed), "does not hold" (in none), else "not resolved"."""
     claims = [
         ("λ-ResMatch fast beats MC-CNN fast", "resmatch_fast", "mccnn_fast"),
         ("λ-ResMatch accurate (λ/λ) beats MC-CNN accurate", "resmatch_acrt", "mccnn_acrt"),
@@ -283,10 +284,8 @@ def verdicts(stats: dict[str, dict[str, Any]]) -> list[str]:
         a, b = stats[better], stats[worse]
         wins = sum(a["per_seed"][s] < b["per_seed"][s] for s in a["per_seed"] if s in b["per_seed"])
         common = len(set(a["per_seed"]) & set(b["per_seed"]))
-        if a["mean"] < b["mean"]:
-            verdict = "holds" if wins == common else "holds on the mean only"
-        else:
-            verdict = "does not hold"
+        # every row and seed trains on the same examples; a seed's rows differ only in architecture and draw
+        verdict = "holds" if wins == common else ("does not hold" if wins == 0 else "not resolved")
         lines.append(f"- *{text}*: **{verdict}** here ({a['mean']:.2f} vs {b['mean']:.2f} % mean bad-2; better in "
                      f"{wins} of {common} seeds).")
     return lines
@@ -323,7 +322,9 @@ def report(workdir: Path, out: Path) -> str:
         cells = [_mean([next(float(p["bad2_all"]) for p in pairs if p["id"] == pid) for pairs in seeds.values()])
                  for pid in HELD_OUT]
         lines.append(f"| {row.label} | " + " | ".join(f"{c:.2f}" for c in cells) + " |")
-    lines += ["", "## Commands", "", COMMANDS_TEXT.strip(), ""]
+    names = textwrap.wrap(", ".join(row.config for row in ROWS if row.config), width=110)
+    commands = COMMANDS_TEXT.strip().replace("(ROW_NAMES)", "\n".join(["one of:", *("#   " + n for n in names)]))
+    lines += ["", "## Commands", "", commands, ""]
     if meta:
         total = sum(meta.values()) / 60
         lines += [f"Wall time of the run that wrote this report: {total:.0f} job-minutes "
@@ -341,8 +342,10 @@ HEADER = """
 # Ablation at CPU scale
 
 This page is written by `python benchmarks/ablation.py report` from the runs of
-`python benchmarks/ablation.py run --seeds 1 2 3 --jobs 2`; re-running both reproduces it (the numbers move with the
-seeds' data order only: every row of a seed sees the same patch pairs, thread counts aside).
+`python benchmarks/ablation.py run --seeds 1 2 3 --jobs 2`; re-running both reproduces it (thread counts aside). The
+seed (`--seed_everything`) draws the networks' initial weights; the patch pairs, their order and their augmentation
+come from the data module's own fixed seed (`data.seed`, 42), so every row and seed trains on the same examples in
+the same order and the spread below is the initialisation's.
 
 **Setup.** Every matching network trains on the same patch pairs of the ten Middlebury pairs of `../shared/realdata`
 outside the held-out split (mb2001 sawtooth / barn1 / barn2 / bull / poster, mb2003 teddy, mb2005h art / books /
@@ -357,16 +360,19 @@ the five pairs, then mean ± sample standard deviation over three seeds.
 384), 192 k training examples (the paper: 14 epochs of KITTI or Middlebury, tens of millions), Adam at 0.001 (the
 paper: SGD at 0.003 with momentum, with which both accurate heads stayed at the BCE plateau, loss 0.693, for all the
 steps tried: 200 for λ-ResMatch, 600 for MC-CNN, also at lr 0.02). Differences of a few tenths of a point between
-rows are within the seed spread; read the verdicts below with the standard deviations beside them. The paper column
-gives the paper's validation errors (Middlebury "MB" bad-2 at full resolution; the GDN was not run on Middlebury
-there, so its rows quote KITTI 2015): other data, other scale, given only to name the claim each row tests.
+rows are within the seed spread. A claim "holds" below when the row is better in every seed, "does not hold" when it
+is better in none, and is "not resolved" otherwise. The paper column gives the paper's validation errors (Middlebury
+"MB" bad-2 at full resolution; the GDN was not run on Middlebury there, so its rows quote KITTI 2015): other data,
+other scale, given only to name the claim each row tests.
 """
 
 FAST_TEXT = """
 ## Fast networks (the paper's component table): the Middlebury fast pipeline, held-out pairs at their size on disk
 
 `configs/ablation/test_fast.yaml` (max disparity 128). MC-CNN fast: 5 convolutions; λ-ResMatch fast: 5 [scaling
-convolution + inner λ-block] stacks; both a normalised dot product trained with the hinge loss (margin 0.2).
+convolution + inner λ-block] stacks; both a normalised dot product trained with the hinge loss (margin 0.2). For
+scale: the CNES MC-CNN fast weights (64 maps, trained on the whole Middlebury training set) score 8.10 % on the
+same pairs through the same post-processing (`configs/mb_mccnn_fast.yaml`, docs/training.md).
 """
 
 ACRT_TEXT = """
@@ -377,11 +383,12 @@ by the data module (a quarter of the full size, max disparity 64) and the dispar
 against the ground truth on disk (as the MiddEval3 SDK scores half-resolution results): these numbers are not
 comparable with the fast table. CBCA (L 14, τ 0.02, 2 + 16 passes) and SGM with the Middlebury accurate values.
 
-The first three rows use the reference code's Torch-7 initialisation. The two "He initialisation" rows
-(`--model.weight_init he`, docs/training.md) are not in the paper: they check whether a plain stack that stays on
-the BCE plateau with the Torch-7 initialisation trains when its signal is not shrunk at every layer. He et al.'s
-variance 2 / fan_in is derived for plain ReLU stacks; in a residual tower every λ / identity sum adds the branch's
-variance to its input's, so the λ-ResMatch row with it tests how that tower copes with a too large start.
+The first three rows use the reference code's Torch-7 initialisation, which shrinks the signal at every layer of
+MC-CNN's plain stack (first-layer gradients around 1e-4 at the start; under SGD it stays on the BCE plateau). The
+two "He initialisation" rows (`--model.weight_init he`, docs/training.md) are not in the paper: they check that the
+gap between the towers is not the initialisation's. He et al.'s variance 2 / fan_in is derived for plain ReLU
+stacks; in a residual tower every λ / identity sum adds the branch's variance to its input's, so the λ-ResMatch
+row with it shows how that tower copes with a too large start.
 """
 
 TABLE3_TEXT = """
@@ -406,8 +413,7 @@ COMMANDS_TEXT = """
 Each row and seed `S` (`benchmarks/ablation.py run` issues exactly these, one job per row and seed):
 
 ```bash
-# a matching network row <row> (mccnn_fast, resmatch_fast, mccnn_acrt, resmatch_acrt, resmatch_hybrid,
-# resmatch_acrt_inner_a_outer_a, resmatch_acrt_inner_lambda_outer_a, resmatch_acrt_inner_a_outer_lambda)
+# a matching network row <row> (ROW_NAMES)
 stereo-lightning fit --config configs/ablation/base.yaml --config configs/ablation/<row>.yaml --seed_everything S \\
   --trainer.logger.init_args.save_dir=outputs/ablation/logs --trainer.logger.init_args.name=<row> \\
   --trainer.logger.init_args.version=seedS

@@ -163,7 +163,7 @@ def test_report_means_spreads_and_verdicts(tmp_path: Path) -> None:
     assert "| MC-CNN fast | 11.00 ± 1.41 | 10.00 / 12.00 | 1.100 |" in text
     assert "| λ-ResMatch fast | 9.40 ± 0.57 | 9.00 / 9.80 |" in text
     assert "*λ-ResMatch fast beats MC-CNN fast*: **holds** here (9.40 vs 11.00 % mean bad-2; better in 2 of 2" in text
-    assert "*the GDN beats winner-takes-all*: **does not hold** here (5.00 vs 5.00" in text
+    assert "*the GDN beats winner-takes-all*: **not resolved** here (5.00 vs 5.00" in text
     assert "*the hybrid loss improves λ-ResMatch accurate*: not measured" in text
     assert "| MC-CNN accurate | not run |" in text
     assert "| λ-ResMatch fast | 11.00 | 9.00 | 9.00 | 9.00 | 9.00 |" in text  # per pair, mean over seeds
