@@ -180,9 +180,12 @@ def run(workdir: Path, jobs: list[Job], parallel: int, threads: int | None = Non
     threads = threads or max(1, (os.cpu_count() or 1) // parallel)
     pending = [job for job in jobs if not job.done()]
     finished = {job.key for job in jobs if job.done()}
-    failed: set[str] = set()
     print(f"{len(pending)} of {len(jobs)} jobs to run ({len(finished)} done), {parallel} at a time, "
           f"{threads} thread(s) each; logs in {workdir / 'logs'}", flush=True)
+    keys = {job.key for job in jobs}
+    # a need outside this run (``--rows gdn`` alone) counts as met: its checkpoint must exist already
+    finished |= {dep for job in jobs for dep in job.after if dep not in keys}
+    failed: set[str] = set()
     running: dict[Future[float], Job] = {}
     with ThreadPoolExecutor(max_workers=parallel) as pool:
         while pending or running:

@@ -33,7 +33,9 @@ MATCHING_ROWS = [row for row in ablation.ROWS if row.config]
 
 
 def _manifest_args(tmp_path: Path) -> list[str]:
-    manifest = fixtures.make_manifest(tmp_path / "manifest")
+    manifest = tmp_path / "manifest" / "scenes.json"
+    if not manifest.is_file():  # one fixture tree per test
+        manifest = fixtures.make_manifest(tmp_path / "manifest")
     return [f"--data.root={manifest}", '--data.train_ids=["pfm_b", "png8_c", "npz_d"]', '--data.val_ids=["kit_a"]',
             "--data.num_workers=0", "--trainer.accelerator=cpu", "--trainer.enable_progress_bar=false"]
 
@@ -58,19 +60,27 @@ def test_row_config_trains(row: Any, tmp_path: Path, monkeypatch: pytest.MonkeyP
     assert type(cli.model.optimizers().optimizer).__name__ == "Adam"  # the same optimizer for every row
 
 
+def _fit_row(tmp_path: Path, configs: list[str], version: str, *extra: str) -> Path:
+    """``fit`` the ablation configs for a few steps on the fixture manifest; returns the ``last.ckpt``."""
+    args = ["fit"]
+    for config in configs:
+        args += ["--config", str(CONFIGS / f"{config}.yaml")]
+    cli = main([*args, *_manifest_args(tmp_path), f"--trainer.logger.init_args.save_dir={tmp_path / 'logs'}",
+                f"--trainer.logger.init_args.version={version}", *extra])
+    path = Path(cli.trainer.logger.log_dir) / "checkpoints" / "last.ckpt"
+    assert path.is_file()
+    return path
+
+
 def test_gdn_rows_chain_trains_and_scores(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """fit a matching row, fit the GDN on its cost patches, score WTA / GDN / GDN + CR: the job's commands."""
     monkeypatch.chdir(tmp_path)
-    args = _manifest_args(tmp_path)
     logs = [f"--trainer.logger.init_args.save_dir={tmp_path / 'logs'}"]
-    main(["fit", "--config", str(CONFIGS / "base.yaml"), "--config", str(CONFIGS / "resmatch_fast.yaml"),
-          "--trainer.max_steps=2", *args, *logs, "--trainer.logger.init_args.version=m"])
-    matching = tmp_path / "logs" / "ablation" / "m" / "checkpoints" / "last.ckpt"
-    assert matching.is_file()
-    main(["fit", "--config", str(CONFIGS / "gdn.yaml"), f"--data.matching={matching}", "--trainer.max_steps=2",
-          *args, *logs, "--trainer.logger.init_args.version=g", f"--data.cache_dir={tmp_path / 'cost'}"])
-    gdn = tmp_path / "logs" / "ablation_gdn" / "g" / "checkpoints" / "last.ckpt"
-    assert gdn.is_file()
+    matching = _fit_row(tmp_path, ["base", "resmatch_fast"], "m", "--trainer.max_steps=2")
+    assert matching == tmp_path / "logs" / "ablation" / "m" / "checkpoints" / "last.ckpt"
+    gdn = _fit_row(tmp_path, ["gdn"], "g", f"--data.matching={matching}", "--trainer.max_steps=2",
+                   f"--data.cache_dir={tmp_path / 'cost'}")
+    assert gdn == tmp_path / "logs" / "ablation_gdn" / "g" / "checkpoints" / "last.ckpt"
     manifest = tmp_path / "manifest" / "scenes.json"
     results = {}
     for name, extra in {"wta": [], "gdn": [f"--model.gdn_checkpoint={gdn}",
@@ -87,13 +97,10 @@ def test_gdn_rows_chain_trains_and_scores(tmp_path: Path, monkeypatch: pytest.Mo
 
 def test_accurate_scoring_halves_the_pairs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
-    args = _manifest_args(tmp_path)
     logs = [f"--trainer.logger.init_args.save_dir={tmp_path / 'logs'}"]
-    main(["fit", "--config", str(CONFIGS / "base.yaml"), "--config", str(CONFIGS / "mccnn_acrt_he.yaml"),
-          "--trainer.max_steps=1", *args, *logs, "--trainer.logger.init_args.version=a"])
+    checkpoint = _fit_row(tmp_path, ["base", "mccnn_acrt_he"], "a", "--trainer.max_steps=1")
     out = tmp_path / "acrt.json"
-    main(["test", "--config", str(CONFIGS / "test_acrt.yaml"),
-          f"--model.checkpoint={tmp_path / 'logs' / 'ablation' / 'a' / 'checkpoints' / 'last.ckpt'}",
+    main(["test", "--config", str(CONFIGS / "test_acrt.yaml"), f"--model.checkpoint={checkpoint}",
           f"--data.manifest={tmp_path / 'manifest' / 'scenes.json'}", "--data.include=^kit_a$",
           f"--model.results_file={out}", "--trainer.enable_progress_bar=false", *logs])
     (row,) = json.loads(out.read_text())
@@ -136,6 +143,9 @@ def test_run_skips_done_jobs_waits_for_dependencies_and_reports_failures(tmp_pat
     assert json.loads((tmp_path / "results" / "b.meta.json").read_text())["threads"] >= 1
     ablation.run(tmp_path, [first, second], parallel=1)
     assert "0 of 2 jobs to run (2 done)" in capsys.readouterr().out
+    alone = _fake_job(tmp_path, "e", after=["not_in_this_run"])  # e.g. the GDN rows without their network's row
+    ablation.run(tmp_path, [alone], parallel=1)
+    assert alone.done()
     broken, child = _fake_job(tmp_path, "c", code=3), _fake_job(tmp_path, "d", after=["c"])
     with pytest.raises(SystemExit, match="2 job"):
         ablation.run(tmp_path, [broken, child], parallel=1)

@@ -16,7 +16,7 @@ from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
 from stereo_lightning.data.transforms import normalize_image
 from stereo_lightning.metrics import BadPixelRate, EndPointError
 from stereo_lightning.metrics.functional import bad_pixel_rate_per_image, end_point_error_per_image
-from stereo_lightning.models.layers import LambdaScale, he_init_, torch7_init_
+from stereo_lightning.models.layers import LambdaScale, he_init_
 from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.disparity import winner_takes_all
@@ -129,7 +129,7 @@ class MatchingCostTask(StereoTask):
                              f"got {weight_init!r}")
         self.network = network
         if weight_init == "he":
-            _WEIGHT_INITS[weight_init](self.network)
+            he_init_(self.network)  # "torch7" is how the networks are built
         self.init_weights = _check_init_weights(init_weights)
         # Held in a tuple, not registered as a submodule: the pipeline is configuration, not checkpointed state.
         self._val_pipeline: tuple[StereoPipeline, ...] = ()
@@ -325,8 +325,8 @@ class MatchingCostTask(StereoTask):
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
 
 
-#: ``weight_init`` names and their initialisers (``torch7`` is how the networks are built).
-_WEIGHT_INITS = {"torch7": torch7_init_, "he": he_init_}
+#: ``weight_init`` names.
+_WEIGHT_INITS = ("torch7", "he")
 
 
 def _check_init_weights(source: str | None) -> str | None:
