@@ -230,7 +230,7 @@ def test_writes_are_atomic(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     def fail(src: str, dst: str) -> None:
         raise OSError("disk full")
 
-    monkeypatch.setattr(io.os, "replace", fail)
+    monkeypatch.setattr(os, "replace", fail)
     for write in (
         lambda: io.write_image(target, np.zeros((2, 2), np.uint8)),
         lambda: io.write_pfm(target, np.zeros((2, 2))),

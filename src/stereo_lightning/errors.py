@@ -3,12 +3,13 @@
 :class:`InputError` marks an error the user can fix by changing an argument, a config value or a file (a missing
 image, a malformed manifest, an option out of range); its message names what was wrong. It derives from
 :class:`ValueError`, so code that catches ``ValueError`` keeps working. :class:`MissingFileError` is also a
-:class:`FileNotFoundError`, :class:`UnknownKeyError` a :class:`KeyError`.
+:class:`FileNotFoundError`, :class:`NotAFolderError` a :class:`NotADirectoryError`, :class:`UnknownKeyError` a
+:class:`KeyError`.
 """
 
 from __future__ import annotations
 
-__all__ = ["InputError", "MissingFileError", "UnknownKeyError", "UsageError"]
+__all__ = ["InputError", "MissingFileError", "NotAFolderError", "UnknownKeyError", "UsageError"]
 
 
 class InputError(ValueError):
@@ -17,6 +18,10 @@ class InputError(ValueError):
 
 class MissingFileError(InputError, FileNotFoundError):
     """A file named by the user's input does not exist."""
+
+
+class NotAFolderError(InputError, NotADirectoryError):
+    """A path the user's input names as a folder is a file."""
 
 
 class UsageError(InputError):

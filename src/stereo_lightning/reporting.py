@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -18,6 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from stereo_lightning.files import atomic_write_text
 from stereo_lightning.metrics.functional import (
     bad_pixel_rate_per_image,
     d1_error_per_image,
@@ -124,17 +123,8 @@ def format_metrics_table(rows: Sequence[dict[str, Any]], thresholds: Sequence[fl
 
 
 def write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (a temporary file in the same folder, then a rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``text`` to ``path`` atomically (a hidden temporary file in the same folder, then a rename)."""
+    atomic_write_text(path, text, durable=False, hidden=True)
 
 
 def _json_value(value: Any) -> Any:

@@ -28,14 +28,15 @@ from __future__ import annotations
 
 import contextlib
 import datetime
-import hashlib
 import json
 import os
-import uuid
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from stereo_lightning.errors import InputError, NotAFolderError
+from stereo_lightning.files import atomic_write_text, file_sha256, json_sha256
 
 __all__ = [
     "RUN_RECORD",
@@ -64,7 +65,7 @@ OUTPUT_FILE_KEYS = ("results_file",)
 PREDICTION_SUFFIXES = (".pfm", ".png", ".npy")
 
 
-class OutputDirError(FileExistsError):
+class OutputDirError(InputError, FileExistsError):
     """An output folder holds predictions of another run (or unrecorded ones) and the run was not told what to do."""
 
 
@@ -74,11 +75,7 @@ def _now() -> str:
 
 def file_digest(path: str | os.PathLike[str]) -> str:
     """SHA-256 of a file's content (hex)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    return file_sha256(path)
 
 
 def _pretrained_file(name: str) -> Path | None:
@@ -141,7 +138,7 @@ def _plain(value: Any) -> Any:
 
 def method_fingerprint(method: Mapping[str, Any]) -> str:
     """SHA-256 of the JSON of ``method`` (sorted keys)."""
-    return hashlib.sha256(json.dumps(_plain(method), sort_keys=True).encode()).hexdigest()
+    return json_sha256(_plain(method))
 
 
 def prediction_files(folder: str | os.PathLike[str]) -> list[Path]:
@@ -175,17 +172,7 @@ def read_run_record(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
 
 
 def _write_json_atomic(path: Path, content: Mapping[str, Any]) -> None:
-    tmp = path.parent / f".{path.stem}.{uuid.uuid4().hex[:12]}.partial{path.suffix}"
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            json.dump(content, fh, indent=1, sort_keys=True, default=str)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, json.dumps(content, indent=1, sort_keys=True, default=str) + "\n", hidden=True)
 
 
 @dataclass
@@ -320,18 +307,18 @@ def plan_run(
         The plan.
 
     Raises:
-        ValueError: ``overwrite`` and ``resume`` together.
+        InputError: ``overwrite`` and ``resume`` together.
         OutputDirError: the folder holds predictions of another run, or prediction files without a record, and
             ``overwrite`` is not set (or ``resume`` is).
     """
     if overwrite and resume:
-        raise ValueError(f"{what}: --overwrite and --resume exclude each other")
+        raise InputError(f"{what}: --overwrite and --resume exclude each other")
     root = Path(folder)
     essentials: dict[str, Any] = _plain(dict(method))
     fingerprint = method_fingerprint(essentials)
     plan = RunPlan(root, fingerprint, essentials, _plain(dict(config)) if config is not None else None)
     if root.exists() and not root.is_dir():
-        raise NotADirectoryError(f"{what}: --output_dir {root} is a file, not a folder")
+        raise NotAFolderError(f"{what}: --output_dir {root} is a file, not a folder")
     record = read_run_record(root)
     existing = prediction_files(root)
     if record is None and not existing:
@@ -386,7 +373,7 @@ def plan_predict_run(config: Any) -> RunPlan | None:
         The plan, ``None`` when nothing is written.
 
     Raises:
-        NotADirectoryError: the output folder is a file.
+        NotAFolderError: the output folder is a file (a :class:`NotADirectoryError`).
         OutputDirError: see :func:`plan_run`.
     """
     cfg: dict[str, Any] = _plain(config.as_dict() if hasattr(config, "as_dict") else dict(config))
@@ -400,7 +387,7 @@ def plan_predict_run(config: Any) -> RunPlan | None:
     if not folder:
         return None
     if Path(folder).exists() and not Path(folder).is_dir():
-        raise NotADirectoryError(f"--output_dir {folder} is a file, not a folder")
+        raise NotAFolderError(f"--output_dir {folder} is a file, not a folder")
     data = dict(cfg.get("data") or {})
     if isinstance(data.get("init_args"), Mapping):
         data["init_args"] = {k: v for k, v in data["init_args"].items() if k not in SCENE_SELECTION_KEYS}

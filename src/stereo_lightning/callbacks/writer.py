@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import re
-import uuid
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -17,6 +16,8 @@ from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from stereo_lightning.callbacks.run_record import RunPlan, RunRecord, plan_run
+from stereo_lightning.errors import InputError
+from stereo_lightning.files import atomic_paths
 from stereo_lightning.io import write_image, write_kitti_disparity, write_pfm
 from stereo_lightning.viz import colorize_disparity
 
@@ -31,8 +32,8 @@ def commit_files(files: Sequence[tuple[Path, Callable[[Path], Any]]]) -> list[Pa
     """Write several files all-or-nothing (as far as the file system allows).
 
     Every writer first writes a hidden temporary file next to its target; only when all of them succeeded are the
-    temporary files renamed over the targets with :func:`os.replace`. On any failure the temporary files are
-    removed and the previous targets are left untouched.
+    temporary files renamed over the targets with :func:`os.replace` (:func:`~stereo_lightning.files.atomic_paths`).
+    On any failure the temporary files are removed and the previous targets are left untouched.
 
     Args:
         files: ``(target, write)`` pairs; ``write(path)`` writes the content to ``path`` (a temporary name with the
@@ -41,35 +42,13 @@ def commit_files(files: Sequence[tuple[Path, Callable[[Path], Any]]]) -> list[Pa
     Returns:
         The targets written.
     """
-    staged: list[tuple[Path, Path]] = []
-    current: Path | None = None
-    try:
-        for target, write in files:
-            target.parent.mkdir(parents=True, exist_ok=True)
-            current = target.parent / f".{target.stem}.{uuid.uuid4().hex[:12]}.partial{target.suffix}"
-            write(current)
-            if not current.is_file():
+    targets = [target for target, _ in files]
+    with atomic_paths(targets, durable=False, hidden=True) as temporaries:
+        for tmp, (target, write) in zip(temporaries, files, strict=True):
+            write(tmp)
+            if not tmp.is_file():
                 raise RuntimeError(f"DisparityWriter: writing {target} produced no file")
-            staged.append((current, target))
-            current = None
-        mode = 0o666 & ~_umask()
-        for tmp, _ in staged:
-            os.chmod(tmp, mode)  # temporary files are private (0600); outputs get the usual permissions
-        for tmp, target in staged:
-            os.replace(tmp, target)
-    except BaseException:
-        for tmp, _ in staged:
-            tmp.unlink(missing_ok=True)
-        if current is not None:
-            current.unlink(missing_ok=True)
-        raise
-    return [target for _, target in staged]
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+    return targets
 
 
 def _save_npy(array: np.ndarray) -> Callable[[Path], Any]:
@@ -147,11 +126,11 @@ class DisparityWriter(BasePredictionWriter):
     ) -> None:
         super().__init__(write_interval="batch")
         if overwrite and resume:
-            raise ValueError("DisparityWriter: overwrite and resume exclude each other")
+            raise InputError("DisparityWriter: overwrite and resume exclude each other")
         if layout not in _LAYOUTS:
-            raise ValueError(f"DisparityWriter: layout must be one of {_LAYOUTS}, got {layout!r}")
+            raise InputError(f"DisparityWriter: layout must be one of {_LAYOUTS}, got {layout!r}")
         if not re.fullmatch(r"[A-Za-z0-9_]+", method_name):
-            raise ValueError(f"DisparityWriter: method_name must hold letters, digits or '_' only, got {method_name!r}")
+            raise InputError(f"DisparityWriter: method_name must hold letters, digits or '_' only, got {method_name!r}")
         self.output_dir = Path(output_dir)
         self.layout = layout
         self.pfm = bool(pfm)
@@ -239,7 +218,7 @@ class DisparityWriter(BasePredictionWriter):
         """The ``(target, writer)`` list of one prediction (see the class docstring)."""
         pair_id = str(prediction["id"])
         if not _SAFE.match(pair_id) or ".." in pair_id:
-            raise ValueError(f"DisparityWriter: pair id {pair_id!r} is not a safe file name")
+            raise InputError(f"DisparityWriter: pair id {pair_id!r} is not a safe file name")
         disp = _map(prediction["disp"], "disp", pair_id)
         holes = ~np.isfinite(disp) | (disp < 0)
         pfm_disp = np.where(holes, np.float32(np.inf), disp).astype(np.float32)

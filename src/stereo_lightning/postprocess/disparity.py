@@ -1,7 +1,11 @@
 """Disparity selection and refinement: WTA, left-right check, interpolation, sub-pixel, median, gated Gaussian.
 
 Every function follows the corresponding reference CUDA kernel of the MC-CNN / λ-ResMatch post-processing and is
-vectorised over pixels (loops run over disparities, directions, walking steps or window offsets only).
+vectorised over pixels (loops run over disparities, directions, walking steps or window offsets only). This module
+holds the selection (winner-takes-all, the :class:`DisparitySelector` interface) and the sub-pixel refinement, and
+exports the steps between and after them: the left-right check and the outlier interpolation
+(:mod:`~stereo_lightning.postprocess.outliers`) and the median and gated Gaussian filters
+(:mod:`~stereo_lightning.postprocess.filters`).
 
 Layouts: ``cost (B, D, H, W)`` with lower = better, ``disp (B, 1, H, W)`` float, ``conf (B, 1, H, W)`` in
 ``[0, 1]``, ``labels (B, H, W)`` int8 with :data:`CORRECT` = 0, :data:`MISMATCH` = 1, :data:`OCCLUSION` = 2.
@@ -10,28 +14,28 @@ Layouts: ``cost (B, D, H, W)`` with lower = better, ``disp (B, 1, H, W)`` float,
 from __future__ import annotations
 
 import abc
-import math
-from collections.abc import Callable, Mapping
-from types import MappingProxyType
-from typing import Any, Literal
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
-from stereo_lightning.checks import (
-    BACKENDS,
-    check_choice,
-    check_cost_volume,
-    check_float_tensor,
-    check_max_disp,
-    check_shape,
+from stereo_lightning.checks import check_cost_volume
+from stereo_lightning.postprocess._checks import check_disp
+from stereo_lightning.postprocess.filters import GatedGaussianFilter, MedianFilter, gated_gaussian_filter, median_filter
+from stereo_lightning.postprocess.native import Backend as Backend
+from stereo_lightning.postprocess.outliers import (
+    CORRECT,
+    MISMATCH,
+    MISMATCH_DIRECTIONS,
+    OCCLUSION,
+    PAPER_THRESHOLDS,
+    THRESHOLD_COMPARISONS,
+    LeftRightCheck,
+    OutlierInterpolation,
+    ThresholdComparison,
+    interpolate_mismatches,
+    interpolate_occlusions,
+    left_right_labels,
 )
-from stereo_lightning.postprocess import native
-
-Backend = Literal["auto", "torch", "native"]
-"""Implementation of the median and gated Gaussian filters: ``auto`` (the native CPU kernels for float32 CPU maps
-where they build, else the tensor code), ``torch`` (the tensor code, every device) or ``native``."""
 
 __all__ = [
     "CORRECT",
@@ -56,60 +60,6 @@ __all__ = [
     "subpixel_refinement",
     "winner_takes_all",
 ]
-
-#: Outlier label of a pixel that passes the left-right check.
-CORRECT = 0
-#: Outlier label of a pixel whose match failed but that has a consistent disparity elsewhere.
-MISMATCH = 1
-#: Outlier label of a pixel with no consistent disparity at all (or whose match leaves the image).
-OCCLUSION = 2
-
-#: The 16 ``(dx, dy)`` walking directions of the mismatch interpolation, in the reference order.
-MISMATCH_DIRECTIONS: tuple[tuple[float, float], ...] = (
-    (0, 1), (-0.5, 1), (-1, 1), (-1, 0.5), (-1, 0), (-1, -0.5), (-1, -1), (-0.5, -1),
-    (0, -1), (0.5, -1), (1, -1), (1, -0.5), (1, 0), (1, 0.5), (1, 1), (0.5, 1),
-)
-
-
-ThresholdComparison = Literal["strict", "inclusive"]
-"""How the left-right check compares with its thresholds: ``strict`` (``<`` / ``>``, the reference code) or
-``inclusive`` (``<=`` / ``>=``, the paper)."""
-
-#: Accepted values of ``tau_comparison``.
-THRESHOLD_COMPARISONS: tuple[str, ...] = ("strict", "inclusive")
-
-#: The left-right check of the paper (Shaked & Wolf, CVPR 2017, §5): τ1 = 1, τ2 = 0.7, τ3 = 0.1, τ4 = 1 with
-#: ``<=`` / ``>=``, as keyword arguments of :func:`left_right_labels`, :class:`LeftRightCheck` and
-#: :class:`~stereo_lightning.postprocess.pipeline.StereoPipeline`. The defaults are the code's (1.1, 0.7, 0.1, 1.1,
-#: strict).
-PAPER_THRESHOLDS: Mapping[str, Any] = MappingProxyType({"tau_consistency": 1.0, "tau_confidence": 0.7,
-                                                        "tau_margin": 0.1, "tau_mismatch": 1.0,
-                                                        "tau_comparison": "inclusive"})
-
-
-def _check_disp(disp: Tensor, name: str, fn: str) -> None:
-    check_float_tensor(check_shape(disp, "B 1 H W", name, fn), name, fn, allow_empty=False)
-
-
-def _check_same_map(ref: Tensor, other: Tensor, name: str, fn: str) -> None:
-    if other.shape != ref.shape:
-        raise ValueError(f"{fn}: {name} must have shape {tuple(ref.shape)} (like disp), got {tuple(other.shape)}")
-    if other.device != ref.device:
-        raise ValueError(f"{fn}: {name} is on {other.device} but disp is on {ref.device}")
-
-
-def _check_labels(labels: Tensor, disp: Tensor, fn: str) -> None:
-    if not isinstance(labels, Tensor):
-        raise TypeError(f"{fn}: labels must be a torch.Tensor, got {type(labels).__name__}")
-    batch, _, height, width = disp.shape
-    if tuple(labels.shape) != (batch, height, width):
-        raise ValueError(f"{fn}: labels must be (B, H, W) = ({batch}, {height}, {width}) to match disp, "
-                         f"got shape {tuple(labels.shape)}")
-    if labels.is_floating_point() or labels.dtype == torch.bool or labels.is_complex():
-        raise TypeError(f"{fn}: labels must be an integer tensor (0 correct, 1 mismatch, 2 occlusion), "
-                        f"got {labels.dtype}")
-    if labels.device != disp.device:
-        raise ValueError(f"{fn}: labels is on {labels.device} but disp is on {disp.device}")
 
 
 def winner_takes_all(cost: Tensor) -> Tensor:
@@ -146,235 +96,6 @@ class WinnerTakesAll(DisparitySelector):
         return winner_takes_all(cost), None
 
 
-def _check_nonnegative(disp: Tensor, name: str, fn: str) -> None:
-    if not bool((disp >= 0).all()):
-        raise ValueError(f"{fn}: {name} must hold finite disparities >= 0 (found negative or NaN values)")
-
-
-def _comparisons(comparison: ThresholdComparison, fn: str) -> tuple[Callable[[Tensor, float], Tensor],
-                                                                      Callable[[Tensor, float], Tensor]]:
-    """``(within, above)`` of a :data:`ThresholdComparison`: ``(<, >)`` strict, ``(<=, >=)`` inclusive."""
-    check_choice(comparison, THRESHOLD_COMPARISONS, "tau_comparison", fn)
-    if comparison == "inclusive":
-        return torch.le, torch.ge
-    return torch.lt, torch.gt
-
-
-def left_right_labels(
-    disp_left: Tensor,
-    disp_right: Tensor,
-    conf_left: Tensor | None = None,
-    conf_right: Tensor | None = None,
-    *,
-    max_disp: int,
-    tau_consistency: float = 1.1,
-    tau_confidence: float = 0.7,
-    tau_margin: float = 0.1,
-    tau_mismatch: float = 1.1,
-    tau_comparison: ThresholdComparison = "strict",
-) -> Tensor:
-    """Label every left pixel as correct, mismatch or occlusion by comparing the two disparity maps.
-
-    With ``d = disp_left(x, y)`` and ``dk = int(d)`` (truncation, as the kernel does), in the default
-    ``tau_comparison="strict"``:
-
-    * ``x - dk < 0``: occlusion;
-    * correct if ``|d - disp_right(x - dk)| < τ1``, or if confidences are given and
-      ``conf_left(p) > τ2`` and ``conf_left(p) - conf_right(x - dk) > τ3``;
-    * otherwise mismatch if some ``d' in [0, max_disp)`` with ``x - d' >= 0`` has
-      ``|d' - disp_right(x - d')| < τ4``; otherwise occlusion.
-
-    The defaults are the reference code's (τ1 = τ4 = 1.1 with strict ``<``, τ2 = 0.7 and τ3 = 0.1 with strict ``>``).
-    The paper (Shaked & Wolf, CVPR 2017, §5) writes τ1 = τ4 = 1, τ2 = 0.7, τ3 = 0.1 with ``<=`` / ``>=``:
-    ``tau_comparison="inclusive"`` with those values (:data:`PAPER_THRESHOLDS`). In both modes the mismatch search
-    runs over every ``d'``, including ``int(d)`` itself (the paper says "another" disparity; the code does not
-    exclude it).
-
-    Args:
-        disp_left: ``(B, 1, H, W)`` left-reference disparities (``>= 0``).
-        disp_right: ``(B, 1, H, W)`` right-reference disparities.
-        conf_left: optional ``(B, 1, H, W)`` left confidence; ``None`` disables the confidence clause (the
-            reference's ``t1 = t2 = 1000`` for winner-takes-all).
-        conf_right: optional right confidence, required together with ``conf_left``.
-        max_disp: ``D``, the exclusive bound of the searched disparities.
-        tau_consistency: τ1, the largest left-right disagreement of a correct pixel.
-        tau_confidence: τ2, the minimum left confidence of the confidence clause.
-        tau_margin: τ3, the minimum left-minus-right confidence margin of the confidence clause.
-        tau_mismatch: τ4, the largest left-right disagreement of another disparity that makes a mismatch.
-        tau_comparison: ``"strict"`` (``<`` for τ1 / τ4, ``>`` for τ2 / τ3: the code) or ``"inclusive"``
-            (``<=`` / ``>=``: the paper).
-
-    Returns:
-        ``(B, H, W)`` int8 labels (:data:`CORRECT`, :data:`MISMATCH`, :data:`OCCLUSION`).
-
-    Raises:
-        ValueError: on shape mismatches, negative disparities, a single confidence, a bad ``max_disp`` or a bad
-            ``tau_comparison``.
-    """
-    fn = "left_right_labels"
-    _check_disp(disp_left, "disp_left", fn)
-    _check_disp(disp_right, "disp_right", fn)
-    _check_same_map(disp_left, disp_right, "disp_right", fn)
-    if (conf_left is None) != (conf_right is None):
-        raise ValueError(f"{fn}: conf_left and conf_right must be given together (got only one)")
-    check_max_disp(max_disp, fn)
-    within, above = _comparisons(tau_comparison, fn)
-    _check_nonnegative(disp_left, "disp_left", fn)
-    width = disp_left.shape[-1]
-    left = disp_left[:, 0]
-    right = disp_right[:, 0]
-    cols = torch.arange(width, device=left.device)
-    match_col = cols - left.long()  # x - int(d)
-    occluded = match_col < 0
-    idx = match_col.clamp(min=0)
-    correct = within((left - right.gather(-1, idx)).abs(), tau_consistency)
-    if conf_left is not None and conf_right is not None:
-        _check_disp(conf_left, "conf_left", fn)
-        _check_disp(conf_right, "conf_right", fn)
-        _check_same_map(disp_left, conf_left, "conf_left", fn)
-        _check_same_map(disp_left, conf_right, "conf_right", fn)
-        c_left = conf_left[:, 0]
-        c_right = conf_right[:, 0].gather(-1, idx)
-        correct |= above(c_left, tau_confidence) & above(c_left - c_right, tau_margin)
-    any_consistent = _any_consistent(right, max_disp, tau_mismatch, within)
-    labels = torch.full_like(left, OCCLUSION, dtype=torch.int8)
-    labels[any_consistent] = MISMATCH
-    labels[correct] = CORRECT
-    labels[occluded] = OCCLUSION
-    return labels
-
-
-def _any_consistent(right: Tensor, max_disp: int, tau: float, within: Callable[[Tensor, float], Tensor]) -> Tensor:
-    """``(B, H, W)`` bool: some ``d' in [0, max_disp)`` with ``x - d' >= 0`` has ``|d' - D_R(x - d')|`` within ``τ``.
-
-    Scattered from the right view: a right pixel ``u`` makes ``x = u + d'`` consistent for the few ``d'`` near
-    ``D_R(u)`` that pass the test (at most ``2τ + 1`` of them), so the work is a handful of whole-map ops instead of
-    one per disparity. The test is the same float32 ``|D_R(u) - d'|`` comparison.
-    """
-    width = right.shape[-1]
-    rows = right.reshape(-1, width)
-    hits = torch.zeros(rows.shape, dtype=torch.uint8, device=right.device)
-    # Candidate d' around D_R(u); NaN / inf (never consistent) and far values are clamped for the indexing only.
-    span = math.ceil(abs(tau)) + 1
-    guide = torch.nan_to_num(rows.float(), nan=-2.0 * span, posinf=max_disp + 2.0 * span, neginf=-2.0 * span)
-    base = guide.clamp(-2.0 * span, max_disp + 2.0 * span).floor().long()
-    cols = torch.arange(width, device=right.device)
-    for offset in range(-span, span + 1):
-        cand = base + offset
-        target = cols + cand
-        ok = (cand >= 0) & (cand < max_disp) & (target < width) & within((rows - cand.to(rows.dtype)).abs(), tau)
-        hits.scatter_reduce_(1, torch.where(ok, target, 0), ok.to(torch.uint8), reduce="amax")
-    return hits.view(right.shape).bool()
-
-
-def interpolate_occlusions(disp: Tensor, labels: Tensor) -> Tensor:
-    """Fill occluded pixels from the nearest *correct* pixel to the left (or, failing that, to the right).
-
-    A row without any correct pixel keeps its values.
-
-    Args:
-        disp: ``(B, 1, H, W)`` disparities.
-        labels: ``(B, H, W)`` labels from :func:`left_right_labels`.
-
-    Returns:
-        A new ``(B, 1, H, W)`` tensor.
-    """
-    fn = "interpolate_occlusions"
-    _check_disp(disp, "disp", fn)
-    _check_labels(labels, disp, fn)
-    width = disp.shape[-1]
-    values = disp[:, 0]
-    correct = labels == CORRECT
-    cols = torch.arange(width, device=disp.device).expand_as(correct)
-    # Last correct column at or before x (-1: none) and first correct column at or after x (W: none).
-    before = torch.where(correct, cols, -1).cummax(dim=-1).values
-    after = torch.where(correct, cols, width).flip(-1).cummin(dim=-1).values.flip(-1)
-    source = torch.where(before >= 0, before, after)
-    found = source < width
-    filled = values.gather(-1, source.clamp(max=width - 1))
-    out = torch.where((labels == OCCLUSION) & found, filled, values)
-    return out.unsqueeze(1)
-
-
-def interpolate_mismatches(disp: Tensor, labels: Tensor, backend: Backend = "auto") -> Tensor:
-    """Replace mismatched pixels by the median of the first non-mismatch pixel in each of 16 directions.
-
-    From every mismatch pixel the walk steps ``(x, y) + t·(dx, dy)``, ``t = 1, 2, ...`` over
-    :data:`MISMATCH_DIRECTIONS`, rounding halves away from zero like C ``round``, and stops at the first in-image
-    pixel whose label is not :data:`MISMATCH` (so occlusions filled before count, as in the reference code; the
-    paper says "correct") or when it leaves the image (that direction then contributes nothing). The result is
-    ``sorted(values)[n // 2]``; a pixel whose 16 walks all leave the image keeps its value.
-
-    The walks of all mismatch pixels and all directions advance together, one op per step over the list of
-    unresolved walks, which shrinks until it is empty (so the step count is the longest walk, not ``max(H, W)``).
-
-    Args:
-        disp: ``(B, 1, H, W)`` disparities, normally the output of :func:`interpolate_occlusions`.
-        labels: ``(B, H, W)`` labels from :func:`left_right_labels`.
-        backend: ``"auto"`` (the native CPU kernel, one task per row walking each pixel's 16 directions, for
-            float32 CPU disparities with int8 labels where it builds; else the tensor code), ``"torch"`` or
-            ``"native"``. Both give the same values.
-
-    Returns:
-        A new ``(B, 1, H, W)`` tensor.
-    """
-    fn = "interpolate_mismatches"
-    _check_disp(disp, "disp", fn)
-    _check_labels(labels, disp, fn)
-    if _native_map(backend, disp, fn, labels.dtype == torch.int8 and labels.device.type == "cpu",
-                   "float32 CPU disparities and int8 CPU labels"):
-        steps = torch.tensor([[int(2 * dx), int(2 * dy)] for dx, dy in MISMATCH_DIRECTIONS], dtype=torch.int32)
-        return native.mismatch_interpolation(disp, labels, steps)
-    _batch, _, height, width = disp.shape
-    device = disp.device
-    out = disp.clone()
-    b_idx, y_idx, x_idx = torch.nonzero(labels == MISMATCH, as_tuple=True)
-    count = b_idx.numel()
-    if count == 0:
-        return out
-    n_dir = len(MISMATCH_DIRECTIONS)
-    flat_labels = labels.reshape(-1)
-    flat_disp = disp.reshape(-1)
-    start = b_idx * (height * width) + y_idx * width + x_idx  # (M,)
-    # Doubled steps 2dx, 2dy (integers). For v = x + t·dx >= 0, C round(v) = x + floor((t·2dx + 1) / 2), so every
-    # walk is a fixed offset sequence; a walk leaves the image for good at its exit step (v < 0 or >= W - 0.5).
-    steps2 = torch.tensor([[int(2 * dx), int(2 * dy)] for dx, dy in MISMATCH_DIRECTIONS], device=device)
-
-    def exit_step(coord: Tensor, step2: Tensor, size: int) -> Tensor:
-        c, s2 = coord.view(-1, 1), step2.view(1, -1)
-        never = torch.full_like(c * s2, 4 * max(height, width) + 4)
-        return torch.where(s2 == 2, size - c, torch.where(s2 == 1, 2 * (size - c) - 1, torch.where(
-            s2 == -2, c + 1, torch.where(s2 == -1, 2 * c + 1, never))))
-
-    t_exit = torch.minimum(exit_step(x_idx, steps2[:, 0], width), exit_step(y_idx, steps2[:, 1], height))
-    # One entry per (mismatch pixel, direction), walked together and dropped once resolved.
-    entry = torch.arange(count * n_dir, device=device)
-    direction = entry % n_dir
-    base = start.repeat_interleave(n_dir)
-    t_exit = t_exit.reshape(-1)
-    found_vals = disp.new_full((count * n_dir,), float("inf"))
-    found = torch.zeros(count * n_dir, dtype=torch.bool, device=device)
-    t = 0
-    while entry.numel() > 0:
-        t += 1
-        alive = t_exit > t
-        offsets = torch.div(t * steps2 + 1, 2, rounding_mode="floor")  # (16, 2): x and y offsets at step t
-        flat = base + (offsets[:, 1] * width + offsets[:, 0])[direction]
-        hit = alive & (flat_labels[flat.clamp(0, flat_labels.numel() - 1)] != MISMATCH)
-        hit_entries = entry[hit]
-        found_vals[hit_entries] = flat_disp[flat[hit]]
-        found[hit_entries] = True
-        keep = alive & ~hit
-        entry, direction, base, t_exit = entry[keep], direction[keep], base[keep], t_exit[keep]
-    found_vals = found_vals.view(count, n_dir)
-    n_found = found.view(count, n_dir).sum(dim=1)
-    ordered = found_vals.sort(dim=1).values
-    median = ordered.gather(1, (n_found // 2).clamp(max=n_dir - 1).unsqueeze(1)).squeeze(1)
-    new_vals = torch.where(n_found > 0, median, flat_disp[start])
-    out.view(-1)[start] = new_vals
-    return out
-
-
 def subpixel_refinement(disp: Tensor, cost: Tensor) -> Tensor:
     """Refine integer disparities with the parabola through the costs at ``d - 1, d, d + 1``.
 
@@ -391,7 +112,7 @@ def subpixel_refinement(disp: Tensor, cost: Tensor) -> Tensor:
         ``(B, 1, H, W)`` float32 refined disparities.
     """
     fn = "subpixel_refinement"
-    _check_disp(disp, "disp", fn)
+    check_disp(disp, "disp", fn)
     check_cost_volume(cost, fn)
     batch, num_disp, height, width = cost.shape
     if (disp.shape[0], disp.shape[2], disp.shape[3]) != (batch, height, width):
@@ -412,171 +133,6 @@ def subpixel_refinement(disp: Tensor, cost: Tensor) -> Tensor:
     return torch.where(ok, base - delta, base)
 
 
-def _check_odd_size(size: int, fn: str) -> None:
-    if isinstance(size, bool) or not isinstance(size, int) or size < 1 or size % 2 == 0:
-        raise ValueError(f"{fn}: size must be an odd int >= 1, got {size!r}")
-
-
-def median_filter(disp: Tensor, size: int = 5, backend: Backend = "auto") -> Tensor:
-    """``size x size`` median using only the in-image samples: ``sorted(window)[n // 2]``.
-
-    Near the border the window holds fewer samples (``n < size²``); for even ``n`` this is the upper median, as
-    in the reference kernel.
-
-    Args:
-        disp: ``(B, 1, H, W)`` disparities.
-        size: odd window size (5 in the pipeline).
-        backend: ``"auto"`` (the native CPU kernel, a sorting network vectorised along each row, for float32 CPU
-            maps without NaN and ``size <= 15`` where it builds; else the tensor code), ``"torch"`` or
-            ``"native"``. Both give the same values.
-
-    Returns:
-        A new ``(B, 1, H, W)`` tensor.
-
-    Raises:
-        ValueError: a bad ``size`` or ``backend``, or ``backend="native"`` for a map it does not take.
-    """
-    fn = "median_filter"
-    _check_disp(disp, "disp", fn)
-    _check_odd_size(size, fn)
-    batch, _, height, width = disp.shape
-    radius = size // 2
-    if radius == 0:
-        check_choice(backend, BACKENDS, "backend", fn)
-        return disp.clone()
-    if _native_map(backend, disp, fn, size <= native.MEDIAN_MAX_SIZE and not bool(torch.isnan(disp).any()),
-                   f"float32 CPU disparities without NaN and size <= {native.MEDIAN_MAX_SIZE}"):
-        return native.median(disp, size)
-    padded = F.pad(disp, (radius, radius, radius, radius), value=float("inf"))
-    windows = padded.unfold(2, size, 1).unfold(3, size, 1).reshape(batch, 1, height, width, size * size)
-    ordered = windows.sort(dim=-1).values
-    ys = torch.arange(height, device=disp.device)
-    xs = torch.arange(width, device=disp.device)
-    rows = (ys + radius).clamp(max=height - 1) - (ys - radius).clamp(min=0) + 1
-    cols = (xs + radius).clamp(max=width - 1) - (xs - radius).clamp(min=0) + 1
-    n = rows.view(height, 1) * cols.view(1, width)
-    index = (n // 2).view(1, 1, height, width, 1).expand(batch, 1, height, width, 1)
-    return ordered.gather(-1, index).squeeze(-1)
-
-
-def _native_map(backend: Backend, disp: Tensor, fn: str, takes: bool, needs: str) -> bool:
-    """Whether ``backend`` runs a native refinement kernel on ``disp`` (``takes``: the kernel's other conditions)."""
-    check_choice(backend, BACKENDS, "backend", fn)
-    applies = disp.device.type == "cpu" and disp.dtype == torch.float32 and takes
-    if backend == "native" and not applies:
-        raise ValueError(f"{fn}: backend='native' needs {needs}, got {disp.dtype} on {disp.device}")
-    return backend == "native" or (backend == "auto" and applies and native.available())
-
-
-def _gaussian_window(sigma: float, device: torch.device | None = None) -> Tensor:
-    """Unnormalised Gaussian ``exp(-(x² + y²) / (2σ²))`` on a ``(2⌈3σ⌉+1)²`` grid (float64)."""
-    radius = math.ceil(3 * sigma)
-    offsets = torch.arange(-radius, radius + 1, dtype=torch.float64, device=device)
-    sq = offsets.view(-1, 1) ** 2 + offsets.view(1, -1) ** 2
-    return torch.exp(-sq / (2 * sigma * sigma))
-
-
-def gated_gaussian_filter(disp: Tensor, sigma: float, threshold: float, backend: Backend = "auto") -> Tensor:
-    """The pipeline's "bilateral" filter (``mean2d``): a Gaussian mean with a hard disparity gate.
-
-    ``out(p) = Σ_q G_σ(q - p)·D(q) / Σ_q G_σ(q - p)`` over the in-image ``q`` of the ``(2⌈3σ⌉+1)²`` window with
-    ``|D(q) - D(p)| < threshold``. The gate is on the disparity map itself (no image term and no exponential
-    range kernel). ``p`` always passes its own gate, so the denominator is positive.
-
-    Args:
-        disp: ``(B, 1, H, W)`` finite disparities.
-        sigma: σ (``blur_sigma``) of the spatial Gaussian, in pixels.
-        threshold: ``blur_t``, the disparity gate (strict ``<``).
-        backend: ``"auto"`` (the native CPU kernel, one pass over the window per row, for float32 CPU maps where it
-            builds; else the tensor code, one whole-map op per window tap), ``"torch"`` or ``"native"``. Both sum
-            the taps in the same order in float32.
-
-    Returns:
-        A new ``(B, 1, H, W)`` tensor.
-
-    Raises:
-        ValueError: a non-positive ``sigma`` or ``threshold``, non-finite disparities, a bad ``backend``, or
-            ``backend="native"`` for a map that is not float32 on the CPU.
-    """
-    fn = "gated_gaussian_filter"
-    _check_disp(disp, "disp", fn)
-    if not sigma > 0:
-        raise ValueError(f"{fn}: sigma must be > 0, got {sigma!r}")
-    if not threshold > 0:
-        raise ValueError(f"{fn}: threshold must be > 0, got {threshold!r}")
-    if not bool(torch.isfinite(disp).all()):
-        raise ValueError(f"{fn}: disp must be finite")
-    window = _gaussian_window(sigma)
-    if _native_map(backend, disp, fn, True, "float32 CPU disparities"):
-        return native.gated_gaussian(disp, window, threshold)
-    _, _, height, width = disp.shape
-    weights = window.tolist()
-    radius = math.ceil(3 * sigma)
-    work = disp.float() if disp.dtype in (torch.float16, torch.bfloat16) else disp
-    # Outside the image: a finite value that always fails the gate, so 0 * value stays 0.
-    sentinel = float(work.abs().max()) * 2 + 2 * float(threshold) + 1
-    padded = F.pad(work, (radius, radius, radius, radius), value=sentinel)
-    diff = torch.empty_like(work)
-    distance = torch.empty_like(work)
-    gate = torch.empty_like(work)
-    num = torch.zeros_like(work)
-    den = torch.zeros_like(work)
-    for iy in range(2 * radius + 1):
-        for ix in range(2 * radius + 1):
-            w = weights[iy][ix]
-            torch.sub(padded[:, :, iy : iy + height, ix : ix + width], work, out=diff)
-            torch.abs(diff, out=distance)
-            torch.lt(distance, threshold, out=gate)
-            num.addcmul_(diff, gate, value=w)
-            den.add_(gate, alpha=w)
-    # Σ w·D(q) / Σ w == D(p) + Σ w·(D(q) - D(p)) / Σ w; the differences keep the sum small and accurate.
-    return (work + num / den).to(disp.dtype)
-
-
-class LeftRightCheck(nn.Module):
-    """Left-right consistency labels (:func:`left_right_labels`), with the four thresholds of the paper's §5.
-
-    Args:
-        tau_consistency: τ1, consistency of a correct pixel (code 1.1, strict ``<``; paper 1, ``<=``).
-        tau_confidence: τ2, minimum confidence of the confidence clause (0.7, strict ``>``; paper ``>=``).
-        tau_margin: τ3, minimum left-minus-right confidence margin (0.1, strict ``>``; paper ``>=``).
-        tau_mismatch: τ4, consistency of another disparity for a mismatch (code 1.1, strict ``<``; paper 1, ``<=``).
-        tau_comparison: ``"strict"`` (the code) or ``"inclusive"`` (the paper's ``<=`` / ``>=``).
-    """
-
-    def __init__(self, tau_consistency: float = 1.1, tau_confidence: float = 0.7, tau_margin: float = 0.1,
-                 tau_mismatch: float = 1.1, tau_comparison: ThresholdComparison = "strict") -> None:
-        super().__init__()
-        self.tau_consistency = float(tau_consistency)
-        self.tau_confidence = float(tau_confidence)
-        self.tau_margin = float(tau_margin)
-        self.tau_mismatch = float(tau_mismatch)
-        self.tau_comparison: ThresholdComparison = check_choice(tau_comparison, THRESHOLD_COMPARISONS,
-                                                                "tau_comparison", "LeftRightCheck")
-
-    def forward(self, disp_left: Tensor, disp_right: Tensor, max_disp: int, conf_left: Tensor | None = None,
-                conf_right: Tensor | None = None) -> Tensor:
-        """Return the ``(B, H, W)`` int8 labels of the left disparities."""
-        return left_right_labels(disp_left, disp_right, conf_left, conf_right, max_disp=max_disp,
-                                 tau_consistency=self.tau_consistency, tau_confidence=self.tau_confidence,
-                                 tau_margin=self.tau_margin, tau_mismatch=self.tau_mismatch,
-                                 tau_comparison=self.tau_comparison)
-
-    def extra_repr(self) -> str:
-        """Hyperparameters shown by ``print(module)``."""
-        return (f"tau_consistency={self.tau_consistency}, tau_confidence={self.tau_confidence}, "
-                f"tau_margin={self.tau_margin}, tau_mismatch={self.tau_mismatch}, "
-                f"tau_comparison={self.tau_comparison!r}")
-
-
-class OutlierInterpolation(nn.Module):
-    """Occlusion interpolation followed by mismatch interpolation, as in the KITTI pipeline."""
-
-    def forward(self, disp: Tensor, labels: Tensor) -> Tensor:
-        """Fill the outliers of ``disp`` (``(B, 1, H, W)``) labelled by ``labels`` (``(B, H, W)``)."""
-        return interpolate_mismatches(interpolate_occlusions(disp, labels), labels)
-
-
 class SubpixelRefinement(nn.Module):
     """Sub-pixel enhancement (:func:`subpixel_refinement`)."""
 
@@ -585,52 +141,3 @@ class SubpixelRefinement(nn.Module):
         return subpixel_refinement(disp, cost)
 
 
-class MedianFilter(nn.Module):
-    """Border-aware median filter (:func:`median_filter`).
-
-    Args:
-        size: odd window size (5).
-        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`median_filter`).
-    """
-
-    def __init__(self, size: int = 5, backend: Backend = "auto") -> None:
-        super().__init__()
-        _check_odd_size(size, "MedianFilter")
-        self.size = size
-        self.backend: Backend = check_choice(backend, BACKENDS, "backend", "MedianFilter")
-
-    def forward(self, disp: Tensor) -> Tensor:
-        """Filter ``(B, 1, H, W)`` disparities."""
-        return median_filter(disp, self.size, self.backend)
-
-    def extra_repr(self) -> str:
-        """Hyperparameters shown by ``print(module)``."""
-        return f"size={self.size}, backend={self.backend!r}"
-
-
-class GatedGaussianFilter(nn.Module):
-    """The gated Gaussian ("bilateral", ``mean2d``) filter (:func:`gated_gaussian_filter`).
-
-    Args:
-        sigma: σ (``blur_sigma``), e.g. 4.64 for KITTI 2015 fast.
-        threshold: ``blur_t``, e.g. 5.
-        backend: ``"auto"``, ``"torch"`` or ``"native"`` (see :func:`gated_gaussian_filter`).
-    """
-
-    def __init__(self, sigma: float, threshold: float, backend: Backend = "auto") -> None:
-        super().__init__()
-        if not sigma > 0:
-            raise ValueError(f"GatedGaussianFilter: sigma must be > 0, got {sigma!r}")
-        if not threshold > 0:
-            raise ValueError(f"GatedGaussianFilter: threshold must be > 0, got {threshold!r}")
-        self.sigma = float(sigma)
-        self.threshold = float(threshold)
-        self.backend: Backend = check_choice(backend, BACKENDS, "backend", "GatedGaussianFilter")
-
-    def forward(self, disp: Tensor) -> Tensor:
-        """Filter ``(B, 1, H, W)`` disparities."""
-        return gated_gaussian_filter(disp, self.sigma, self.threshold, self.backend)
-
-    def extra_repr(self) -> str:
-        """Hyperparameters shown by ``print(module)``."""
-        return f"sigma={self.sigma}, threshold={self.threshold}, backend={self.backend!r}"

@@ -65,6 +65,7 @@ from stereo_lightning.checks import (
     check_positive_int,
 )
 from stereo_lightning.postprocess import native
+from stereo_lightning.postprocess.native import Backend as Backend
 from stereo_lightning.types import TensorOptions
 
 __all__ = ["SemiGlobalMatching", "image_roles", "penalty_constants", "semi_global_matching"]
@@ -74,7 +75,6 @@ OUT_OF_BOUNDS_GRADIENT = 10.0
 
 P2Convention = Literal["kernel", "jmlr"]
 P2_CONVENTIONS: tuple[str, ...] = ("kernel", "jmlr")
-Backend = Literal["auto", "torch", "native"]
 
 
 class _Penalties:

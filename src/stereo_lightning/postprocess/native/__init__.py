@@ -15,21 +15,23 @@ the reason.
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
 import platform
 import shutil
 import subprocess
-import tempfile
 import threading
 from pathlib import Path
+from typing import Literal
 
 import torch
 from torch import Tensor
 
 from stereo_lightning.checks import BACKENDS, check_choice
+from stereo_lightning.errors import InputError
+from stereo_lightning.files import atomic_path, bytes_sha256
 
 __all__ = [
+    "Backend",
     "NativeUnavailableError",
     "available",
     "cbca",
@@ -42,6 +44,10 @@ __all__ = [
     "unavailable_reason",
     "use_native",
 ]
+
+Backend = Literal["auto", "torch", "native"]
+"""Implementation of a post-processing step: ``auto`` (the native CPU kernel for float32 CPU tensors where it
+builds, else the tensor code), ``torch`` (the tensor code, every device) or ``native``."""
 
 _SOURCES = ("sgm.c", "sgm_one_volume.c", "cbca.c", "refine.c")
 _HEADERS = ("sgm_common.h",)
@@ -74,27 +80,17 @@ def _cpu_signature() -> str:
 def _build(compiler: str) -> Path:
     here = Path(__file__).parent
     sources = [here / name for name in _SOURCES]
-    digest = hashlib.sha256()
-    for path in [*sources, *(here / name for name in _HEADERS)]:
-        digest.update(path.read_bytes())
-    digest.update(" ".join((compiler, *_FLAGS)).encode())
-    digest.update(_cpu_signature().encode())
-    target = _cache_dir() / f"libstereo_lightning_{digest.hexdigest()[:16]}.so"
+    digest = bytes_sha256(*(path.read_bytes() for path in [*sources, *(here / name for name in _HEADERS)]),
+                          " ".join((compiler, *_FLAGS)).encode(), _cpu_signature().encode())
+    target = _cache_dir() / f"libstereo_lightning_{digest[:16]}.so"
     if target.exists():
         return target
-    target.parent.mkdir(parents=True, exist_ok=True)
     # Build next to the target and rename: a concurrent or interrupted build never leaves a partial library.
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-    os.close(fd)
-    try:
-        cmd = [compiler, *_FLAGS, "-o", tmp, *map(str, sources), "-lm"]
+    with atomic_path(target, durable=False) as tmp:
+        cmd = [compiler, *_FLAGS, "-o", str(tmp), *map(str, sources), "-lm"]
         result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
         if result.returncode != 0:
             raise NativeUnavailableError(f"`{' '.join(cmd)}` failed:\n{result.stderr.strip()[-2000:]}")
-        os.replace(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return target
 
 
@@ -137,21 +133,25 @@ def available() -> bool:
     return _load() is not None
 
 
-def use_native(backend: str, cost: Tensor, fn: str) -> bool:
-    """Whether ``backend`` runs the native kernel on ``cost``: ``"native"``, or ``"auto"`` where it applies and builds.
+def use_native(backend: str, tensor: Tensor, fn: str, takes: bool = True, needs: str = "a float32 CPU volume") -> bool:
+    """Whether ``backend`` runs a native kernel on ``tensor``: ``"native"``, or ``"auto"`` where it applies and builds.
 
     Args:
         backend: ``"auto"``, ``"torch"`` or ``"native"``.
-        cost: the ``(B, D, H, W)`` volume (the kernels take float32 CPU volumes).
+        tensor: the kernel's main input: a ``(B, D, H, W)`` volume or a ``(B, 1, H, W)`` map (the kernels take
+            float32 CPU tensors).
         fn: the public function, for the messages.
+        takes: the kernel's other conditions on the inputs.
+        needs: what the kernel takes, for the message of ``"native"`` on inputs it does not take.
 
     Raises:
-        ValueError: an unknown ``backend``, or ``"native"`` for a volume that is not float32 on the CPU.
+        InputError: an unknown ``backend``, or ``"native"`` for inputs the kernel does not take (a tensor that is
+            not float32 on the CPU).
     """
     check_choice(backend, BACKENDS, "backend", fn)
-    applies = cost.device.type == "cpu" and cost.dtype == torch.float32
+    applies = tensor.device.type == "cpu" and tensor.dtype == torch.float32 and takes
     if backend == "native" and not applies:
-        raise ValueError(f"{fn}: backend='native' needs a float32 CPU volume, got {cost.dtype} on {cost.device}")
+        raise InputError(f"{fn}: backend='native' needs {needs}, got {tensor.dtype} on {tensor.device}")
     return backend == "native" or (backend == "auto" and applies and available())
 
 
