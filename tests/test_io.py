@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from stereo_lightning import io
+from stereo_lightning.errors import InputError
 from tests.data.fixtures import write_palette_png
 
 
@@ -142,7 +143,7 @@ def test_png8_rejects_colour_and_16bit(tmp_path: Path) -> None:
     img = np.zeros((3, 3, 3), np.uint8)
     img[1, 1] = (10, 20, 30)
     cv2.imwrite(str(colour), img)
-    with pytest.raises(ValueError, match="channels differ") as err:
+    with pytest.raises(InputError, match="channels differ") as err:
         io.read_png8_disparity(colour, scale=1.0)
     assert str(colour) in str(err.value)
     deep = tmp_path / "d.png"

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.viz import (
     KITTI_ERROR_COLORS,
     colorize_disparity,
@@ -73,7 +74,7 @@ def test_colorize_default_range_zero_rule_and_colormaps() -> None:
 
 
 def test_colorize_errors() -> None:
-    with pytest.raises(ValueError, match="unknown `colormap`"):
+    with pytest.raises(InputError, match="unknown `colormap`"):
         colorize_disparity(_ramp(), colormap="nope")
     with pytest.raises(ValueError, match=r"`disp` must be \(H,W\)"):
         colorize_disparity(np.zeros((2, 3, 4)))
@@ -125,7 +126,7 @@ def test_error_map_kitti_log_colours() -> None:
 def test_error_map_errors() -> None:
     with pytest.raises(ValueError, match="different shapes"):
         error_map(np.zeros((2, 3)), np.zeros((3, 2)))
-    with pytest.raises(ValueError, match="`style` must be"):
+    with pytest.raises(InputError, match="`style` must be"):
         error_map(np.zeros((2, 3)), np.ones((2, 3)), style="fancy")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="`threshold` must be positive"):
         error_map(np.zeros((2, 3)), np.ones((2, 3)), threshold=0)

@@ -16,6 +16,7 @@ import torch
 from torch import Tensor
 
 from stereo_lightning.checks import check_positive, check_same_shape
+from stereo_lightning.errors import InputError
 
 ArrayLike = np.ndarray | Tensor
 
@@ -122,7 +123,7 @@ def _colormap_id(name: str) -> int:
     attr = f"COLORMAP_{name.upper()}"
     if not hasattr(cv2, attr):
         known = sorted(k[len("COLORMAP_"):].lower() for k in dir(cv2) if k.startswith("COLORMAP_"))
-        raise ValueError(f"colorize_disparity: unknown `colormap` {name!r}; choose 'gray' or one of {known}")
+        raise InputError(f"colorize_disparity: unknown `colormap` {name!r}; choose 'gray' or one of {known}")
     return int(getattr(cv2, attr))
 
 
@@ -222,7 +223,7 @@ def error_map(
     check_same_shape(p, t, ("pred", "target"), fn)
     check_positive(threshold, "threshold", fn)
     if rel_threshold is not None and not rel_threshold > 0:
-        raise ValueError(f"{fn}: `rel_threshold` must be positive or None, got {rel_threshold}")
+        raise InputError(f"{fn}: `rel_threshold` must be positive or None, got {rel_threshold}")
     mask = _as_mask(valid, p.shape, fn)
     has_gt = np.isfinite(t) & ((t > 0) if mask is None else mask)
     hole = ~np.isfinite(p) | (p < 0)
@@ -242,7 +243,7 @@ def error_map(
             out[has_gt & (norm >= low) & (norm < high)] = (r, g, b)
         out[has_gt & np.isinf(norm)] = KITTI_ERROR_COLORS[-1][2:]
     else:
-        raise ValueError(f"{fn}: `style` must be 'overlay' or 'kitti', got {style!r}")
+        raise InputError(f"{fn}: `style` must be 'overlay' or 'kitti', got {style!r}")
     return out
 
 

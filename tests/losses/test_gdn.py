@@ -9,6 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.losses.gdn import (
     CODE_TARGET_WEIGHTS,
     PAPER_RING_WEIGHTS,
@@ -143,7 +144,7 @@ def test_invalid_inputs() -> None:
         loss(outputs, torch.zeros(2, dtype=torch.long))
     with pytest.raises(ValueError, match="even"):
         ReflectiveLoss(target_weights=[1, 2, 3])
-    with pytest.raises(ValueError, match="target_weights"):
+    with pytest.raises(InputError, match="target_weights"):
         ReflectiveLoss(target_weights="rings")  # type: ignore[arg-type]
 
 

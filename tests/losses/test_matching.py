@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.losses import BCELoss, HingeLoss, HybridLoss, bce_cost_loss, hinge_loss
 from stereo_lightning.models import MCCNNAccurate, MCCNNFast, ResMatchHybrid
 
@@ -55,7 +56,7 @@ def test_hybrid_combines_terms() -> None:
     assert out["loss"].item() == pytest.approx(0.8 * bce + 0.2 * hinge, rel=1e-6)
     assert HybridLoss(alpha=0.0)(pos, neg)["loss"].item() == pytest.approx(hinge)
     assert HybridLoss(alpha=1.0)(pos, neg)["loss"].item() == pytest.approx(bce, rel=1e-6)
-    with pytest.raises(ValueError, match="alpha"):
+    with pytest.raises(InputError, match="alpha"):
         HybridLoss(alpha=1.5)
 
 

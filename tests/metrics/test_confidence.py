@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.metrics import (
     ConfidenceROCAUC,
     SparsificationAUC,
@@ -120,7 +121,7 @@ def test_sparsification_empty_and_errors() -> None:
     with pytest.raises(ValueError, match="strictly increasing values in"):
         sparsification_curve(torch.ones(3), torch.zeros(3, dtype=torch.bool), fractions=[0.0, 1.0])
     assert default_fractions().tolist() == pytest.approx([0.05 * i for i in range(1, 21)])
-    with pytest.raises(ValueError, match="`step` must divide 1"):
+    with pytest.raises(InputError, match="`step` must divide 1"):
         default_fractions(0.3)
 
 
@@ -277,7 +278,7 @@ def test_measure_errors() -> None:
         confidence_lrd(torch.zeros(1, 4, 2, 2), torch.zeros(1, 3, 2, 2))
     with pytest.raises(ValueError, match="'lrd' needs `cost_right`"):
         confidence_measure("lrd", torch.zeros(1, 4, 2, 2))
-    with pytest.raises(ValueError, match="unknown measure"):
+    with pytest.raises(InputError, match="unknown measure"):
         confidence_measure("foo", torch.zeros(1, 4, 2, 2))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="`eps` must be positive"):
         confidence_pkrn(torch.zeros(1, 4, 2, 2), eps=0.0)
@@ -342,7 +343,7 @@ def test_confidence_metric_holes_are_wrong_and_shapes_checked() -> None:
     assert sp.compute().item() == pytest.approx(0.5 * 0.0 + 0.5 * (0.0 + 0.5) / 2)
     with pytest.raises(ValueError, match=r"`confidence` .* does not match `pred`"):
         roc.update(torch.zeros(1, 1, 3), pred, target)
-    with pytest.raises(ValueError, match="`threshold` must be a non-negative"):
+    with pytest.raises(InputError, match="`threshold` must be a non-negative"):
         SparsificationAUC(threshold=-1.0)
     assert SparsificationAUC.higher_is_better is False and ConfidenceROCAUC.higher_is_better is True
     empty = SparsificationAUC()

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.metrics import (
     BadPixelRate,
     D1Error,
@@ -291,13 +292,13 @@ def test_other_input_errors() -> None:
         bad_pixel_rate(x, x, torch.ones(1, 2, 2))
     with pytest.raises(TypeError, match=r"`pred` must be a torch\.Tensor"):
         bad_pixel_rate(np.ones((1, 2, 2)), x)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="`threshold` must be a non-negative"):
+    with pytest.raises(InputError, match="`threshold` must be a non-negative"):
         bad_pixel_rate(x, x, threshold=-1)
-    with pytest.raises(ValueError, match="`threshold` must be a non-negative"):
+    with pytest.raises(InputError, match="`threshold` must be a non-negative"):
         BadPixelRate(threshold=float("nan"))
-    with pytest.raises(ValueError, match="`reduction` must be one of"):
+    with pytest.raises(InputError, match="`reduction` must be one of"):
         d1_error(x, x, reduction="mean")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="`reduction` must be one of"):
+    with pytest.raises(InputError, match="`reduction` must be one of"):
         EndPointError(reduction="mean")  # type: ignore[arg-type]
 
 

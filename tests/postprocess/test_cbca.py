@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.postprocess.cbca import CrossBasedAggregation, cross_arms, cross_based_aggregation
 from stereo_lightning.postprocess.disparity import winner_takes_all
 from tests.postprocess.helpers import BACKENDS, NATIVE, SHAPES, ad_volume, shifted_pair
@@ -107,11 +108,11 @@ def test_native_cbca_equals_the_tensor_code_on_a_larger_volume(direction: int) -
 def test_cbca_backend_errors() -> None:
     cost = torch.rand(1, 3, 4, 5)
     arms = cross_arms(torch.rand(1, 4, 5), 3, 0.5)
-    with pytest.raises(ValueError, match="backend must be"):
+    with pytest.raises(InputError, match="backend must be"):
         cross_based_aggregation(cost, arms, arms, -1, backend="gpu")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="float32 CPU volume"):
         cross_based_aggregation(cost.double(), arms, arms, -1, backend="native")
-    with pytest.raises(ValueError, match="backend must be"):
+    with pytest.raises(InputError, match="backend must be"):
         CrossBasedAggregation(3, 0.5, backend="c")  # type: ignore[arg-type]
 
 
@@ -165,7 +166,7 @@ def test_errors_name_the_argument() -> None:
     cost = torch.rand(1, 4, 6, 8)
     with pytest.raises(ValueError, match="image"):
         cross_arms(torch.rand(6, 8), 3, 0.5)
-    with pytest.raises(ValueError, match="arm_length"):
+    with pytest.raises(InputError, match="arm_length"):
         cross_arms(image, -1, 0.5)
     with pytest.raises(TypeError, match="image"):
         cross_arms(torch.zeros(1, 6, 8, dtype=torch.long), 3, 0.5)
@@ -177,9 +178,9 @@ def test_errors_name_the_argument() -> None:
         cross_based_aggregation(cost, arms.int(), arms, -1)
     with pytest.raises(ValueError, match="direction"):
         cross_based_aggregation(cost, arms, arms, 0)
-    with pytest.raises(ValueError, match="iterations"):
+    with pytest.raises(InputError, match="iterations"):
         cross_based_aggregation(cost, arms, arms, 1, iterations=-1)
-    with pytest.raises(ValueError, match="iterations"):
+    with pytest.raises(InputError, match="iterations"):
         CrossBasedAggregation(5, 0.1, iterations=-2)
     with pytest.raises(ValueError, match="image_right"):
         CrossBasedAggregation(3, 0.5)(cost, image, torch.rand(1, 6, 9), -1)

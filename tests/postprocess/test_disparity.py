@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.postprocess.disparity import (
     CORRECT,
     MISMATCH,
@@ -327,9 +328,9 @@ def test_filters_fall_back_to_the_tensor_code_where_the_native_kernels_do_not_ap
     # float64: "auto" runs the tensor code, "native" says what it needs.
     torch.testing.assert_close(median_filter(disp, 5), median_filter(disp, 5, "torch"))
     torch.testing.assert_close(gated_gaussian_filter(disp, 1.0, 2.0), gated_gaussian_filter(disp, 1.0, 2.0, "torch"))
-    with pytest.raises(ValueError, match="median_filter: backend='native' needs float32 CPU"):
+    with pytest.raises(InputError, match="median_filter: backend='native' needs float32 CPU"):
         median_filter(disp, 5, "native")
-    with pytest.raises(ValueError, match="gated_gaussian_filter: backend='native' needs float32 CPU"):
+    with pytest.raises(InputError, match="gated_gaussian_filter: backend='native' needs float32 CPU"):
         gated_gaussian_filter(disp, 1.0, 2.0, "native")
     # NaN sorts last in the tensor median; "auto" keeps that behaviour.
     holes = disp.float()
@@ -337,7 +338,7 @@ def test_filters_fall_back_to_the_tensor_code_where_the_native_kernels_do_not_ap
     torch.testing.assert_close(median_filter(holes, 3), median_filter(holes, 3, "torch"), equal_nan=True)
     with pytest.raises(ValueError, match="without NaN"):
         median_filter(holes, 3, "native")
-    with pytest.raises(ValueError, match="backend must be"):
+    with pytest.raises(InputError, match="backend must be"):
         median_filter(holes, 3, "cuda")  # type: ignore[arg-type]
 
 
@@ -373,7 +374,7 @@ def test_errors_name_the_argument() -> None:
         subpixel_refinement(torch.rand(1, 1, 4, 6), torch.rand(1, 3, 4, 5))
     with pytest.raises(ValueError, match="size"):
         median_filter(disp, 4)
-    with pytest.raises(ValueError, match="sigma"):
+    with pytest.raises(InputError, match="sigma"):
         gated_gaussian_filter(disp, 0.0, 1.0)
     with pytest.raises(ValueError, match="threshold"):
         GatedGaussianFilter(1.0, 0.0)

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.models import MCCNNFast
 from stereo_lightning.models.gdn import OUT_OF_RANGE_COST, GlobalDisparityNetwork
 from stereo_lightning.models.loading import load_gdn
@@ -56,7 +57,7 @@ def test_fewer_planes_are_padded_with_the_out_of_range_cost() -> None:
 
 def test_more_planes_is_a_clear_error() -> None:
     sel = make_selector()
-    with pytest.raises(ValueError, match=rf"{D + 4} disparity planes.*num_disp={D}"):
+    with pytest.raises(InputError, match=rf"{D + 4} disparity planes.*num_disp={D}"):
         sel(torch.randn(1, D + 4, 5, 5))
     with pytest.raises(ValueError, match=r"\(B, D, H, W\)"):
         sel(torch.randn(D, 5, 5))

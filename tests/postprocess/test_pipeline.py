@@ -6,6 +6,7 @@ import pytest
 import torch
 from torch import Tensor
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.models import MCCNNFast
 from stereo_lightning.postprocess import (
     PRESETS,
@@ -242,7 +243,7 @@ def test_preset_errors(bad: str, match: str) -> None:
         StereoPipeline.preset(bad)
     with pytest.raises(ValueError, match="variant"):
         preset_parameters("mb_fast", "paper")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="unknown override"):
+    with pytest.raises(InputError, match="unknown override"):
         StereoPipeline.preset("mb_fast", sgm_p1=2.0)
 
 
@@ -260,11 +261,11 @@ def test_bad_inputs_raise_clear_errors() -> None:
         pipe(cost_l, cost_r, left[..., :10], right, 8)
     with pytest.raises(ValueError, match="cost_left must be"):
         pipe(cost_l[0], cost_r, left, right, 8)
-    with pytest.raises(ValueError, match="interpolate=True needs left_right_check"):
+    with pytest.raises(InputError, match="interpolate=True needs left_right_check"):
         StereoPipeline(left_right_check=False, interpolate=True)
     with pytest.raises(TypeError, match="selector must be a DisparitySelector"):
         StereoPipeline(selector=torch.nn.Identity())  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="cbca_iterations_pre"):
+    with pytest.raises(InputError, match="cbca_iterations_pre"):
         StereoPipeline(cbca_iterations_pre=-1)
 
 
@@ -350,7 +351,7 @@ def test_run_network_input_errors() -> None:
     with pytest.raises(ValueError, match="max_disp must be a positive int"):
         pipe.run_network(net, torch.rand(1, 1, 8, 9), torch.rand(1, 1, 8, 9), 0)
     rgb_net = MCCNNFast(in_channels=3, num_layers=2, num_features=8)
-    with pytest.raises(ValueError, match="2 channels"):
+    with pytest.raises(InputError, match="2 channels"):
         pipe.run_network(rgb_net, torch.rand(1, 2, 8, 9), torch.rand(1, 2, 8, 9), 4)
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.postprocess import native
 from stereo_lightning.postprocess.disparity import winner_takes_all
 from stereo_lightning.postprocess.sgm import SemiGlobalMatching, semi_global_matching
@@ -241,11 +242,11 @@ def test_native_matches_torch_on_a_larger_volume(direction: int) -> None:
 
 def test_backend_errors() -> None:
     cost, left, right = random_case((1, 4, 5, 6), 22)
-    with pytest.raises(ValueError, match="backend must be"):
+    with pytest.raises(InputError, match="backend must be"):
         semi_global_matching(cost, left, right, -1, *PARAMS, backend="cuda")
     with pytest.raises(ValueError, match="float32 CPU volume"):
         semi_global_matching(cost.double(), left.double(), right.double(), -1, *PARAMS, backend="native")
-    with pytest.raises(ValueError, match="backend must be"):
+    with pytest.raises(InputError, match="backend must be"):
         SemiGlobalMatching(*PARAMS, backend="fast")  # type: ignore[arg-type]
     # "auto" on a dtype the native kernel does not take runs the tensor code.
     out = semi_global_matching(cost.double(), left.double(), right.double(), -1, *PARAMS)

@@ -30,6 +30,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from stereo_lightning.errors import InputError
+
 __all__ = [
     "CODE_TARGET_WEIGHTS",
     "PAPER_RING_WEIGHTS",
@@ -158,20 +160,20 @@ class ReflectiveLoss(nn.Module):
         super().__init__()
         if isinstance(target_weights, str):
             if target_weights not in ("code", "paper"):
-                raise ValueError(f"ReflectiveLoss: target_weights must be 'code', 'paper' or a sequence of weights, "
+                raise InputError(f"ReflectiveLoss: target_weights must be 'code', 'paper' or a sequence of weights, "
                                  f"got {target_weights!r}")
             self.target_weights: Literal["code", "paper"] | tuple[float, ...] = target_weights
         else:
             seq = tuple(float(w) for w in target_weights)
             if len(seq) == 0 or len(seq) % 2 or min(seq) < 0 or sum(seq) <= 0:
-                raise ValueError(f"ReflectiveLoss: target_weights must have an even, non-zero number of "
+                raise InputError(f"ReflectiveLoss: target_weights must have an even, non-zero number of "
                                  f"non-negative entries with a positive sum, got {list(seq)}")
             self.target_weights = seq
         rings = tuple(float(w) for w in ring_weights)
         if len(rings) == 0 or min(rings) < 0:
-            raise ValueError(f"ReflectiveLoss: ring_weights must be non-negative weights, got {list(rings)}")
+            raise InputError(f"ReflectiveLoss: ring_weights must be non-negative weights, got {list(rings)}")
         if label_threshold < 0:
-            raise ValueError(f"ReflectiveLoss: label_threshold must be >= 0, got {label_threshold}")
+            raise InputError(f"ReflectiveLoss: label_threshold must be >= 0, got {label_threshold}")
         self.ring_weights = rings
         self.nll_weight = float(nll_weight)
         self.confidence_weight = float(confidence_weight)

@@ -16,6 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from stereo_lightning.errors import InputError
+
 __all__ = ["BCELoss", "HingeLoss", "HybridLoss", "bce_cost_loss", "hinge_loss"]
 
 
@@ -127,7 +129,7 @@ class HybridLoss(nn.Module):
         """
         super().__init__()
         if not 0.0 <= alpha <= 1.0:
-            raise ValueError(f"HybridLoss: alpha must be in [0, 1], got {alpha}")
+            raise InputError(f"HybridLoss: alpha must be in [0, 1], got {alpha}")
         self.alpha = alpha
         self.margin = margin
         self.squared = squared

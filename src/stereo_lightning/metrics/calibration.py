@@ -18,6 +18,8 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
+from stereo_lightning.errors import InputError
+
 __all__ = ["CalibrationBins", "calibration_bins", "expected_calibration_error", "reliability_diagram"]
 
 
@@ -37,7 +39,7 @@ def calibration_bins(confidence: Tensor, correct: Tensor, num_bins: int = 10) ->
         ValueError: on mismatched shapes, a bad ``num_bins`` or confidences outside ``[0, 1]``.
     """
     if isinstance(num_bins, bool) or not isinstance(num_bins, int) or num_bins < 1:
-        raise ValueError(f"calibration_bins: num_bins must be a positive int, got {num_bins!r}")
+        raise InputError(f"calibration_bins: num_bins must be a positive int, got {num_bins!r}")
     if confidence.shape != correct.shape:
         raise ValueError(f"calibration_bins: confidence {tuple(confidence.shape)} and correct "
                          f"{tuple(correct.shape)} must have the same shape")
@@ -95,7 +97,7 @@ class CalibrationBins(Metric):
     def __init__(self, num_bins: int = 10) -> None:
         super().__init__()
         if isinstance(num_bins, bool) or not isinstance(num_bins, int) or num_bins < 1:
-            raise ValueError(f"CalibrationBins: num_bins must be a positive int, got {num_bins!r}")
+            raise InputError(f"CalibrationBins: num_bins must be a positive int, got {num_bins!r}")
         self.num_bins = num_bins
         for name in ("count", "correct", "confidence"):
             self.add_state(name, default=torch.zeros(num_bins, dtype=torch.float64), dist_reduce_fx="sum")

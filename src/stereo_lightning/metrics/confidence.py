@@ -44,6 +44,7 @@ from torch import Tensor
 from torchmetrics import Metric
 
 from stereo_lightning.checks import check_positive, check_same_shape
+from stereo_lightning.errors import InputError
 from stereo_lightning.metrics.functional import _as_bhw, _check_pair, _check_threshold, hole_mask
 
 __all__ = [
@@ -70,7 +71,7 @@ def default_fractions(step: float = 0.05, device: torch.device | str | None = No
     """Retained fractions ``step, 2*step, ..., 1`` (default 5 %, 10 %, ..., 100 %) as float64."""
     n = round(1.0 / step)
     if n < 1 or abs(n * step - 1.0) > 1e-9:
-        raise ValueError(f"default_fractions: `step` must divide 1 evenly, got {step}")
+        raise InputError(f"default_fractions: `step` must divide 1 evenly, got {step}")
     return torch.arange(1, n + 1, dtype=torch.float64, device=device) / n
 
 
@@ -103,9 +104,9 @@ def _check_fractions(fractions: Tensor | Sequence[float] | None, device: torch.d
         return default_fractions(device=device)
     f = torch.as_tensor(fractions, dtype=torch.float64, device=device)
     if f.dim() != 1 or f.numel() == 0:
-        raise ValueError(f"{fn}: `fractions` must be a non-empty 1-D sequence, got shape {tuple(f.shape)}")
+        raise InputError(f"{fn}: `fractions` must be a non-empty 1-D sequence, got shape {tuple(f.shape)}")
     if not bool(((f > 0) & (f <= 1)).all()) or not bool((f[1:] > f[:-1]).all()):
-        raise ValueError(f"{fn}: `fractions` must be strictly increasing values in (0, 1], got {f.tolist()}")
+        raise InputError(f"{fn}: `fractions` must be strictly increasing values in (0, 1], got {f.tolist()}")
     return f
 
 
@@ -384,7 +385,7 @@ def confidence_measure(
         if cost_right is None:
             raise ValueError("confidence_measure: 'lrd' needs `cost_right`, the right-reference cost volume")
         return confidence_lrd(cost, cost_right, disp, eps)
-    raise ValueError(f"confidence_measure: unknown measure {name!r}; expected one of msm, cur, pkrn, nem, lrd")
+    raise InputError(f"confidence_measure: unknown measure {name!r}; expected one of msm, cur, pkrn, nem, lrd")
 
 
 # ---------------------------------------------------------------------------------------------------------------------

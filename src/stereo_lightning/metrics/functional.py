@@ -31,6 +31,8 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from stereo_lightning.errors import InputError
+
 Reduction = Literal["pixels", "images"]
 _REDUCTIONS = ("pixels", "images")
 
@@ -96,13 +98,13 @@ def _check_pair(pred: Tensor, target: Tensor, valid: Tensor | None, fn: str) -> 
 def _check_threshold(value: float, name: str, fn: str) -> float:
     value = float(value)
     if not value >= 0.0:  # also rejects NaN
-        raise ValueError(f"{fn}: `{name}` must be a non-negative number, got {value}")
+        raise InputError(f"{fn}: `{name}` must be a non-negative number, got {value}")
     return value
 
 
 def _check_reduction(reduction: str, fn: str) -> None:
     if reduction not in _REDUCTIONS:
-        raise ValueError(f"{fn}: `reduction` must be one of {_REDUCTIONS}, got {reduction!r}")
+        raise InputError(f"{fn}: `reduction` must be one of {_REDUCTIONS}, got {reduction!r}")
 
 
 def hole_mask(pred: Tensor) -> Tensor:

@@ -38,8 +38,6 @@ one task per disparity plane with the same two prefix sums in float64, about 3.5
 
 from __future__ import annotations
 
-from typing import Literal
-
 import torch
 from torch import Tensor, nn
 
@@ -50,8 +48,11 @@ from stereo_lightning.checks import (
     check_cost_volume,
     check_direction,
     check_intensity,
+    check_positive_int,
 )
+from stereo_lightning.errors import InputError
 from stereo_lightning.postprocess import native
+from stereo_lightning.postprocess.native import Backend
 from stereo_lightning.types import TensorOptions
 
 __all__ = ["CrossBasedAggregation", "cross_arms", "cross_based_aggregation"]
@@ -78,7 +79,7 @@ def cross_arms(image: Tensor, arm_length: int, tau: float) -> Tensor:
     if isinstance(arm_length, bool) or not isinstance(arm_length, int):
         raise TypeError(f"cross_arms: arm_length must be an int, got {type(arm_length).__name__}")
     if arm_length < 0:
-        raise ValueError(f"cross_arms: arm_length must be >= 0, got {arm_length}")
+        raise InputError(f"cross_arms: arm_length must be >= 0, got {arm_length}")
     batch, height, width = image.shape
     long_opts: TensorOptions = {"dtype": torch.long, "device": image.device}
     arms = torch.empty(batch, 4, height, width, **long_opts)
@@ -183,7 +184,7 @@ def cross_based_aggregation(
     direction: int,
     iterations: int = 1,
     swap_right_roles: bool = False,
-    backend: Literal["auto", "torch", "native"] = "auto",
+    backend: Backend = "auto",
 ) -> Tensor:
     """Average a cost volume over the cross-based support regions (module docstring), ``iterations`` times.
 
@@ -213,8 +214,7 @@ def cross_based_aggregation(
     _check_arms(arms_left, "arms_left", cost)
     _check_arms(arms_right, "arms_right", cost)
     check_direction(direction, fn)
-    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
-        raise ValueError(f"{fn}: iterations must be an int >= 0, got {iterations!r}")
+    check_positive_int(iterations, "iterations", fn)
     if arms_left.device != cost.device or arms_right.device != cost.device:
         raise ValueError(f"{fn}: cost, arms_left and arms_right must be on the same device")
     run_native = native.use_native(backend, cost, fn)
@@ -249,18 +249,15 @@ class CrossBasedAggregation(nn.Module):
     """
 
     def __init__(self, arm_length: int, tau: float, iterations: int = 1, swap_right_roles: bool = False,
-                 backend: Literal["auto", "torch", "native"] = "auto") -> None:
+                 backend: Backend = "auto") -> None:
         super().__init__()
-        if isinstance(arm_length, bool) or not isinstance(arm_length, int) or arm_length < 0:
-            raise ValueError(f"CrossBasedAggregation: arm_length must be an int >= 0, got {arm_length!r}")
-        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
-            raise ValueError(f"CrossBasedAggregation: iterations must be an int >= 0, got {iterations!r}")
-        self.arm_length = arm_length
+        self.arm_length = check_positive_int(arm_length, "arm_length", "CrossBasedAggregation")
+        check_positive_int(iterations, "iterations", "CrossBasedAggregation")
         self.tau = float(tau)
         self.iterations = iterations
         self.swap_right_roles = bool(swap_right_roles)
         check_choice(backend, BACKENDS, "backend", "CrossBasedAggregation")
-        self.backend: Literal["auto", "torch", "native"] = backend
+        self.backend: Backend = backend
 
     def forward(self, cost: Tensor, image_left: Tensor, image_right: Tensor, direction: int) -> Tensor:
         """Aggregate ``cost`` (``(B, D, H, W)``).

@@ -23,6 +23,7 @@ import torch
 from torch import Tensor
 
 from stereo_lightning.checks import check_cost_volume
+from stereo_lightning.errors import InputError
 from stereo_lightning.models.gdn import (
     OUT_OF_RANGE_COST,
     BorderMode,
@@ -65,9 +66,9 @@ class GDNSelector(DisparitySelector):
         if not isinstance(network, GlobalDisparityNetwork):
             raise TypeError(f"GDNSelector: network must be a GlobalDisparityNetwork, got {type(network).__name__}")
         if border not in ("pad", "extend"):
-            raise ValueError(f"GDNSelector: border must be 'pad' or 'extend', got {border!r}")
+            raise InputError(f"GDNSelector: border must be 'pad' or 'extend', got {border!r}")
         if tile_rows is not None and (isinstance(tile_rows, bool) or not isinstance(tile_rows, int) or tile_rows < 1):
-            raise ValueError(f"GDNSelector: tile_rows must be a positive int or None, got {tile_rows!r}")
+            raise InputError(f"GDNSelector: tile_rows must be a positive int or None, got {tile_rows!r}")
         self.network = network.eval()
         self.pad_cost = float(pad_cost)
         self.tile_rows = tile_rows
@@ -127,7 +128,7 @@ class GDNSelector(DisparitySelector):
         """
         check_cost_volume(cost, "GDNSelector")
         if cost.shape[1] > self.num_disp:
-            raise ValueError(
+            raise InputError(
                 f"GDNSelector: the cost volume has {cost.shape[1]} disparity planes but the network scores "
                 f"num_disp={self.num_disp}: use a network trained for at least {cost.shape[1]} disparities "
                 f"(or a smaller max_disp)"

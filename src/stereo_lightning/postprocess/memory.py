@@ -71,7 +71,7 @@ def estimate_pipeline_memory(
     per_pixel = batch * height * width * 64  # arms, prefix sums, maps of the refinement steps
     if one_volume is not None:
         if one_volume not in _STORAGE_BYTES:
-            raise ValueError(f"estimate_pipeline_memory: one_volume must be one of {sorted(_STORAGE_BYTES)} or None, "
+            raise InputError(f"estimate_pipeline_memory: one_volume must be one of {sorted(_STORAGE_BYTES)} or None, "
                              f"got {one_volume!r}")
         stored = batch * max_disp * height * width * _STORAGE_BYTES[one_volume]
         rows = (threads or torch.get_num_threads()) * 2 * width * max_disp * 4

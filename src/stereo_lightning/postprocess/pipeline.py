@@ -37,6 +37,7 @@ from stereo_lightning.checks import (
     check_max_disp,
     check_positive_int,
 )
+from stereo_lightning.errors import InputError
 from stereo_lightning.postprocess.cbca import cross_arms, cross_based_aggregation
 from stereo_lightning.postprocess.disparity import (
     DisparitySelector,
@@ -165,7 +166,7 @@ class StereoPipeline(nn.Module):
         self.swap_right_roles = bool(swap_right_roles)
         self.backend: Backend = check_choice(backend, BACKENDS, "backend", _FN)
         if interpolate and not left_right_check:
-            raise ValueError("StereoPipeline: interpolate=True needs left_right_check=True (the labels come from it)")
+            raise InputError("StereoPipeline: interpolate=True needs left_right_check=True (the labels come from it)")
         if selector is not None and not isinstance(selector, DisparitySelector):
             raise TypeError(
                 f"StereoPipeline: selector must be a DisparitySelector (forward(cost) -> (disp, conf)), got "
@@ -214,7 +215,7 @@ class StereoPipeline(nn.Module):
         params = preset_parameters(name, variant)
         unknown = set(overrides) - set(inspect.signature(cls.__init__).parameters) - {"self"}
         if unknown:
-            raise ValueError(f"StereoPipeline.preset: unknown override(s) {sorted(unknown)}")
+            raise InputError(f"StereoPipeline.preset: unknown override(s) {sorted(unknown)}")
         params.update(overrides)
         if not params.get("left_right_check", True):
             params["interpolate"] = False

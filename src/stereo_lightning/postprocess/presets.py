@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Any, Literal
 
 from stereo_lightning.checks import check_choice
+from stereo_lightning.errors import InputError
 
 __all__ = ["PRESETS", "PRESET_NAMES", "PRESET_VARIANTS", "PresetVariant", "canonical_preset_name", "preset_parameters"]
 
@@ -78,7 +79,7 @@ def canonical_preset_name(name: str) -> str:
     dataset, _, mode = key.rpartition("_")
     if dataset in _DATASET_ALIASES and mode in _MODE_ALIASES:
         return f"{_DATASET_ALIASES[dataset]}_{_MODE_ALIASES[mode]}"
-    raise ValueError(
+    raise InputError(
         f"preset: unknown name {name!r}; expected one of {list(PRESET_NAMES)} (aliases: k12/k15/mb, acrt)"
     )
 

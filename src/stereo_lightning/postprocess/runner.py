@@ -13,6 +13,7 @@ import torch
 from torch import Tensor
 
 from stereo_lightning.data.transforms import normalize_image, to_channels
+from stereo_lightning.errors import InputError
 from stereo_lightning.postprocess.cost_volume import CPU_STEP_BYTES, DEVICE_STEP_BYTES
 from stereo_lightning.postprocess.memory import estimate_pipeline_memory
 
@@ -63,5 +64,5 @@ def network_input(network: MatchingNetwork, image: Tensor) -> Tensor:
     """
     x = image.to(next(network.parameters()).device)
     if x.shape[1] not in (1, 3):
-        raise ValueError(f"{_FN}: images have {x.shape[1]} channels, the network expects {network.in_channels}")
+        raise InputError(f"{_FN}: images have {x.shape[1]} channels, the network expects {network.in_channels}")
     return normalize_image(to_channels(x, network.in_channels))

@@ -64,6 +64,7 @@ from stereo_lightning.checks import (
     check_intensity,
     check_positive_int,
 )
+from stereo_lightning.errors import InputError
 from stereo_lightning.postprocess import native
 from stereo_lightning.postprocess.native import Backend as Backend
 from stereo_lightning.types import TensorOptions
@@ -221,12 +222,12 @@ def penalty_constants(penalty_p1: float, penalty_p2: float, q1: float, q2: float
     check_choice(p2_convention, P2_CONVENTIONS, "p2_convention", fn)
     for name, value in (("q1", q1), ("q2", q2), ("alpha1", alpha1)):
         if not value > 0:
-            raise ValueError(f"{fn}: {name} must be > 0, got {value!r}")
+            raise InputError(f"{fn}: {name} must be > 0, got {value!r}")
     if not penalty_p1 >= 0:
-        raise ValueError(f"{fn}: penalty_p1 must be >= 0, got {penalty_p1!r}")
+        raise InputError(f"{fn}: penalty_p1 must be >= 0, got {penalty_p1!r}")
     p2 = float(penalty_p2) if p2_convention == "kernel" else float(penalty_p1) * float(penalty_p2)
     if not p2 > 0:
-        raise ValueError(f"{fn}: the large penalty P2 must be > 0, got {p2!r} (penalty_p2={penalty_p2!r})")
+        raise InputError(f"{fn}: the large penalty P2 must be > 0, got {p2!r} (penalty_p2={penalty_p2!r})")
     return p2, float(penalty_p1) / p2  # P1 and P2 share the divisor, so P1 = ratio * P2
 
 
