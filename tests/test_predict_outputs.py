@@ -29,6 +29,13 @@ def manifest(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return fixtures.make_manifest(tmp_path_factory.mktemp("manifest"))
 
 
+@pytest.fixture
+def config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """The tiny predict configuration, written in ``tmp_path`` (the working folder of the test)."""
+    monkeypatch.chdir(tmp_path)
+    return write_config(tmp_path / "tiny.yaml")
+
+
 def predict(config: Path, manifest: Path, out: Path, *args: str) -> Any:
     return main(["predict", "--config", str(config), "--data.manifest", str(manifest), "--output_dir", str(out),
                  "--seed_everything", "0", *args])
@@ -40,9 +47,7 @@ def snapshot(folder: Path) -> dict[str, tuple[int, int]]:
             if p.is_file()}
 
 
-def test_the_run_record_describes_the_folder(manifest: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.chdir(tmp_path)
-    config = write_config(tmp_path / "tiny.yaml")
+def test_the_run_record_describes_the_folder(manifest: Path, config: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     predict(config, manifest, out, "--data.include", "kit_a|pfm_b")
     record = read_run_record(out)
@@ -58,14 +63,12 @@ def test_the_run_record_describes_the_folder(manifest: Path, tmp_path: Path, mon
     assert not list(out.glob(".*"))
 
 
-def test_weights_are_fingerprinted_by_content(manifest: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_weights_are_fingerprinted_by_content(manifest: Path, config: Path, tmp_path: Path) -> None:
     import torch
 
     from stereo_lightning.models import MCCNNFast
     from tests.test_predict_cli import TINY_NETWORK, save_matching_checkpoint
 
-    monkeypatch.chdir(tmp_path)
-    config = write_config(tmp_path / "tiny.yaml")
     ckpt = tmp_path / "net.ckpt"
     torch.manual_seed(0)
     save_matching_checkpoint(ckpt, MCCNNFast(**TINY_NETWORK["init_args"]))
@@ -100,10 +103,8 @@ def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
                           text=True, timeout=300, check=False)
 
 
-def test_predict_command_refuses_another_runs_folder_before_any_work(manifest: Path, tmp_path: Path,
-                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.chdir(tmp_path)
-    config = write_config(tmp_path / "tiny.yaml")
+def test_predict_command_refuses_another_runs_folder_before_any_work(manifest: Path, config: Path,
+                                                                     tmp_path: Path) -> None:
     out = tmp_path / "out"
     predict(config, manifest, out)
     before = snapshot(out)
@@ -126,10 +127,7 @@ def test_predict_command_refuses_another_runs_folder_before_any_work(manifest: P
     assert snapshot(out) == {k: v for k, v in before.items() if k != RUN_RECORD}
 
 
-def test_overwrite_replaces_the_old_run_and_its_stale_files(manifest: Path, tmp_path: Path,
-                                                            monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.chdir(tmp_path)
-    config = write_config(tmp_path / "tiny.yaml")
+def test_overwrite_replaces_the_old_run_and_its_stale_files(manifest: Path, config: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     predict(config, manifest, out)
     (out / "notes.txt").write_text("mine")
@@ -144,10 +142,8 @@ def test_overwrite_replaces_the_old_run_and_its_stale_files(manifest: Path, tmp_
         main(["test", "--config", str(config), "--data.manifest", str(manifest), "--resume"])
 
 
-def test_resume_skips_the_complete_scenes_of_the_same_run(manifest: Path, tmp_path: Path,
+def test_resume_skips_the_complete_scenes_of_the_same_run(manifest: Path, config: Path, tmp_path: Path,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.chdir(tmp_path)
-    config = write_config(tmp_path / "tiny.yaml")
     out = tmp_path / "out"
     real_commit, calls = writer_module.commit_files, []
 

@@ -10,6 +10,7 @@ numpy arrays with the same layouts as the kernels (``cost (B, D, H, W)``, ``imag
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -186,49 +187,47 @@ def left_right_labels_reference(disp_left: np.ndarray, disp_right: np.ndarray, m
     return labels
 
 
+def _labelled(labels: np.ndarray, code: int) -> Iterator[tuple[int, int, int]]:
+    """``(b, y, x)`` of every pixel labelled ``code``, in raster order."""
+    for b, y, x in zip(*np.nonzero(labels == code), strict=True):
+        yield int(b), int(y), int(x)
+
+
 def interpolate_occlusions_reference(disp: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """Occluded pixels take the nearest correct pixel to the left, else to the right, else keep their value."""
     out = disp.copy()
-    batch, _, height, width = disp.shape
-    for b in range(batch):
-        for y in range(height):
-            for x in range(width):
-                if labels[b, y, x] != OCCLUSION:
-                    continue
-                xx = x
-                while xx >= 0 and labels[b, y, xx] != CORRECT:
-                    xx -= 1
-                if xx < 0:
-                    xx = x
-                    while xx < width and labels[b, y, xx] != CORRECT:
-                        xx += 1
-                if xx < width:
-                    out[b, 0, y, x] = disp[b, 0, y, xx]
+    width = disp.shape[-1]
+    for b, y, x in _labelled(labels, OCCLUSION):
+        xx = x
+        while xx >= 0 and labels[b, y, xx] != CORRECT:
+            xx -= 1
+        if xx < 0:
+            xx = x
+            while xx < width and labels[b, y, xx] != CORRECT:
+                xx += 1
+        if xx < width:
+            out[b, 0, y, x] = disp[b, 0, y, xx]
     return out
 
 
 def interpolate_mismatches_reference(disp: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """Mismatched pixels take the median of the first non-mismatch pixel found along 16 directions."""
     out = disp.copy()
-    batch, _, height, width = disp.shape
-    for b in range(batch):
-        for y in range(height):
-            for x in range(width):
-                if labels[b, y, x] != MISMATCH:
-                    continue
-                vals = []
-                for dx, dy in MISMATCH_DIRECTIONS:
-                    fx, fy = float(x), float(y)
-                    xi, yi = _round_half_away(fx), _round_half_away(fy)
-                    while 0 <= yi < height and 0 <= xi < width and labels[b, yi, xi] == MISMATCH:
-                        fx += dx
-                        fy += dy
-                        xi, yi = _round_half_away(fx), _round_half_away(fy)
-                    if 0 <= yi < height and 0 <= xi < width:
-                        vals.append(float(disp[b, 0, yi, xi]))
-                if vals:
-                    vals.sort()
-                    out[b, 0, y, x] = vals[len(vals) // 2]
+    height, width = disp.shape[-2:]
+    for b, y, x in _labelled(labels, MISMATCH):
+        vals = []
+        for dx, dy in MISMATCH_DIRECTIONS:
+            fx, fy = float(x), float(y)
+            xi, yi = _round_half_away(fx), _round_half_away(fy)
+            while 0 <= yi < height and 0 <= xi < width and labels[b, yi, xi] == MISMATCH:
+                fx += dx
+                fy += dy
+                xi, yi = _round_half_away(fx), _round_half_away(fy)
+            if 0 <= yi < height and 0 <= xi < width:
+                vals.append(float(disp[b, 0, yi, xi]))
+        if vals:
+            vals.sort()
+            out[b, 0, y, x] = vals[len(vals) // 2]
     return out
 
 
