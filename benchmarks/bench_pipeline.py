@@ -43,11 +43,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from stereo_lightning.baselines import sgbm_disparity
 from stereo_lightning.data.datasets.synthetic import render_synthetic_pair
 from stereo_lightning.metrics.functional import bad_pixel_rate
 from stereo_lightning.models import MCCNNAccurate, MCCNNFast
 from stereo_lightning.postprocess import STAGES, StereoPipeline
-from stereo_lightning.tools.sgbm import sgbm_disparity
 
 REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "scenes.json"
 CASES = {

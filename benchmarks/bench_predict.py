@@ -12,7 +12,7 @@ writer's PFM / PNG files, the data loader and the Lightning loop).
 script (``--competitor spin``: a pure-Python busy loop; ``matmul``: a one-thread numpy matrix-multiply loop),
 stopped when the run ends. The machine should otherwise be idle; the numbers of a shared machine are noisy, compare
 ratios taken in one invocation. The last row is OpenCV StereoSGBM (HH, block 5, background fill;
-``stereo_lightning.tools.sgbm``) on the same pair in this process under the same condition, image decoding excluded.
+``stereo_lightning.baselines``) on the same pair in this process under the same condition, image decoding excluded.
 
 Usage::
 
@@ -95,8 +95,8 @@ def time_sgbm(pair: str, repeats: int = 2) -> float:
     """Best wall-clock seconds of OpenCV StereoSGBM on ``pair`` (images decoded once, outside the clock)."""
     if str(ROOT / "src") not in sys.path:
         sys.path.insert(0, str(ROOT / "src"))
+    from stereo_lightning.baselines import sgbm_disparity
     from stereo_lightning.io import read_image
-    from stereo_lightning.tools.sgbm import sgbm_disparity
 
     scene = next(s for s in json.loads(REALDATA.read_text())["scenes"] if s["id"] == pair)
     left = read_image(REALDATA.parent / scene["left"])

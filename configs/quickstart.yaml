@@ -2,6 +2,7 @@
 # hinge loss; about 1.5x the multiply-adds of MC-CNN-fast per patch) trained for a few CPU minutes on the embedded
 # synthetic stereo pairs, plus the real pairs of ../shared/realdata/scenes.json when present, minus every Middlebury
 # pair (kept for the GDN and the evaluation of `stereo-lightning quickstart`). Validation: WTA bad-2 on synthetic pairs.
+#   stereo-lightning fit --config configs/quickstart.yaml     # step 1 of `stereo-lightning quickstart`
 seed_everything: 0
 trainer:
   max_epochs: 16

@@ -1,14 +1,17 @@
-"""Every YAML in configs/ runs on a fixture tree in its dataset's exact layout.
+"""Every YAML in configs/ runs, stacked as configs/README.md says, on a fixture tree in its dataset's exact layout.
 
 Training configs run ``fit`` with ``fast_dev_run``; prediction configs (a ``PipelineTask`` model) run ``predict`` on
-the fixture manifest with ``--output_dir``, exactly as documented in their header.
+the fixture manifest with ``--output_dir``, exactly as documented in their header. A folder's ``base.yaml`` is a
+fragment: it runs under each recipe stacked on it.
 """
 
 from __future__ import annotations
 
 import importlib
 import json
+import re
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -17,8 +20,24 @@ from stereo_lightning.cli import main
 from tests.data import fixtures
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
-CONFIGS = sorted(CONFIG_DIR.glob("*.yaml"))
-ALL_CONFIGS = CONFIGS + sorted((CONFIG_DIR / "pipeline").glob("*.yaml"))
+#: The base each folder's ``fit`` recipes are stacked on (configs/README.md); a folder not listed holds complete files.
+BASES = {"matching": "matching/base.yaml", "gdn": "gdn/base.yaml", "quickstart": "gdn/base.yaml",
+         "ablation": "ablation/base.yaml"}
+#: Complete files in a folder with a base: they run alone.
+COMPLETE = {"ablation/gdn.yaml", "ablation/test_fast.yaml", "ablation/test_acrt.yaml"}
+#: Top-level files that repeat a folder's base, with the values where they deliberately differ from it.
+REPEATS_BASE = {
+    "kitti15_mcnn.yaml": ("matching/base.yaml", set()),
+    "gdn.yaml": ("gdn/base.yaml", set()),
+    "gdn_realdata.yaml": ("gdn/base.yaml", {"model.init_args.optimizer.init_args.lr",
+                                            "model.init_args.lr_scheduler.init_args.milestones",
+                                            "model.init_args.val_threshold", "model.init_args.val_mask"}),
+}
+FRAGMENTS = sorted(CONFIG_DIR.rglob("base.yaml"))
+ALL_CONFIGS = sorted(set(CONFIG_DIR.rglob("*.yaml")) - set(FRAGMENTS))
+#: Configs run here end to end; configs/pipeline/ runs in tests/test_predict_cli.py, configs/ablation/ in
+#: tests/tools/test_ablation.py (both also print here).
+CONFIGS = [c for c in ALL_CONFIGS if c.parent.name not in ("pipeline", "ablation")]
 
 TREES = {
     "kitti2012": fixtures.make_kitti2012_tree,
@@ -30,25 +49,131 @@ TREES = {
 }
 
 
+def relpath(config: Path) -> str:
+    """The config's path under configs/ (``matching/mccnn_fast_kitti2015.yaml``)."""
+    return config.relative_to(CONFIG_DIR).as_posix()
+
+
+def stack(config: Path) -> list[Path]:
+    """The ``--config`` files that run ``config``, in order: its base first where configs/README.md says so."""
+    rel = relpath(config)
+    folder = rel.split("/")[0] if "/" in rel else ""
+    if folder in BASES and rel not in COMPLETE:
+        return [CONFIG_DIR / BASES[folder], config]
+    return [config]
+
+
+def config_args(config: Path) -> list[str]:
+    return [arg for path in stack(config) for arg in ("--config", str(path))]
+
+
+def merge(into: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    """Stack two YAML documents as jsonargparse does for these files: dicts merge, ``key+`` appends to a list."""
+    out = dict(into)
+    for key, value in update.items():
+        if key.endswith("+"):
+            out[key[:-1]] = [*out.get(key[:-1], []), *value]
+        elif isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def load(config: Path) -> dict[str, Any]:
+    """The YAML of ``config``'s whole stack (what the files say, without the classes' defaults)."""
+    spec: dict[str, Any] = {}
+    for path in stack(config):
+        spec = merge(spec, yaml.safe_load(path.read_text()))
+    return spec
+
+
+def leaves(node: Any, where: str = "") -> dict[str, Any]:
+    """Every scalar or list of a YAML document by dotted path (lists are values: a later file replaces them)."""
+    if not isinstance(node, dict):
+        return {where: node}
+    return {k: v for key, value in node.items() for k, v in leaves(value, f"{where}.{key}".lstrip(".")).items()}
+
+
 def test_every_config_is_listed() -> None:
-    assert len(CONFIGS) >= 8
-    names = {c.name for c in CONFIGS}
-    for required in ("kitti15_mcnn.yaml", "kitti12_mcnn.yaml", "middlebury_mcnn.yaml", "quickstart.yaml",
-                     "mccnn_fast_kitti2015.yaml", "mccnn_acrt_kitti2015.yaml", "resmatch_fast_kitti2015.yaml",
-                     "mccnn_acrt_kitti2012.yaml", "resmatch_fast_kitti2012.yaml", "resmatch_fast_middlebury.yaml",
-                     "resmatch_acrt_kitti2015.yaml", "resmatch_hybrid_middeval3.yaml",
-                     "mccnn_fast_realdata_finetune.yaml"):
+    assert len(ALL_CONFIGS) >= 40
+    names = {relpath(c) for c in ALL_CONFIGS}
+    for required in ("kitti15_mcnn.yaml", "gdn.yaml", "gdn_realdata.yaml", "mb_mccnn_fast.yaml", "mb_mccnn_acrt.yaml",
+                     "mb_mccnn_fast_gdn.yaml", "quickstart.yaml",  # the README's commands: their paths stay put
+                     "matching/resmatch_hybrid_kitti2012.yaml", "matching/resmatch_hybrid_middlebury.yaml",
+                     "matching/mccnn_fast_kitti2015.yaml", "matching/mccnn_acrt_kitti2015.yaml",
+                     "matching/resmatch_fast_kitti2015.yaml", "matching/mccnn_acrt_kitti2012.yaml",
+                     "matching/resmatch_fast_kitti2012.yaml", "matching/resmatch_fast_middlebury.yaml",
+                     "matching/resmatch_acrt_kitti2015.yaml", "matching/resmatch_hybrid_middeval3.yaml",
+                     "matching/mccnn_fast_realdata_finetune.yaml", "gdn/kitti2012.yaml", "gdn/middlebury.yaml",
+                     "quickstart/gdn.yaml", "quickstart/gdn_synthetic.yaml", "pipeline/kitti2015_fast.yaml"):
         assert required in names
+    assert {relpath(f) for f in FRAGMENTS} == {"matching/base.yaml", "gdn/base.yaml", "ablation/base.yaml"}
 
 
-@pytest.mark.parametrize("config", CONFIGS, ids=[c.stem for c in CONFIGS])
+def header_commands(config: Path) -> list[list[str]]:
+    """The ``--config`` lists of the ``stereo-lightning <verb>`` commands in a file's header comment."""
+    lines = []
+    for line in config.read_text().splitlines():
+        if not line.startswith("#"):
+            break
+        lines.append(line[1:].strip())
+    text = re.sub(r"\s*\\\s+", " ", "\n".join(lines))  # continuation lines
+    return [re.findall(r"--config (\S+)", command)
+            for command in re.findall(r"stereo-lightning (?:fit|test|predict)((?: --config \S+)+)", text)]
+
+
+@pytest.mark.parametrize("config", ALL_CONFIGS, ids=relpath)
+def test_header_shows_the_stack(config: Path) -> None:
+    """Each file's header gives the command that runs it, with its base first where it has one."""
+    if config.parent.name == "ablation" and relpath(config) not in COMPLETE:
+        assert "configs/ablation/<row>.yaml" in str(header_commands(CONFIG_DIR / "ablation" / "base.yaml"))
+        return
+    expected = [f"configs/{relpath(path)}" for path in stack(config)]
+    assert expected in header_commands(config), f"{relpath(config)}: document `--config {' --config '.join(expected)}`"
+
+
+@pytest.mark.parametrize("fragment", FRAGMENTS, ids=relpath)
+def test_fragments_hold_only_shared_values(fragment: Path) -> None:
+    """A base is no whole config (it has no data), and its recipes repeat none of its values."""
+    base = yaml.safe_load(fragment.read_text())
+    assert "data" not in base or fragment.parent.name == "ablation"  # the ablation's rows share their data too
+    recipes = [c for c in ALL_CONFIGS if stack(c)[0] == fragment and c != fragment]
+    assert recipes, f"{relpath(fragment)} is stacked under no config"
+    shared = leaves(base)
+    for recipe in recipes:
+        own = leaves(yaml.safe_load(recipe.read_text()))
+        repeated = sorted(k for k, v in own.items() if k in shared and shared[k] == v)
+        assert not repeated, f"{relpath(recipe)} repeats {repeated} of {relpath(fragment)}"
+
+
+@pytest.mark.parametrize("config", sorted(REPEATS_BASE), ids=str)
+def test_complete_files_agree_with_their_folder_base(config: str) -> None:
+    """A top-level file written out in full keeps its folder base's values except the ones it names as its own."""
+    base, own = REPEATS_BASE[config]
+    full = leaves(yaml.safe_load((CONFIG_DIR / config).read_text()))
+    shared = leaves(yaml.safe_load((CONFIG_DIR / base).read_text()))
+    differ = set()
+    for key, value in shared.items():
+        if key == "trainer.callbacks":  # the base's callbacks come first
+            if full.get(key, [])[: len(value)] != value:
+                differ.add(key)
+        elif key == "trainer.logger.init_args":  # the run's name is each file's
+            if {**full.get(key, {}), "name": None} != {**value, "name": None}:
+                differ.add(key)
+        elif full.get(key) != value:
+            differ.add(key)
+    assert differ == own
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=relpath)
 def test_config_fast_dev_run(config: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)  # logs/, data/patches/ go to the temporary folder
-    spec = yaml.safe_load(config.read_text())
+    spec = load(config)
     if spec["model"]["class_path"].endswith("PipelineTask"):
         run_predict_config(config, spec, tmp_path)
         return
-    args = ["fit", "--config", str(config), "--trainer.fast_dev_run=true", "--trainer.accelerator=cpu",
+    args = ["fit", *config_args(config), "--trainer.fast_dev_run=true", "--trainer.accelerator=cpu",
             "--trainer.enable_progress_bar=false", "--data.num_workers=0"]
     name = dataset_name(spec["data"])
     if name in TREES:
@@ -75,9 +200,9 @@ def dataset_name(data: dict) -> str:
 
 
 def printed_config(config: Path, capsys: pytest.CaptureFixture[str]) -> dict:
-    """The YAML that ``fit --config <config> --print_config`` prints."""
+    """The YAML that ``fit --config <base> --config <config> --print_config`` prints."""
     with pytest.raises(SystemExit) as exit_info:
-        main(["fit", "--config", str(config), "--print_config"])
+        main(["fit", *config_args(config), "--print_config"])
     assert exit_info.value.code in (0, None)
     return yaml.safe_load(capsys.readouterr().out)
 
@@ -100,7 +225,7 @@ def untyped_dicts(printed: dict, key: str) -> list[str]:
     return found
 
 
-@pytest.mark.parametrize("config", ALL_CONFIGS, ids=[f"{c.parent.name}/{c.stem}" for c in ALL_CONFIGS])
+@pytest.mark.parametrize("config", ALL_CONFIGS, ids=relpath)
 def test_print_config_shows_no_dataset_options(config: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Datasets are chosen by data module class with typed options: no ``dataset_options`` dict is left."""
     printed = printed_config(config, capsys)
@@ -108,7 +233,7 @@ def test_print_config_shows_no_dataset_options(config: Path, capsys: pytest.Capt
     assert untyped_dicts(printed, "dataset_options") == []
 
 
-@pytest.mark.parametrize("config", ALL_CONFIGS, ids=[f"{c.parent.name}/{c.stem}" for c in ALL_CONFIGS])
+@pytest.mark.parametrize("config", ALL_CONFIGS, ids=relpath)
 def test_print_config_shows_no_pipeline_options(config: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The pipeline is an injected class: no untyped ``pipeline_options`` dict is left."""
     assert untyped_dicts(printed_config(config, capsys), "pipeline_options") == []
@@ -118,9 +243,9 @@ def test_middlebury_configs_share_the_preset() -> None:
     """The Middlebury augmentation is the data module's default, not a block copied into each config."""
     from stereo_lightning.data import MiddEval3PatchDataModule, MiddleburyPatchDataModule, PatchAugmentation
 
-    for name in ("middlebury_mcnn.yaml", "mccnn_fast_middlebury.yaml", "mccnn_acrt_middlebury.yaml",
+    for name in ("resmatch_hybrid_middlebury.yaml", "mccnn_fast_middlebury.yaml", "mccnn_acrt_middlebury.yaml",
                  "resmatch_fast_middlebury.yaml", "resmatch_hybrid_middeval3.yaml"):
-        data = yaml.safe_load((CONFIG_DIR / name).read_text())["data"]
+        data = load(CONFIG_DIR / "matching" / name)["data"]
         assert data["class_path"].endswith(("MiddleburyPatchDataModule", "MiddEval3PatchDataModule"))
         assert set(data["init_args"].get("augmentation", {})) <= {"neg_high"}
     assert MiddEval3PatchDataModule(root="x").augmentation == PatchAugmentation.middlebury()
@@ -129,14 +254,14 @@ def test_middlebury_configs_share_the_preset() -> None:
 
 def test_middlebury_configs_train_on_every_year_in_colour_for_resmatch() -> None:
     """The paper's Middlebury recipe: 2001-2014 pairs, RGB input for λ-ResMatch; MiddEval3 alone stays available."""
-    for name in ("middlebury_mcnn.yaml", "mccnn_fast_middlebury.yaml", "mccnn_acrt_middlebury.yaml",
+    for name in ("resmatch_hybrid_middlebury.yaml", "mccnn_fast_middlebury.yaml", "mccnn_acrt_middlebury.yaml",
                  "resmatch_fast_middlebury.yaml"):
-        spec = yaml.safe_load((CONFIG_DIR / name).read_text())
+        spec = load(CONFIG_DIR / "matching" / name)
         assert spec["data"]["class_path"].endswith(".MiddleburyPatchDataModule")
         channels = 3 if "ResMatch" in spec["model"]["init_args"]["network"]["class_path"] else 1
         assert spec["data"]["init_args"]["channels"] == channels
         assert spec["model"]["init_args"]["network"]["init_args"]["in_channels"] == channels
-    spec = yaml.safe_load((CONFIG_DIR / "resmatch_hybrid_middeval3.yaml").read_text())
+    spec = load(CONFIG_DIR / "matching" / "resmatch_hybrid_middeval3.yaml")
     assert spec["data"]["class_path"].endswith(".MiddEval3PatchDataModule")
     assert spec["data"]["init_args"]["channels"] == 3
 
@@ -155,7 +280,7 @@ TABLE3_SHORTCUTS = {  # Shaked & Wolf (CVPR 2017) Table 3 rows expressible by th
 
 @pytest.mark.parametrize("name", sorted(TABLE3_SHORTCUTS))
 def test_table3_configs(name: str) -> None:
-    spec = yaml.safe_load((CONFIG_DIR / name).read_text())
+    spec = load(CONFIG_DIR / "matching" / name)
     network = spec["model"]["init_args"]["network"]
     assert network["class_path"].endswith(".ResMatchAccurate")
     assert (network["init_args"]["inner_shortcut"], network["init_args"]["outer_shortcut"]) == TABLE3_SHORTCUTS[name]
@@ -183,7 +308,7 @@ def run_predict_config(config: Path, spec: dict, tmp_path: Path) -> None:
 
         gdn = save_gdn_checkpoint(tmp_path / "gdn.ckpt", num_disp=fixtures.FIXTURE_MAX_DISP)
         extra = ["--model.gdn_checkpoint", str(gdn)]
-    cli = main(["predict", "--config", str(config), "--data.manifest", str(manifest), "--output_dir", str(out),
+    cli = main(["predict", *config_args(config), "--data.manifest", str(manifest), "--output_dir", str(out),
                 "--trainer.accelerator=cpu", "--trainer.enable_progress_bar=false", "--trainer.logger=false", *extra])
     assert cli.trainer.state.finished
     ids = cli.datamodule.pairs.ids

@@ -14,6 +14,7 @@ import torch
 import yaml
 
 import stereo_lightning.callbacks.writer as writer_module
+from stereo_lightning.baselines import background_fill, sgbm_disparity
 from stereo_lightning.callbacks import DisparityWriter
 from stereo_lightning.cli import main
 from stereo_lightning.data import StereoPairDataModule, scan_pair_folder
@@ -25,7 +26,7 @@ from stereo_lightning.models import MCCNNFast
 from stereo_lightning.postprocess import StereoPipeline, preset_parameters
 from stereo_lightning.tasks import MatchingCostTask
 from stereo_lightning.tools.score import score
-from stereo_lightning.tools.sgbm import background_fill, sgbm, sgbm_disparity
+from stereo_lightning.tools.sgbm import sgbm
 from tests.data import fixtures
 
 ROOT = Path(__file__).resolve().parents[1]

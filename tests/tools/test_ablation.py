@@ -1,4 +1,4 @@
-"""benchmarks/ablation.py and configs/ablation: every row's configs run, the jobs, the report's numbers and verdicts."""
+"""experiments/ablation.py and configs/ablation: every row's configs run, the jobs, the report and its verdicts."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ CONFIGS = ROOT / "configs" / "ablation"
 
 
 def _load() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("ablation_script", ROOT / "benchmarks" / "ablation.py")
+    spec = importlib.util.spec_from_file_location("ablation_script", ROOT / "experiments" / "ablation.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses resolve their annotations through sys.modules

@@ -11,9 +11,9 @@ Each (row, seed) is a few ``stereo-lightning`` commands run as subprocesses; a f
 ``<workdir>/results/<row>_seed<seed>.json`` and is skipped on the next run, so an interrupted run goes on where it
 stopped. ``--jobs 2`` runs two at once with one thread each (faster for these small networks on 2 cores)::
 
-    python benchmarks/ablation.py run --seeds 1 2 3 --jobs 2
-    python benchmarks/ablation.py report            # docs/ablation.md from the results found
-    python benchmarks/ablation.py run --rows mccnn_fast --seeds 1 --steps 200   # a quick look at one row
+    python experiments/ablation.py run --seeds 1 2 3 --jobs 2
+    python experiments/ablation.py report            # docs/ablation.md from the results found
+    python experiments/ablation.py run --rows mccnn_fast --seeds 1 --steps 200   # a quick look at one row
 """
 
 from __future__ import annotations
@@ -83,6 +83,7 @@ class Job:
     after: list[str] = field(default_factory=list)
 
     def done(self) -> bool:
+        """Whether every output of the job is on disk."""
         return all(path.is_file() for path in self.outputs)
 
 
@@ -344,8 +345,8 @@ def report(workdir: Path, out: Path) -> str:
 HEADER = """
 # Ablation at CPU scale
 
-This page is written by `python benchmarks/ablation.py report` from the runs of
-`python benchmarks/ablation.py run --seeds 1 2 3 --jobs 2`; re-running both reproduces it (thread counts aside). The
+This page is written by `python experiments/ablation.py report` from the runs of
+`python experiments/ablation.py run --seeds 1 2 3 --jobs 2`; re-running both reproduces it (thread counts aside). The
 seed (`--seed_everything`) draws the networks' initial weights; the patch pairs, their order and their augmentation
 come from the data module's own fixed seed (`data.seed`, 42), so every row and seed trains on the same examples in
 the same order and the spread below is the initialisation's.
@@ -399,8 +400,8 @@ TABLE3_TEXT = """
 
 The rows vary the inner and outer shortcuts of the λ/λ network above (A = identity, the plain residual shortcut).
 Not run in this budget: ResNet(A), ResNet λ, RoR(A, C), RoR(λ, λC) (their full-size configs are in
-`configs/resmatch_acrt_kitti2015_*.yaml`; add rows to `benchmarks/ablation.py` to run them); Highway and DenseNet are
-not expressible by the shortcut options (docs/training.md).
+`configs/matching/resmatch_acrt_kitti2015_*.yaml`; add rows to `experiments/ablation.py` to run them); Highway and
+DenseNet are not expressible by the shortcut options (docs/training.md).
 """
 
 GDN_TEXT = """
@@ -413,7 +414,7 @@ with the confidence clause of the left-right check off (τ2 = 2) and on (the pap
 """
 
 COMMANDS_TEXT = """
-Each row and seed `S` (`benchmarks/ablation.py run` issues exactly these, one job per row and seed):
+Each row and seed `S` (`experiments/ablation.py run` issues exactly these, one job per row and seed):
 
 ```bash
 # a matching network row <row> (ROW_NAMES)

@@ -8,7 +8,7 @@ Middlebury 2005/2006 pairs of ``../shared/realdata``) this prints
 2. the confidence table of ``stereo-lightning confidence``: per-image ROC-AUC and sparsification AUC of Ref (the
    GDN's reflective confidence), PROB and the classic measures, averaged.
 
-    python benchmarks/eval_gdn.py --gdn logs/gdn_realdata/version_0/checkpoints/last.ckpt
+    python experiments/eval_gdn.py --gdn logs/gdn_realdata/version_0/checkpoints/last.ckpt
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import numpy as np
 import yaml
 
 from stereo_lightning.data.datasets import ManifestDataset
+from stereo_lightning.tasks.comparison import METHODS, compare_pipelines, format_table
 from stereo_lightning.tools.confidence import confidence
-from stereo_lightning.tools.quickstart import METHODS, compare_pipelines, format_table
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -5,11 +5,10 @@
 # the ten other Middlebury pairs (2001, 2003, 2005, 2014) train. Each pair's patches use its own ground truth and
 # its own max_disp (the manifest's). A bounded CPU budget: max_time, then the last and the best checkpoints are in
 # logs/mccnn_fast_realdata_finetune/.
-#   stereo-lightning fit --config configs/mccnn_fast_realdata_finetune.yaml
+#   stereo-lightning fit --config configs/matching/base.yaml --config configs/matching/mccnn_fast_realdata_finetune.yaml
 #   stereo-lightning test --config configs/mb_mccnn_fast.yaml --model.pretrained null \
 #     --model.checkpoint <ckpt> --data.include '^(mb2005h_laundry|mb2005h_moebius|mb2005h_reindeer|mb2006h_cloth3|mb2006h_wood2)$'
 # --model.init_weights takes a pretrained name (mccnn_fast_mb) or a MatchingCostTask checkpoint of the same network.
-seed_everything: 6
 trainer:
   max_epochs: 4
   max_time: "00:00:20:00"           # the CPU budget; the checkpoints are kept
@@ -18,9 +17,8 @@ trainer:
   num_sanity_val_steps: 0
   log_every_n_steps: 100
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
-    init_args: {save_dir: logs, name: mccnn_fast_realdata_finetune}
-  callbacks:
+    init_args: {name: mccnn_fast_realdata_finetune}
+  callbacks:                        # the base's, with checkpoints named by step
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint
       init_args: {monitor: val/bad, mode: min, save_last: true, auto_insert_metric_name: false,
                   filename: "step{step:06d}-bad{val/bad:.2f}"}
@@ -29,7 +27,6 @@ trainer:
     - class_path: stereo_lightning.callbacks.LogDisparityImages
       init_args: {threshold: 2}
 model:
-  class_path: stereo_lightning.tasks.MatchingCostTask
   init_args:
     network:
       class_path: stereo_lightning.models.MCCNNFast
@@ -39,12 +36,10 @@ model:
       class_path: stereo_lightning.losses.HingeLoss
       init_args: {margin: 0.2}
     optimizer:
-      class_path: torch.optim.SGD
       # a quarter of the from-scratch rate (0.002): a fine-tuning step, not a new training
-      init_args: {lr: 0.0005, momentum: 0.9, nesterov: false, weight_decay: 0.0}
+      init_args: {lr: 0.0005, nesterov: false, weight_decay: 0.0}
     lr_scheduler:
-      class_path: torch.optim.lr_scheduler.MultiStepLR
-      init_args: {milestones: [2], gamma: 0.1}
+      init_args: {milestones: [2]}
     val_threshold: 2.0              # WTA bad-2 on every ground-truth pixel (the pairs are at half size or smaller)
     val_mask: all
     # --model.val_pipeline middlebury_fast also scores val/pipeline_bad2 etc. through the post-processing of

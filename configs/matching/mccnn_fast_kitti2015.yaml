@@ -1,23 +1,16 @@
 # MC-CNN fast baseline on KITTI 2015 (gray, 4 convs x 64, hinge; plain momentum, no weight decay, 14 epochs).
 # Values: PIPELINE_SPEC.md (resmatch / MC-CNN reference code); train with
-#   stereo-lightning fit --config configs/mccnn_fast_kitti2015.yaml --data.root <dataset root>
+#   stereo-lightning fit --config configs/matching/base.yaml \
+#       --config configs/matching/mccnn_fast_kitti2015.yaml --data.root <dataset root>
 seed_everything: 42
 trainer:
   max_epochs: 14
-  log_every_n_steps: 50
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
-    init_args: {save_dir: logs, name: kitti15_mccnn_fast}
-  callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {monitor: val/bad, mode: min, save_last: true, auto_insert_metric_name: false,
-                  filename: "epoch{epoch:02d}-bad{val/bad:.2f}"}
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-      init_args: {logging_interval: epoch}
+    init_args: {name: kitti15_mccnn_fast}
+  callbacks+:
     - class_path: stereo_lightning.callbacks.LogDisparityImages
       init_args: {threshold: 3}
 model:
-  class_path: stereo_lightning.tasks.MatchingCostTask
   init_args:
     network:
       class_path: stereo_lightning.models.MCCNNFast
@@ -26,13 +19,7 @@ model:
       class_path: stereo_lightning.losses.HingeLoss
       init_args: {margin: 0.2}
     optimizer:
-      class_path: torch.optim.SGD
-      init_args: {lr: 0.002, momentum: 0.9, nesterov: false, weight_decay: 0.0}
-    lr_scheduler:
-      class_path: torch.optim.lr_scheduler.MultiStepLR
-      init_args: {milestones: [11], gamma: 0.1}   # lr / 10 from the 12th epoch (reference: epoch == 12, 1-indexed)
-    val_threshold: 3.0
-    val_mask: noc
+      init_args: {lr: 0.002, nesterov: false, weight_decay: 0.0}
 data:
   class_path: stereo_lightning.data.Kitti2015PatchDataModule   # crop_bottom 350 and the KITTI augmentation by default
   init_args:

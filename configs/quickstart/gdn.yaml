@@ -1,41 +1,28 @@
 # The quickstart's Global Disparity Network (D = 128) on the real pairs of ../shared/realdata/scenes.json: the split
 # of configs/gdn_realdata.yaml (the five Middlebury 2005/2006 pairs of val_ids are held out and scored by the
 # quickstart), trained for a few minutes on the cost patches of the network `stereo-lightning quickstart` has just
-# trained (it passes --data.matching <checkpoint>).
-seed_everything: 6
+# trained (it passes --data.matching <checkpoint>):
+#   stereo-lightning fit --config configs/gdn/base.yaml --config configs/quickstart/gdn.yaml --data.matching <ckpt>
 trainer:
   max_epochs: 3
-  log_every_n_steps: 100
   max_time: "00:00:04:30"          # the quickstart budget; the checkpoints are kept
   val_check_interval: 300          # validate (and checkpoint) every 300 batches: max_time may stop an epoch
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
-    init_args: {save_dir: logs, name: quickstart_gdn}
-  callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {monitor: val/bad, mode: min, save_last: true, auto_insert_metric_name: false,
-                  filename: "epoch{epoch:02d}-bad{val/bad:.2f}"}
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-      init_args: {logging_interval: epoch}
+    init_args: {name: quickstart_gdn}
+  callbacks+:
     - class_path: stereo_lightning.callbacks.LogDisparityImages
       init_args: {threshold: 2.0}
     - class_path: stereo_lightning.callbacks.LogConfidence
 model:
-  class_path: stereo_lightning.tasks.GDNTask
   init_args:
     network:
       class_path: stereo_lightning.models.GlobalDisparityNetwork
       init_args: {num_disp: 128}      # = data.num_disp
-    loss:
-      class_path: stereo_lightning.losses.ReflectiveLoss
-      init_args: {nll_weight: 0.85, confidence_weight: 0.15, target_weights: code, label_threshold: 1.0}
     optimizer:
-      class_path: torch.optim.SGD
       # lr 3x the code's 0.002 (paper 0.003): a bounded CPU budget sees ~1 % of the paper's training
-      init_args: {lr: 0.006, momentum: 0.9, nesterov: true, weight_decay: 0.0001}
+      init_args: {lr: 0.006}
     lr_scheduler:
-      class_path: torch.optim.lr_scheduler.MultiStepLR
-      init_args: {milestones: [2], gamma: 0.1}
+      init_args: {milestones: [2]}
     val_threshold: 2.0
     val_mask: all
 data:

@@ -1,39 +1,19 @@
 # Global Disparity Network (reflective confidence) on KITTI 2012, D = 228: as configs/gdn.yaml with the KITTI 2012
 # data and post-processing values.
-#   stereo-lightning fit --config configs/gdn_kitti12.yaml --data.root <KITTI 2012> --data.matching <ckpt | name>
-seed_everything: 6
+#   stereo-lightning fit --config configs/gdn/base.yaml --config configs/gdn/kitti2012.yaml --data.root <KITTI 2012> \
+#       --data.matching <ckpt | name>
 trainer:
-  max_epochs: 15
-  log_every_n_steps: 100
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
-    init_args: {save_dir: logs, name: gdn_kitti2012}
-  callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {monitor: val/bad, mode: min, save_last: true, auto_insert_metric_name: false,
-                  filename: "epoch{epoch:02d}-bad{val/bad:.2f}"}
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-      init_args: {logging_interval: epoch}
+    init_args: {name: gdn_kitti2012}
+  callbacks+:
     - class_path: stereo_lightning.callbacks.LogDisparityImages
       init_args: {threshold: 3.0}
     - class_path: stereo_lightning.callbacks.LogConfidence
 model:
-  class_path: stereo_lightning.tasks.GDNTask
   init_args:
     network:
       class_path: stereo_lightning.models.GlobalDisparityNetwork
       init_args: {num_disp: 228}      # = data.num_disp
-    loss:
-      class_path: stereo_lightning.losses.ReflectiveLoss
-      init_args: {nll_weight: 0.85, confidence_weight: 0.15, target_weights: code, label_threshold: 1.0}
-    optimizer:
-      class_path: torch.optim.SGD
-      init_args: {lr: 0.002, momentum: 0.9, nesterov: true, weight_decay: 0.0001}   # the paper: lr 0.003
-    lr_scheduler:
-      class_path: torch.optim.lr_scheduler.MultiStepLR
-      init_args: {milestones: [11], gamma: 0.1}
-    val_threshold: 3.0
-    val_mask: noc
 data:
   class_path: stereo_lightning.data.Kitti2012CostPatchDataModule
   init_args:

@@ -2,38 +2,21 @@
 # of two inner blocks, decision MLP 4 x 384, BCE) with residuals of residuals: inner λ, outer λ-scaled 1x1 projection (λC).
 # The paper's ablation trains on 20 % of the training images; this config trains on the whole training split.
 # Values: PIPELINE_SPEC.md (resmatch / MC-CNN reference code); train with
-#   stereo-lightning fit --config configs/resmatch_acrt_kitti2015_ror_lambda_lambdac.yaml --data.root <dataset root>
-seed_everything: 6
+#   stereo-lightning fit --config configs/matching/base.yaml \
+#       --config configs/matching/resmatch_acrt_kitti2015_ror_lambda_lambdac.yaml --data.root <dataset root>
 trainer:
-  max_epochs: 15
-  log_every_n_steps: 50
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
-    init_args: {save_dir: logs, name: kitti15_resmatch_acrt_ror_lambda_lambdac}
-  callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {monitor: val/bad, mode: min, save_last: true, auto_insert_metric_name: false,
-                  filename: "epoch{epoch:02d}-bad{val/bad:.2f}"}
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-      init_args: {logging_interval: epoch}
+    init_args: {name: kitti15_resmatch_acrt_ror_lambda_lambdac}
+  callbacks+:
     - class_path: stereo_lightning.callbacks.LogDisparityImages
       init_args: {threshold: 3}
 model:
-  class_path: stereo_lightning.tasks.MatchingCostTask
   init_args:
     network:
       class_path: stereo_lightning.models.ResMatchAccurate
       init_args: {in_channels: 3, inner_shortcut: lambda, outer_shortcut: conv_lambda}
     loss:
       class_path: stereo_lightning.losses.BCELoss
-    optimizer:
-      class_path: torch.optim.SGD
-      init_args: {lr: 0.003, momentum: 0.9, nesterov: true, weight_decay: 0.0001}
-    lr_scheduler:
-      class_path: torch.optim.lr_scheduler.MultiStepLR
-      init_args: {milestones: [11], gamma: 0.1}   # lr / 10 from the 12th epoch (reference: epoch == 12, 1-indexed)
-    val_threshold: 3.0
-    val_mask: noc
 data:
   class_path: stereo_lightning.data.Kitti2015PatchDataModule   # crop_bottom 350 and the KITTI augmentation by default
   init_args:

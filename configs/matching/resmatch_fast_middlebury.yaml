@@ -3,24 +3,15 @@
 # exposure, so d_exp / d_light apply); validation: the 2014 scenes 1-10 in sorted order (im1) plus scene 5 with
 # im1E and im1L, bad-1 px on all GT pixels (the half-size proxy of bad-2). --data.years [2014] etc. reads fewer years.
 # Values: PIPELINE_SPEC.md (resmatch / MC-CNN reference code); train with
-#   stereo-lightning fit --config configs/resmatch_fast_middlebury.yaml --data.root <dataset root>
-seed_everything: 6
+#   stereo-lightning fit --config configs/matching/base.yaml \
+#       --config configs/matching/resmatch_fast_middlebury.yaml --data.root <dataset root>
 trainer:
-  max_epochs: 15
-  log_every_n_steps: 50
   logger:
-    class_path: lightning.pytorch.loggers.TensorBoardLogger
-    init_args: {save_dir: logs, name: middlebury_resmatch_fast}
-  callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {monitor: val/bad, mode: min, save_last: true, auto_insert_metric_name: false,
-                  filename: "epoch{epoch:02d}-bad{val/bad:.2f}"}
-    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-      init_args: {logging_interval: epoch}
+    init_args: {name: middlebury_resmatch_fast}
+  callbacks+:
     - class_path: stereo_lightning.callbacks.LogDisparityImages
       init_args: {threshold: 1}
 model:
-  class_path: stereo_lightning.tasks.MatchingCostTask
   init_args:
     network:
       class_path: stereo_lightning.models.ResMatchFast
@@ -29,11 +20,7 @@ model:
       class_path: stereo_lightning.losses.HingeLoss
       init_args: {margin: 0.2}
     optimizer:
-      class_path: torch.optim.SGD
-      init_args: {lr: 0.002, momentum: 0.9, nesterov: true, weight_decay: 0.0001}
-    lr_scheduler:
-      class_path: torch.optim.lr_scheduler.MultiStepLR
-      init_args: {milestones: [11], gamma: 0.1}   # lr / 10 from the 12th epoch (reference: epoch == 12, 1-indexed)
+      init_args: {lr: 0.002}
     val_threshold: 1.0
     val_mask: all
 data:

@@ -1,0 +1,26 @@
+# λ-ResMatch hybrid (matching cost network) on KITTI 2012, colour input (colored_0/1).
+# Values: PIPELINE_SPEC.md (resmatch / MC-CNN reference code); train with
+#   stereo-lightning fit --config configs/matching/base.yaml \
+#       --config configs/matching/resmatch_hybrid_kitti2012.yaml --data.root <dataset root>
+trainer:
+  logger:
+    init_args: {name: kitti12_resmatch_hybrid}
+  callbacks+:
+    - class_path: stereo_lightning.callbacks.LogDisparityImages
+      init_args: {threshold: 3}
+model:
+  init_args:
+    network:
+      class_path: stereo_lightning.models.ResMatchHybrid
+      init_args: {in_channels: 3}
+    loss:
+      class_path: stereo_lightning.losses.HybridLoss
+      init_args: {alpha: 0.8, margin: 0.2}
+data:
+  class_path: stereo_lightning.data.Kitti2012PatchDataModule   # crop_bottom 350 and the KITTI augmentation by default
+  init_args:
+    root: data/kitti2012          # the folder holding training/ (override with --data.root)
+    channels: 3
+    batch_size: 64             # positions: 64 x (positive + negative) = the paper's 128 examples
+    num_workers: 2
+    max_val_pairs: 40          # the 40 validation images of the seeded split; lower it to bound CPU time
