@@ -4,8 +4,8 @@
 # disparity = argmax and confidence = its sigmoid output; the left-right check adds the confidence clause
 # (tau_confidence 0.7, tau_margin 0.1); sub-pixel enhancement stays on the post-SGM volume. bfloat16 where the
 # CPU / GPU runs it natively (`--model.gdn_precision fp32` forces float32).
-# The GDN comes from a GDNTask checkpoint (`stereo-lightning fit --config configs/gdn_middlebury.yaml`, or
-# configs/gdn_realdata.yaml) whose num_disp is at least every scene's max_disp:
+# The GDN comes from a GDNTask checkpoint (`stereo-lightning fit --config configs/gdn/base.yaml --config
+# configs/gdn/middlebury.yaml`, or configs/gdn_realdata.yaml) whose num_disp is at least every scene's max_disp:
 #   stereo-lightning predict --config configs/mb_mccnn_fast_gdn.yaml --model.gdn_checkpoint <ckpt> \
 #       --data.manifest <scenes.json> --output_dir <dir>      # <dir>/<scene id>.pfm and .png
 #   (add `--trainer.callbacks.init_args.confidence true` for <dir>/<scene id>_conf.pfm, the GDN confidence of

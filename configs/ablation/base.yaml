@@ -1,4 +1,4 @@
-# The ablation of docs/ablation.md (benchmarks/ablation.py writes it): every matching network trains on the same
+# The ablation of docs/ablation.md (experiments/ablation.py writes it): every matching network trains on the same
 # patch pairs for the same number of SGD steps (equal training examples per architecture), from a seed given on
 # the command line, and is scored on pairs it never saw. Each row is this file plus one network file:
 #   stereo-lightning fit --config configs/ablation/base.yaml --config configs/ablation/<row>.yaml --seed_everything 1

@@ -1,6 +1,6 @@
 # The Global Disparity Network rows of the ablation (Shaked & Wolf 2017, reflective confidence loss), D = 128: trained
 # for a fixed number of steps on the 9x9xD cost patches of one ablation matching network (--data.matching
-# <last.ckpt>; benchmarks/ablation.py passes the λ-ResMatch fast network of the same seed) after the Middlebury fast
+# <last.ckpt>; experiments/ablation.py passes the λ-ResMatch fast network of the same seed) after the Middlebury fast
 # SGM, on the training pairs of base.yaml plus ETH3D terrace (the split of configs/gdn_realdata.yaml); the five
 # held-out Middlebury pairs are never trained on or validated on (the last checkpoint is scored).
 #   stereo-lightning fit --config configs/ablation/gdn.yaml --data.matching <ckpt> --seed_everything 1

@@ -1,6 +1,6 @@
 # KITTI 2012, fast network + the KITTI 2012 fast post-processing of MC-CNN / λ-ResMatch (PIPELINE_SPEC §d:
 # the kitti2012_fast preset, left-right check and interpolation on). The network and its weights come from a
-# MatchingCostTask checkpoint written by `stereo-lightning fit` (e.g. configs/mccnn_fast_kitti2012.yaml):
+# MatchingCostTask checkpoint written by `stereo-lightning fit` (e.g. configs/matching/mccnn_fast_kitti2012.yaml):
 #   stereo-lightning test --config configs/pipeline/kitti2012_fast.yaml \
 #       --model.checkpoint <ckpt> --data.root <root>
 #   stereo-lightning predict --config configs/pipeline/kitti2012_fast.yaml \

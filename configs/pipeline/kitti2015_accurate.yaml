@@ -1,6 +1,6 @@
 # KITTI 2015, accurate network + the KITTI 2015 accurate post-processing of MC-CNN / λ-ResMatch (PIPELINE_SPEC §d:
 # the kitti2015_accurate preset, left-right check and interpolation on). The network and its weights come from a
-# MatchingCostTask checkpoint written by `stereo-lightning fit` (e.g. configs/mccnn_acrt_kitti2015.yaml):
+# MatchingCostTask checkpoint written by `stereo-lightning fit` (e.g. configs/matching/mccnn_acrt_kitti2015.yaml):
 #   stereo-lightning test --config configs/pipeline/kitti2015_accurate.yaml \
 #       --model.checkpoint <ckpt> --data.root <root>
 #   stereo-lightning predict --config configs/pipeline/kitti2015_accurate.yaml \
