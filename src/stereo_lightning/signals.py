@@ -6,15 +6,16 @@ complete outputs, prints one line saying what was kept and how to go on, and exi
 (130 for SIGINT, 143 for SIGTERM). A second signal stops at once (the outputs are written atomically, so even then
 only complete files exist).
 
-Three pieces:
+This module is the signal handling only:
 
 * :func:`exit_on_stop` runs a command under :class:`StopSignals` (the handlers) and turns a stop into the line and
   the exit status; :func:`stereo_lightning.cli.main` calls it.
 * :func:`check_stop` is called by the tools' loops at each unit boundary; it raises :class:`StopRequested` once a
   signal arrived, after recording what was kept.
-* :class:`StopOnSignal` is the Lightning callback of the ``fit`` / ``validate`` / ``test`` / ``predict`` runs: it
-  raises :class:`StopRequested` at the end of a batch and, when fitting, saves a resumable checkpoint with
-  :meth:`lightning.pytorch.Trainer.save_checkpoint` (``fit --ckpt_path <it>`` resumes from its global step).
+
+The Lightning side, :class:`~stereo_lightning.callbacks.StopOnSignal`, lives with the other callbacks
+(:mod:`stereo_lightning.callbacks.stop_on_signal`): it raises :class:`StopRequested` at the end of a batch of the
+``fit`` / ``validate`` / ``test`` / ``predict`` runs and, when fitting, saves a resumable checkpoint.
 
 Under SLURM with auto-requeue (:class:`lightning.fabric.plugins.environments.SLURMEnvironment`), SIGTERM and the
 requeue signal stay Lightning's: see :func:`release_sigterm_under_slurm`.
@@ -26,15 +27,15 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from types import FrameType
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-from lightning.pytorch import Callback, LightningModule, Trainer
+if TYPE_CHECKING:
+    from lightning.pytorch import Trainer
+
 
 __all__ = [
     "STOP_SIGNALS",
-    "StopOnSignal",
     "StopRequested",
     "StopSignals",
     "active",
@@ -211,131 +212,3 @@ def release_sigterm_under_slurm(trainer: Trainer) -> bool:
         stop.release([signal.SIGTERM])
         return True
     return False
-
-
-class StopOnSignal(Callback):
-    """Stop a Lightning run at the end of the batch during which a SIGINT / SIGTERM arrived.
-
-    It raises :class:`StopRequested` from ``on_{train,validation,test,predict}_batch_end`` (append it after the
-    callbacks that must see the last batch, e.g. :class:`~stereo_lightning.callbacks.DisparityWriter`). With
-    several processes the training step to stop after is agreed on by all ranks; evaluation and prediction batches
-    (whose number may differ between ranks) are checked per process, each of which receives the signal from the
-    launcher or the scheduler. When
-    fitting, it then saves a checkpoint with :meth:`~lightning.pytorch.Trainer.save_checkpoint`, as
-    :class:`~lightning.pytorch.callbacks.ModelCheckpoint` does at a step boundary: ``last.ckpt`` in the first
-    ModelCheckpoint's folder (``<default_root_dir>/checkpoints`` without one), written atomically;
-    ``fit ... --ckpt_path <it>`` resumes from its global step. Lightning's own SIGTERM stop
-    (:class:`~lightning.pytorch.utilities.exceptions.SIGTERMException`) is handled alike.
-
-    Args:
-        unit: what one batch is, in the final line (``pair``, ``image``, ``batch``).
-        kept: for ``predict`` / ``validate`` / ``test``: what was kept (default for ``predict``: the files of the
-            :class:`~stereo_lightning.callbacks.DisparityWriter` callbacks, counted).
-        resume: for ``predict`` / ``validate`` / ``test``: how to go on (default: rerun the same command).
-    """
-
-    def __init__(self, unit: str = "batch", kept: str | None = None, resume: str | None = None) -> None:
-        self.unit = unit
-        self.kept = kept
-        self.resume = resume
-        self._done = 0
-        #: the checkpoint saved on the stop (fitting only).
-        self.checkpoint_path: Path | None = None
-
-    # -------------------------------------------------------------------------------------------- unit boundaries
-    def _check(self, trainer: Trainer, collective: bool = False) -> None:
-        stop = _ACTIVE
-        requested = stop is not None and stop.signum is not None
-        if collective and trainer.world_size > 1:
-            requested = bool(trainer.strategy.reduce_boolean_decision(requested, all=False))
-        if requested:
-            raise StopRequested(stop.signum if stop is not None and stop.signum is not None else signal.SIGTERM)
-
-    def on_train_batch_end(self, trainer: Trainer, pl_module: LightningModule, *args: Any, **kwargs: Any) -> None:
-        """Stop after this training step; with several processes all stop at the same step (as Lightning does)."""
-        self._check(trainer, collective=True)  # every rank runs the same number of training steps
-
-    def on_validation_batch_end(self, trainer: Trainer, pl_module: LightningModule, *args: Any,
-                                **kwargs: Any) -> None:
-        """Stop after this validation batch."""
-        self._done += 1
-        self._check(trainer)
-
-    def on_test_batch_end(self, trainer: Trainer, pl_module: LightningModule, *args: Any, **kwargs: Any) -> None:
-        """Stop after this test batch."""
-        self._done += 1
-        self._check(trainer)
-
-    def on_predict_batch_end(self, trainer: Trainer, pl_module: LightningModule, *args: Any,
-                             **kwargs: Any) -> None:
-        """Stop after this prediction batch (the writers of this batch ran before)."""
-        self._done += 1
-        self._check(trainer)
-
-    # ------------------------------------------------------------------------------------------------- the stop
-    def on_exception(self, trainer: Trainer, pl_module: LightningModule, exception: BaseException) -> None:
-        """On a stop: save the fit checkpoint and record what was kept for the final line."""
-        from lightning.pytorch.utilities.exceptions import SIGTERMException
-
-        stop = _ACTIVE
-        if stop is None or stop.signum is None or not isinstance(exception, (StopRequested, SIGTERMException)):
-            return
-        if stop.detail is not None:  # a unit inside the run (a patch build in prepare_data) said it already
-            return
-        fn = trainer.state.fn.value if trainer.state.fn is not None else ""
-        if fn == "fit":
-            stop.detail = self._save(trainer)
-        elif fn == "predict":
-            stop.detail = self._predict_detail(trainer)
-        else:
-            total = _total(trainer.num_test_batches if fn == "test" else trainer.num_val_batches)
-            stop.detail = (f"after {self._done}{total} {_plural(self.unit)} of {fn}; "
-                           f"{self.kept or 'no results were written'}; "
-                           f"{self.resume or 'rerun the same command to ' + fn + ' again'}")
-
-    def _save(self, trainer: Trainer) -> str:
-        step = trainer.global_step
-        if step == 0:
-            return "before the first training step; nothing to keep; rerun the same command"
-        path = self._checkpoint_file(trainer)
-        trainer.save_checkpoint(path)  # atomic (fsspec transaction): a complete file or none
-        self.checkpoint_path = path
-        return (f"after {step} training steps (epoch {trainer.current_epoch}); checkpoint saved to {path}; "
-                f"resume with --ckpt_path {path}")
-
-    @staticmethod
-    def _checkpoint_file(trainer: Trainer) -> Path:
-        from lightning.pytorch.callbacks import ModelCheckpoint
-
-        callback = trainer.checkpoint_callback
-        if isinstance(callback, ModelCheckpoint) and callback.dirpath is not None:
-            path = Path(callback.format_checkpoint_name({}, filename=callback.CHECKPOINT_NAME_LAST))
-            if callback.save_last:
-                callback.last_model_path = str(path)
-            return path
-        return Path(trainer.default_root_dir) / "checkpoints" / "last.ckpt"
-
-    def _predict_detail(self, trainer: Trainer) -> str:
-        from stereo_lightning.callbacks.writer import DisparityWriter
-
-        total = _total(trainer.num_predict_batches)
-        done = f"after {self._done}{total} {_plural(self.unit)}"
-        kept = self.kept
-        if kept is None:
-            writers = [cb for cb in trainer.callbacks if isinstance(cb, DisparityWriter)]  # type: ignore[attr-defined]
-            files = sum(len(w.written) for w in writers)
-            where = ", ".join(sorted({str(w.output_dir) for w in writers})) or "no folder"
-            kept = f"the {files} files written to {where} are complete" if files else "no file was written"
-        return f"{done}; {kept}; {self.resume or 'rerun the same command with --resume to predict the other pairs'}"
-
-
-def _total(counts: Any) -> str:
-    try:
-        total = sum(int(c) for c in counts)
-    except (TypeError, ValueError, OverflowError):
-        return ""
-    return f" of {total}"
-
-
-def _plural(unit: str) -> str:
-    return f"{unit}es" if unit.endswith(("ch", "s")) else f"{unit}s"

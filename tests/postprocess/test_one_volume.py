@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from stereo_lightning.models import MCCNNFast
-from stereo_lightning.postprocess.cost_volume import (
+from stereo_lightning.models.cost_volume import (
     dot_product_cost_volume,
     dot_product_left_volume,
     fill_invalid,

@@ -2,6 +2,7 @@
 
 from stereo_lightning.callbacks.confidence import LogConfidence
 from stereo_lightning.callbacks.disparity_images import LogDisparityImages
+from stereo_lightning.callbacks.stop_on_signal import StopOnSignal
 from stereo_lightning.callbacks.writer import DisparityWriter
 
-__all__ = ["DisparityWriter", "LogConfidence", "LogDisparityImages"]
+__all__ = ["DisparityWriter", "LogConfidence", "LogDisparityImages", "StopOnSignal"]

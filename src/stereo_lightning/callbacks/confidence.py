@@ -9,6 +9,7 @@ import torch
 from lightning.pytorch import Callback, LightningModule, Trainer
 from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
+from typing_extensions import override
 
 from stereo_lightning.viz import plot_curve, to_chw_float
 
@@ -31,6 +32,7 @@ class LogConfidence(Callback):
     def __init__(self, every_n_epochs: int = 1) -> None:
         self.every_n_epochs = max(1, int(every_n_epochs))
 
+    @override
     @rank_zero_only
     def on_validation_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         """Draw and log the histogram and the reliability diagram."""

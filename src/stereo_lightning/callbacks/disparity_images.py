@@ -8,6 +8,7 @@ import numpy as np
 from lightning.pytorch import Callback, LightningModule, Trainer
 from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
+from typing_extensions import override
 
 from stereo_lightning.viz import colorize_disparity, error_map, make_stereo_grid, to_chw_float
 
@@ -30,6 +31,7 @@ class LogDisparityImages(Callback):
         self.threshold = threshold
         self.every_n_epochs = max(1, every_n_epochs)
 
+    @override
     @rank_zero_only
     def on_validation_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         """Draw and log the kept examples."""
@@ -37,6 +39,7 @@ class LogDisparityImages(Callback):
             return
         self._log(trainer, pl_module, "val")
 
+    @override
     @rank_zero_only
     def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         """Draw and log the kept examples of the test run."""

@@ -66,7 +66,7 @@ extends the input by zeros, which reproduces the training patches (zero outside 
 
 #: Cost of a disparity plane that the volume does not have (``d >= D_volume``): an infinitely bad match, network
 #: input ``1 - tanh(inf) = 0``, the value no real entry reaches and the zero fill outside the image. The raw
-#: invalid-entry cost 1 of :mod:`stereo_lightning.postprocess.cost_volume` has no fixed meaning after SGM, which
+#: invalid-entry cost 1 of :mod:`stereo_lightning.models.cost_volume` has no fixed meaning after SGM, which
 #: adds its path penalties to it. The cost-patch files pad with the same value
 #: (:data:`stereo_lightning.data.cost_patches.PAD_VALUE`), so training and inference agree.
 OUT_OF_RANGE_COST = math.inf

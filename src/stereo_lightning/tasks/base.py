@@ -11,7 +11,10 @@ A task derived from :class:`StereoTask`
   the non-occluded ones, the batch's ``nonocc``); the old spellings ``valid`` / ``nonocc`` are accepted;
 * hands pictures to :class:`~stereo_lightning.callbacks.LogDisparityImages` through
   :meth:`StereoTask.keep_image_example` (tasks draw nothing themselves);
-* may append one dict per scored pair to :attr:`StereoTask.pair_rows` (reset at every epoch start).
+* may append one dict per scored pair to :attr:`StereoTask.pair_rows` (reset at every epoch start);
+* trains, when it does, with its injected factories :attr:`StereoTask.optimizer_factory` and
+  :attr:`StereoTask.scheduler_factory` (:meth:`StereoTask.configure_optimizers`: the scheduler steps once per
+  epoch); :meth:`StereoTask.optimizer_parameters` says which parameters, in which groups.
 """
 
 from __future__ import annotations
@@ -22,8 +25,10 @@ from collections.abc import Mapping, Sequence
 from typing import Any, Literal, cast
 
 from lightning.pytorch import LightningModule
+from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 from torch import Tensor, nn
 from torchmetrics import Metric, MetricCollection
+from typing_extensions import override
 
 from stereo_lightning.argtypes import plain_hyperparameters
 from stereo_lightning.checks import check_choice, check_positive_int
@@ -81,6 +86,11 @@ class StereoTask(LightningModule):
             :class:`~stereo_lightning.callbacks.LogDisparityImages`.
     """
 
+    #: The optimizer factory of a task that trains (its ``optimizer`` argument); ``None``: the task does not train.
+    optimizer_factory: OptimizerCallable | None = None
+    #: The learning-rate scheduler factory (its ``lr_scheduler`` argument), stepped once per epoch.
+    scheduler_factory: LRSchedulerCallable | None = None
+
     def __init__(self, num_logged_images: int = 0) -> None:
         super().__init__()
         self.num_logged_images = check_positive_int(num_logged_images, "num_logged_images", type(self).__name__)
@@ -90,6 +100,22 @@ class StereoTask(LightningModule):
         #: Per-pair rows of the current validation / test epoch.
         self.pair_rows: list[dict[str, Any]] = []
         self.metrics = nn.ModuleDict()
+
+    @property
+    def patch_size(self) -> int:
+        """The receptive field of the task's matching network (a ``MatchingNetwork``'s ``patch_size``).
+
+        ``stereo-lightning`` links it to the data module's ``patch_size`` argument
+        (:meth:`~stereo_lightning.lightning_cli.StereoLightningCLI.add_arguments_to_parser`).
+
+        Raises:
+            AttributeError: the task's network has no patch size (a Global Disparity Network), so that
+                ``hasattr(task, "patch_size")`` is false and the link is skipped.
+        """
+        size = getattr(getattr(self, "network", None), "patch_size", None)
+        if size is None:
+            raise AttributeError(f"{type(self).__name__}: its network has no patch_size")
+        return int(size)
 
     # ------------------------------------------------------------------ hyper-parameters
     def save_plain_hyperparameters(self, ignore: Sequence[str] = ()) -> None:
@@ -187,10 +213,28 @@ class StereoTask(LightningModule):
         self.image_examples = []
         self.pair_rows = []
 
+    @override
     def on_validation_epoch_start(self) -> None:
         """Forget the previous epoch's pictures and rows."""
         self._start_epoch()
 
+    @override
     def on_test_epoch_start(self) -> None:
         """Forget the previous epoch's pictures and rows."""
         self._start_epoch()
+
+    # ------------------------------------------------------------------ optimisation
+    def optimizer_parameters(self) -> Any:
+        """What the optimizer updates: every parameter (a task may return parameter groups instead)."""
+        return self.parameters()
+
+    @override
+    def configure_optimizers(self) -> Any:
+        """The injected optimizer over :meth:`optimizer_parameters` and its per-epoch scheduler (none: no training)."""
+        if self.optimizer_factory is None:
+            return None
+        optimizer = self.optimizer_factory(self.optimizer_parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}

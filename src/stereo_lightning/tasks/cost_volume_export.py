@@ -23,6 +23,7 @@ import lightning.pytorch as pl
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from stereo_lightning.callbacks.stop_on_signal import StopOnSignal
 from stereo_lightning.data.cost_patches import (
     COST_PATCH_HINT,
     aggregated_left_cost,
@@ -43,7 +44,6 @@ from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.pipeline import StereoPipeline
-from stereo_lightning.signals import StopOnSignal
 
 __all__ = ["CostVolumeExportTask", "PendingImages", "build_cost_patch_file", "load_matching_network"]
 

@@ -26,6 +26,7 @@ import torch
 from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 from torch import Tensor
 from torchmetrics import MetricCollection
+from typing_extensions import override
 
 from stereo_lightning.argtypes import NonNegativeInt
 from stereo_lightning.checks import check_positive_int
@@ -115,6 +116,7 @@ class GDNTask(StereoTask):
         #: The last validation epoch's reliability diagram (``CalibrationBins.compute()``).
         self.reliability: dict[str, Tensor] | None = None
 
+    @override
     def setup(self, stage: str) -> None:
         """Check that the data's ``num_disp`` is the network's before any work."""
         datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
@@ -124,6 +126,7 @@ class GDNTask(StereoTask):
                              f"has num_disp={self.network.num_disp}; set both to the same D")
 
     # ------------------------------------------------------------------ training
+    @override
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         """Loss of one batch of cost patches; logs both loss terms, the label rate and the accuracies."""
         out = self.network(batch["cost"])
@@ -139,6 +142,7 @@ class GDNTask(StereoTask):
         return loss
 
     # ------------------------------------------------------------------ validation
+    @override
     def on_validation_epoch_start(self) -> None:
         """Reset the per-epoch confidence state."""
         super().on_validation_epoch_start()
@@ -146,6 +150,7 @@ class GDNTask(StereoTask):
         self.confidence_aucs = []
         self.confidence_sample = []
 
+    @override
     def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
         """Score the GDN and WTA disparities of one whole validation volume and its reflective confidence."""
         cost = batch["cost"]
@@ -172,6 +177,7 @@ class GDNTask(StereoTask):
                                  "disp": disp[0], "target": target[0], "mask": mask[0], "max_disp": max_disp,
                                  "confidence": confidence[0]})
 
+    @override
     def on_validation_epoch_end(self) -> None:
         """Log the error rates, the confidence AUC and the calibration error; keep the reliability diagram."""
         self.log_stage_metrics("val", prog_bar=("val/bad",))
@@ -184,10 +190,3 @@ class GDNTask(StereoTask):
             self.log("val/ece", reliability["ece"], sync_dist=True)
         self.reliability = {k: v.detach().cpu() for k, v in reliability.items()}
         self.calibration.reset()
-
-    # ------------------------------------------------------------------ optimisation
-    def configure_optimizers(self) -> Any:
-        """The optimizer over the network (and loss, should it have parameters) and its per-epoch scheduler."""
-        optimizer = self.optimizer_factory(self.parameters())
-        scheduler = self.scheduler_factory(optimizer)
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}

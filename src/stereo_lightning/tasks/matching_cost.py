@@ -4,20 +4,20 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any, Literal
 
 import torch
 from lightning.pytorch.cli import LRSchedulerCallable, OptimizerCallable
 from torch import Tensor, nn
 from torchmetrics import MetricCollection
+from typing_extensions import override
 
 from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
 from stereo_lightning.data.transforms import normalize_image
 from stereo_lightning.metrics import BadPixelRate, EndPointError
 from stereo_lightning.metrics.functional import bad_pixel_rate_per_image, end_point_error_per_image
 from stereo_lightning.models.layers import LambdaScale, he_init_
-from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network
+from stereo_lightning.models.loading import PRETRAINED_NAMES, load_matching_network
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.disparity import winner_takes_all
 from stereo_lightning.postprocess.pipeline import StereoPipeline
@@ -167,6 +167,7 @@ class MatchingCostTask(StereoTask):
         return self._bf16
 
     # ------------------------------------------------------------------ set-up
+    @override
     def setup(self, stage: str) -> None:
         """Load ``init_weights`` when ``fit`` starts from scratch and resolve the training precision."""
         if stage == "fit" and self.init_weights is not None and not self._resuming():
@@ -177,6 +178,7 @@ class MatchingCostTask(StereoTask):
         trainer = self._trainer
         return trainer is not None and getattr(trainer, "ckpt_path", None) is not None
 
+    @override
     def on_fit_start(self) -> None:
         """Channels-last weights for bfloat16 training (the precision is resolved on the training device)."""
         self._bf16 = resolve_training_precision(self.precision_choice, self.device)
@@ -185,11 +187,13 @@ class MatchingCostTask(StereoTask):
         if self._channels_last:
             apply_channels_last(self.network)
 
+    @override
     def on_validation_start(self) -> None:
         """Resolve the precision on the validation device (also for ``validate`` without ``fit``)."""
         self._bf16 = resolve_training_precision(self.precision_choice, self.device)
 
     # ------------------------------------------------------------------ training
+    @override
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor | None:
         """One step on a batch of (left, positive, negative) patches."""
         left, pos, neg = batch["left"], batch["pos"], batch["neg"]
@@ -220,6 +224,7 @@ class MatchingCostTask(StereoTask):
             return None
         return loss
 
+    @override
     def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
         """Log every learnable λ and each outer block's λ0 + λ1·λ2 (the paper's appendix figure)."""
         # Trainer.log_every_n_steps is set by Lightning's logger connector, not declared on the class.
@@ -269,6 +274,7 @@ class MatchingCostTask(StereoTask):
         self.pair_rows.append(row)
         return {**row, "disp": disp}
 
+    @override
     def validation_step(self, batch: dict[str, Any], batch_idx: int) -> None:
         """Full-image cost volume, WTA and error of one validation pair (and the pipeline's, with ``val_pipeline``)."""
         self._score(batch, "val")
@@ -294,10 +300,12 @@ class MatchingCostTask(StereoTask):
             self.pair_rows[-1].update(scores)
         return scores
 
+    @override
     def test_step(self, batch: dict[str, Any], batch_idx: int) -> dict[str, Any]:
         """Score one pair like :meth:`validation_step`: its row (``id``, ``bad``, ``epe``, ``seconds``) and ``disp``."""
         return self._score(batch, "test")
 
+    @override
     def on_validation_epoch_end(self) -> None:
         """Log the bad-pixel rates (in percent, like the paper's tables) and the end-point error."""
         self.log_stage_metrics("val", prog_bar=("val/bad",))
@@ -307,22 +315,21 @@ class MatchingCostTask(StereoTask):
                 self.log(name, 100.0 * value, prog_bar=name == "val/pipeline_bad2", sync_dist=True)
             collection.reset()
 
+    @override
     def on_test_epoch_end(self) -> None:
         """Log the test bad-pixel rates and end-point error."""
         self.log_stage_metrics("test")
 
     # ---------------------------------------------------------------- optimiser
-    def configure_optimizers(self) -> Any:
-        """Optimizer and per-epoch scheduler from the injected factories."""
-        params: Any = self.parameters()
-        if not self.hparams["lambda_weight_decay"]:
-            lambdas = [m.weight for m in self.network.modules() if isinstance(m, LambdaScale)]
-            ids = {id(p) for p in lambdas}
-            others = [p for p in self.parameters() if id(p) not in ids]
-            params = [{"params": others}, {"params": lambdas, "weight_decay": 0.0}]
-        optimizer = self.optimizer_factory(params)
-        scheduler = self.scheduler_factory(optimizer)
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+    @override
+    def optimizer_parameters(self) -> Any:
+        """Every parameter; without ``lambda_weight_decay`` the λ shortcut weights form a group without decay."""
+        if self.hparams["lambda_weight_decay"]:
+            return self.parameters()
+        lambdas = [m.weight for m in self.network.modules() if isinstance(m, LambdaScale)]
+        ids = {id(p) for p in lambdas}
+        others = [p for p in self.parameters() if id(p) not in ids]
+        return [{"params": others}, {"params": lambdas, "weight_decay": 0.0}]
 
 
 #: ``weight_init`` names.
@@ -343,17 +350,14 @@ def _check_init_weights(source: str | None) -> str | None:
 def load_init_weights(network: MatchingNetwork, source: str) -> MatchingNetwork:
     """Fill ``network`` with the weights of a pretrained name or a ``MatchingCostTask`` checkpoint (in place).
 
+    :func:`~stereo_lightning.models.loading.load_matching_network` with the task's name in the messages.
+
     Raises:
-        FileNotFoundError: a checkpoint path that does not exist.
-        ValueError: weights that do not fit ``network`` (the message lists the mismatches).
+        FileNotFoundError: neither a pretrained name nor an existing file.
+        ValueError: weights that do not fit ``network`` (the message lists the mismatches), or a file that holds
+            something else (a GDNTask checkpoint, ...).
     """
-    owner = "MatchingCostTask.init_weights"
-    if source in PRETRAINED_NAMES:
-        return build_network(network, pretrained=source, owner=owner)  # type: ignore[arg-type]
-    if not Path(source).expanduser().is_file():
-        raise FileNotFoundError(f"{owner}: {source!r} is neither a pretrained name ({', '.join(PRETRAINED_NAMES)}) "
-                                "nor an existing MatchingCostTask checkpoint")
-    return build_network(network, checkpoint=source, owner=owner)
+    return load_matching_network(source, network=network, owner="MatchingCostTask.init_weights")
 
 
 def count_parameters(module: nn.Module) -> int:

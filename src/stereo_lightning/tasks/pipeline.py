@@ -2,7 +2,8 @@
 
 :class:`PipelineTask` has no training step. Its network is injected (``class_path``), optionally with the weights of
 a :class:`~stereo_lightning.tasks.MatchingCostTask` checkpoint, or comes from the pretrained CNES MC-CNN weights
-(:func:`~stereo_lightning.models.loading.build_network`). Its post-processing is an injected
+(:func:`~stereo_lightning.models.loading.build_network`, which loads with
+:func:`~stereo_lightning.models.loading.load_matching_network`). Its post-processing is an injected
 :class:`~stereo_lightning.postprocess.StereoPipeline` whose every argument appears in the config; ``gdn_checkpoint``
 makes a trained Global Disparity Network (a ``GDNTask`` checkpoint) the pipeline's disparity selector.
 ``predict`` returns one disparity map per pair at the size of the images on disk; ``test`` / ``validate`` score
@@ -20,6 +21,7 @@ import torch
 import torch.nn.functional as F
 from lightning.pytorch.loggers import TensorBoardLogger
 from torch import Tensor
+from typing_extensions import override
 
 from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
 from stereo_lightning.checks import check_choice
@@ -217,10 +219,12 @@ class PipelineTask(StereoTask):
                                          dtype=self.compute_dtype, memory_budget=self._budget(),
                                          stage_callback=self._stage_callback(name))
 
+    @override
     def forward(self, left: Tensor, right: Tensor, max_disp: int) -> Tensor:
         """``(1, 1, H, W)`` disparity of images in ``[0, 1]`` (no resizing)."""
         return self.run_pair({"left": left, "right": right, "max_disp": max_disp, "id": ["pair"]})["disp"]
 
+    @override
     def predict_step(self, batch: dict[str, Any], batch_idx: int, dataloader_idx: int = 0) -> dict[str, Any]:
         """Disparity (and confidence) of one pair at the size of its images on disk.
 
@@ -253,10 +257,12 @@ class PipelineTask(StereoTask):
                                    "timings": {k: round(v, 4) for k, v in out["timings"].items()}})
         return result
 
+    @override
     def on_predict_epoch_start(self) -> None:
         """Forget the rows of a previous run."""
         self._start_epoch()
 
+    @override
     def on_predict_epoch_end(self) -> None:
         """Write the per-pair timing rows to :attr:`results_file` (when set)."""
         if self.results_file is not None and self.global_rank == 0:
@@ -287,10 +293,12 @@ class PipelineTask(StereoTask):
         self.keep_image_example({"id": row["id"], "disp": disp[0], "target": target.reshape(1, *target.shape[-2:]),
                                  "mask": masks["all"].reshape(target.shape[-2:]), "max_disp": max_disp * downscale})
 
+    @override
     def test_step(self, batch: dict[str, Any], batch_idx: int, dataloader_idx: int = 0) -> None:
         """Score one pair (ALL and NOC masks)."""
         self._score(batch, "test")
 
+    @override
     def validation_step(self, batch: dict[str, Any], batch_idx: int, dataloader_idx: int = 0) -> None:
         """Score one pair (ALL and NOC masks)."""
         self._score(batch, "val")
@@ -309,16 +317,14 @@ class PipelineTask(StereoTask):
             write_text(path.with_suffix(".md"), table + "\n")
         return table
 
+    @override
     def on_test_epoch_end(self) -> None:
         """Log the mean metrics and print the per-pair table."""
         table = self._epoch_end("test")
         if self.global_rank == 0:
             print("\n" + table + "\n", flush=True)
 
+    @override
     def on_validation_epoch_end(self) -> None:
         """Log the mean metrics and the per-pair table."""
         self._epoch_end("val")
-
-    def configure_optimizers(self) -> None:
-        """No training: the task only tests and predicts."""
-        return

@@ -14,11 +14,11 @@ import torch
 from lightning.pytorch import Callback, LightningModule, Trainer
 from torch.utils.data import DataLoader, Dataset
 
+from stereo_lightning.callbacks.stop_on_signal import StopOnSignal
 from stereo_lightning.data.transforms import ToChannels
 from stereo_lightning.io import write_image
 from stereo_lightning.models.loading import network_from_checkpoint
 from stereo_lightning.models.matching.base import MatchingNetwork
-from stereo_lightning.signals import StopOnSignal
 from stereo_lightning.viz import colorize_disparity, error_map, make_stereo_grid
 
 __all__ = ["evaluate", "format_table", "load_network", "reinitialised", "wta_errors"]

@@ -63,7 +63,7 @@ def quickstart(
     Returns:
         ``{"pairs": per-pair rows, "mean": per-method means, "checkpoints": {...}}``.
     """
-    from stereo_lightning.cli import main
+    from stereo_lightning.lightning_cli import main
 
     started = time.perf_counter()
     matching = _checkpoint(main(["fit", "--config", config, *(extra_args or [])]))

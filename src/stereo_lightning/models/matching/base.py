@@ -22,13 +22,13 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
-from stereo_lightning.models.layers import DecisionMLP, l2_normalize
-from stereo_lightning.postprocess.cost_volume import (
+from stereo_lightning.models.cost_volume import (
     decision_cost_volume,
     dot_product_cost_volume,
     dot_product_left_volume,
     fix_border,
 )
+from stereo_lightning.models.layers import DecisionMLP, l2_normalize
 
 __all__ = ["MatchingNetwork", "NetworkKind"]
 
@@ -242,10 +242,10 @@ class MatchingNetwork(nn.Module):
         """Full-image cost volumes for both reference views (Shaked & Wolf, CVPR 2017, §3).
 
         Runs in eval and inference mode. The tower runs once per image with same padding; fast networks
-        score ``-<û_L, û_R>`` (:func:`~stereo_lightning.postprocess.cost_volume.dot_product_cost_volume`),
+        score ``-<û_L, û_R>`` (:func:`~stereo_lightning.models.cost_volume.dot_product_cost_volume`),
         accurate and hybrid networks their decision head
-        (:func:`~stereo_lightning.postprocess.cost_volume.decision_cost_volume`). Entries without a partner
-        pixel are 1; then :func:`~stereo_lightning.postprocess.cost_volume.fix_border` with
+        (:func:`~stereo_lightning.models.cost_volume.decision_cost_volume`). Entries without a partner
+        pixel are 1; then :func:`~stereo_lightning.models.cost_volume.fix_border` with
         ``n = (patch_size - 1) // 2``.
 
         Args:

@@ -6,15 +6,15 @@ import pytest
 import torch
 
 from stereo_lightning.models import MCCNNAccurate, MCCNNFast, ResMatchAccurate, ResMatchFast, ResMatchHybrid
-from stereo_lightning.models.layers import DecisionMLP, l2_normalize
-from stereo_lightning.models.matching.base import MatchingNetwork
-from stereo_lightning.postprocess.cost_volume import (
+from stereo_lightning.models.cost_volume import (
     decision_cost_volume,
     decision_step_plan,
     dot_product_cost_volume,
     fill_invalid,
     fix_border,
 )
+from stereo_lightning.models.layers import DecisionMLP, l2_normalize
+from stereo_lightning.models.matching.base import MatchingNetwork
 
 
 def _small_nets() -> dict[str, MatchingNetwork]:
@@ -270,7 +270,7 @@ def test_decision_volume_bias_free_layers_of_different_widths() -> None:
 
 def test_decision_volume_unfused_path_equals_fused(monkeypatch: pytest.MonkeyPatch) -> None:
     # the addmm + in-place ReLU path (accelerators, or CPUs without the fused oneDNN primitive)
-    from stereo_lightning.postprocess import cost_volume
+    from stereo_lightning.models import cost_volume
 
     torch.manual_seed(4)
     mlp = DecisionMLP(6, hidden=10, num_hidden=3)
@@ -375,3 +375,13 @@ def test_default_size_networks_on_small_images() -> None:
         assert cost_l.shape == cost_r.shape == (1, 6, 12, 24)
         assert torch.isfinite(cost_l).all() and torch.isfinite(cost_r).all()
         assert torch.all(cost_l[0, 5, :, :5] == 1)
+
+
+def test_the_old_import_path_gives_the_same_builders() -> None:
+    from stereo_lightning import postprocess
+    from stereo_lightning.models import cost_volume
+    from stereo_lightning.postprocess import cost_volume as old
+
+    for name in old.__all__:
+        assert getattr(old, name) is getattr(cost_volume, name) is getattr(postprocess, name)
+    assert (old.CPU_STEP_BYTES, old.DEVICE_STEP_BYTES) == (cost_volume.CPU_STEP_BYTES, cost_volume.DEVICE_STEP_BYTES)

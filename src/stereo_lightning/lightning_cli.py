@@ -1,0 +1,300 @@
+"""The Lightning verbs: ``stereo-lightning <fit|validate|test|predict> ...``.
+
+:class:`StereoLightningCLI` is a :class:`~lightning.pytorch.cli.LightningCLI` taking any task and data module by
+``class_path`` (``--config``, ``--print_config``, a saved ``config.yaml`` next to the logs). :func:`main` runs one
+verb from Python, as the command line does, under the signal handling of :mod:`stereo_lightning.signals`; the
+tools that run a verb (``quickstart``) call it. The console entry point :func:`stereo_lightning.cli.main` sits
+above the tools and dispatches to them and to this module.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+import jsonargparse
+from jsonargparse import ActionYesNo
+from lightning.pytorch import LightningDataModule, LightningModule
+from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
+from typing_extensions import override
+
+from stereo_lightning.callbacks.stop_on_signal import StopOnSignal
+from stereo_lightning.cli_errors import raise_usage_error, unwrap_error
+from stereo_lightning.errors import UsageError
+from stereo_lightning.signals import exit_on_stop, release_sigterm_under_slurm
+
+__all__ = ["LIGHTNING_VERBS", "StereoArgumentParser", "StereoLightningCLI", "command_line_options", "main",
+           "predict_default_config", "replace_config_source", "with_predict_defaults"]
+
+LIGHTNING_VERBS = ("fit", "validate", "test", "predict")
+
+
+class StereoArgumentParser(LightningArgumentParser):
+    """The parser of the Lightning verbs: a bad command line raises a one-line ``UsageError``, not a usage dump."""
+
+    @override
+    def error(self, message: str, ex: Exception | None = None) -> NoReturn:
+        """Raise :class:`~stereo_lightning.errors.UsageError` with the condensed message (nested parsers: as before)."""
+        if not self.exit_on_error:  # a parser jsonargparse builds for a class inside the config
+            super().error(message, ex)
+        verb = next((word for word in reversed(self.prog.split()) if word in LIGHTNING_VERBS), None)
+        raise_usage_error(message, verb)
+
+
+class StereoLightningCLI(LightningCLI):
+    """LightningCLI with the project's defaults: any LightningModule / DataModule chosen by ``class_path``."""
+
+    def __init__(self, args: Sequence[str] | None = None, run: bool = True, **kwargs: Any) -> None:
+        """Build the CLI.
+
+        Args:
+            args: command line (without the program name); ``None`` reads ``sys.argv``.
+            run: run the subcommand (``False`` only instantiates, for tests and notebooks).
+            **kwargs: forwarded to :class:`lightning.pytorch.cli.LightningCLI`.
+        """
+        kwargs.setdefault("save_config_kwargs", {"overwrite": True})
+        kwargs.setdefault("parser_class", StereoArgumentParser)
+        super().__init__(
+            LightningModule,
+            LightningDataModule,
+            subclass_mode_model=True,
+            subclass_mode_data=True,
+            auto_configure_optimizers=False,
+            args=list(args) if args is not None else None,
+            run=run,
+            **kwargs,
+        )
+
+    @override
+    def parse_arguments(self, parser: LightningArgumentParser, args: Any) -> None:
+        """Parse the command line, with the default pipeline of a bare ``predict`` (:func:`with_predict_defaults`).
+
+        The command line is kept in :attr:`command_line`: the data source it names replaces the config's
+        (:meth:`before_instantiate_classes`).
+        """
+        if isinstance(args, (dict, jsonargparse.Namespace)):
+            self.command_line: list[str] = []
+            super().parse_arguments(parser, args)
+            return
+        self.command_line = list(sys.argv[1:] if args is None else args)
+        self.config = parser.parse_args(with_predict_defaults(self.command_line))
+
+    @override
+    def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
+        """Link the data's patch size to the network; add ``--output_dir``, ``--overwrite`` and ``--resume``.
+
+        The patch side is a property of the network (9 for a 4-layer MC-CNN, 11 for 5 scaling layers): a data module
+        with a ``patch_size`` argument gets the model's :attr:`~stereo_lightning.tasks.base.StereoTask.patch_size`
+        (the receptive field of its matching network) when both are built, instead of asking the user to keep two
+        numbers in sync. The link does nothing for a model without one (a GDN) or a data module without the
+        argument.
+
+        ``--output_dir`` is where ``predict`` writes disparities (``test`` its per-pair results); ``--overwrite`` and
+        ``--resume`` say what ``predict`` does with a folder that already holds predictions.
+        """
+        parser.link_arguments("model.patch_size", "data.init_args.patch_size", apply_on="instantiate")
+        parser.add_argument(
+            "--output_dir",
+            type=str | None,
+            default=None,
+            help="predict: write <id>.pfm / <id>.png there (adds a DisparityWriter, or sets the configured one's "
+            "folder) with a run record run.json; test/validate: write the per-pair results (results.json / "
+            "results.md) there",
+        )
+        parser.add_argument(
+            "--overwrite",
+            action=ActionYesNo,
+            nargs="?",
+            default=False,
+            help="predict: replace the predictions of another run in the output folder (its prediction files are "
+            "deleted when the run starts); without it such a folder is refused before any work",
+        )
+        parser.add_argument(
+            "--resume",
+            action=ActionYesNo,
+            nargs="?",
+            default=False,
+            help="predict: skip the scenes already complete in the output folder from a run with the same "
+            "configuration and weights (refused when they differ)",
+        )
+
+    @override
+    def before_instantiate_classes(self) -> None:
+        """Before any class is built: the command line's data source, then ``predict``'s output folder.
+
+        The config's data source is dropped when the command line names another (:func:`replace_config_source`);
+        ``predict`` then checks its output folder against the folder's run record, so a refused folder costs no
+        network build.
+        """
+        super().before_instantiate_classes()
+        self._run_plan = None
+        config = self.config.get(self.subcommand) if self.subcommand else self.config
+        if config is None:
+            return
+        replace_config_source(config, getattr(self, "command_line", []))
+        if self.subcommand != "predict":
+            if config.get("overwrite") or config.get("resume"):
+                raise UsageError(f"--overwrite / --resume are predict options, not {self.subcommand}'s")
+            return
+        from stereo_lightning.callbacks.run_record import OutputDirError, plan_predict_run
+
+        try:
+            self._run_plan = plan_predict_run(config)
+        except (OutputDirError, NotADirectoryError, ValueError) as err:
+            raise UsageError(str(err)) from None
+
+    @override
+    def instantiate_classes(self) -> None:
+        """Build the classes; an error of a class's ``__init__`` is raised as itself.
+
+        jsonargparse wraps it in "Does not validate against any of the Union subtypes"
+        (:func:`~stereo_lightning.cli_errors.unwrap_error`).
+        """
+        try:
+            super().instantiate_classes()
+        except ValueError as err:
+            inner = unwrap_error(err)
+            if inner is err:
+                raise
+            raise inner from None
+
+    @override
+    def after_instantiate_classes(self) -> None:
+        """Attach ``--output_dir`` and the stop on SIGINT / SIGTERM."""
+        super().after_instantiate_classes()
+        self._attach_output_dir()
+        self._attach_stop_on_signal()
+
+    def _attach_output_dir(self) -> None:
+        config = self.config.get(self.subcommand) if self.subcommand else self.config
+        output_dir = config.get("output_dir") if config is not None else None
+        if output_dir is None:
+            if self.subcommand == "predict":
+                self._hand_plan_to_configured_writer()
+            return
+        if Path(output_dir).exists() and not Path(output_dir).is_dir():  # before any work, not after the first pair
+            raise UsageError(f"--output_dir {output_dir} is a file, not a folder")
+        if self.subcommand == "predict":
+            from stereo_lightning.callbacks.writer import DisparityWriter
+
+            callbacks = self.trainer.callbacks  # type: ignore[attr-defined]  # set by Lightning, not declared
+            writers = [cb for cb in callbacks if isinstance(cb, DisparityWriter)]
+            if writers:
+                for writer in writers:
+                    writer.output_dir = Path(output_dir)
+            else:
+                writers = [DisparityWriter(output_dir)]
+                callbacks.extend(writers)
+            for writer in writers:  # the folder was checked before the network was built
+                writer.plan = getattr(self, "_run_plan", None)
+        elif self.subcommand in ("test", "validate") and hasattr(self.model, "results_file"):
+            if getattr(self.model, "results_file", None) is None:
+                self.model.results_file = str(Path(output_dir) / "results.json")
+
+    def _attach_stop_on_signal(self) -> None:
+        """SIGINT / SIGTERM stop the run after the current batch (fit: with a resumable checkpoint)."""
+        release_sigterm_under_slurm(self.trainer)  # SLURM auto-requeue: SIGTERM stays Lightning's
+        unit = "pair" if self.subcommand == "predict" else "batch"
+        self.trainer.callbacks.append(StopOnSignal(unit=unit))  # type: ignore[attr-defined]  # last: after writers
+
+    def _hand_plan_to_configured_writer(self) -> None:
+        plan = getattr(self, "_run_plan", None)
+        if plan is None:
+            return
+        from stereo_lightning.callbacks.writer import DisparityWriter
+
+        for writer in self.trainer.callbacks:  # type: ignore[attr-defined]
+            if isinstance(writer, DisparityWriter) and writer.output_dir == plan.folder:
+                writer.plan = plan
+
+
+def command_line_options(argv: Sequence[str], group: str) -> set[str]:
+    """The options of ``group`` given on a command line: ``--data.left x`` / ``--data.init_args.left=x`` -> ``left``."""
+    prefix = f"--{group}."
+    names = set()
+    for token in argv:
+        if token.startswith(prefix):
+            name = token[len(prefix):].split("=", 1)[0]
+            names.add(name.removeprefix("init_args."))
+    return names
+
+
+def replace_config_source(config: jsonargparse.Namespace, argv: Sequence[str]) -> None:
+    """Set the config's data source options to ``None`` when the command line names another source.
+
+    The rule is :func:`~stereo_lightning.data.pairs.options_replaced_by` (``--data.left`` / ``--data.right``,
+    ``--data.folder``, ``--data.manifest`` or ``--data.dataset`` replace the config's source); data modules without
+    these options are left alone.
+    """
+    from stereo_lightning.data.pairs import options_replaced_by
+
+    init_args = config.get("data.init_args") if config.get("data") is not None else None
+    if init_args is None:
+        return
+    for key in options_replaced_by(command_line_options(argv, "data")):
+        if key in init_args:
+            init_args[key] = None
+
+
+def predict_default_config() -> dict[str, Any]:
+    """The config of ``stereo-lightning predict`` without ``--config``: configs/mb_mccnn_fast.yaml's pipeline.
+
+    The pretrained MC-CNN fast (CNES Middlebury weights) with the Middlebury fast post-processing
+    (``StereoPipeline.preset('middlebury_fast', variant='ours')``) on the pairs of a
+    :class:`~stereo_lightning.data.StereoPairDataModule` (the source comes from the command line).
+    """
+    from stereo_lightning.postprocess.presets import preset_parameters
+
+    return {
+        "trainer": {"accelerator": "auto", "devices": 1, "logger": False, "default_root_dir": "logs/predict"},
+        "model": {"class_path": "stereo_lightning.tasks.PipelineTask",
+                  "init_args": {"pretrained": "mccnn_fast_mb",
+                                "pipeline": {"class_path": "stereo_lightning.postprocess.StereoPipeline",
+                                             "init_args": preset_parameters("middlebury_fast", "ours")},
+                                "memory_budget_gb": "auto"}},
+        "data": {"class_path": "stereo_lightning.data.StereoPairDataModule", "init_args": {"channels": 3}},
+    }
+
+
+def with_predict_defaults(argv: Sequence[str]) -> list[str]:
+    """``argv``, with :func:`predict_default_config` first when it is ``predict`` without ``--config``.
+
+    Raises:
+        UsageError: the default needs the pretrained weights of the ``mccnn`` package, which is not installed (the
+            message gives the pip command and the ``--config`` alternative).
+    """
+    argv = list(argv)
+    if not argv or argv[0] != "predict" or any(a in ("-c", "--config") or a.startswith("--config=") for a in argv):
+        return argv
+    help_only = any(a in ("-h", "--help") or a.startswith("--print_config") for a in argv[1:])
+    if not help_only and "--model" not in argv:
+        import importlib.util
+
+        from stereo_lightning.models.pretrained import MCCNN_PACKAGE, MCCNN_PIP_HINT
+
+        if importlib.util.find_spec(MCCNN_PACKAGE) is None:
+            raise UsageError(
+                "predict without --config runs the fast Middlebury pipeline on the pretrained MC-CNN weights of the "
+                f"'mccnn' package, which is not installed: `{MCCNN_PIP_HINT}`; or pass a pipeline config and a "
+                "matching-cost checkpoint (e.g. --config configs/pipeline/kitti2015_fast.yaml --model.checkpoint "
+                "<ckpt>)"
+            )
+    return [argv[0], "--config", json.dumps(predict_default_config()), *argv[1:]]
+
+
+def main(args: Sequence[str] | None = None) -> StereoLightningCLI:
+    """Run one Lightning verb (``args[0]``: ``fit``, ``validate``, ``test`` or ``predict``) and return its CLI object.
+
+    As :func:`stereo_lightning.cli.main` called from Python with a Lightning verb: failures are raised, and a
+    SIGINT / SIGTERM stops the run after the current batch (:func:`~stereo_lightning.signals.exit_on_stop`).
+
+    Args:
+        args: the command line without the program name; ``None`` reads ``sys.argv`` (as the console does).
+    """
+    argv = None if args is None else list(args)
+    if argv is not None and (not argv or argv[0] not in LIGHTNING_VERBS):
+        raise UsageError(f"expected one of {list(LIGHTNING_VERBS)} first, got {argv[:1]}")
+    return exit_on_stop(lambda: StereoLightningCLI(args=argv))
