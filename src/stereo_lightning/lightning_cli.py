@@ -86,10 +86,10 @@ class StereoLightningCLI(LightningCLI):
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         """Link the data's patch size to the network; add ``--output_dir``, ``--overwrite`` and ``--resume``.
 
-        The patch side is a property of the network (9 for a 4-layer MC-CNN, 11 for 5 scaling layers): a data module
-        with a ``patch_size`` argument gets the model's :attr:`~stereo_lightning.tasks.base.StereoTask.patch_size`
-        (the receptive field of its matching network) when both are built, instead of asking the user to keep two
-        numbers in sync. The link does nothing for a model without one (a GDN) or a data module without the
+        The patch side is a property of the network (9 for a 4-layer MC-CNN, 11 for 5 scaling layers, the GDN's
+        9×9 window): a data module with a ``patch_size`` argument gets the model's
+        :attr:`~stereo_lightning.tasks.base.StereoTask.patch_size` when both are built, instead of asking the user
+        to keep two numbers in sync. The link does nothing for a model without one or a data module without the
         argument.
 
         ``--output_dir`` is where ``predict`` writes disparities (``test`` its per-pair results); ``--overwrite`` and

@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.models import MCCNNFast
-from stereo_lightning.models.loading import build_network, network_from_checkpoint
+from stereo_lightning.models.loading import build_network, load_matching_network, network_from_checkpoint
 
 
 def tiny() -> MCCNNFast:
@@ -72,3 +73,94 @@ def test_a_dict_that_is_not_a_lightning_checkpoint(tmp_path: Path) -> None:
 def test_missing_checkpoint(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match=r"missing\.ckpt not found"):
         network_from_checkpoint(None, tmp_path / "missing.ckpt")
+
+
+# ------------------------------------------------------------------------------------- the one matching loader
+TINY_SPEC = {"class_path": "stereo_lightning.models.MCCNNFast",
+             "init_args": {"in_channels": 1, "num_layers": 2, "num_features": 8}}
+
+
+def fit_like(path: Path, spec: dict[str, object] | None = TINY_SPEC) -> tuple[Path, MCCNNFast]:
+    """A checkpoint as ``stereo-lightning fit`` writes it: the weights and the network's configuration."""
+    torch.manual_seed(3)
+    source = tiny()
+    state = {f"network.{k}": v for k, v in source.state_dict().items()}
+    hparams = {} if spec is None else {"network": spec}
+    torch.save({"state_dict": state, "pytorch-lightning_version": "2.6.0", "hyper_parameters": hparams}, path)
+    return path, source
+
+
+def test_a_fit_checkpoint_rebuilds_its_recorded_network(tmp_path: Path) -> None:
+    path, source = fit_like(tmp_path / "fit.ckpt")
+    for src in (path, str(path)):
+        loaded = load_matching_network(src)
+        assert isinstance(loaded, MCCNNFast) and loaded is not source
+        for key, value in source.state_dict().items():
+            assert torch.equal(loaded.state_dict()[key], value)
+    into = tiny()
+    assert load_matching_network(path, network=into) is into
+    assert torch.equal(into.state_dict()["convs.0.weight"], source.state_dict()["convs.0.weight"])
+    # The older spellings go through the same loader.
+    assert torch.equal(network_from_checkpoint(None, path).state_dict()["convs.0.weight"],
+                       source.state_dict()["convs.0.weight"])
+    assert torch.equal(build_network(None, str(path)).state_dict()["convs.0.weight"],
+                       source.state_dict()["convs.0.weight"])
+
+
+def test_a_checkpoint_without_its_configuration_needs_an_architecture(tmp_path: Path) -> None:
+    path, _ = fit_like(tmp_path / "python.ckpt", spec=None)
+    with pytest.raises(InputError) as err:
+        load_matching_network(path)
+    assert "does not record its network's configuration" in one_line(err, path)
+    load_matching_network(path, network=tiny())
+    bad, _ = fit_like(tmp_path / "bad.ckpt", spec={"class_path": "stereo_lightning.models.MCCNNFast",
+                                                  "init_args": {"num_layerz": 2}})
+    with pytest.raises(InputError) as err:
+        load_matching_network(bad)
+    assert "does not build as a MatchingNetwork" in one_line(err, bad)
+
+
+@pytest.mark.parametrize("network", [None, "tiny"])
+def test_a_gdn_checkpoint_where_matching_weights_are_expected(tmp_path: Path, network: str | None) -> None:
+    from tests.postprocess.gdn_checkpoint import save_gdn_checkpoint
+
+    for record in (True, False):
+        path = save_gdn_checkpoint(tmp_path / f"gdn_{record}.ckpt", num_disp=8, record_network=record)
+        with pytest.raises(InputError) as err:
+            load_matching_network(path, network=tiny() if network else None, owner="fit")
+        message = one_line(err, path)
+        assert message.startswith("fit: ") and "GDNTask checkpoint" in message and "MatchingCostTask" in message
+
+
+def test_a_source_that_is_neither_a_file_nor_a_pretrained_name(tmp_path: Path) -> None:
+    with pytest.raises(MissingFileError) as err:
+        load_matching_network("mccnn_fast", owner="--data.matching")
+    message = str(err.value)
+    assert message.startswith("--data.matching: ") and "mccnn_fast_mb" in message and "not found" in message
+    # A Path is always a file, also when it spells a pretrained name.
+    with pytest.raises(MissingFileError, match="not found"):
+        load_matching_network(Path("mccnn_fast_mb"))
+    with pytest.raises(InputError, match="pretrained_path needs a pretrained name"):
+        load_matching_network(tmp_path / "x.ckpt", pretrained_path="w.bin")
+
+
+def test_a_network_is_returned_as_it_is() -> None:
+    net = tiny()
+    assert load_matching_network(net) is net
+    with pytest.raises(ValueError, match="only goes with"):
+        load_matching_network(net, network=tiny())
+
+
+def test_a_pretrained_name_loads_the_cnes_weights() -> None:
+    pytest.importorskip("mc_cnn", reason="pretrained weights: `pip install --no-deps mccnn==1.4.1`")
+    from stereo_lightning.models.pretrained import load_mccnn_pretrained
+
+    loaded = load_matching_network("mccnn_fast_mb")
+    reference = load_mccnn_pretrained("fast")
+    assert isinstance(loaded, MCCNNFast)
+    for p, q in zip(loaded.parameters(), reference.parameters(), strict=True):
+        assert torch.equal(p, q)
+    into = MCCNNFast(in_channels=1, num_layers=5, num_features=64)
+    assert load_matching_network("mccnn_fast_mb", network=into) is into
+    with pytest.raises(InputError, match="do not fit"):
+        load_matching_network("mccnn_fast_mb", network=tiny())

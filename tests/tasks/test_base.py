@@ -92,3 +92,29 @@ def test_test_images_go_through_the_callback(tmp_path: Path) -> None:
     acc = EventAccumulator(str(events.parent), size_guidance={"images": 0})
     acc.Reload()
     assert acc.Tags()["images"] == []
+
+
+def test_patch_size_is_the_networks_and_absent_without_one() -> None:
+    from stereo_lightning.models import GlobalDisparityNetwork
+    from stereo_lightning.tasks import GDNTask
+
+    network = MCCNNFast(in_channels=1, num_layers=5, num_features=4)
+    assert MatchingCostTask(network, HingeLoss()).patch_size == network.patch_size == 11
+    assert PipelineTask(network=network).patch_size == 11
+    assert GDNTask(GlobalDisparityNetwork(8)).patch_size == 9
+    # No patch size: the CLI's link to the data module's patch_size is skipped (hasattr is false).
+    assert not hasattr(_Scores(), "patch_size")
+
+
+def test_the_optimizer_comes_from_the_injected_factories() -> None:
+    from stereo_lightning.models.layers import LambdaScale
+    from stereo_lightning.models.matching.resmatch import ResMatchFast
+
+    task = MatchingCostTask(ResMatchFast(num_stacks=2, num_features=8), HingeLoss(), lambda_weight_decay=False)
+    config = task.configure_optimizers()
+    optimizer, scheduler = config["optimizer"], config["lr_scheduler"]
+    assert isinstance(optimizer, torch.optim.SGD) and scheduler["interval"] == "epoch"
+    lambdas = {id(m.weight) for m in task.network.modules() if isinstance(m, LambdaScale)}
+    assert lambdas and [g["weight_decay"] for g in optimizer.param_groups] == [1e-4, 0.0]
+    assert {id(p) for p in optimizer.param_groups[1]["params"]} == lambdas
+    assert PipelineTask(network=MCCNNFast(in_channels=1, num_layers=2, num_features=4)).configure_optimizers() is None

@@ -38,6 +38,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.models.layers import _fused_conv_relu, conv2d, torch7_init_
 
 __all__ = [
@@ -138,7 +139,7 @@ def pad_disparity_planes(x: Tensor, num_disp: int, value: float, *, name: str = 
     """
     planes = x.shape[1]
     if planes > num_disp:
-        raise ValueError(
+        raise InputError(
             f"{name} has {planes} disparity planes but the Global Disparity Network scores num_disp={num_disp}: "
             f"a volume with more disparities than the network was trained for cannot be processed"
         )
@@ -204,7 +205,7 @@ def cost_to_gdn_input(
 
 def _check_positive(value: int, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"GlobalDisparityNetwork: {name} must be a positive int, got {value!r}")
+        raise InputError(f"GlobalDisparityNetwork: {name} must be a positive int, got {value!r}")
     return value
 
 
@@ -300,7 +301,7 @@ class GlobalDisparityNetwork(nn.Module):
         super().__init__()
         self.num_disp = _check_positive(num_disp, "num_disp")
         if precision not in ("auto", "bf16", "fp32"):
-            raise ValueError(f"GlobalDisparityNetwork: precision must be 'auto', 'bf16' or 'fp32', got {precision!r}")
+            raise InputError(f"GlobalDisparityNetwork: precision must be 'auto', 'bf16' or 'fp32', got {precision!r}")
         self.precision: Precision = precision
         self.relu_after_fc3 = bool(relu_after_fc3)
         self.channels_last = channels_last
@@ -448,7 +449,7 @@ class GlobalDisparityNetwork(nn.Module):
         float32 ``(B * (r1 - r0) * W,)``.
         """
         if border not in ("pad", "extend"):
-            raise ValueError(f"GlobalDisparityNetwork.{fn}: border must be 'pad' or 'extend', got {border!r}")
+            raise InputError(f"GlobalDisparityNetwork.{fn}: border must be 'pad' or 'extend', got {border!r}")
         if input_writer is None:
             self._check_input(x, fn)
         elif x.dim() != 4 or min(x.shape) == 0:
@@ -554,7 +555,7 @@ class GlobalDisparityNetwork(nn.Module):
         """
         if max_disp is not None and (isinstance(max_disp, bool) or not isinstance(max_disp, int)
                                      or not 1 <= max_disp <= self.num_disp):
-            raise ValueError(f"GlobalDisparityNetwork.select: max_disp must be an int in [1, num_disp="
+            raise InputError(f"GlobalDisparityNetwork.select: max_disp must be an int in [1, num_disp="
                              f"{self.num_disp}], got {max_disp!r}")
         limit = self.num_disp if max_disp is None else max_disp
         batch, _, height, width = x.shape if x.dim() == 4 else (0, 0, 0, 0)

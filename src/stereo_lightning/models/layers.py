@@ -23,6 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from stereo_lightning.errors import InputError
+
 ShortcutType = Literal["lambda", "identity", "conv", "conv_lambda", "none"]
 """Shortcut of a residual block: ``lambda`` = λ·x (λ-ResMatch), ``identity`` = x (type A), ``conv`` = 1×1
 convolution (types B/C), ``conv_lambda`` = λ·conv1×1(x) (type D), ``none`` = no shortcut (plain block)."""
@@ -190,7 +192,7 @@ class Shortcut(nn.Module):
         """
         super().__init__()
         if kind not in SHORTCUT_TYPES or kind == "none":
-            raise ValueError(f"Shortcut: kind must be one of {SHORTCUT_TYPES[:-1]}, got {kind!r}")
+            raise InputError(f"Shortcut: kind must be one of {SHORTCUT_TYPES[:-1]}, got {kind!r}")
         self.kind = kind
         self.conv = nn.Conv2d(channels, channels, 1) if kind in ("conv", "conv_lambda") else None
         self.scale = LambdaScale() if kind in ("lambda", "conv_lambda") else None
@@ -225,7 +227,7 @@ def make_shortcut(kind: ShortcutType, channels: int) -> Shortcut | None:
         ValueError: on an unknown ``kind`` (the message lists the accepted values).
     """
     if kind not in SHORTCUT_TYPES:
-        raise ValueError(f"shortcut type must be one of {SHORTCUT_TYPES}, got {kind!r}")
+        raise InputError(f"shortcut type must be one of {SHORTCUT_TYPES}, got {kind!r}")
     return None if kind == "none" else Shortcut(kind, channels)
 
 
@@ -287,10 +289,10 @@ class OuterResidualBlock(nn.Module):
         """
         super().__init__()
         if inner_blocks < 1:
-            raise ValueError(f"OuterResidualBlock: inner_blocks must be >= 1, got {inner_blocks}")
+            raise InputError(f"OuterResidualBlock: inner_blocks must be >= 1, got {inner_blocks}")
         flags = [relu_after] * inner_blocks if isinstance(relu_after, bool) else list(relu_after)
         if len(flags) != inner_blocks:
-            raise ValueError(f"OuterResidualBlock: relu_after needs {inner_blocks} flags, got {len(flags)}")
+            raise InputError(f"OuterResidualBlock: relu_after needs {inner_blocks} flags, got {len(flags)}")
         self.inner = nn.ModuleList(InnerResidualBlock(channels, inner_shortcut, flag) for flag in flags)
         self.shortcut = make_shortcut(outer_shortcut, channels) if inner_blocks > 1 else None
 
@@ -351,7 +353,7 @@ class DecisionMLP(nn.Module):
         """
         super().__init__()
         if num_features < 1 or hidden < 1 or num_hidden < 1:
-            raise ValueError(
+            raise InputError(
                 f"DecisionMLP: num_features, hidden and num_hidden must be >= 1, got {num_features}, {hidden}, "
                 f"{num_hidden}"
             )

@@ -29,6 +29,7 @@ import torch
 from torch import Tensor
 
 from stereo_lightning.checks import check_cost_volume, check_direction
+from stereo_lightning.errors import InputError
 from stereo_lightning.postprocess import native
 from stereo_lightning.postprocess.disparity import winner_takes_all
 from stereo_lightning.postprocess.sgm import (
@@ -121,13 +122,13 @@ def select_view(
     if raw.dtype not in STORAGE_DTYPES.values():
         raise ValueError(f"{_FN}: raw must be stored as float32 or float16, got {raw.dtype}")
     if sgm.iterations != 1:
-        raise ValueError(f"{_FN}: one SGM iteration is supported, got iterations={sgm.iterations}")
+        raise InputError(f"{_FN}: one SGM iteration is supported, got iterations={sgm.iterations}")
     width = raw.shape[-1]
     if isinstance(border, bool) or not isinstance(border, int) or not 0 <= border < width:
         raise ValueError(f"{_FN}: border must be an int in [0, W = {width}), got {border!r}")
     applies = raw.device.type == "cpu"
     if backend == "native" and not applies:
-        raise ValueError(f"{_FN}: backend='native' needs a CPU volume, got {raw.device}")
+        raise InputError(f"{_FN}: backend='native' needs a CPU volume, got {raw.device}")
     run_native = backend == "native" or (backend == "auto" and applies and native.available())
     ref, other = image_roles(image_left, image_right, direction, sgm.swap_right_roles)
     if not run_native:

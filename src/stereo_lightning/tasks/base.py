@@ -103,18 +103,19 @@ class StereoTask(LightningModule):
 
     @property
     def patch_size(self) -> int:
-        """The receptive field of the task's matching network (a ``MatchingNetwork``'s ``patch_size``).
+        """The side of the patches the task's network trains on: its ``network.patch_size``.
 
-        ``stereo-lightning`` links it to the data module's ``patch_size`` argument
+        A matching network's receptive field (9 for a 4-layer MC-CNN, 11 for 5 scaling layers), the GDN's 9×9
+        window. ``stereo-lightning`` links it to the data module's ``patch_size`` argument
         (:meth:`~stereo_lightning.lightning_cli.StereoLightningCLI.add_arguments_to_parser`).
 
         Raises:
-            AttributeError: the task's network has no patch size (a Global Disparity Network), so that
-                ``hasattr(task, "patch_size")`` is false and the link is skipped.
+            AttributeError: the task has no network with a patch size, so that ``hasattr(task, "patch_size")`` is
+                false and the link is skipped.
         """
         size = getattr(getattr(self, "network", None), "patch_size", None)
         if size is None:
-            raise AttributeError(f"{type(self).__name__}: its network has no patch_size")
+            raise AttributeError(f"{type(self).__name__}: no network with a patch_size")
         return int(size)
 
     # ------------------------------------------------------------------ hyper-parameters

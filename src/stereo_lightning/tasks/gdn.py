@@ -30,6 +30,7 @@ from typing_extensions import override
 
 from stereo_lightning.argtypes import NonNegativeInt
 from stereo_lightning.checks import check_positive_int
+from stereo_lightning.errors import InputError
 from stereo_lightning.losses.gdn import ReflectiveLoss
 from stereo_lightning.metrics import BadPixelRate, EndPointError
 from stereo_lightning.metrics.calibration import CalibrationBins
@@ -122,7 +123,7 @@ class GDNTask(StereoTask):
         datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
         data_disp = getattr(datamodule, "num_disp", None)
         if data_disp is not None and int(data_disp) != self.network.num_disp:
-            raise ValueError(f"GDNTask: the data module serves num_disp={data_disp} disparity planes but the network "
+            raise InputError(f"GDNTask: the data module serves num_disp={data_disp} disparity planes but the network "
                              f"has num_disp={self.network.num_disp}; set both to the same D")
 
     # ------------------------------------------------------------------ training

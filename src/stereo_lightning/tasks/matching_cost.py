@@ -14,6 +14,7 @@ from typing_extensions import override
 
 from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
 from stereo_lightning.data.transforms import normalize_image
+from stereo_lightning.errors import InputError
 from stereo_lightning.metrics import BadPixelRate, EndPointError
 from stereo_lightning.metrics.functional import bad_pixel_rate_per_image, end_point_error_per_image
 from stereo_lightning.models.layers import LambdaScale, he_init_
@@ -125,7 +126,7 @@ class MatchingCostTask(StereoTask):
         super().__init__(num_logged_images=num_logged_images)
         self.save_plain_hyperparameters()
         if weight_init not in _WEIGHT_INITS:
-            raise ValueError(f"MatchingCostTask: weight_init must be one of {sorted(_WEIGHT_INITS)}, "
+            raise InputError(f"MatchingCostTask: weight_init must be one of {sorted(_WEIGHT_INITS)}, "
                              f"got {weight_init!r}")
         self.network = network
         if weight_init == "he":
@@ -257,7 +258,7 @@ class MatchingCostTask(StereoTask):
     def _score(self, batch: dict[str, Any], stage: str) -> dict[str, Any]:
         """Full-image cost volume, WTA and error of one pair; returns the pair's row (``disp`` included)."""
         if "disp" not in batch:
-            raise ValueError(f"MatchingCostTask: {stage} pair {pair_id(batch)!r} has no ground truth")
+            raise InputError(f"MatchingCostTask: {stage} pair {pair_id(batch)!r} has no ground truth")
         max_disp = int(torch.as_tensor(batch["max_disp"]).max())
         start = time.perf_counter()
         disp, _ = self.predict_disparity(batch["left"], batch["right"], max_disp)

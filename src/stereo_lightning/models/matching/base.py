@@ -22,6 +22,7 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.models.cost_volume import (
     decision_cost_volume,
     dot_product_cost_volume,
@@ -67,11 +68,11 @@ class MatchingNetwork(nn.Module):
         """
         super().__init__()
         if in_channels < 1 or num_features < 1:
-            raise ValueError(
+            raise InputError(
                 f"{type(self).__name__}: in_channels and num_features must be >= 1, got {in_channels}, {num_features}"
             )
         if kind not in _KINDS:
-            raise ValueError(f"{type(self).__name__}: kind must be one of {_KINDS}, got {kind!r}")
+            raise InputError(f"{type(self).__name__}: kind must be one of {_KINDS}, got {kind!r}")
         self.in_channels = in_channels
         self.patch_size = patch_size
         self.num_features = num_features
@@ -272,7 +273,7 @@ class MatchingNetwork(nn.Module):
         """
         name = type(self).__name__
         if left.dim() != 4 or left.shape[1] != self.in_channels:
-            raise ValueError(f"{name}.cost_volume: left must be (B, {self.in_channels}, H, W), got {tuple(left.shape)}")
+            raise InputError(f"{name}.cost_volume: left must be (B, {self.in_channels}, H, W), got {tuple(left.shape)}")
         if right.shape != left.shape:
             raise ValueError(
                 f"{name}.cost_volume: right must have the shape of left {tuple(left.shape)}, got {tuple(right.shape)}"
@@ -345,7 +346,7 @@ class MatchingNetwork(nn.Module):
         """
         name = type(self).__name__
         if self.has_decision:
-            raise ValueError(f"{name}.left_cost_volume: only fast (dot-product) networks; use cost_volume")
+            raise InputError(f"{name}.left_cost_volume: only fast (dot-product) networks; use cost_volume")
         if left.dim() != 4 or left.shape[1] != self.in_channels or right.shape != left.shape:
             raise ValueError(f"{name}.left_cost_volume: left and right must be (B, {self.in_channels}, H, W) images "
                              f"of one shape, got {tuple(left.shape)} and {tuple(right.shape)}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from torch import Tensor, nn
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.models.layers import DecisionMLP, conv2d, torch7_init_
 from stereo_lightning.models.matching.base import MatchingNetwork
 
@@ -21,7 +22,7 @@ __all__ = ["MCCNNAccurate", "MCCNNFast"]
 
 def _conv_tower(in_channels: int, num_layers: int, num_features: int) -> nn.ModuleList:
     if num_layers < 1:
-        raise ValueError(f"num_layers must be >= 1, got {num_layers}")
+        raise InputError(f"num_layers must be >= 1, got {num_layers}")
     return nn.ModuleList(
         nn.Conv2d(in_channels if i == 0 else num_features, num_features, 3) for i in range(num_layers)
     )

@@ -23,6 +23,7 @@ from typing import Literal
 
 from torch import Tensor, nn
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.models.layers import (
     SHORTCUT_TYPES,
     DecisionMLP,
@@ -105,16 +106,16 @@ class LambdaResMatch(MatchingNetwork):
             ValueError: on an unknown head/shortcut, non-positive sizes, or ``fc_layers`` with a fast head.
         """
         if head not in ("fast", "accurate", "hybrid"):
-            raise ValueError(f"LambdaResMatch: head must be 'fast', 'accurate' or 'hybrid', got {head!r}")
+            raise InputError(f"LambdaResMatch: head must be 'fast', 'accurate' or 'hybrid', got {head!r}")
         if num_stacks < 1 or inner_blocks < 1:
-            raise ValueError(
+            raise InputError(
                 f"LambdaResMatch: num_stacks and inner_blocks must be >= 1, got {num_stacks}, {inner_blocks}"
             )
         for name, value in (("inner_shortcut", inner_shortcut), ("outer_shortcut", outer_shortcut)):
             if value not in SHORTCUT_TYPES:
-                raise ValueError(f"LambdaResMatch: {name} must be one of {SHORTCUT_TYPES}, got {value!r}")
+                raise InputError(f"LambdaResMatch: {name} must be one of {SHORTCUT_TYPES}, got {value!r}")
         if head == "fast" and fc_layers is not None:
-            raise ValueError("LambdaResMatch: fc_layers must be None for head='fast' (there is no decision network)")
+            raise InputError("LambdaResMatch: fc_layers must be None for head='fast' (there is no decision network)")
         super().__init__(in_channels, 2 * num_stacks + 1, num_features, head)
         self.num_stacks = num_stacks
         self.inner_blocks = inner_blocks
