@@ -185,17 +185,20 @@ def check_evaluate_tool(checkpoint: Path, tmp_path: Path) -> None:
     from stereo_lightning.models.loading import network_from_checkpoint
     from stereo_lightning.postprocess.disparity import winner_takes_all
     from stereo_lightning.postprocess.runner import network_input
+    from stereo_lightning.tasks.precision import resolve_training_precision
     from stereo_lightning.tools.evaluate import wta_errors
 
     dataset = make_dataset("synthetic", None, num_pairs=2, height=40, width=80, max_disp=12)
     network = network_from_checkpoint(None, checkpoint).eval()
+    bf16 = resolve_training_precision("auto", "cpu")
     rows = wta_errors(network, dataset, threshold=2.0, mask="noc", output_dir=tmp_path / "wta", progress=False)
     assert [r["id"] for r in rows] == [dataset[i]["id"] for i in range(2)]
     for row, index in zip(rows, range(2), strict=True):
         sample = dataset[index]
-        with torch.no_grad():
+        with torch.no_grad():  # at the task's precision: bfloat16 on a CPU with native bf16, float32 elsewhere
             cost, _ = network.cost_volume(network_input(network, sample["left"][None]),
-                                          network_input(network, sample["right"][None]), int(sample["max_disp"]))
+                                          network_input(network, sample["right"][None]), int(sample["max_disp"]),
+                                          dtype=torch.bfloat16 if bf16 else None)
         disp = winner_takes_all(cost)
         mask = sample["nonocc"][None]
         assert row["bad"] == pytest.approx(100.0 * float(bad_pixel_rate(disp, sample["disp"][None], mask, 2.0)))

@@ -229,10 +229,12 @@ def test_gdn_checkpoint_becomes_the_selector_of_both_views(manifest: Path, tmp_p
     data = StereoPairDataModule(manifest=str(manifest), include="kit_a")
     prediction = trainer(tmp_path).predict(task, datamodule=data)[0]
     assert prediction["confidence"] is not None and prediction["confidence"].shape == (1, *fixtures.FIXTURE_SHAPE)
-    # The same chain by hand: the checkpoint's selector in the same pipeline.
+    # The same chain by hand: the checkpoint's selector in the same pipeline, at the task's compute dtype
+    # (bfloat16 on a CPU with native bf16, float32 elsewhere).
     reference = StereoPipeline.preset("middlebury_fast", selector=GDNSelector.from_checkpoint(ckpt))
     sample = data.pairs[0]
-    out = reference.run_network(task.network, sample["left"][None], sample["right"][None], sample["max_disp"])
+    out = reference.run_network(task.network, sample["left"][None], sample["right"][None], sample["max_disp"],
+                                dtype=task.compute_dtype)
     torch.testing.assert_close(prediction["disp"], out["disp"][0])
     torch.testing.assert_close(prediction["confidence"], out["confidence"][0])
     assert PipelineTask(network=tiny_network(), gdn_checkpoint=str(ckpt), gdn_precision="fp32") \
