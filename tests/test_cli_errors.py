@@ -22,7 +22,7 @@ from stereo_lightning.cli_errors import (
     unwrap_error,
 )
 from stereo_lightning.data import StereoPairDataModule
-from stereo_lightning.data.checks import validate_dataset
+from stereo_lightning.data.validation import validate_dataset
 from stereo_lightning.data.datasets.manifest import ManifestDataset
 from stereo_lightning.data.pairs import options_replaced_by
 from stereo_lightning.errors import InputError, MissingFileError, UsageError

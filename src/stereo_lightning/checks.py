@@ -24,16 +24,20 @@ from stereo_lightning.errors import InputError
 __all__ = [
     "BACKENDS",
     "channel0",
+    "check_channels",
     "check_choice",
     "check_cost_volume",
     "check_direction",
     "check_float_tensor",
+    "check_fraction",
     "check_intensity",
     "check_max_disp",
+    "check_optional_int",
     "check_positive",
     "check_positive_int",
     "check_same_shape",
     "check_shape",
+    "check_size",
     "check_tensor",
     "format_choices",
 ]
@@ -80,6 +84,53 @@ def check_positive_int(value: object, name: str, fn: str, minimum: int = 0) -> i
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise InputError(f"{fn}: {name} must be an int >= {minimum}, got {value!r}")
     return value
+
+
+def check_optional_int(value: object, name: str, fn: str, minimum: int = 0) -> int | None:
+    """``None``, or :func:`check_positive_int`.
+
+    Raises:
+        InputError: ``"{fn}: {name} must be None or an int >= {minimum}, got {value!r}"``.
+    """
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise InputError(f"{fn}: {name} must be None or an int >= {minimum}, got {value!r}")
+    return value
+
+
+def check_channels(value: object, fn: str, name: str = "channels") -> int:
+    """Check an image channel count: 1 (gray) or 3 (RGB).
+
+    Raises:
+        InputError: ``"{fn}: {name} must be 1 or 3, got {value!r}"``.
+    """
+    if isinstance(value, bool) or value not in (1, 3):
+        raise InputError(f"{fn}: {name} must be 1 or 3, got {value!r}")
+    return 1 if value == 1 else 3
+
+
+def check_fraction(value: object, name: str, fn: str) -> float:
+    """Check a fraction in ``[0, 1)`` (e.g. the validation share of a split).
+
+    Raises:
+        InputError: ``"{fn}: {name} must be in [0, 1), got {value!r}"``.
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= float(value) < 1.0:
+        raise InputError(f"{fn}: {name} must be in [0, 1), got {value!r}")
+    return float(value)
+
+
+def check_size(value: object, name: str, fn: str) -> tuple[int, int]:
+    """Check an ``(H, W)`` size with positive integer sides.
+
+    Raises:
+        InputError: ``"{fn}: {name} must be (H, W) with positive sides, got {value!r}"``.
+    """
+    if (not isinstance(value, (tuple, list)) or len(value) != 2
+            or any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in value)):
+        raise InputError(f"{fn}: {name} must be (H, W) with positive sides, got {value!r}")
+    return int(value[0]), int(value[1])
 
 
 def check_max_disp(value: object, fn: str) -> int:

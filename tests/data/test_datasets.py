@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
-from stereo_lightning.data.checks import validate_dataset
+from stereo_lightning.data.validation import validate_dataset
 from stereo_lightning.data.datamodules import ValidationPairs
 from stereo_lightning.data.datasets import (
     DatasetLayoutError,

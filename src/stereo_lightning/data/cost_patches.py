@@ -4,6 +4,11 @@ For each training image the matching network's left volume ``C`` goes through th
 (not the refinement); the file stores ``1 - tanh(C)`` in float16, so high values are good matches and the
 worst possible cost maps to 0. Every training ground-truth pixel is a sample ``(image, row, col, d)``.
 
+This module is the format and its readers: fingerprints, file status, :class:`CostPatchDataset` (9×9×D training
+windows) and :class:`CostVolumeDataset` (whole validation volumes). Building a file runs a matching network and
+the pipeline, so it lives above the data layer (:mod:`stereo_lightning.tasks.cost_patches`) and reaches the data
+module as a :class:`CostPatchBuilder`.
+
 Layout of the final file ``<name>.h5`` (written by rank 0 after every image is done)::
 
     /                       attrs: format_version, fingerprint, source (JSON: network, pipeline, dataset
@@ -27,15 +32,9 @@ values are contiguous. ``benchmarks/bench_cost_patches.py`` measures it against 
 chunks, other sizes, gzip and no compression (numbers at :data:`CHUNKS`): it reads the most windows per second
 of the compressed layouts, and gzip saves 12 % of the size at a tenth of the read rate.
 
-**Atomicity and resumption.** Each shard is written to a temporary name, synced and renamed, so a shard that
-exists is complete; a killed build resumes from the shards already there (same fingerprint). An HDF5 file that
-is open for writing when its process dies is not guaranteed to be readable, which is why the unit of work is one
-file per image rather than one growing file per rank. The final file is written the same way and gets its
-``complete`` attribute last; :func:`cost_patch_file_status` also checks that every shard is still present.
-A complete file of another build (other network, pipeline, images or options) or a file that is not a cost-patch
-file is only replaced when the build is told to (``overwrite``: the data module's default cache path, ``--force``,
-``--data.force_rebuild``); otherwise the build stops before any work with an
-:class:`~stereo_lightning.data.patch_builder.ExistingFileError` that describes both.
+**Atomicity.** Shards and the final file are written atomically (:mod:`stereo_lightning.data.storage`); the final
+file gets its ``complete`` attribute last, and :func:`cost_patch_file_status` also checks that every shard is
+still present (the build and its resumption: :mod:`stereo_lightning.tasks.cost_patches`).
 
 **Padding.** A volume with ``D_k < num_disp`` is padded with :data:`PAD_VALUE` = 0 for ``d >= D_k``: 0 is
 ``1 - tanh(+inf)``, the stored value of an infinitely bad cost, and the limit every real entry stays above
@@ -49,46 +48,37 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
+import operator
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import h5py
 import numpy as np
 import torch
-from torch import Tensor
 from torch.utils.data import Dataset
 
-from stereo_lightning.data.patch_builder import (
-    dataset_fingerprint,
-    fsync_dir,
-    fsync_file,
-    hash_value,
-    hdf5_file_status,
-    temporary_path,
-    training_positions,
-)
-from stereo_lightning.models.gdn import OUT_OF_RANGE_COST
-from stereo_lightning.postprocess.runner import network_input
-
-if TYPE_CHECKING:
-    from stereo_lightning.models.matching.base import MatchingNetwork
-    from stereo_lightning.postprocess.pipeline import StereoPipeline
+from stereo_lightning.data.datasets.base import dataset_length
+from stereo_lightning.data.storage import dataset_fingerprint, hash_value, hdf5_file_status
+from stereo_lightning.data.transforms import BottomCrop
+from stereo_lightning.errors import InputError
 
 __all__ = [
     "CHUNKS",
+    "COMPRESSIONS",
     "COST_PATCH_HINT",
     "FORMAT_VERSION",
     "PAD_VALUE",
-    "aggregated_left_cost",
+    "CostPatchBuilder",
+    "CostPatchDataset",
+    "CostVolumeDataset",
+    "check_num_disp",
     "cost_patch_file_status",
     "cost_patch_file_summary",
     "cost_patch_fingerprint",
-    "image_samples",
-    "image_shard",
-    "join_shards",
+    "cut_window",
+    "default_cost_patch_path",
     "network_fingerprint",
     "pipeline_description",
     "read_cost_patch_info",
@@ -100,9 +90,9 @@ __all__ = [
 
 #: Bumped whenever the layout or the content changes, so that old files are rebuilt.
 FORMAT_VERSION = 1
-#: Stored value of disparities beyond an image's D (``1 - tanh(+inf)``; see the module docstring), the input
-#: the GDN selector gives the planes a volume lacks at test time.
-PAD_VALUE = 1.0 - math.tanh(OUT_OF_RANGE_COST)
+#: Stored value of disparities beyond an image's D: ``1 - tanh(+inf)`` (see the module docstring), the input the
+#: GDN selector gives the planes a volume lacks at test time (``models.gdn.OUT_OF_RANGE_COST`` is ``+inf``).
+PAD_VALUE = 0.0
 #: Chunk rows and columns of the ``(H, W, D)`` volumes. bench_cost_patches.py on a KITTI-size volume (375 x 1242,
 #: D = 228, float16, 2 shared cores), 3000 random 9x9xD windows per second and size relative to the raw data:
 #: (H, W, D) in (8, 8, D) chunks, lzf: 10.6k/s, 0.92; (D, 8, 8): 8.3k/s; (D, 16, 16): 3.2k/s; (16, 16, D):
@@ -125,7 +115,7 @@ def network_fingerprint(network: torch.nn.Module) -> str:
     return h.hexdigest()
 
 
-def pipeline_description(pipeline: StereoPipeline) -> dict[str, Any]:
+def pipeline_description(pipeline: Any) -> dict[str, Any]:
     """The parameters of the pipeline steps a cost-patch file depends on (CBCA and SGM, not the refinement)."""
     return {
         "cbca_arm_length": int(pipeline.cbca_arm_length),
@@ -139,7 +129,7 @@ def pipeline_description(pipeline: StereoPipeline) -> dict[str, Any]:
 
 def cost_patch_fingerprint(
     network: torch.nn.Module,
-    pipeline: StereoPipeline,
+    pipeline: Any,
     dataset: Dataset[Any],
     *,
     max_disp: int | None = None,
@@ -169,73 +159,6 @@ def cost_patch_fingerprint(
 
 
 # --------------------------------------------------------------------------------------------------------------
-# One image
-# --------------------------------------------------------------------------------------------------------------
-
-
-def check_image(image: Tensor, what: str) -> Tensor:
-    """``image`` as a float ``(C, H, W)`` tensor with one or three channels, or a ``ValueError`` naming it."""
-    x = torch.as_tensor(image).float()
-    if x.dim() != 3 or x.shape[0] not in (1, 3):
-        raise ValueError(f"{what}: expected a (C, H, W) image with C in (1, 3), got shape {tuple(x.shape)}")
-    return x
-
-
-def aggregated_left_cost(
-    network: MatchingNetwork,
-    pipeline: StereoPipeline,
-    left: Tensor,
-    right: Tensor,
-    max_disp: int,
-    *,
-    dtype: torch.dtype | None = None,
-) -> Tensor:
-    """The left cost volume after the pipeline's CBCA + SGM + CBCA, in stored form ``1 - tanh(C)``.
-
-    Args:
-        network: matching network (its device is used).
-        pipeline: supplies the aggregation steps (:meth:`~stereo_lightning.postprocess.pipeline.StereoPipeline.select`).
-        left: ``(C, H, W)`` left image in ``[0, 1]``.
-        right: the right image.
-        max_disp: ``D``.
-        dtype: compute dtype of the network (``None``: its parameters').
-
-    Returns:
-        ``(H, W, D)`` float16 tensor on the network's device.
-    """
-    with torch.inference_mode():
-        lt = network_input(network, check_image(left, "left")[None])
-        rt = network_input(network, check_image(right, "right")[None])
-        if lt.shape != rt.shape:
-            raise ValueError(f"left {tuple(lt.shape)} and right {tuple(rt.shape)} images differ in shape")
-        cost_left, cost_right = network.cost_volume(lt, rt, int(max_disp), dtype=dtype)
-        del cost_right  # only the left volume is stored; free the right one before aggregating
-        post = pipeline.select(cost_left, -1, lt, rt)[0]
-        del cost_left
-        post = post[0].tanh_().neg_().add_(1.0)  # (D, H, W), in place: no second float32 volume
-        return post.to(torch.float16).permute(1, 2, 0).contiguous()
-
-
-def image_samples(sample: Mapping[str, Any], num_disp: int, image_index: int, what: str) -> tuple[np.ndarray, int]:
-    """Training samples of one image: the matching network's patch-training positions (Shaked & Wolf, §4.1).
-
-    :func:`~stereo_lightning.data.patch_builder.training_positions` on ``nonocc`` (``valid`` if absent), then
-    only ``d <= num_disp - 1`` (a GDN class must exist for the target).
-
-    Returns:
-        ``((n, 4) float32 [k, row, col, d], number of pixels dropped for d > num_disp - 1)``.
-    """
-    if "disp" not in sample:
-        raise ValueError(f"{what}: sample has no 'disp' ground truth; cost patches need disparities")
-    disp = torch.as_tensor(sample["disp"]).float()
-    mask = sample.get("nonocc", sample.get("valid"))
-    mask_t = None if mask is None else torch.as_tensor(mask).bool()
-    pos = training_positions(disp, mask_t, image_index=image_index).numpy()
-    keep = pos[:, 3] <= num_disp - 1
-    return np.ascontiguousarray(pos[keep]), int((~keep).sum())
-
-
-# --------------------------------------------------------------------------------------------------------------
 # Shards
 # --------------------------------------------------------------------------------------------------------------
 
@@ -251,59 +174,6 @@ def shard_path(parts: Path, index: int) -> Path:
     return parts / f"{index:06d}.h5"
 
 
-def _commit(tmp: Path, out: Path) -> None:
-    fsync_file(tmp)
-    os.replace(tmp, out)
-    fsync_dir(out.parent)
-
-
-def image_shard(
-    path: Path,
-    volume: np.ndarray,
-    samples: np.ndarray,
-    *,
-    fingerprint: str,
-    index: int,
-    scene_id: str,
-    num_dropped: int = 0,
-    compression: str | None = "lzf",
-    rank: int = 0,
-) -> None:
-    """Write the shard of one image atomically (temporary file, fsync, rename).
-
-    Args:
-        path: the shard file.
-        volume: ``(H, W, D)`` float16 ``1 - tanh(C)``.
-        samples: ``(n, 4)`` float32 rows ``[index, row, col, d]``.
-        fingerprint: the build's fingerprint.
-        index: image index ``k``.
-        scene_id: the sample's id.
-        num_dropped: ground-truth pixels left out for ``d > D - 1``.
-        compression: ``"lzf"``, ``"gzip"`` or ``None``.
-        rank: global rank of the writing process (stored for bookkeeping).
-    """
-    if compression not in COMPRESSIONS:
-        raise ValueError(f"compression: expected 'lzf', 'gzip' or None, got {compression!r}")
-    if volume.ndim != 3 or volume.dtype != np.float16:
-        raise ValueError(f"volume: expected an (H, W, D) float16 array, got {volume.dtype} {volume.shape}")
-    h, w, d = volume.shape
-    tmp = temporary_path(path)
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.create_dataset("volume", data=volume, chunks=(min(CHUNKS[0], h), min(CHUNKS[1], w), d),
-                             compression=compression)
-            f.create_dataset("samples", data=np.asarray(samples, np.float32).reshape(-1, 4))
-            f.attrs.update({"fingerprint": fingerprint, "index": int(index), "id": str(scene_id),
-                            "max_disp": int(d), "num_dropped": int(num_dropped), "format_version": FORMAT_VERSION,
-                            "rank": int(rank)})
-            f.flush()
-            f.attrs["complete"] = True
-        _commit(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def shard_status(path: Path, fingerprint: str, index: int) -> bool:
     """Whether ``path`` is a complete shard of image ``index`` of the build ``fingerprint``."""
     if not path.is_file():
@@ -315,79 +185,6 @@ def shard_status(path: Path, fingerprint: str, index: int) -> bool:
     except (OSError, KeyError, ValueError):
         return False
 
-
-def join_shards(
-    path: str | os.PathLike[str],
-    num_images: int,
-    fingerprint: str,
-    source: Mapping[str, Any],
-    preset: Mapping[str, Any],
-) -> Path:
-    """Write the final file: virtual datasets over the shards of every image, then ``complete`` (atomic).
-
-    Shards are referenced by a path relative to the final file's directory, which HDF5 resolves from there,
-    so the file and its ``.parts-*`` directory can be moved together.
-
-    Args:
-        path: the final ``.h5`` file.
-        num_images: ``K``; shards ``0 .. K-1`` must all exist.
-        fingerprint: the build's fingerprint (every shard must carry it).
-        source: the dict :func:`cost_patch_fingerprint` hashed (stored as JSON).
-        preset: :func:`pipeline_description` of the pipeline (stored as JSON).
-
-    Returns:
-        ``path`` as a :class:`~pathlib.Path`.
-
-    Raises:
-        FileNotFoundError: a shard is missing or belongs to another build.
-        ValueError: no image has a training sample.
-    """
-    out = Path(path)
-    parts = shard_dir(out, fingerprint)
-    infos = []
-    for k in range(num_images):
-        sp = shard_path(parts, k)
-        if not shard_status(sp, fingerprint, k):
-            raise FileNotFoundError(f"{out}: shard {sp} of image {k} is missing or from another build")
-        with h5py.File(sp, "r") as f:
-            infos.append((f["volume"].shape, int(f["samples"].shape[0]), str(f.attrs["id"]),
-                          int(f.attrs["num_dropped"])))
-    offsets = np.concatenate([[0], np.cumsum([n for _, n, _, _ in infos])]).astype(np.int64)
-    if offsets[-1] == 0:
-        raise ValueError(f"{out}: the {num_images} images give no training sample (no non-occluded ground-truth "
-                         "pixel survives the visibility filters and d <= D - 1)")
-    tmp = temporary_path(out)
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs.update({"format_version": FORMAT_VERSION, "fingerprint": fingerprint,
-                            "source": json.dumps(dict(source), sort_keys=True),
-                            "preset": json.dumps(dict(preset), sort_keys=True),
-                            "num_disp": max((s[2] for s, _, _, _ in infos), default=0), "layout": "HWD",
-                            "num_images": num_images, "num_samples": int(offsets[-1]),
-                            "num_dropped": sum(d for _, _, _, d in infos)})
-            volumes = f.create_group("volumes")
-            samples = h5py.VirtualLayout(shape=(int(offsets[-1]), 4), dtype="float32")
-            for k, (shape, n, _, _) in enumerate(infos):
-                rel = os.path.relpath(shard_path(parts, k), out.parent)
-                layout = h5py.VirtualLayout(shape=shape, dtype="float16")
-                layout[...] = h5py.VirtualSource(rel, "volume", shape=shape)
-                volumes.create_virtual_dataset(str(k), layout, fillvalue=PAD_VALUE)
-                if n:
-                    samples[offsets[k]:offsets[k + 1]] = h5py.VirtualSource(rel, "samples", shape=(n, 4))
-            f.create_virtual_dataset("samples", samples, fillvalue=-1.0)
-            meta = f.create_group("meta")
-            meta.create_dataset("ids", data=np.array([i for _, _, i, _ in infos], dtype=object),
-                                dtype=h5py.string_dtype())
-            meta.create_dataset("max_disp", data=np.asarray([s[2] for s, _, _, _ in infos], np.int32))
-            meta.create_dataset("sizes", data=np.asarray([s[:2] for s, _, _, _ in infos], np.int32).reshape(-1, 2))
-            meta.create_dataset("offsets", data=offsets)
-            f.flush()
-            f.attrs["complete"] = True  # last: a file without it is never taken as finished
-        _commit(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return out
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -456,14 +253,14 @@ def read_cost_patch_info(path: str | os.PathLike[str]) -> dict[str, Any]:
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: the file is not a complete cost-patch file of this format version.
+        InputError: the file is not a complete cost-patch file of this format version.
     """
     p = Path(path)
     status = cost_patch_file_status(p)
     if status == "missing":
         raise FileNotFoundError(f"cost-patch file {p} does not exist; build it with build-cost-patches")
     if status != "current":
-        raise ValueError(f"cost-patch file {p} is {status} (interrupted build, missing shards or an old format); "
+        raise InputError(f"cost-patch file {p} is {status} (interrupted build, missing shards or an old format); "
                          "rebuild it")
     with h5py.File(p, "r") as f:
         meta = f["meta"]
@@ -479,3 +276,219 @@ def read_cost_patch_info(path: str | os.PathLike[str]) -> dict[str, Any]:
             "sizes": meta["sizes"][()],
             "offsets": meta["offsets"][()],
         }
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Readers
+# --------------------------------------------------------------------------------------------------------------
+
+#: Chunk cache per open file: a few hundred (8, 8, 228) float16 chunks, so neighbouring windows of a batch and
+#: the 3x3 chunks of one window stay decompressed.
+_CACHE_BYTES = 64 * 2**20
+_CACHE_SLOTS = 100_003
+# Handles inherited through fork are kept referenced here so that they are never closed in the child, which
+# could disturb the parent's HDF5 state; the child opens its own.
+_INHERITED: list[h5py.File] = []
+
+
+def cut_window(volume: Any, row: int, col: int, patch_size: int, num_disp: int) -> np.ndarray:
+    """The ``(num_disp, p, p)`` window of an ``(H, W, D)`` volume centred on ``(row, col)``, zero outside.
+
+    Args:
+        volume: ``(H, W, D)`` array or h5py dataset (only the in-image part is read).
+        row: centre row.
+        col: centre column.
+        patch_size: odd window size ``p``.
+        num_disp: output disparities; ``D < num_disp`` is padded with
+            :data:`~stereo_lightning.data.cost_patches.PAD_VALUE`.
+
+    Returns:
+        float32 array.
+    """
+    height, width, depth = volume.shape
+    if depth > num_disp:
+        raise ValueError(f"cut_window: the volume has {depth} disparities, more than num_disp={num_disp}")
+    half = patch_size // 2
+    out = np.full((patch_size, patch_size, num_disp), PAD_VALUE, dtype=np.float32)
+    r0, r1 = max(row - half, 0), min(row + half + 1, height)
+    c0, c1 = max(col - half, 0), min(col + half + 1, width)
+    if r0 < r1 and c0 < c1:
+        out[r0 - row + half:r1 - row + half, c0 - col + half:c1 - col + half, :depth] = volume[r0:r1, c0:c1]
+    return np.ascontiguousarray(out.transpose(2, 0, 1))
+
+
+class CostPatchDataset(Dataset[Any]):
+    """Training samples of a cost-patch file as 9×9×D windows (see the module docstring).
+
+    Args:
+        path: a complete cost-patch file.
+        num_disp: ``D`` of the network; images with fewer disparities are padded.
+        patch_size: odd window size (9 in the paper).
+        return_position: add ``"image"`` and ``"pos"`` (row, col) to every item.
+
+    Raises:
+        InputError: an image has more disparities than ``num_disp`` (the message names the scene), or bad
+            arguments.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], num_disp: int, patch_size: int = 9,
+                 return_position: bool = False) -> None:
+        if isinstance(num_disp, bool) or int(num_disp) != num_disp or num_disp < 1:
+            raise InputError(f"num_disp: expected a positive integer, got {num_disp!r}")
+        if int(patch_size) != patch_size or patch_size < 1 or patch_size % 2 == 0:
+            raise InputError(f"patch_size: expected a positive odd integer, got {patch_size!r}")
+        self.path = str(Path(path))
+        info = read_cost_patch_info(self.path)
+        self.num_disp = int(num_disp)
+        self.patch_size = int(patch_size)
+        self.return_position = bool(return_position)
+        self.ids: list[str] = info["ids"]
+        self.max_disp: np.ndarray = info["max_disp"]
+        self.fingerprint: str = info["fingerprint"]
+        check_num_disp(self.path, self.ids, self.max_disp, self.num_disp)
+        self._num_samples: int = info["num_samples"]
+        self._samples: np.ndarray | None = None
+        self._file: h5py.File | None = None
+        self._pid: int | None = None
+        self._volumes: dict[int, h5py.Dataset] = {}
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Drop handles and the sample table; each receiving process reopens and re-reads them."""
+        state = self.__dict__.copy()
+        state.update(_samples=None, _file=None, _pid=None, _volumes={})
+        return state
+
+    def __len__(self) -> int:
+        """Number of samples."""
+        return self._num_samples
+
+    @property
+    def samples(self) -> np.ndarray:
+        """``(N, 4)`` float32 ``[image, row, col, d]`` rows (read on first use in each process)."""
+        if self._samples is None:
+            with h5py.File(self.path, "r") as f:
+                self._samples = np.asarray(f["samples"][()], dtype=np.float32)
+        return self._samples
+
+    def _volume(self, k: int) -> h5py.Dataset:
+        pid = os.getpid()
+        if self._file is None or self._pid != pid:
+            if self._file is not None:
+                _INHERITED.append(self._file)
+            self._file = h5py.File(self.path, "r", rdcc_nbytes=_CACHE_BYTES, rdcc_nslots=_CACHE_SLOTS)
+            self._pid = pid
+            self._volumes = {}
+        ds = self._volumes.get(k)
+        if ds is None:  # resolving a path costs about as much as reading a small window
+            ds = self._volumes[k] = self._file[f"volumes/{k}"]
+        return ds
+
+    def __getitem__(self, index: int | tuple[int, int]) -> dict[str, torch.Tensor]:
+        """The window of sample ``i``; ``(epoch, i)`` from :class:`EpochShuffleSampler` is accepted too."""
+        i = operator.index(index[1] if isinstance(index, (tuple, list)) else index)
+        n = self._num_samples
+        if i < 0:
+            i += n
+        if not 0 <= i < n:
+            raise IndexError(f"CostPatchDataset: index {i} out of range for {n} samples")
+        k_f, row_f, col_f, d = (float(v) for v in self.samples[i])
+        k, row, col = int(k_f), int(row_f), int(col_f)
+        item = {"cost": torch.from_numpy(cut_window(self._volume(k), row, col, self.patch_size, self.num_disp)),
+                "disp": torch.tensor(d, dtype=torch.float32)}
+        if self.return_position:
+            item["image"] = torch.tensor(k, dtype=torch.int64)
+            item["pos"] = torch.tensor([row, col], dtype=torch.int64)
+        return item
+
+
+def check_num_disp(path: str, ids: list[str], max_disp: np.ndarray, num_disp: int) -> None:
+    """Raise an ``InputError`` naming the first scene of ``path`` whose volume has more than ``num_disp`` planes."""
+    too_many = [k for k, d in enumerate(max_disp) if int(d) > num_disp]
+    if too_many:
+        k = too_many[0]
+        raise InputError(f"{path}: scene {ids[k]!r} (image {k}) has a volume of {int(max_disp[k])} "
+                         f"disparities, more than num_disp={num_disp}"
+                         + (f" ({len(too_many) - 1} more such scenes)" if len(too_many) > 1 else "")
+                         + "; raise num_disp or build the file with max_disp <= num_disp")
+
+
+class CostVolumeDataset(Dataset[Any]):
+    """Whole volumes of a cost-patch file with the ground truth of their pairs: GDN validation on full images.
+
+    Item ``k`` is ``{"id", "max_disp", "cost": (num_disp, H, W) float32 (1 - tanh(C), padded with
+    PAD_VALUE beyond the volume's planes), "disp": (1, H, W), "valid", "nonocc": (H, W), "left": (C, H, W)}``,
+    the pair's fields cropped as the volume was (``crop_bottom``).
+
+    Args:
+        path: a complete cost-patch file built from ``images``.
+        images: the :class:`~stereo_lightning.types.StereoSample` dataset the file was built from.
+        num_disp: ``D`` of the GDN.
+        crop_bottom: the bottom rows the volumes were computed on (``None``: whole images).
+
+    Raises:
+        ValueError: the file and ``images`` disagree (count or ids), or a volume has more than ``num_disp`` planes.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], images: Dataset[Any], num_disp: int,
+                 crop_bottom: int | None = None) -> None:
+        self.path = str(Path(path))
+        info = read_cost_patch_info(self.path)
+        self.ids: list[str] = info["ids"]
+        self.max_disp: np.ndarray = info["max_disp"]
+        self.num_disp = int(num_disp)
+        if dataset_length(images) != len(self.ids):
+            raise InputError(f"{self.path}: holds {len(self.ids)} volumes but the validation dataset has "
+                             f"{dataset_length(images)} pairs; rebuild the file")
+        check_num_disp(self.path, self.ids, self.max_disp, self.num_disp)
+        self.images = images
+        self.crop = BottomCrop(crop_bottom or None)
+
+    def __len__(self) -> int:
+        """Number of validation pairs."""
+        return len(self.ids)
+
+    def __getitem__(self, k: int) -> dict[str, Any]:
+        """The padded volume and the cropped ground truth of pair ``k``."""
+        sample = self.crop(self.images[k])
+        if str(sample["id"]) != self.ids[k]:
+            raise InputError(f"{self.path}: volume {k} is scene {self.ids[k]!r} but the dataset gives "
+                             f"{sample['id']!r}; rebuild the file")
+        with h5py.File(self.path, "r") as f:
+            volume = np.asarray(f[f"volumes/{k}"][()], dtype=np.float32)  # (H, W, D_k)
+        height, width, planes = volume.shape
+        cost = np.full((self.num_disp, height, width), PAD_VALUE, dtype=np.float32)
+        cost[:planes] = volume.transpose(2, 0, 1)
+        item: dict[str, Any] = {"id": self.ids[k], "max_disp": int(self.max_disp[k]), "cost": torch.from_numpy(cost),
+                                "left": sample["left"]}
+        for key in ("disp", "valid", "nonocc"):
+            if key in sample:
+                item[key] = sample[key]
+        return item
+
+
+def default_cost_patch_path(name: str, fingerprint: str, cache_dir: str | os.PathLike[str] = "data/cost_patches"
+                            ) -> Path:
+    """``<cache_dir>/<name>_<fingerprint[:8]>.h5``."""
+    return Path(cache_dir) / f"{name}_{fingerprint[:8]}.h5"
+
+
+class CostPatchBuilder(Protocol):
+    """What a cost-patch data module needs to name and build its files: a matching network and a pipeline.
+
+    :class:`~stereo_lightning.tasks.cost_patches.CostVolumeBuilder` is the implementation (it runs the network and
+    the pipeline's CBCA + SGM + CBCA); the command line builds one from ``--data.matching`` and ``--data.pipeline``.
+    """
+
+    @property
+    def network(self) -> torch.nn.Module:
+        """The matching network (its weights are part of the fingerprint)."""
+        ...
+
+    def fingerprint(self, images: Dataset[Any], *, max_disp: int | None, crop_bottom: int | None) -> str:
+        """The fingerprint of the file of ``images`` (:func:`cost_patch_fingerprint`)."""
+        ...
+
+    def build(self, images: Dataset[Any], path: Path, *, max_disp: int | None, crop_bottom: int | None,
+              compression: str | None, force: bool, overwrite: bool, progress: bool) -> Path:
+        """Write (or reuse, or finish) the file of ``images`` at ``path``; returns ``path``."""
+        ...

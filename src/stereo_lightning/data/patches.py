@@ -1,7 +1,31 @@
-"""Positive / negative patch pairs for matching-cost training, with the MC-CNN / λ-ResMatch augmentation.
+"""Patch files: the HDF5 format of the normalised images and MC-CNN training positions, and its reader.
 
-Every training position ``(k, row, col, d)`` of a patch file (:mod:`stereo_lightning.data.patch_builder`) gives
-one item (Žbontar & LeCun, JMLR 2016, §3; Shaked & Wolf, CVPR 2017, §3)::
+:func:`~stereo_lightning.data.patch_builder.build_patch_file` writes a file; this module defines the format
+(:data:`FORMAT_VERSION`, :func:`patch_file_fingerprint`, :func:`patch_file_status`, :func:`read_patch_file_info`)
+and reads it: :class:`PatchPairDataset` yields the positive / negative patch pairs of matching-cost training. Layout::
+
+    /                       attrs: format_version, fingerprint, channels, num_images, num_positions, complete
+    /images/<k>/left        float32 (C, H, W), image k normalised on its own, chunked
+    /images/<k>/right       float32 (C, H, W)
+    /images/<k>/lightings/<l>/<e>/left|right   optional other lightings l and exposures e of image k (Middlebury
+                            2014 ambient images, same preprocessing); group attr ``exposures`` = per-lighting counts
+    /positions              float32 (N, 4): [image index k, row, col, d], 0-indexed, row/col in the stored image
+    /meta/ids               str (K,)   sample id of image k
+    /meta/source            int32 (K,) which input dataset image k came from
+    /meta/original_size     int32 (K, 2) (H, W) before cropping
+    /meta/crop_top          int32 (K,) first original row kept (``H_orig - H`` for a bottom crop)
+    /meta/max_disp          int32 (K,) exclusive disparity bound of the pair
+    /meta/offsets           int64 (K + 1,) positions of image k are rows ``offsets[k]:offsets[k+1]``
+    /meta/dataset_fingerprints  str (number of input datasets,)
+
+Writes are atomic (:mod:`stereo_lightning.data.storage`): a file without ``complete`` (an interrupted build) is
+rebuilt; a complete file of other data (another fingerprint: input datasets, options, format version), or a file
+that is not a patch file, is only replaced when the build is told to (``overwrite``: the data module's default
+cache path, ``--force``, ``--data.force_rebuild``); otherwise the build stops with an
+:class:`~stereo_lightning.data.storage.ExistingFileError` that describes what the file holds and what was asked.
+
+**Patch pairs.** Every training position ``(k, row, col, d)`` gives one item (Žbontar & LeCun, JMLR 2016, §3;
+Shaked & Wolf, CVPR 2017, §3)::
 
     left  = L_k patch centred at (row, col)
     pos   = R_k patch centred at (row, col - d + o_pos),  o_pos ~ U(-pos, pos)
@@ -29,8 +53,11 @@ index uses the dataset's own epoch (:meth:`PatchPairDataset.set_epoch`, 0 by def
 
 from __future__ import annotations
 
+import hashlib
+import json
 import operator
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -40,8 +67,8 @@ import torch
 from torch.utils.data import Dataset
 
 from stereo_lightning.data.augmentation import PatchAugmentation, WarpParams, sample_warp_params
-from stereo_lightning.data.patch_builder import read_patch_file_info
 from stereo_lightning.data.samplers import EpochShuffleSampler
+from stereo_lightning.data.storage import dataset_fingerprint, hdf5_file_status
 from stereo_lightning.data.warps import (
     extract_patch,
     patch_inverse_transform,
@@ -51,18 +78,162 @@ from stereo_lightning.data.warps import (
 )
 
 __all__ = [
+    "FORMAT_VERSION",
+    "PATCH_FILE_HINT",
     "EpochShuffleSampler",
     "PatchAugmentation",
     "PatchPairDataset",
     "WarpParams",
     "extract_patch",
+    "patch_file_fingerprint",
+    "patch_file_status",
+    "patch_file_summary",
     "patch_inverse_transform",
     "patch_source_window",
     "patch_transform",
+    "read_patch_file_info",
     "sample_warp_params",
 ]
 
+#: Bumped whenever the layout or the preprocessing changes, so that old files are rebuilt.
+FORMAT_VERSION = 1
+
 _INHERITED_HANDLES: list[h5py.File] = []
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The format
+# --------------------------------------------------------------------------------------------------------------
+
+
+def as_dataset_list(datasets: Dataset[Any] | Sequence[Dataset[Any]]) -> list[Dataset[Any]]:
+    if isinstance(datasets, Dataset):
+        return [datasets]
+    items = list(datasets)
+    if not items:
+        raise ValueError("datasets: expected at least one dataset, got an empty sequence")
+    for i, ds in enumerate(items):
+        if not hasattr(ds, "__getitem__") or not hasattr(ds, "__len__"):
+            raise TypeError(f"datasets[{i}]: expected a map-style dataset, got {type(ds).__name__}")
+    return items
+
+
+def crops_per_dataset(crop_bottom: int | Sequence[int | None] | None, n: int) -> list[int | None]:
+    crops: list[Any] = list(crop_bottom) if isinstance(crop_bottom, (list, tuple)) else [crop_bottom] * n
+    if len(crops) != n:
+        raise ValueError(f"crop_bottom: expected one value per dataset ({n}), got {len(crops)}")
+    out: list[int | None] = []
+    for c in crops:
+        if c is None or int(c) == 0:
+            out.append(None)
+        elif int(c) < 0:
+            raise ValueError(f"crop_bottom: expected a positive row count or None, got {c}")
+        else:
+            out.append(int(c))
+    return out
+
+
+def patch_file_fingerprint(
+    datasets: Dataset[Any] | Sequence[Dataset[Any]],
+    *,
+    channels: int = 1,
+    crop_bottom: int | Sequence[int | None] | None = None,
+) -> str:
+    """Fingerprint of a patch file built from ``datasets`` with these options (see :func:`build_patch_file`)."""
+    items = as_dataset_list(datasets)
+    crops = crops_per_dataset(crop_bottom, len(items))
+    return combine_fingerprints([dataset_fingerprint(ds) for ds in items], int(channels), crops)
+
+
+def combine_fingerprints(fingerprints: list[str], channels: int, crops: list[int | None]) -> str:
+    payload = {"format_version": FORMAT_VERSION, "channels": channels, "crop_bottom": crops, "datasets": fingerprints}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+def patch_file_summary(path: Path) -> dict[str, Any] | None:
+    """What a complete patch file holds, with the keys of the builder's summary of a request; ``None`` if it is none."""
+    try:
+        with h5py.File(path, "r") as f:
+            if "fingerprint" not in f.attrs:
+                return None
+            options = json.loads(str(f.attrs.get("options", "{}")))
+            meta = f.get("meta")
+            ids: list[str] = []
+            datasets: list[str] = []
+            if meta is not None and "ids" in meta:
+                ids = [s.decode() if isinstance(s, bytes) else str(s) for s in meta["ids"][()]]
+            if meta is not None and "dataset_fingerprints" in meta:
+                datasets = [s.decode() if isinstance(s, bytes) else str(s) for s in meta["dataset_fingerprints"][()]]
+            return {"images": int(f.attrs.get("num_images", len(ids))), "ids": ids, "datasets": datasets,
+                    "channels": options.get("channels"), "crop_bottom": options.get("crop_bottom"),
+                    "format_version": int(f.attrs.get("format_version", -1)),
+                    "fingerprint": str(f.attrs["fingerprint"])[:12]}
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+#: How to go on when a patch file is in the way (the message of :class:`ExistingFileError`).
+PATCH_FILE_HINT = ("rebuild it with force (build-patches --force, --data.force_rebuild true) or choose another file "
+                   "(build-patches --output, --data.patch_file)")
+
+
+def patch_file_status(path: str | os.PathLike[str], fingerprint: str | None = None) -> str:
+    """State of a patch file on disk (:func:`hdf5_file_status` with this module's format version)."""
+    return hdf5_file_status(path, fingerprint, FORMAT_VERSION)
+
+
+def read_patch_file_info(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Metadata of a complete patch file (no image data).
+
+    Args:
+        path: the file.
+
+    Returns:
+        ``{"fingerprint", "channels", "num_images", "num_positions", "ids", "source", "original_size",
+        "crop_top", "max_disp", "offsets", "image_sizes", "lightings", "options"}``; arrays are numpy;
+        ``lightings[k]`` lists the exposure count of every extra lighting of image ``k`` (empty: none).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: the file is not a complete patch file of this format version.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"patch file {p} does not exist; build it with build_patch_file / build-patches")
+    with h5py.File(p, "r") as f:
+        if not bool(f.attrs.get("complete", False)):
+            raise ValueError(f"patch file {p} is incomplete (interrupted build?); rebuild it")
+        version = int(f.attrs.get("format_version", -1))
+        if version != FORMAT_VERSION:
+            raise ValueError(f"patch file {p} has format version {version}, expected {FORMAT_VERSION}; rebuild it")
+        meta = f["meta"]
+        num_images = int(f.attrs["num_images"])
+        sizes = np.asarray([f[f"images/{k}/left"].shape for k in range(num_images)], dtype=np.int64)
+        lightings = []
+        for k in range(num_images):
+            group = f[f"images/{k}"]
+            counts = group["lightings"].attrs["exposures"] if "lightings" in group else []
+            lightings.append([int(c) for c in counts])
+        return {
+            "lightings": lightings,
+            "fingerprint": str(f.attrs["fingerprint"]),
+            "channels": int(f.attrs["channels"]),
+            "num_images": num_images,
+            "num_positions": int(f.attrs["num_positions"]),
+            "ids": [s.decode() if isinstance(s, bytes) else str(s) for s in meta["ids"][()]],
+            "source": meta["source"][()],
+            "original_size": meta["original_size"][()],
+            "crop_top": meta["crop_top"][()],
+            "max_disp": meta["max_disp"][()],
+            "offsets": meta["offsets"][()],
+            "image_sizes": sizes.reshape(-1, 3),
+            "options": json.loads(str(f.attrs.get("options", "{}"))),
+        }
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Patch pairs
+# --------------------------------------------------------------------------------------------------------------
 
 
 class PatchPairDataset(Dataset[Any]):

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from stereo_lightning.data.checks import check_channels, check_crop_size
+from stereo_lightning.checks import check_channels, check_size
 
 __all__ = [
     "BottomCrop",
@@ -99,7 +99,7 @@ def to_channels(image: Tensor, channels: int) -> Tensor:
     Returns:
         The converted image (contiguous when a channel was repeated).
     """
-    check_channels(channels, "to_channels: channels")
+    check_channels(channels, "to_channels")
     if image.dim() < 3 or image.shape[-3] not in (1, 3):
         raise ValueError(f"to_channels: expected (..., C, H, W) with C in (1, 3), got shape {tuple(image.shape)}")
     if image.shape[-3] == channels:
@@ -252,7 +252,7 @@ class ToChannels:
     """
 
     def __init__(self, channels: int) -> None:
-        check_channels(channels, "ToChannels: channels")
+        check_channels(channels, "ToChannels")
         self.channels = int(channels)
 
     def __call__(self, sample: Mapping[str, Any]) -> dict[str, Any]:
@@ -296,7 +296,7 @@ class CenterCrop:
     """
 
     def __init__(self, size: tuple[int, int]) -> None:
-        self.size = check_crop_size(size, "CenterCrop: size")
+        self.size = check_size(size, "size", "CenterCrop")
 
     def __call__(self, sample: Mapping[str, Any]) -> dict[str, Any]:
         """The cropped sample."""
@@ -319,7 +319,7 @@ class RandomCrop:
     """
 
     def __init__(self, size: tuple[int, int], generator: torch.Generator | None = None) -> None:
-        self.size = check_crop_size(size, "RandomCrop: size")
+        self.size = check_size(size, "size", "RandomCrop")
         self.generator = generator
 
     def __call__(self, sample: Mapping[str, Any]) -> dict[str, Any]:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from stereo_lightning.data.checks import validate_dataset
+from stereo_lightning.data.validation import validate_dataset
 from stereo_lightning.data.datasets.manifest import ManifestDataset
 from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.io import read_pfm

@@ -2,10 +2,19 @@
 
 Every class yields :class:`~stereo_lightning.types.StereoSample` dicts and shares the
 constructor arguments ``root, split, ids, channels, val_fraction, split_seed`` of
-:class:`StereoDataset`. The on-disk trees are documented in each class and in ``data/README.md``.
+:class:`StereoDataset`, and the class attributes ``name`` (the tools' ``--dataset`` choice, resolved by
+:func:`dataset_class`), ``bottom_crop``, ``augmentation_preset`` and ``pipeline_preset`` (the benchmark's
+defaults, read by the data modules). The on-disk trees are documented in each class and in ``data/README.md``.
 """
 
-from stereo_lightning.data.datasets.base import DatasetLayoutError, SceneRecord, StereoDataset
+from stereo_lightning.data.datasets.base import (
+    DatasetLayoutError,
+    SceneRecord,
+    StereoDataset,
+    dataset_class,
+    dataset_names,
+    make_dataset,
+)
 from stereo_lightning.data.datasets.eth3d import ETH3DDataset
 from stereo_lightning.data.datasets.kitti import Kitti2012Dataset, Kitti2015Dataset
 from stereo_lightning.data.datasets.manifest import ManifestDataset
@@ -28,5 +37,8 @@ __all__ = [
     "SceneRecord",
     "StereoDataset",
     "SyntheticStereoDataset",
+    "dataset_class",
+    "dataset_names",
+    "make_dataset",
     "render_synthetic_pair",
 ]

@@ -11,6 +11,7 @@ malformed), implement :meth:`StereoDataset._scan` and, when they have ground tru
 from __future__ import annotations
 
 import hashlib
+import importlib
 import inspect
 import json
 import logging
@@ -18,19 +19,19 @@ import os
 import sys
 import warnings
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence, Sized
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Literal, TypedDict
+from typing import Any, ClassVar, Literal, TypedDict, cast
 
 import numpy as np
 import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
-from stereo_lightning.data.checks import check_image_pair, check_sample_shapes
 from stereo_lightning.data.splits import select_split
 from stereo_lightning.data.transforms import to_channels
+from stereo_lightning.data.validation import check_image_pair, check_sample_shapes
 from stereo_lightning.errors import InputError, MissingFileError, UnknownKeyError
 from stereo_lightning.io import read_disparity, read_gray8, read_image
 from stereo_lightning.types import StereoSample
@@ -50,8 +51,12 @@ __all__ = [
     "SplitOptions",
     "StereoDataset",
     "Unpack",
+    "dataset_class",
+    "dataset_length",
+    "dataset_names",
     "gt_fields",
     "image_to_tensor",
+    "make_dataset",
     "read_nonocc_mask",
     "read_pfm_ground_truth",
 ]
@@ -172,7 +177,7 @@ def read_pfm_ground_truth(files: Mapping[str, Path]) -> dict[str, Tensor]:
     return gt_fields(disp, valid, nonocc, disp_right)
 
 
-class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
+class StereoDataset(Dataset[StereoSample], ABC):
     """Base class of the stereo datasets (torchvision's stereo dataset contract as the model).
 
     Args:
@@ -193,6 +198,17 @@ class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
 
     #: Whether ``root`` must be an existing path (False for generated data).
     requires_root: ClassVar[bool] = True
+    #: Short name: the ``--dataset`` choice of the tools (:func:`dataset_class`) and the patch files' name.
+    name: ClassVar[str] = ""
+    #: Bottom rows kept for patch training and cost patches when the data module says nothing (KITTI: 350, the
+    #: reference preprocessing; ``None``: whole images).
+    bottom_crop: ClassVar[int | None] = None
+    #: The :class:`~stereo_lightning.data.augmentation.PatchAugmentation` preset of the benchmark (``kitti`` or
+    #: ``middlebury``: the smaller offsets, also the safer choice for mixed data).
+    augmentation_preset: ClassVar[Literal["kitti", "middlebury"]] = "middlebury"
+    #: The :meth:`~stereo_lightning.postprocess.pipeline.StereoPipeline.preset` whose CBCA + SGM make the
+    #: benchmark's GDN cost patches by default.
+    pipeline_preset: ClassVar[str] = "middlebury_fast"
 
     def __init__(
         self,
@@ -480,10 +496,72 @@ class StereoDataset(Dataset, ABC):  # type: ignore[type-arg]
             sample["max_disp"] = int(record.max_disp)
         else:  # the ground truth is the only source of the bound: read it for that, keep it out of the sample
             sample["max_disp"] = self._max_disp(record, self._read_disparity(record))
-        return sample  # type: ignore[return-value]
+        return cast(StereoSample, sample)
 
     def _check_sample(self, sample: Mapping[str, Any], record: SceneRecord) -> None:
         where = f"{type(self).__name__} sample {record.id!r}"
         detail = f" ({record.files.get('left')}, {record.files.get('right')})"
         check_image_pair(sample["left"], sample["right"], where, self.channels, detail)
         check_sample_shapes(sample, where)
+
+
+def dataset_length(dataset: Dataset[Any]) -> int:
+    """``len(dataset)`` of a map-style dataset (:class:`~torch.utils.data.Dataset` itself declares no length)."""
+    if not isinstance(dataset, Sized):
+        raise TypeError(f"{type(dataset).__name__} is not a map-style dataset with a length")
+    return len(dataset)
+
+
+def _named_classes() -> dict[str, type[StereoDataset]]:
+    """Every imported :class:`StereoDataset` subclass with a :attr:`~StereoDataset.name`, by name."""
+    found: dict[str, type[StereoDataset]] = {}
+    pending: list[type[StereoDataset]] = list(StereoDataset.__subclasses__())
+    while pending:
+        cls = pending.pop(0)
+        pending[:0] = cls.__subclasses__()
+        if cls.name and cls.name not in found:
+            found[cls.name] = cls
+    return found
+
+
+def dataset_names() -> list[str]:
+    """The names of the dataset classes (:attr:`StereoDataset.name`), the ``--dataset`` choices of the tools."""
+    import stereo_lightning.data.datasets  # noqa: F401  (every benchmark class is defined there)
+
+    return list(_named_classes())
+
+
+def dataset_class(name: str) -> type[StereoDataset]:
+    """The dataset class of a name (``"kitti2015"``, case-insensitive) or import path (``"package.module.Class"``).
+
+    Raises:
+        InputError: an unknown name, or an import path that is not a :class:`StereoDataset` subclass.
+    """
+    names = dataset_names()
+    cls = _named_classes().get(name.lower())
+    if cls is not None:
+        return cls
+    if "." not in name:
+        raise InputError(f"dataset: unknown name {name!r}; expected one of {names} or 'module.ClassName'")
+    module_name, _, class_name = name.replace(":", ".").rpartition(".")
+    try:
+        found = getattr(importlib.import_module(module_name), class_name, None)
+    except ImportError as err:
+        raise InputError(f"dataset {name!r}: cannot import {module_name} ({err})") from err
+    if not (isinstance(found, type) and issubclass(found, StereoDataset)):
+        raise InputError(f"dataset {name!r}: expected one of {names} or the import path of a StereoDataset "
+                         f"subclass, got {found!r}")
+    return found
+
+
+def make_dataset(name: str | type[StereoDataset], root: str | Path | None = None, **options: Any) -> StereoDataset:
+    """Instantiate a dataset by name, import path or class; ``None`` options are dropped (the class defaults apply).
+
+    Raises:
+        InputError: an unknown name, or no ``root`` for a dataset that reads files.
+    """
+    cls = dataset_class(name) if isinstance(name, str) else name
+    if cls.requires_root and root is None:
+        raise InputError(f"dataset {cls.name or cls.__name__!r}: root is required (the dataset folder or manifest "
+                         "file)")
+    return cls(root, **{key: value for key, value in options.items() if value is not None})

@@ -49,6 +49,9 @@ class ETH3DDataset(StereoDataset):
         or root/two_view_training/<scene>/{im0,im1,calib} + root/two_view_training_gt/<scene>/{disp0GT,mask0nocc}
     """
 
+    name = "eth3d"
+
+
     def __init__(
         self,
         root: str | Path,

@@ -160,6 +160,12 @@ class Kitti2012Dataset(_KittiDataset):
             colored_0/ colored_1/ (image_0/ image_1/)
     """
 
+    name = "kitti2012"
+    bottom_crop = 350
+    augmentation_preset = "kitti"
+    pipeline_preset = "kitti2012_fast"
+
+
     _color_dirs = ("colored_0", "colored_1")
     _gray_dirs = ("image_0", "image_1")
     _noc_dir = "disp_noc"
@@ -238,6 +244,12 @@ class Kitti2015Dataset(_KittiDataset):
           testing/
             image_2/ image_3/
     """
+
+    name = "kitti2015"
+    bottom_crop = 350
+    augmentation_preset = "kitti"
+    pipeline_preset = "kitti2015_fast"
+
 
     _color_dirs = ("image_2", "image_3")
     _noc_dir = "disp_noc_0"

@@ -52,7 +52,7 @@ class ManifestDataset(StereoDataset):
         include: regex; keep only scenes whose ``id`` or ``family`` matches (``re.search``).
         exclude: regex; drop scenes whose ``id`` or ``family`` matches.
 
-    The files are not opened at construction: :func:`~stereo_lightning.data.checks.validate_dataset` checks them
+    The files are not opened at construction: :func:`~stereo_lightning.data.validation.validate_dataset` checks them
     (existence, headers, sizes) for every scene at once, and each sample reads its own.
 
     Layout::
@@ -60,6 +60,9 @@ class ManifestDataset(StereoDataset):
         scenes.json                  {"scenes": [{"id", "left", "right", "disp", ...}, ...]}
         <paths relative to the folder of scenes.json>
     """
+
+    name = "manifest"
+
 
     def __init__(
         self,

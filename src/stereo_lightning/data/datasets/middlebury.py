@@ -146,6 +146,9 @@ class MiddEval3Dataset(StereoDataset):
             Australia/ im0.png im1.png calib.txt
     """
 
+    name = "middeval3"
+
+
     def __init__(
         self,
         root: str | Path,
@@ -239,6 +242,9 @@ class Middlebury2014Dataset(StereoDataset):
             mask0nocc.png                  optional non-occlusion mask (255)
             ambient/L1/im0e0.png im1e0.png ambient lighting L<k>, exposure e<j>
     """
+
+    name = "middlebury2014"
+
 
     def __init__(
         self,
@@ -443,6 +449,9 @@ class MiddleburyLegacyDataset(StereoDataset):
           <scene>/                  2003 quarter: imL.png imR.png groundtruth.png [nonocc.png] (GT/4)
           <Scene>/                  2005/2006 half: view1.png view5.png disp1.png disp5.png (GT/2)
     """
+
+    name = "middlebury_legacy"
+
 
     def __init__(
         self,

@@ -26,7 +26,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -339,6 +339,8 @@ class SyntheticStereoDataset(StereoDataset):
     """
 
     requires_root = False
+    name = "synthetic"
+    augmentation_preset = "kitti"
 
     def __init__(
         self,
@@ -400,5 +402,5 @@ class SyntheticStereoDataset(StereoDataset):
         dense = np.ones(pair["disp"].shape, dtype=bool)
         sample.update(gt_fields(pair["disp"], dense, pair["nonocc"], pair["disp_right"]))
         sample["max_disp"] = self.max_disp
-        return sample  # type: ignore[return-value]
+        return cast(StereoSample, sample)
 

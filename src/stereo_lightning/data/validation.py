@@ -1,7 +1,7 @@
-"""Argument and sample checks of the data package, written once and called at the public entry points.
+"""Sample and scene-file validation of the data package (the argument checks are :mod:`stereo_lightning.checks`).
 
-Every function raises with a message that starts with ``name`` (the argument or the sample it checks), says what
-was expected and shows what was given. :func:`validate_dataset` checks the files of every scene before the first is
+Every function raises with a message that starts with ``where`` (the sample or the data source it checks), says
+what was expected and shows what was given. :func:`validate_dataset` checks the files of every scene before the first is
 read, and lists every bad scene in one error.
 """
 
@@ -17,56 +17,14 @@ from torch import Tensor
 from stereo_lightning.errors import InputError, MissingFileError
 
 __all__ = [
-    "check_channels",
-    "check_crop_size",
-    "check_fraction",
     "check_image_pair",
     "check_mask",
-    "check_min",
-    "check_optional_min",
     "check_sample_shapes",
     "is_image_role",
     "scene_problems",
     "validate_dataset",
     "validate_scenes",
 ]
-
-
-def check_channels(channels: Any, name: str = "channels") -> int:
-    """``channels`` is 1 or 3; returns it as an int."""
-    if isinstance(channels, bool) or channels not in (1, 3):
-        raise InputError(f"{name}: expected 1 or 3, got {channels!r}")
-    return int(channels)
-
-
-def check_min(value: Any, minimum: int, name: str) -> int:
-    """``value`` is an integer ``>= minimum``; returns it as an int."""
-    if isinstance(value, bool) or int(value) != value or value < minimum:
-        raise InputError(f"{name}: expected >= {minimum}, got {value}")
-    return int(value)
-
-
-def check_optional_min(value: Any, minimum: int, name: str) -> int | None:
-    """``value`` is ``None`` or an integer ``>= minimum``."""
-    if value is None:
-        return None
-    if isinstance(value, bool) or int(value) != value or value < minimum:
-        raise InputError(f"{name}: expected >= {minimum} or None, got {value}")
-    return int(value)
-
-
-def check_fraction(value: Any, name: str = "val_fraction") -> float:
-    """``value`` lies in ``[0, 1)``; returns it as a float."""
-    if not 0.0 <= float(value) < 1.0:
-        raise InputError(f"{name}: expected a value in [0, 1), got {value}")
-    return float(value)
-
-
-def check_crop_size(size: Any, name: str) -> tuple[int, int]:
-    """``size`` is ``(H, W)`` with positive sides; returns it as a tuple of ints."""
-    if size is None or len(size) != 2 or min(size) < 1:
-        raise InputError(f"{name}: expected (H, W) with positive sides, got {size}")
-    return int(size[0]), int(size[1])
 
 
 def check_image_pair(left: Tensor, right: Tensor, where: str, channels: int | None = None, detail: str = "") -> None:

@@ -1,0 +1,282 @@
+"""File plumbing of the data package's HDF5 files: atomic writes, stale temporaries, fingerprints, file status.
+
+Used by the patch files (:mod:`stereo_lightning.data.patches`) and the cost-patch files
+(:mod:`stereo_lightning.data.cost_patches`): a file is written under :func:`temporary_path`, synced
+(:func:`fsync_file`) and renamed over its final name, its ``complete`` attribute set last; :func:`hdf5_file_status`
+tells a current file from a missing, unreadable, interrupted or stale one; :func:`existing_file_error` describes a
+file of other data that a build will not replace on its own. :func:`hash_value` and :func:`dataset_fingerprint`
+give the SHA-256 fingerprints the files are named and checked by.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import socket
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import ConcatDataset, Dataset, Subset
+
+from stereo_lightning.data.datasets.base import dataset_length
+
+__all__ = [
+    "ExistingFileError",
+    "dataset_fingerprint",
+    "existing_file_error",
+    "fsync_dir",
+    "fsync_file",
+    "hash_value",
+    "hdf5_file_status",
+    "needs_overwrite",
+    "remove_stale_temporaries",
+    "replace_atomically",
+    "temporary_path",
+]
+
+
+def hash_value(h: Any, value: Any) -> None:
+    """Feed ``value`` into the hash ``h``: tensors and arrays by content, lists and dicts by item, others by repr."""
+    if isinstance(value, Tensor):
+        t = value.detach().cpu().contiguous()
+        h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+        h.update(t.numpy().tobytes() if t.dtype != torch.bfloat16 else t.float().numpy().tobytes())
+    elif isinstance(value, np.ndarray):
+        h.update(f"A{value.dtype}{value.shape}".encode())
+        h.update(np.ascontiguousarray(value).tobytes())
+    elif isinstance(value, dict):
+        for key in sorted(value, key=str):
+            h.update(f"K{key}".encode())
+            hash_value(h, value[key])
+    elif isinstance(value, (list, tuple)):
+        h.update(f"L{len(value)}".encode())
+        for item in value:
+            hash_value(h, item)
+    else:
+        h.update(f"V{type(value).__name__}:{value!r}".encode())
+
+
+def dataset_fingerprint(dataset: Dataset[Any]) -> str:
+    """A string that changes whenever the dataset's content may have changed.
+
+    Uses ``dataset.fingerprint()`` (or a ``fingerprint`` string attribute) when there is one, combines the parts
+    of :class:`~torch.utils.data.Subset` / :class:`~torch.utils.data.ConcatDataset`, and otherwise hashes every
+    sample (slow for large datasets, exact for small in-memory ones).
+
+    Args:
+        dataset: a map-style dataset of :class:`~stereo_lightning.types.StereoSample` dicts.
+
+    Returns:
+        A hex digest or the dataset's own fingerprint string.
+    """
+    fp = getattr(dataset, "fingerprint", None)
+    if callable(fp):
+        return f"{type(dataset).__name__}:{fp()}"
+    if isinstance(fp, str):
+        return f"{type(dataset).__name__}:{fp}"
+    h = hashlib.sha256()
+    if isinstance(dataset, Subset):
+        h.update(dataset_fingerprint(dataset.dataset).encode())
+        h.update(np.asarray(list(dataset.indices), dtype=np.int64).tobytes())
+        return f"Subset:{h.hexdigest()}"
+    if isinstance(dataset, ConcatDataset):
+        for part in dataset.datasets:
+            h.update(dataset_fingerprint(part).encode())
+        return f"ConcatDataset:{h.hexdigest()}"
+    n = dataset_length(dataset)
+    h.update(f"{type(dataset).__module__}.{type(dataset).__qualname__}:{n}".encode())
+    for i in range(n):
+        hash_value(h, dataset[i])
+    return f"content:{h.hexdigest()}"
+
+
+def hdf5_file_status(path: str | os.PathLike[str], fingerprint: str | None, format_version: int,
+                     check: Callable[[h5py.File], str | None] | None = None) -> str:
+    """State of a fingerprinted HDF5 file written atomically with a ``complete`` attribute set last.
+
+    Args:
+        path: the file.
+        fingerprint: expected fingerprint (``None``: accept any).
+        format_version: the current format version (another one is ``"stale"``).
+        check: more checks on the open file, returning a state to report or ``None`` when they pass.
+
+    Returns:
+        ``"missing"``, ``"unreadable"``, ``"incomplete"`` (no ``complete`` attribute: an interrupted or foreign
+        build), ``"stale"`` (other fingerprint or format version), the state ``check`` returns, or ``"current"``.
+    """
+    p = Path(path)
+    if not p.is_file():
+        return "missing"
+    try:
+        with h5py.File(p, "r") as f:
+            if not bool(f.attrs.get("complete", False)):
+                return "incomplete"
+            if int(f.attrs.get("format_version", -1)) != format_version:
+                return "stale"
+            if fingerprint is not None and str(f.attrs.get("fingerprint", "")) != fingerprint:
+                return "stale"
+            state = check(f) if check is not None else None
+            if state is not None:
+                return state
+    except (OSError, KeyError, ValueError):
+        return "unreadable"
+    return "current"
+
+
+class ExistingFileError(FileExistsError):
+    """A build's target holds a complete file built from other inputs, or a file that this builder did not write."""
+
+
+def needs_overwrite(path: str | os.PathLike[str], status: str) -> bool:
+    """Whether replacing the file at ``path`` in this :func:`hdf5_file_status` state needs an explicit overwrite.
+
+    ``"missing"`` and ``"current"`` files are never replaced by accident; an ``"incomplete"`` file that carries a
+    fingerprint is an interrupted build of this project and may be rebuilt. A ``"stale"`` file (complete, other
+    inputs or format), an ``"unreadable"`` one (not HDF5) and an incomplete HDF5 file without a fingerprint (not
+    written by these builders) hold something else: only an explicit overwrite replaces them.
+    """
+    if status in ("stale", "unreadable"):
+        return True
+    if status != "incomplete":
+        return False
+    try:
+        with h5py.File(path, "r") as f:
+            return "fingerprint" not in f.attrs
+    except (OSError, KeyError, ValueError):
+        return True
+
+
+def _short(value: Any, limit: int = 40) -> str:
+    if isinstance(value, (list, tuple)):
+        items = [_short(item, limit) for item in value[:4]]
+        return "[" + ", ".join(items + (["..."] if len(value) > 4 else [])) + "]"
+    text = "none" if value is None else value if isinstance(value, str) else json.dumps(value, default=str,
+                                                                                         sort_keys=True)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _summary(values: Mapping[str, Any]) -> str:
+    parts = []
+    for key, value in values.items():
+        if key == "images":
+            parts.append(f"{value} images")
+        elif key == "ids":
+            parts.append(f"ids {_short(value, 24)}")
+        else:
+            parts.append(f"{key} {_short(value)}")
+    return ", ".join(parts)
+
+
+def existing_file_error(
+    path: Path, kind: str, status: str, stored: Mapping[str, Any] | None, asked: Mapping[str, Any], hint: str
+) -> ExistingFileError:
+    """The error of a build that would replace ``path`` (see :func:`needs_overwrite`) without being told to.
+
+    Args:
+        path: the target file.
+        kind: what the file should be (``"patch file"``).
+        status: its :func:`hdf5_file_status`.
+        stored: what the file holds (its metadata; ``None`` when it cannot be read).
+        asked: the same keys for the requested build.
+        hint: how to proceed (the options that allow the rebuild, another path).
+    """
+    if status == "unreadable":
+        holds = "is not an HDF5 file"
+    elif stored is None:
+        holds = f"is an HDF5 file but not a {kind}"
+    else:
+        holds = f"holds other data: {_summary(stored)}"
+    message = f"{kind} {path} {holds}. Asked for: {_summary(asked)}"
+    differ = [key for key in asked if stored is not None and key in stored and stored[key] != asked[key]]
+    if differ:
+        message += f" (differs in {', '.join(differ)})"
+    return ExistingFileError(f"{message}. The file is kept; {hint}.")
+
+
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "", socket.gethostname())[:32]
+
+
+def temporary_path(path: Path) -> Path:
+    """``<stem>.tmp-<pid>-<host>.h5`` next to ``path``: where an atomic build writes before its rename.
+
+    pid plus host: two processes, or two nodes on a shared file system, never write the same temporary file.
+    """
+    host = _host()
+    return path.with_name(f"{path.stem}.tmp-{os.getpid()}{'-' + host if host else ''}.h5")
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def remove_stale_temporaries(folder: Path, stem: str | None = None) -> list[Path]:
+    """Delete the temporaries of killed builds in ``folder`` (:func:`temporary_path` names, this host's only).
+
+    A build killed with SIGKILL (or by the machine going down) cannot remove its temporary file, which can be
+    hundreds of MB. A temporary whose process no longer runs on this host is removed; those of live processes and of
+    other hosts (whose processes cannot be checked from here) are kept.
+
+    Args:
+        folder: where the builds write.
+        stem: only the temporaries of ``<stem>.h5`` (``None``: every build's in the folder).
+
+    Returns:
+        The removed files.
+    """
+    if not folder.is_dir():
+        return []
+    pattern = re.compile(r"(?P<stem>.+)\.tmp-(?P<pid>\d+)(?:-(?P<host>[A-Za-z0-9]*))?\.h5")
+    host, removed = _host(), []
+    for path in folder.glob("*.tmp-*.h5"):
+        match = pattern.fullmatch(path.name)
+        if match is None or (stem is not None and match["stem"] != stem) or (match["host"] or "") != host:
+            continue
+        pid = int(match["pid"])
+        if pid != os.getpid() and not _process_alive(pid):
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
+
+
+def fsync_file(path: Path) -> None:
+    """Flush a written file to disk (before the rename that publishes it)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_dir(path: Path) -> None:
+    """Flush a directory entry (after a rename), where the platform allows it."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory descriptors
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(fd)
+
+
+def replace_atomically(tmp: Path, out: Path) -> None:
+    """Sync ``tmp``, rename it over ``out`` and sync the folder: ``out`` is then the complete new file."""
+    fsync_file(tmp)
+    os.replace(tmp, out)
+    fsync_dir(out.parent)
