@@ -11,7 +11,7 @@ The matching network is MC-CNN fast with the CNES Middlebury weights when the ``
 the same shape (printed). On a shared machine the wall time varies with the load; the process CPU time is printed
 beside it.
 Each build goes through
-:func:`~stereo_lightning.tasks.cost_volume_export.build_cost_patch_file` (Lightning's predict loop, one device)
+:func:`~stereo_lightning.tasks.cost_patches.build_cost_patch_file` (Lightning's predict loop, one device)
 into a temporary directory, after a small warm-up build (the first build of a process also loads the native
 CBCA/SGM kernels and sets Lightning up: seconds that are paid once, not per image). Peak memory is the
 resident-memory high-water mark of the build (``VmHWM`` after a reset through ``/proc/self/clear_refs``) above
@@ -19,7 +19,7 @@ the resident memory before it, minus one float32 volume (``H * W * D * 4`` bytes
 
 The layout table rewrites the KITTI volume (float16 ``1 - tanh(C)``) with other chunk shapes and compressions and
 reads ``--reads`` random 9x9xD windows (clipped at the borders) from each, one process, chunk cache 1 MiB (the h5py
-default). The last rows read windows through :class:`~stereo_lightning.data.cost_patch_datamodule.CostPatchDataset`
+default). The last rows read windows through :class:`~stereo_lightning.data.cost_patches.CostPatchDataset`
 from the joined (virtual-dataset) file, in the epoch's shuffled order.
 
 Usage::
@@ -45,13 +45,13 @@ import numpy as np
 import torch
 from bench_postprocess import _rss_peak_reset, _status_kb  # same folder: run as benchmarks/bench_cost_patches.py
 
-from stereo_lightning.data.cost_patch_datamodule import CostPatchDataset
+from stereo_lightning.data.cost_patches import CostPatchDataset
 from stereo_lightning.data.cost_patches import read_cost_patch_info, shard_dir, shard_path
 from stereo_lightning.data.datasets.synthetic import SyntheticStereoDataset
 from stereo_lightning.data.patches import EpochShuffleSampler
 from stereo_lightning.models.matching.mccnn import MCCNNFast
 from stereo_lightning.postprocess.pipeline import StereoPipeline
-from stereo_lightning.tasks.cost_volume_export import build_cost_patch_file
+from stereo_lightning.tasks.cost_patches import build_cost_patch_file
 
 SIZES = {
     "quick": (64, 160, 32, "kitti2015_fast"),

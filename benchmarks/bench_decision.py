@@ -58,7 +58,7 @@ ARCHS: dict[str, Callable[[], MatchingNetwork]] = {
 def load_pair(pair: str, quick: bool) -> tuple[torch.Tensor, torch.Tensor, int, str]:
     """``(left, right, max_disp, name)``: the real pair in ``[0, 1]`` when available, else random images."""
     if not quick and REALDATA.is_file():
-        from stereo_lightning.data.registry import make_dataset
+        from stereo_lightning.data.datasets import make_dataset
 
         sample = make_dataset("manifest", str(REALDATA), ids=[pair])[0]
         return sample["left"][None], sample["right"][None], int(sample["max_disp"]), pair

@@ -113,7 +113,7 @@ class MemoryProbe:
 def load_pair(case: dict[str, Any], quick: bool) -> dict[str, Any]:
     """The real pair of the case when available, else a synthetic pair of its size."""
     if not quick and REALDATA.is_file():
-        from stereo_lightning.data.registry import make_dataset
+        from stereo_lightning.data.datasets import make_dataset
 
         dataset = make_dataset("manifest", str(REALDATA), ids=[case["pair"]])
         sample = dataset[0]

@@ -24,7 +24,7 @@ from stereo_lightning.cli_errors import (
 from stereo_lightning.data import StereoPairDataModule
 from stereo_lightning.data.validation import validate_dataset
 from stereo_lightning.data.datasets.manifest import ManifestDataset
-from stereo_lightning.data.pairs import options_replaced_by
+from stereo_lightning.data.datamodules.pairs import options_replaced_by
 from stereo_lightning.errors import InputError, MissingFileError, UsageError
 from stereo_lightning.io import read_pfm, write_image
 from stereo_lightning.tools.sgbm import sgbm

@@ -164,7 +164,7 @@ def test_table3_configs(name: str) -> None:
 
 def fixtures_ids(name: str, root: Path) -> list[str]:
     """Scene ids of a fixture tree, read through the registry (so ids follow the dataset's own naming)."""
-    from stereo_lightning.data.registry import make_dataset
+    from stereo_lightning.data.datasets import make_dataset
 
     return list(make_dataset(name, str(root)).ids)
 

@@ -118,9 +118,9 @@ def save_matching_checkpoint(path: Path, network: MCCNNFast) -> Path:
 @pytest.mark.parametrize("config", PIPELINE_CONFIGS, ids=[c.stem for c in PIPELINE_CONFIGS])
 def test_kitti_pipeline_configs_predict(config: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
-    data_class = yaml.safe_load(config.read_text())["data"]["class_path"]
-    name = {"stereo_lightning.data.Kitti2012PairDataModule": "kitti2012",
-            "stereo_lightning.data.Kitti2015PairDataModule": "kitti2015"}[data_class]
+    data = yaml.safe_load(config.read_text())["data"]
+    assert data["class_path"] == "stereo_lightning.data.StereoPairDataModule"
+    name = data["init_args"]["dataset"]
     make_tree = fixtures.make_kitti2012_tree if name == "kitti2012" else fixtures.make_kitti2015_tree
     root = make_tree(tmp_path / name)
     torch.manual_seed(0)

@@ -44,8 +44,9 @@ model:
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]
 data:
-  class_path: stereo_lightning.data.Kitti2012PairDataModule
+  class_path: stereo_lightning.data.StereoPairDataModule
   init_args:
+    dataset: kitti2012
     root: data/KITTI2012
     split: val
     channels: 3

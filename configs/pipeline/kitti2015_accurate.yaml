@@ -45,8 +45,9 @@ model:
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]
 data:
-  class_path: stereo_lightning.data.Kitti2015PairDataModule
+  class_path: stereo_lightning.data.StereoPairDataModule
   init_args:
+    dataset: kitti2015
     root: data/KITTI2015
     split: val
     channels: 3

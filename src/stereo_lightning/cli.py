@@ -153,12 +153,17 @@ class StereoLightningCLI(LightningCLI):
             raise inner from None
 
     def after_instantiate_classes(self) -> None:
-        """Make the patch size of the data follow the network's receptive field; attach ``--output_dir``.
+        """Give a cost-patch datamodule its builder, make the data's patch size follow the network, attach output.
 
-        The patch side is a property of the network (9 for a 4-layer MC-CNN, 11 for 5 scaling layers), so the
+        A cost-patch datamodule configured with ``--data.matching`` / ``--data.pipeline`` builds its files with
+        a :class:`~stereo_lightning.tasks.cost_patches.CostVolumeBuilder` (the data layer runs no network). The
+        patch side is a property of the network (9 for a 4-layer MC-CNN, 11 for 5 scaling layers), so the
         datamodule takes it from the model instead of asking the user to keep two numbers in sync.
         """
+        from stereo_lightning.tasks.cost_patches import attach_builder
+
         super().after_instantiate_classes()
+        attach_builder(self.datamodule)
         network = getattr(self.model, "network", None)
         patch_size = getattr(network, "patch_size", None)
         if patch_size is not None and hasattr(self.datamodule, "patch_size"):
@@ -223,11 +228,11 @@ def command_line_options(argv: Sequence[str], group: str) -> set[str]:
 def replace_config_source(config: jsonargparse.Namespace, argv: Sequence[str]) -> None:
     """Set the config's data source options to ``None`` when the command line names another source.
 
-    The rule is :func:`~stereo_lightning.data.pairs.options_replaced_by` (``--data.left`` / ``--data.right``,
-    ``--data.folder``, ``--data.manifest`` or ``--data.dataset`` replace the config's source); data modules without
-    these options are left alone.
+    The rule is :func:`~stereo_lightning.data.datamodules.pairs.options_replaced_by` (``--data.left`` /
+    ``--data.right``, ``--data.folder``, ``--data.manifest`` or ``--data.dataset`` replace the config's source);
+    data modules without these options are left alone.
     """
-    from stereo_lightning.data.pairs import options_replaced_by
+    from stereo_lightning.data.datamodules.pairs import options_replaced_by
 
     init_args = config.get("data.init_args") if config.get("data") is not None else None
     if init_args is None:

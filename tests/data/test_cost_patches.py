@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import pickle
 import subprocess
@@ -19,30 +20,34 @@ from lightning.pytorch import LightningModule, Trainer
 from torch.utils.data import DataLoader, Dataset
 
 from stereo_lightning.data import cost_patches
-from stereo_lightning.data.cost_patch_datamodule import (
-    CostPatchDataModule,
-    CostPatchDataset,
-    cut_window,
-    default_cost_patch_path,
-)
 from stereo_lightning.data.cost_patches import (
     CHUNKS,
     PAD_VALUE,
-    aggregated_left_cost,
+    CostPatchDataset,
     cost_patch_file_status,
     cost_patch_fingerprint,
-    image_samples,
+    cut_window,
+    default_cost_patch_path,
     pipeline_description,
     read_cost_patch_info,
     shard_dir,
     shard_path,
 )
+from stereo_lightning.data.datamodules import CostPatchDataModule
 from stereo_lightning.data.datasets.synthetic import SyntheticStereoDataset
-from stereo_lightning.data.patch_builder import ExistingFileError
-from stereo_lightning.data.patches import EpochShuffleSampler
+from stereo_lightning.data.samplers import EpochShuffleSampler
+from stereo_lightning.data.storage import ExistingFileError
+from stereo_lightning.models.gdn import OUT_OF_RANGE_COST
 from stereo_lightning.models.matching.mccnn import MCCNNFast
 from stereo_lightning.postprocess.pipeline import StereoPipeline
-from stereo_lightning.tasks.cost_volume_export import build_cost_patch_file, load_matching_network
+from stereo_lightning.tasks import cost_patches as cost_patch_builder
+from stereo_lightning.tasks.cost_patches import (
+    CostVolumeBuilder,
+    aggregated_left_cost,
+    build_cost_patch_file,
+    image_samples,
+    load_matching_network,
+)
 
 SYNTH = {"num_pairs": 3, "height": 32, "width": 48, "max_disp": 16, "channels": 1}
 REPO = Path(__file__).resolve().parents[2]
@@ -97,6 +102,10 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 # ------------------------------------------------------------------------------------------------------ format
+
+
+def test_pad_value_is_the_stored_form_of_the_gdn_out_of_range_cost() -> None:
+    assert PAD_VALUE == 1.0 - math.tanh(OUT_OF_RANGE_COST)
 
 
 def test_round_trip_matches_direct_computation(built: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -267,7 +276,7 @@ def test_failure_while_writing_a_shard_or_the_final_file_leaves_nothing_complete
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     path = tmp_path / "c.h5"
-    real_commit = cost_patches._commit
+    real_commit = cost_patches.replace_atomically
     calls: list[Path] = []
 
     def commit(tmp: Path, out: Path) -> None:
@@ -276,7 +285,8 @@ def test_failure_while_writing_a_shard_or_the_final_file_leaves_nothing_complete
             raise _Injected
         real_commit(tmp, out)
 
-    monkeypatch.setattr(cost_patches, "_commit", commit)
+    monkeypatch.setattr(cost_patches, "replace_atomically", commit)  # the final file
+    monkeypatch.setattr(cost_patch_builder, "replace_atomically", commit)  # the shards
     with pytest.raises(_Injected):
         _build(path)
     parts = next(tmp_path.glob("c.parts-*"))
@@ -285,7 +295,8 @@ def test_failure_while_writing_a_shard_or_the_final_file_leaves_nothing_complete
         _build(path)
     assert calls[-1] == path and cost_patch_file_status(path) == "missing"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.parts-" + parts.name.split("-")[-1]]
-    monkeypatch.setattr(cost_patches, "_commit", real_commit)
+    monkeypatch.setattr(cost_patches, "replace_atomically", real_commit)
+    monkeypatch.setattr(cost_patch_builder, "replace_atomically", real_commit)
     _build(path)
     assert cost_patch_file_status(path) == "current"
 
@@ -296,7 +307,7 @@ def _run_script(tmp_path: Path, body: str, timeout: float = 240) -> subprocess.C
         import sys, torch
         sys.path.insert(0, {str(REPO / "src")!r}); sys.path.insert(0, {str(REPO)!r})
         from tests.data.test_cost_patches import _Recording, _data, _net, _pipe
-        from stereo_lightning.tasks.cost_volume_export import build_cost_patch_file
+        from stereo_lightning.tasks.cost_patches import build_cost_patch_file
         torch.set_num_threads(1)
     """) + textwrap.dedent(body))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO / "src")}
@@ -317,7 +328,7 @@ def test_killed_build_resumes_from_the_last_complete_image(tmp_path: Path) -> No
     parts = next(tmp_path.glob("c.parts-*"))
     assert sorted(p.name for p in parts.iterdir()) == ["000000.h5", "000001.h5"]
     # a shard being written when its process was killed: its temporary stays until the next build removes it
-    from stereo_lightning.data.patch_builder import temporary_path
+    from stereo_lightning.data.storage import temporary_path
 
     stale = temporary_path(parts / "000002.h5")
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True,
@@ -365,10 +376,10 @@ def test_two_process_ddp_writes_per_rank_shards_and_rank0_joins_them(tmp_path: P
 
 
 def _datamodule(tmp_path: Path, **kwargs: Any) -> CostPatchDataModule:
-    defaults: dict[str, Any] = {"matching": _net(), "train_dataset": _data(), "pipeline": _pipe(),
+    builder = CostVolumeBuilder(kwargs.pop("matching", None) or _net(), _pipe(), accelerator="cpu")
+    defaults: dict[str, Any] = {"builder": builder, "train_dataset": _data(),
                                 "val_dataset": _data(num_pairs=1, seed=9), "num_disp": 16, "batch_size": 64,
-                                "cache_dir": str(tmp_path / "cache"), "return_position": True, "progress": False,
-                                "build_accelerator": "cpu"}
+                                "cache_dir": str(tmp_path / "cache"), "return_position": True, "progress": False}
     defaults.update(kwargs)
     return CostPatchDataModule(**defaults)
 

@@ -1,4 +1,4 @@
-"""Tests for the dataset registry, the patch data modules and the build-patches tool."""
+"""Tests for the dataset names, the patch data modules and the build-patches tool."""
 
 from __future__ import annotations
 
@@ -15,10 +15,30 @@ import pytest
 import torch
 from lightning.pytorch import LightningModule, Trainer
 
-from stereo_lightning.data.datamodules import Kitti2015PatchDataModule, SyntheticPatchDataModule, default_patch_path
-from stereo_lightning.data.patch_builder import ExistingFileError, patch_file_status, read_patch_file_info
-from stereo_lightning.data.patches import EpochShuffleSampler, PatchAugmentation, PatchPairDataset
-from stereo_lightning.data.registry import dataset_names, get_dataset_class, make_dataset, patch_module_class
+from stereo_lightning.data.datamodules import (
+    Kitti2015PatchDataModule,
+    PatchDataModule,
+    SyntheticPatchDataModule,
+    default_patch_path,
+)
+from stereo_lightning.data.datasets import (
+    Kitti2012Dataset,
+    Kitti2015Dataset,
+    MiddEval3Dataset,
+    Middlebury2014Dataset,
+    SyntheticStereoDataset,
+    dataset_class,
+    dataset_names,
+    make_dataset,
+)
+from stereo_lightning.data.patches import (
+    EpochShuffleSampler,
+    PatchAugmentation,
+    PatchPairDataset,
+    patch_file_status,
+    read_patch_file_info,
+)
+from stereo_lightning.data.storage import ExistingFileError
 from stereo_lightning.tools.build_patches import build_patches
 from tests.data import fixtures
 
@@ -31,26 +51,26 @@ def small_module(tmp_path: Path, **kwargs: Any) -> SyntheticPatchDataModule:
     return SyntheticPatchDataModule(**{**SMALL, **options})
 
 
-# ------------------------------------------------------------------------------------------------- registry
+# ------------------------------------------------------------------------------------------------- names
 
 
-def test_registry_names_and_defaults() -> None:
-    assert dataset_names() == ["kitti2012", "kitti2015", "middeval3", "middlebury2014", "middlebury_legacy",
-                               "eth3d", "manifest", "synthetic"]
-    assert patch_module_class("kitti2015").bottom_crop == 350 and patch_module_class("KITTI2012").bottom_crop == 350
-    assert patch_module_class("middeval3").bottom_crop is None
-    assert patch_module_class("kitti2012").augmentation_preset == "kitti"
-    assert patch_module_class("middlebury2014").augmentation_preset == "middlebury"
-    assert patch_module_class("stereo_lightning.data.SyntheticPatchDataModule") is SyntheticPatchDataModule
-    with pytest.raises(ValueError, match="PatchDataModule subclass"):
-        patch_module_class("stereo_lightning.data.patches:PatchPairDataset")
-    assert get_dataset_class("synthetic").__name__ == "SyntheticStereoDataset"
-    assert get_dataset_class("stereo_lightning.data.patches.PatchPairDataset") is PatchPairDataset
-    assert get_dataset_class("stereo_lightning.data.patches:PatchPairDataset") is PatchPairDataset
+def test_dataset_names_and_defaults() -> None:
+    assert sorted(dataset_names()) == ["eth3d", "kitti2012", "kitti2015", "manifest", "middeval3", "middlebury2014",
+                                       "middlebury_legacy", "synthetic"]
+    assert dataset_class("kitti2015") is Kitti2015Dataset and dataset_class("KITTI2012") is Kitti2012Dataset
+    assert Kitti2015Dataset.bottom_crop == 350 and Kitti2012Dataset.bottom_crop == 350
+    assert MiddEval3Dataset.bottom_crop is None
+    assert Kitti2012Dataset.augmentation_preset == "kitti"
+    assert Middlebury2014Dataset.augmentation_preset == "middlebury"
+    assert dataset_class("synthetic") is SyntheticStereoDataset
+    assert dataset_class("stereo_lightning.data.datasets.SyntheticStereoDataset") is SyntheticStereoDataset
+    assert dataset_class("stereo_lightning.data.datasets:SyntheticStereoDataset") is SyntheticStereoDataset
+    with pytest.raises(ValueError, match="StereoDataset subclass"):
+        dataset_class("stereo_lightning.data.patches:PatchPairDataset")
     with pytest.raises(ValueError, match="unknown name 'kitti'"):
-        get_dataset_class("kitti")
-    with pytest.raises(ImportError, match="NoSuchClass"):
-        get_dataset_class("stereo_lightning.data.patches.NoSuchClass")
+        dataset_class("kitti")
+    with pytest.raises(ValueError, match="NoSuchClass"):
+        dataset_class("stereo_lightning.data.patches.NoSuchClass")
     with pytest.raises(ValueError, match="root is required"):
         make_dataset("kitti2015")
     ds = make_dataset("synthetic", None, split="val", channels=1, ids=None, **SMALL)
@@ -127,7 +147,7 @@ def test_bad_arguments() -> None:
     with pytest.raises(ValueError, match="channels"):
         SyntheticPatchDataModule(channels=2)
     with pytest.raises(ValueError, match="unknown name"):
-        patch_module_class("nope")
+        PatchDataModule("nope")
     with pytest.raises(ValueError, match="val_crop"):
         SyntheticPatchDataModule(val_crop=(0, 4))
     with pytest.raises(ValueError, match="batch_size"):
@@ -286,20 +306,20 @@ def test_build_patches_command_keeps_an_output_of_other_data_unless_forced(tmp_p
 # ------------------------------------------------------------------------------------------ benchmark modules
 
 
-def test_benchmark_modules_match_the_registry_and_the_named_module(tmp_path: Path) -> None:
+def test_benchmark_modules_match_the_generic_module_on_their_dataset(tmp_path: Path) -> None:
     from stereo_lightning.data import datamodules as dms
-    from stereo_lightning.data.registry import DATASETS
 
-    for entry in DATASETS.values():
-        cls = getattr(dms, entry.patch_module)
-        assert cls.dataset_name == entry.name and cls.dataset_class.__name__ == entry.class_name
-        if entry.pair_module is not None:
-            assert getattr(dms, entry.pair_module).dataset_class is cls.dataset_class
+    for cls, dataset in ((dms.Kitti2012PatchDataModule, Kitti2012Dataset), (dms.Kitti2015PatchDataModule,
+                                                                            Kitti2015Dataset),
+                         (dms.MiddEval3PatchDataModule, MiddEval3Dataset)):
+        module, generic = cls(root="x"), PatchDataModule(dataset.name, "x")
+        assert module.dataset_class is dataset and module.dataset_name == dataset.name
+        assert module.crop_bottom == generic.crop_bottom and module.augmentation == generic.augmentation
     kitti = dms.Kitti2015PatchDataModule(root="x")
     assert kitti.crop_bottom == 350 and kitti.augmentation == PatchAugmentation.kitti()
     assert dms.Kitti2015PatchDataModule(root="x", crop_bottom=0).crop_bottom is None
     assert dms.MiddEval3PatchDataModule(root="x").augmentation == PatchAugmentation.middlebury()
-    # the typed module builds the dataset the registry name gives for the same options
+    # the typed module builds the dataset the name gives for the same options
     typed = small_module(tmp_path)
     named = make_dataset("synthetic", None, split="val", val_fraction=0.34, channels=1, **SMALL)
     assert typed.split_datasets()[1].ids == named.ids
@@ -307,12 +327,13 @@ def test_benchmark_modules_match_the_registry_and_the_named_module(tmp_path: Pat
     assert json.dumps(dict(typed.hparams))  # plain values only (weights_only checkpoints)
 
 
-def test_benchmark_pair_modules(tmp_path: Path) -> None:
-    from stereo_lightning.data import Kitti2015PairDataModule, StereoPairDataModule
+def test_dataset_pairs_with_dataset_options(tmp_path: Path) -> None:
+    from stereo_lightning.data import StereoPairDataModule
     from tests.data import fixtures
 
     root = fixtures.make_kitti2015_tree(tmp_path / "k15")
-    typed = Kitti2015PairDataModule(str(root), split="all", ground_truth="noc")
+    typed = StereoPairDataModule(dataset=Kitti2015Dataset, root=str(root), split="all",
+                                 dataset_options={"ground_truth": "noc"})
     named = StereoPairDataModule(dataset="kitti2015", root=str(root), split="all")
     assert typed.pairs.ids == named.pairs.ids
     a, b = typed.pairs[0], named.pairs[0]

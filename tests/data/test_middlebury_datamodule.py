@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from stereo_lightning.data import MiddleburyPatchDataModule, PatchAugmentation
-from stereo_lightning.data.patch_builder import read_patch_file_info
+from stereo_lightning.data.patches import read_patch_file_info
 from tests.data import fixtures
 
 

@@ -12,18 +12,14 @@ import torch
 from torch.utils.data import Dataset, Subset
 
 from stereo_lightning.data.patch_builder import (
-    FORMAT_VERSION,
-    ExistingFileError,
     build_patch_file,
-    dataset_fingerprint,
-    patch_file_fingerprint,
-    patch_file_status,
-    read_patch_file_info,
     remove_nonvisible,
     remove_occluded,
     training_disparity,
     training_positions,
 )
+from stereo_lightning.data.patches import FORMAT_VERSION, patch_file_fingerprint, patch_file_status, read_patch_file_info
+from stereo_lightning.data.storage import ExistingFileError, dataset_fingerprint
 from stereo_lightning.data.transforms import normalize_image, to_gray
 
 
@@ -332,7 +328,7 @@ def test_stale_temporaries_of_dead_processes_are_removed(tmp_path: Path) -> None
     import subprocess
     import sys
 
-    from stereo_lightning.data.patch_builder import remove_stale_temporaries, temporary_path
+    from stereo_lightning.data.storage import remove_stale_temporaries, temporary_path
 
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True,
                           check=True)

@@ -164,7 +164,7 @@ def check_gdn_config_on_the_checkpoint(checkpoint: Path, tmp_path: Path) -> None
     """The documented ``fit --config configs/gdn.yaml --data.root <KITTI 2015> --data.matching <ckpt>`` form."""
     import json
 
-    from stereo_lightning.data.registry import make_dataset
+    from stereo_lightning.data.datasets import make_dataset
     from tests.data.fixtures import make_kitti2015_tree
 
     root = make_kitti2015_tree(tmp_path / "kitti2015")
@@ -180,7 +180,7 @@ def check_gdn_config_on_the_checkpoint(checkpoint: Path, tmp_path: Path) -> None
 
 def check_evaluate_tool(checkpoint: Path, tmp_path: Path) -> None:
     """``evaluate``'s rows are the task's test loop: the WTA errors of the checkpoint's network, pair by pair."""
-    from stereo_lightning.data.registry import make_dataset
+    from stereo_lightning.data.datasets import make_dataset
     from stereo_lightning.metrics.functional import bad_pixel_rate, end_point_error
     from stereo_lightning.models.loading import network_from_checkpoint
     from stereo_lightning.postprocess.disparity import winner_takes_all

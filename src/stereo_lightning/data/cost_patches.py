@@ -60,7 +60,13 @@ import torch
 from torch.utils.data import Dataset
 
 from stereo_lightning.data.datasets.base import dataset_length
-from stereo_lightning.data.storage import dataset_fingerprint, hash_value, hdf5_file_status
+from stereo_lightning.data.storage import (
+    dataset_fingerprint,
+    hash_value,
+    hdf5_file_status,
+    replace_atomically,
+    temporary_path,
+)
 from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.errors import InputError
 
@@ -79,6 +85,7 @@ __all__ = [
     "cost_patch_fingerprint",
     "cut_window",
     "default_cost_patch_path",
+    "join_shards",
     "network_fingerprint",
     "pipeline_description",
     "read_cost_patch_info",
@@ -185,6 +192,80 @@ def shard_status(path: Path, fingerprint: str, index: int) -> bool:
     except (OSError, KeyError, ValueError):
         return False
 
+
+
+def join_shards(
+    path: str | os.PathLike[str],
+    num_images: int,
+    fingerprint: str,
+    source: Mapping[str, Any],
+    preset: Mapping[str, Any],
+) -> Path:
+    """Write the final file: virtual datasets over the shards of every image, then ``complete`` (atomic).
+
+    Shards are referenced by a path relative to the final file's directory, which HDF5 resolves from there,
+    so the file and its ``.parts-*`` directory can be moved together.
+
+    Args:
+        path: the final ``.h5`` file.
+        num_images: ``K``; shards ``0 .. K-1`` must all exist.
+        fingerprint: the build's fingerprint (every shard must carry it).
+        source: the dict :func:`cost_patch_fingerprint` hashed (stored as JSON).
+        preset: :func:`pipeline_description` of the pipeline (stored as JSON).
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        FileNotFoundError: a shard is missing or belongs to another build.
+        ValueError: no image has a training sample.
+    """
+    out = Path(path)
+    parts = shard_dir(out, fingerprint)
+    infos = []
+    for k in range(num_images):
+        sp = shard_path(parts, k)
+        if not shard_status(sp, fingerprint, k):
+            raise FileNotFoundError(f"{out}: shard {sp} of image {k} is missing or from another build")
+        with h5py.File(sp, "r") as f:
+            infos.append((f["volume"].shape, int(f["samples"].shape[0]), str(f.attrs["id"]),
+                          int(f.attrs["num_dropped"])))
+    offsets = np.concatenate([[0], np.cumsum([n for _, n, _, _ in infos])]).astype(np.int64)
+    if offsets[-1] == 0:
+        raise ValueError(f"{out}: the {num_images} images give no training sample (no non-occluded ground-truth "
+                         "pixel survives the visibility filters and d <= D - 1)")
+    tmp = temporary_path(out)
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs.update({"format_version": FORMAT_VERSION, "fingerprint": fingerprint,
+                            "source": json.dumps(dict(source), sort_keys=True),
+                            "preset": json.dumps(dict(preset), sort_keys=True),
+                            "num_disp": max((s[2] for s, _, _, _ in infos), default=0), "layout": "HWD",
+                            "num_images": num_images, "num_samples": int(offsets[-1]),
+                            "num_dropped": sum(d for _, _, _, d in infos)})
+            volumes = f.create_group("volumes")
+            samples = h5py.VirtualLayout(shape=(int(offsets[-1]), 4), dtype="float32")
+            for k, (shape, n, _, _) in enumerate(infos):
+                rel = os.path.relpath(shard_path(parts, k), out.parent)
+                layout = h5py.VirtualLayout(shape=shape, dtype="float16")
+                layout[...] = h5py.VirtualSource(rel, "volume", shape=shape)
+                volumes.create_virtual_dataset(str(k), layout, fillvalue=PAD_VALUE)
+                if n:
+                    samples[offsets[k]:offsets[k + 1]] = h5py.VirtualSource(rel, "samples", shape=(n, 4))
+            f.create_virtual_dataset("samples", samples, fillvalue=-1.0)
+            meta = f.create_group("meta")
+            meta.create_dataset("ids", data=np.array([i for _, _, i, _ in infos], dtype=object),
+                                dtype=h5py.string_dtype())
+            meta.create_dataset("max_disp", data=np.asarray([s[2] for s, _, _, _ in infos], np.int32))
+            meta.create_dataset("sizes", data=np.asarray([s[:2] for s, _, _, _ in infos], np.int32).reshape(-1, 2))
+            meta.create_dataset("offsets", data=offsets)
+            f.flush()
+            f.attrs["complete"] = True  # last: a file without it is never taken as finished
+        replace_atomically(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return out
 
 
 # --------------------------------------------------------------------------------------------------------------

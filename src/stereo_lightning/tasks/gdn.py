@@ -1,12 +1,12 @@
 """Training the Global Disparity Network with the reflective confidence loss (Shaked & Wolf, CVPR 2017, §4).
 
 Training batches are 9×9×D cost patches ``{"cost": (B, D, 9, 9), "disp": (B,)}``
-(:class:`~stereo_lightning.data.cost_patch_datamodule.CostPatchDataset`): the network scores the centre pixel and
+(:class:`~stereo_lightning.data.cost_patches.CostPatchDataset`): the network scores the centre pixel and
 :class:`~stereo_lightning.losses.gdn.ReflectiveLoss` combines the weighted NLL of the disparity classes with the
 BCE of the confidence head against the reflective label ``|argmax - d| <= 1``.
 
 Validation batches are whole volumes of validation images with their ground truth
-(:class:`~stereo_lightning.data.cost_patch_datamodule.CostVolumeDataset`): the network runs fully convolutionally
+(:class:`~stereo_lightning.data.cost_patches.CostVolumeDataset`): the network runs fully convolutionally
 (the pipeline's GDN selection step, :class:`~stereo_lightning.postprocess.gdn.GDNSelector`) and its argmax is
 scored against the ground truth next to the winner-takes-all disparity of the same post-SGM volume, so the logs
 show what the GDN adds over WTA. The reflective confidence is scored by its ROC-AUC (correct = error at most

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from typing import Any, Literal
 
 from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
@@ -31,17 +30,17 @@ def build_cost_patches(
 ) -> str:
     """Compute the left volumes after CBCA + SGM + CBCA of a dataset's images and write the cost-patch files.
 
-    The dataset is split and preprocessed by its cost-patch data module
-    (:data:`~stereo_lightning.data.datamodules.cost_patches.COST_PATCH_MODULES`: the seeded split, the KITTI
-    bottom crop, the benchmark's fast post-processing preset), and the files are those the module reads, so
-    ``stereo-lightning fit --config configs/gdn*.yaml`` with the same data arguments reuses them. With several
+    The dataset (its class's :attr:`~stereo_lightning.data.datasets.StereoDataset.name`) is split and preprocessed
+    by :class:`~stereo_lightning.data.CostPatchDataModule` with the dataset's defaults (the seeded split, the KITTI
+    bottom crop, the benchmark's fast post-processing preset), and the files are those the data module of ``fit``
+    reads, so ``stereo-lightning fit --config configs/gdn*.yaml`` with the same data arguments reuses them. With several
     ``devices`` (``strategy=ddp``) or nodes the images are split across ranks: each rank writes the shards of its
     images and rank 0 joins them. An interrupted run resumes from the images already written.
 
     Args:
         matching: a matching-cost checkpoint or a pretrained name (``mccnn_fast_mb``, ``mccnn_acrt_mb``).
         dataset: ``kitti2012``, ``kitti2015``, ``middeval3``, ``middlebury2014``, ``middlebury_legacy``,
-            ``eth3d``, ``manifest`` or ``synthetic``.
+            ``eth3d``, ``manifest``, ``synthetic`` or the import path of a dataset class.
         root: the dataset root (for ``manifest`` the ``scenes.json`` file).
         num_disp: ``D`` of the GDN that will train on the file.
         output: the training file (default: the data module's cache path). An existing ``output`` that holds
@@ -59,40 +58,39 @@ def build_cost_patches(
         strategy: Lightning strategy (``ddp`` for several devices).
         num_workers: data-loader workers reading the images.
         progress: show a progress bar.
-        **options: the data module's typed options, from Python (e.g. ``num_pairs=8`` for ``synthetic``,
-            ``include="Middlebury"`` for ``manifest``, ``val_ids=[...]``).
+        **options: the data module's options (``val_ids=[...]``, ``pipeline=...``) and the dataset's own, from
+            Python (e.g. ``num_pairs=8`` for ``synthetic``, ``include="Middlebury"`` for ``manifest``).
 
     Returns:
         The path of the training file.
 
     Raises:
-        ValueError: an unknown dataset name.
+        InputError: an unknown dataset name.
     """
+    import inspect
+
     import torch
     from lightning.fabric.utilities.rank_zero import rank_zero_only
 
-    from stereo_lightning.checks import check_choice
     from stereo_lightning.data.cost_patches import read_cost_patch_info
-    from stereo_lightning.data.datamodules.cost_patches import COST_PATCH_MODULES
-    from stereo_lightning.tasks.cost_volume_export import build_cost_patch_file
+    from stereo_lightning.data.datamodules import CostPatchDataModule
+    from stereo_lightning.data.datasets import dataset_class
+    from stereo_lightning.postprocess.pipeline import StereoPipeline
+    from stereo_lightning.tasks.cost_patches import CostVolumeBuilder, build_cost_patch_file
 
-    check_choice(dataset, tuple(COST_PATCH_MODULES), "dataset", "build-cost-patches")
-    module_class = COST_PATCH_MODULES[dataset]
-    args: dict[str, Any] = {"num_disp": num_disp, "cost_patches": output, "cache_dir": cache_dir,
-                            "max_disp": max_disp, "compression": compression, **options}
-    if dataset == "synthetic":
-        module = module_class(matching, **args)
-    else:
-        module = module_class(root, matching, **args)  # type: ignore[arg-type]
+    known = set(inspect.signature(CostPatchDataModule).parameters)
+    module_options = {key: value for key, value in options.items() if key in known}
+    dataset_options = {key: value for key, value in options.items() if key not in known}
+    module = CostPatchDataModule(dataset_class(dataset), root, matching, num_disp=num_disp, cost_patches=output,
+                                 cache_dir=cache_dir, max_disp=max_disp, compression=compression,
+                                 dataset_options=dataset_options, **module_options)
+    pipeline = module.pipeline if module.pipeline is not None else StereoPipeline.preset(module.pipeline_preset)
+    module.builder = builder = CostVolumeBuilder(matching, pipeline)
     compute = None if dtype == "float32" else getattr(torch, dtype)
-    # The validation file is always default-named (next to the training file); only ``output`` is the user's.
-    jobs: list[tuple[Any, Path, bool]] = [(module.train_images, module.cost_patch_path, output is None)]
-    if validation and module.val_images is not None and module.val_volume_path is not None:
-        jobs.append((module.val_images, module.val_volume_path, True))
     written = []
-    for images, path, default_named in jobs:
+    for images, path, default_named in module.build_jobs(validation):
         written.append(build_cost_patch_file(
-            module.network, module.pipeline, images, path, max_disp=max_disp, crop_bottom=module.crop_bottom,
+            builder.network, pipeline, images, path, max_disp=max_disp, crop_bottom=module.crop_bottom,
             compression=compression, dtype=compute, force=force, overwrite=default_named, accelerator=accelerator,
             devices=devices, num_nodes=num_nodes, strategy=strategy, num_workers=num_workers, progress=progress))
     if getattr(rank_zero_only, "rank", 0) == 0:

@@ -26,13 +26,15 @@ def build_patches(
 ) -> str:
     """Write the normalised images and MC-CNN training positions of a dataset split to one HDF5 file.
 
-    The dataset name selects its patch data module (``kitti2015``:
-    :class:`~stereo_lightning.data.Kitti2015PatchDataModule`, ...). With the default ``split="train"`` the file
-    (name and content) is the one that module builds for the same arguments, so training reuses it.
+    The dataset name selects its dataset class (:attr:`~stereo_lightning.data.datasets.StereoDataset.name`:
+    ``kitti2015`` is :class:`~stereo_lightning.data.datasets.Kitti2015Dataset`, ...), read by
+    :class:`~stereo_lightning.data.PatchDataModule` with the dataset's defaults. With the default
+    ``split="train"`` the file (name and content) is the one the data module of ``fit`` builds for the same
+    arguments (``Kitti2015PatchDataModule``, ...), so training reuses it.
 
     Args:
         dataset: ``kitti2012``, ``kitti2015``, ``middeval3``, ``middlebury2014``, ``middlebury_legacy``,
-            ``eth3d``, ``manifest``, ``synthetic``, or the import path of a
+            ``eth3d``, ``manifest``, ``synthetic``, the import path of a dataset class, or the import path of a
             :class:`~stereo_lightning.data.PatchDataModule` subclass.
         root: dataset root (for ``manifest``: the JSON file; ``synthetic`` needs none).
         output: the ``.h5`` file (default ``data/patches/<dataset>_<fingerprint8>.h5``). An existing ``output``
@@ -49,29 +51,33 @@ def build_patches(
         extra_exclude: regex of scene ids / families to leave out of the extra manifests.
         compression: image compression in the file.
         progress: show a progress bar.
-        **options: the data module's own typed dataset options (``resolution="Q"`` for MiddEval3,
-            ``num_pairs=8`` for the synthetic pairs, ...; Python calls only).
+        **options: the dataset's own options (``resolution="Q"`` for MiddEval3, ``num_pairs=8`` for the synthetic
+            pairs, ...; Python calls only).
 
     Returns:
         The path of the file.
     """
     import h5py
 
-    from stereo_lightning.data.datamodules import default_patch_path
-    from stereo_lightning.data.patch_builder import build_patch_file, patch_file_fingerprint
-    from stereo_lightning.data.registry import get_entry, patch_module_class
+    from stereo_lightning.checks import check_choice
+    from stereo_lightning.data.datamodules import PatchDataModule, default_patch_path
+    from stereo_lightning.data.datasets import dataset_class
+    from stereo_lightning.data.patch_builder import build_patch_file
+    from stereo_lightning.data.patches import patch_file_fingerprint
+    from stereo_lightning.errors import InputError
 
-    if split not in ("train", "val", "all"):
-        raise ValueError(f"split: expected 'train', 'val' or 'all', got {split!r}")
+    check_choice(split, ("train", "val", "all"), "split", "build-patches")
     if extra_manifests and split != "train":
-        raise ValueError("extra_manifests: only used with split='train'")
-    entry = get_entry(dataset)
-    if entry is None or entry.needs_root:
-        options["root"] = root
-    dm = patch_module_class(dataset)(extra_manifests=extra_manifests, extra_exclude=extra_exclude,
-                                     train_ids=ids if split == "train" else None, val_fraction=val_fraction,
-                                     split_seed=split_seed, channels=channels, crop_bottom=crop_bottom,
-                                     patch_file=output, **options)
+        raise InputError("build-patches: extra_manifests are only used with split='train'")
+    common: dict[str, Any] = {"extra_manifests": extra_manifests, "extra_exclude": extra_exclude,
+                              "train_ids": ids if split == "train" else None, "val_fraction": val_fraction,
+                              "split_seed": split_seed, "channels": channels, "crop_bottom": crop_bottom,
+                              "patch_file": output}
+    module = _module_class(dataset)
+    if module is not None:
+        dm = module(**({"root": root} if root is not None else {}), **common, **options)
+    else:
+        dm = PatchDataModule(dataset_class(dataset), root, dataset_options=options, **common)
     if split == "train":
         datasets, crops = dm.train_datasets(), dm.train_crops()
         path = dm.patch_path
@@ -86,6 +92,22 @@ def build_patches(
     size_mb = os.path.getsize(out) / 2**20
     print(f"{out}: {images} images, {positions} training positions, {size_mb:.1f} MiB")
     return str(out)
+
+
+def _module_class(name: str) -> type[Any] | None:
+    """The :class:`~stereo_lightning.data.PatchDataModule` subclass an import path names (``None``: not one)."""
+    import importlib
+
+    from stereo_lightning.data.datamodules import PatchDataModule
+
+    if "." not in name:
+        return None
+    module_name, _, class_name = name.replace(":", ".").rpartition(".")
+    try:
+        found = getattr(importlib.import_module(module_name), class_name, None)
+    except ImportError:
+        return None
+    return found if isinstance(found, type) and issubclass(found, PatchDataModule) else None
 
 
 if __name__ == "__main__":  # pragma: no cover

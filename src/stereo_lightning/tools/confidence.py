@@ -273,7 +273,7 @@ def confidence(
     """
     from tqdm import tqdm
 
-    from stereo_lightning.data.pairs import StereoPairDataModule
+    from stereo_lightning.data import StereoPairDataModule
     from stereo_lightning.io import write_image
     from stereo_lightning.models.loading import build_network
     from stereo_lightning.postprocess.pipeline import StereoPipeline

@@ -15,6 +15,7 @@ from lightning.pytorch import Callback, LightningModule, Trainer
 from torch.utils.data import DataLoader, Dataset
 
 from stereo_lightning.data.transforms import ToChannels
+from stereo_lightning.errors import InputError
 from stereo_lightning.io import write_image
 from stereo_lightning.models.loading import network_from_checkpoint
 from stereo_lightning.models.matching.base import MatchingNetwork
@@ -59,7 +60,7 @@ class _NetworkChannels(Dataset[Any]):
     def __getitem__(self, index: int) -> dict[str, Any]:
         sample = dict(self.dataset[index])
         if "disp" not in sample:
-            raise ValueError(f"pair {sample['id']} has no ground truth; evaluate needs GT")
+            raise InputError(f"evaluate: pair {sample['id']} has no ground truth; evaluate needs GT")
         return self.to_channels(sample)
 
 
@@ -165,7 +166,8 @@ def evaluate(
 
     Args:
         checkpoint: a ``MatchingCostTask`` checkpoint (``.ckpt``).
-        dataset: dataset name (``manifest``, ``kitti2012``, ``kitti2015``, ``middeval3``, ...).
+        dataset: dataset name (:attr:`~stereo_lightning.data.datasets.StereoDataset.name`: ``manifest``,
+            ``kitti2012``, ``kitti2015``, ``middeval3``, ...) or the import path of a dataset class.
         root: dataset root (for ``manifest``: the JSON file).
         include: regex on scene id / family to keep (manifest only).
         exclude: regex on scene id / family to drop (manifest only).
@@ -179,7 +181,7 @@ def evaluate(
     Returns:
         ``{"trained": rows, "untrained": rows?}``.
     """
-    from stereo_lightning.data.registry import make_dataset
+    from stereo_lightning.data.datasets import make_dataset
     from stereo_lightning.reporting import write_rows_json
 
     options: dict[str, Any] = {}
@@ -187,7 +189,7 @@ def evaluate(
         options = {"include": include, "exclude": exclude}
     ds: Any = make_dataset(dataset, root, **options)
     if len(ds) == 0:
-        raise ValueError(f"no pairs selected from {root} (include={include!r}, exclude={exclude!r})")
+        raise InputError(f"evaluate: no pairs selected from {root} (include={include!r}, exclude={exclude!r})")
     network = load_network(checkpoint)
     results = {"trained": wta_errors(network, ds, threshold, mask, device, output_dir)}
     if compare_untrained:

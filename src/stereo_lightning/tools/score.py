@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from stereo_lightning.data.validation import validate_dataset
 from stereo_lightning.data.datasets.manifest import ManifestDataset
+from stereo_lightning.data.validation import validate_dataset
 from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.io import read_pfm
 from stereo_lightning.reporting import format_metrics_table, pair_metrics, write_rows_json

@@ -191,7 +191,7 @@ def sgbm(
     """
     from stereo_lightning.callbacks.run_record import SCENE_SELECTION_KEYS
     from stereo_lightning.callbacks.writer import DisparityWriter
-    from stereo_lightning.data.pairs import StereoPairDataModule
+    from stereo_lightning.data import StereoPairDataModule
     from stereo_lightning.reporting import format_metrics_table, pair_metrics, threshold_key, write_rows_json
     from stereo_lightning.signals import check_stop
 

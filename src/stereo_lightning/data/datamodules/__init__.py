@@ -1,21 +1,51 @@
-"""Lightning data modules: patch training (one class per benchmark) and whole pairs for test / predict.
+"""Lightning data modules: three generic ones that take a dataset, and the per-benchmark ones of the configs.
 
-* :mod:`~stereo_lightning.data.datamodules.patch`: :class:`PatchDataModule` (typed base), :class:`ValidationPairs`;
-* :mod:`~stereo_lightning.data.datamodules.benchmarks`: ``<Benchmark>PatchDataModule`` and
-  ``<Benchmark>PairDataModule`` classes with the benchmark's defaults as class attributes;
-* :mod:`~stereo_lightning.data.datamodules.cost_patches`: ``<Benchmark>CostPatchDataModule`` classes (GDN
-  training data from a dataset root and a matching-cost source);
-* :class:`~stereo_lightning.data.pairs.StereoPairDataModule`: pairs from files, folders, a manifest or a dataset name.
+* :mod:`~stereo_lightning.data.datamodules.patch`: :class:`PatchDataModule` (matching-cost patch pairs) and
+  :class:`ValidationPairs`;
+* :mod:`~stereo_lightning.data.datamodules.pairs`: :class:`StereoPairDataModule` (whole pairs for test / predict:
+  one pair, a folder, a manifest or a dataset);
+* :mod:`~stereo_lightning.data.datamodules.cost_patches`: :class:`CostPatchDataModule` (GDN cost patches, built by
+  an injected builder);
+* :mod:`~stereo_lightning.data.datamodules.benchmarks`: ``<Benchmark>PatchDataModule`` /
+  ``<Benchmark>CostPatchDataModule``, a dataset class and its typed options each.
 """
 
 from __future__ import annotations
 
-from stereo_lightning.data.datamodules import benchmarks, cost_patches, patch
-from stereo_lightning.data.datamodules.benchmarks import *
-from stereo_lightning.data.datamodules.cost_patches import *
-from stereo_lightning.data.datamodules.patch import *
+from stereo_lightning.data.datamodules.benchmarks import (
+    MIDDLEBURY_YEARS,
+    Kitti2012CostPatchDataModule,
+    Kitti2012PatchDataModule,
+    Kitti2015CostPatchDataModule,
+    Kitti2015PatchDataModule,
+    ManifestCostPatchDataModule,
+    ManifestPatchDataModule,
+    MiddEval3CostPatchDataModule,
+    MiddEval3PatchDataModule,
+    MiddleburyPatchDataModule,
+    SyntheticCostPatchDataModule,
+    SyntheticPatchDataModule,
+)
+from stereo_lightning.data.datamodules.cost_patches import CostPatchDataModule
+from stereo_lightning.data.datamodules.pairs import StereoPairDataModule
+from stereo_lightning.data.datamodules.patch import PatchDataModule, ValidationPairs, default_patch_path
 
-__all__: list[str] = []
-__all__ += benchmarks.__all__
-__all__ += cost_patches.__all__
-__all__ += patch.__all__
+__all__ = [
+    "MIDDLEBURY_YEARS",
+    "CostPatchDataModule",
+    "Kitti2012CostPatchDataModule",
+    "Kitti2012PatchDataModule",
+    "Kitti2015CostPatchDataModule",
+    "Kitti2015PatchDataModule",
+    "ManifestCostPatchDataModule",
+    "ManifestPatchDataModule",
+    "MiddEval3CostPatchDataModule",
+    "MiddEval3PatchDataModule",
+    "MiddleburyPatchDataModule",
+    "PatchDataModule",
+    "StereoPairDataModule",
+    "SyntheticCostPatchDataModule",
+    "SyntheticPatchDataModule",
+    "ValidationPairs",
+    "default_patch_path",
+]

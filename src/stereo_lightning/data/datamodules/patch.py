@@ -1,10 +1,12 @@
-"""Patch training data modules: the typed base :class:`PatchDataModule` and the full-image :class:`ValidationPairs`.
+"""Patch training: the generic :class:`PatchDataModule` (any stereo dataset) and full-image :class:`ValidationPairs`.
 
-:class:`PatchDataModule` trains a matching-cost network on MC-CNN patch pairs and validates it on full images. A
-subclass per benchmark (:mod:`stereo_lightning.data.datamodules.benchmarks`) fixes the dataset class and its
-defaults as class attributes (TorchGeo style) and adds the dataset's own options as typed ``__init__`` arguments,
-so LightningCLI exposes and checks every value as ``--data.<name>`` (and ``--data.augmentation.rotate`` etc. for the
-:class:`~stereo_lightning.data.augmentation.PatchAugmentation` fields) and ``--print_config`` shows them all.
+:class:`PatchDataModule` trains a matching-cost network on MC-CNN patch pairs and validates it on full images. It
+takes the dataset (TorchGeo style): a :class:`~stereo_lightning.data.datasets.StereoDataset` class or its name,
+with ``root`` and the dataset's own options; the benchmark's defaults (KITTI's bottom crop, the Middlebury
+augmentation preset) are class attributes of the dataset. The per-benchmark modules of the configs
+(:mod:`stereo_lightning.data.datamodules.benchmarks`) are a few lines each that pass their dataset class and type
+its options, so LightningCLI exposes and checks every value as ``--data.<name>`` (and ``--data.augmentation.rotate``
+etc. for the :class:`~stereo_lightning.data.augmentation.PatchAugmentation` fields).
 """
 
 from __future__ import annotations
@@ -14,31 +16,28 @@ import re
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, Literal
 
 import torch
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset, Subset
+from typing_extensions import override
 
 from stereo_lightning.argtypes import NonNegativeInt, PositiveInt, plain_hyperparameters
+from stereo_lightning.checks import check_channels, check_fraction, check_optional_int, check_positive_int, check_size
 from stereo_lightning.data.augmentation import PatchAugmentation
-from stereo_lightning.data.checks import (
-    check_channels,
-    check_crop_size,
-    check_fraction,
-    check_min,
-    check_optional_min,
-)
-from stereo_lightning.data.patch_builder import (
-    build_patch_file,
+from stereo_lightning.data.datasets import ManifestDataset, Middlebury2014Dataset, StereoDataset
+from stereo_lightning.data.datasets.base import dataset_class, dataset_length
+from stereo_lightning.data.patch_builder import build_patch_file
+from stereo_lightning.data.patches import (
+    PatchPairDataset,
     patch_file_fingerprint,
     patch_file_status,
     read_patch_file_info,
 )
-from stereo_lightning.data.patches import PatchPairDataset
-from stereo_lightning.data.registry import make_dataset
 from stereo_lightning.data.samplers import EpochShuffleSampler
 from stereo_lightning.data.transforms import BottomCrop, CenterCrop, Compose, ToChannels
+from stereo_lightning.errors import InputError, MissingFileError
 
 
 class ValidationPairs(Dataset[Any]):
@@ -63,9 +62,9 @@ class ValidationPairs(Dataset[Any]):
     ) -> None:
         """See the class docstring."""
         self.dataset = dataset
-        if getattr(dataset, "with_lightings", False):
-            dataset.with_lightings = False  # type: ignore[attr-defined]  # validation reads the main pair only
-        count = len(dataset)  # type: ignore[arg-type]
+        if isinstance(dataset, Middlebury2014Dataset):
+            dataset.with_lightings = False  # validation reads the main pair only
+        count = dataset_length(dataset)
         self.indices = list(range(count)) if indices is None else [int(i) for i in indices]
         self.crop_bottom = crop_bottom
         self.crop = None if crop is None else (int(crop[0]), int(crop[1]))
@@ -91,20 +90,21 @@ def _dataset_ids(dataset: Dataset[Any]) -> list[str]:
     if isinstance(dataset, Subset):
         base = _dataset_ids(dataset.dataset)
         return [base[i] for i in dataset.indices]
-    return [str(dataset[i]["id"]) for i in range(len(dataset))]  # type: ignore[arg-type]
+    return [str(dataset[i]["id"]) for i in range(dataset_length(dataset))]
 
 
-#: Patch-sampling presets by name (:meth:`PatchAugmentation.kitti` / :meth:`PatchAugmentation.middlebury`).
-AugmentationPreset = Literal["kitti", "middlebury"]
+#: A dataset given to a data module: a :class:`~stereo_lightning.data.datasets.StereoDataset` class, or its name
+#: (:attr:`~stereo_lightning.data.datasets.StereoDataset.name`, e.g. ``"kitti2015"``) or import path.
+DatasetChoice = str | type[StereoDataset]
 
 
-def preset_augmentation(preset: AugmentationPreset) -> PatchAugmentation:
-    """The :class:`PatchAugmentation` of a preset name."""
-    if preset == "middlebury":
-        return PatchAugmentation.middlebury()
-    if preset == "kitti":
-        return PatchAugmentation.kitti()
-    raise ValueError(f"augmentation_preset: expected 'kitti' or 'middlebury', got {preset!r}")
+def resolve_dataset(dataset: DatasetChoice) -> type[StereoDataset]:
+    """The dataset class of a :data:`DatasetChoice`."""
+    if isinstance(dataset, str):
+        return dataset_class(dataset)
+    if isinstance(dataset, type) and issubclass(dataset, StereoDataset):
+        return dataset
+    raise InputError(f"dataset: expected a StereoDataset class or a dataset name, got {dataset!r}")
 
 
 class PatchDataModule(LightningDataModule):
@@ -119,18 +119,12 @@ class PatchDataModule(LightningDataModule):
     ``batch_size`` counts *positions*: each gives one positive and one negative pair, so the paper's batch of
     128 examples is ``batch_size=64``.
 
-    Subclasses set the class attributes below and pass their dataset's own options through
-    :meth:`dataset_kwargs`.
-
-    Attributes:
-        dataset_class: the :class:`~stereo_lightning.data.datasets.StereoDataset` subclass read.
-        dataset_name: its registry name; names the default patch file ``data/patches/<name>_<fp8>.h5``.
-        augmentation_preset: the :class:`~stereo_lightning.data.augmentation.PatchAugmentation` preset used when
-            ``augmentation`` is ``None``.
-        bottom_crop: the ``crop_bottom`` used when it is ``None`` (KITTI: 350; ``None``: whole images).
-
     Args:
-        root: dataset root (for a manifest: the JSON file).
+        dataset: the :class:`~stereo_lightning.data.datasets.StereoDataset` class (or its name) read; its
+            ``bottom_crop`` and ``augmentation_preset`` are the defaults of ``crop_bottom`` and ``augmentation``,
+            its ``name`` names the default patch file ``data/patches/<name>_<fp8>.h5``.
+        root: dataset root (for a manifest: the JSON file; ``None`` for generated data).
+        dataset_options: the dataset's own constructor arguments (``ground_truth``, ``resolution``, ...).
         extra_manifests: manifest files whose pairs (all of them) are added to the training images.
         skip_missing_extra: skip a missing extra manifest with a warning instead of failing.
         extra_exclude: regex on scene id / family passed as ``exclude`` to the extra manifests.
@@ -140,14 +134,14 @@ class PatchDataModule(LightningDataModule):
         split_seed: seed of that split.
         channels: 1 (gray) or 3 (RGB) network input.
         crop_bottom: keep the bottom rows of every image of the main dataset, for patches and validation
-            (``None``: the dataset default, 350 for KITTI; 0: no crop).
+            (``None``: the dataset's ``bottom_crop``, 350 for KITTI; 0: no crop).
         patch_file: HDF5 file (default ``data/patches/<dataset>_<fingerprint8>.h5``, relative to the working
             directory). A default-named file is rebuilt whenever it is stale; a file given here that holds a patch
             file of other data (or is not a patch file) is an error unless ``force_rebuild`` is set.
         force_rebuild: rebuild the patch file even when it is current, replacing whatever is at ``patch_file``.
-        augmentation: sampling offsets and augmentation (``None``: the ``augmentation_preset``). The benchmark
-            classes default to their preset's values, so a config that changes one field (``neg_high: 18``) keeps
-            the others of the preset.
+        augmentation: sampling offsets and augmentation (``None``: the dataset's ``augmentation_preset``). The
+            benchmark classes default to their preset's values, so a config that changes one field
+            (``neg_high: 18``) keeps the others of the preset.
         patch_size: patch side (9 for MC-CNN KITTI, 11 for MC-CNN Middlebury and λ-ResMatch).
         batch_size: positions per training batch.
         num_workers: DataLoader workers.
@@ -158,14 +152,12 @@ class PatchDataModule(LightningDataModule):
         in_memory: workers keep whole images in memory (fast) instead of reading windows from the file.
     """
 
-    dataset_class: ClassVar[type[Dataset[Any]] | None] = None
-    dataset_name: ClassVar[str] = "dataset"
-    augmentation_preset: ClassVar[AugmentationPreset] = "kitti"
-    bottom_crop: ClassVar[int | None] = None
-
     def __init__(
         self,
+        dataset: DatasetChoice,
         root: str | None = None,
+        *,
+        dataset_options: dict[str, Any] | None = None,
         extra_manifests: list[str] | None = None,
         skip_missing_extra: bool = True,
         extra_exclude: str | None = None,
@@ -189,30 +181,38 @@ class PatchDataModule(LightningDataModule):
     ) -> None:
         """See the class docstring."""
         super().__init__()
-        check_channels(channels)
-        check_min(batch_size, 1, "batch_size")
-        check_min(num_workers, 0, "num_workers")
-        check_min(patch_size, 1, "patch_size")
-        check_fraction(val_fraction)
-        check_optional_min(max_val_pairs, 0, "max_val_pairs")
-        check_optional_min(max_disp, 1, "max_disp")
+        fn = type(self).__name__
+        self.dataset_class = resolve_dataset(dataset)
+        self.dataset_name = self.dataset_class.name or self.dataset_class.__name__
+        check_channels(channels, fn)
+        check_positive_int(batch_size, "batch_size", fn, 1)
+        check_positive_int(num_workers, "num_workers", fn)
+        check_positive_int(patch_size, "patch_size", fn, 1)
+        check_fraction(val_fraction, "val_fraction", fn)
+        check_optional_int(max_val_pairs, "max_val_pairs", fn)
+        check_optional_int(max_disp, "max_disp", fn, 1)
         if val_crop is not None:
-            check_crop_size(val_crop, "val_crop")
-        check_optional_min(crop_bottom, 0, "crop_bottom")
+            check_size(val_crop, "val_crop", fn)
+        check_optional_int(crop_bottom, "crop_bottom", fn)
         if augmentation is not None and not isinstance(augmentation, PatchAugmentation):
             raise TypeError(f"augmentation: expected a PatchAugmentation, got {type(augmentation).__name__}")
         if extra_exclude is not None:
-            re.compile(extra_exclude)
+            try:
+                re.compile(extra_exclude)
+            except re.error as err:
+                raise InputError(f"{fn}: extra_exclude is not a regex: {err}") from err
         if train_ids is not None and val_ids is not None:
             overlap = sorted(set(train_ids) & set(val_ids))
             if overlap:
                 warnings.warn(f"train_ids and val_ids share {overlap}: those scenes are trained on", stacklevel=2)
         # Checkpoints are loaded with ``weights_only=True``: keep the hyperparameters plain Python values.
-        self.save_hyperparameters(ignore=["augmentation"])
+        self.save_hyperparameters(ignore=["augmentation", "dataset"])
         self.hparams["augmentation"] = None if augmentation is None else dataclasses.asdict(augmentation)
+        self.hparams["dataset"] = self.dataset_name
         plain_hyperparameters(self)  # command-line numbers are int / float subclasses
 
         self.root = root
+        self.dataset_options = dict(dataset_options or {})
         self.extra_manifests = list(extra_manifests or [])
         self.skip_missing_extra = skip_missing_extra
         self.extra_exclude = extra_exclude
@@ -221,12 +221,14 @@ class PatchDataModule(LightningDataModule):
         self.val_fraction = val_fraction
         self.split_seed = split_seed
         self.channels = channels
-        default_crop = self.default_crop_bottom() if crop_bottom is None else crop_bottom
+        default_crop = self.dataset_class.bottom_crop if crop_bottom is None else crop_bottom
         self.crop_bottom: int | None = default_crop if default_crop else None
         self._patch_file = patch_file
         self.force_rebuild = bool(force_rebuild)
         self._rebuilt = False
-        self.augmentation = augmentation if augmentation is not None else self.default_augmentation()
+        preset = self.dataset_class.augmentation_preset
+        self.augmentation = augmentation if augmentation is not None else (
+            PatchAugmentation.middlebury() if preset == "middlebury" else PatchAugmentation.kitti())
         self.patch_size = int(patch_size)
         self.batch_size = int(batch_size)
         self.num_workers = int(num_workers)
@@ -245,21 +247,10 @@ class PatchDataModule(LightningDataModule):
 
     # -- datasets ----------------------------------------------------------------------------------------------
 
-    def default_crop_bottom(self) -> int | None:
-        """The bottom crop used when ``crop_bottom`` is ``None`` (the class's :attr:`bottom_crop`)."""
-        return self.bottom_crop
-
-    def default_augmentation(self) -> PatchAugmentation:
-        """The augmentation used when ``augmentation`` is ``None`` (the class's :attr:`augmentation_preset`)."""
-        return preset_augmentation(self.augmentation_preset)
-
-    def dataset_kwargs(self) -> dict[str, Any]:
-        """The dataset's own constructor arguments (subclasses return their typed ``__init__`` options)."""
-        return {}
-
     def make_dataset(self, split: Literal["all", "train", "val"] = "all", ids: list[str] | None = None) -> Dataset[Any]:
-        """The main dataset with this module's channels and split options (``ids`` override ``split``)."""
-        return benchmark_dataset(self, split, ids)
+        """The main dataset with this module's channels, split and dataset options (``ids`` override ``split``)."""
+        return self.dataset_class(self.root, split=split, ids=ids, channels=1 if self.channels == 1 else 3,
+                                  val_fraction=self.val_fraction, split_seed=self.split_seed, **self.dataset_options)
 
     def _make(self, split: Literal["all", "train", "val"], ids: list[str] | None = None) -> Dataset[Any]:
         return self.make_dataset(split, ids)
@@ -292,15 +283,16 @@ class PatchDataModule(LightningDataModule):
                 if self.skip_missing_extra:
                     warnings.warn(f"extra_manifests: {manifest} not found, skipped", stacklevel=3)
                     continue
-                raise FileNotFoundError(f"extra_manifests: {manifest} not found")
-            ds = make_dataset("manifest", manifest, split="all", channels=self.channels, exclude=self.extra_exclude)
+                raise MissingFileError(f"extra_manifests: {manifest} not found")
+            ds: Dataset[Any] = ManifestDataset(manifest, split="all", channels=1 if self.channels == 1 else 3,
+                                               exclude=self.extra_exclude)
             ids = _dataset_ids(ds)
             keep = [i for i, scene in enumerate(ids) if scene not in val_ids]
             if len(keep) < len(ids):
                 dropped = sorted(set(ids) & val_ids)
                 warnings.warn(f"extra_manifests: {manifest}: left out validation scenes {dropped}", stacklevel=3)
                 ds = Subset(ds, keep)
-            if len(ds) == 0:  # type: ignore[arg-type]
+            if dataset_length(ds) == 0:
                 warnings.warn(f"extra_manifests: {manifest} selects no pair, skipped", stacklevel=3)
                 continue
             extras.append(ds)
@@ -355,11 +347,13 @@ class PatchDataModule(LightningDataModule):
         self._rebuilt = self._rebuilt or force
         return out
 
+    @override
     def prepare_data(self) -> None:
         """Build (or reuse) the patch file; Lightning calls this on one process per node before ``setup``."""
         if self._fitting():
             self.build_patches()
 
+    @override
     def setup(self, stage: str | None = None) -> None:
         """Open the patch-pair dataset (``fit``) and the validation pairs (``fit`` / ``validate``)."""
         if stage in (None, "fit") and self.train_set is None:
@@ -377,12 +371,13 @@ class PatchDataModule(LightningDataModule):
 
     def _validation_pairs(self) -> ValidationPairs:
         _, val = self.split_datasets()
-        n = len(val)  # type: ignore[arg-type]
+        n = dataset_length(val)
         if self.max_val_pairs is not None:
             n = min(n, self.max_val_pairs)
         return ValidationPairs(val, range(n), crop_bottom=self.crop_bottom, crop=self.val_crop,
                                channels=self.channels)
 
+    @override
     def train_dataloader(self) -> DataLoader[Any]:
         """Shuffled patch triplets, ``batch_size`` positions per batch (dicts of ``(B, C, p, p)`` tensors)."""
         if self.train_set is None:
@@ -397,6 +392,7 @@ class PatchDataModule(LightningDataModule):
         return DataLoader(self.train_set, batch_size=self.batch_size, sampler=sampler, num_workers=self.num_workers,
                           persistent_workers=self.num_workers > 0)
 
+    @override
     def val_dataloader(self) -> DataLoader[Any]:
         """Full validation pairs, one :class:`~stereo_lightning.types.StereoSample` per batch."""
         if self.val_set is None:
@@ -430,27 +426,11 @@ class PatchDataModule(LightningDataModule):
                     values = [int(v) for v in read_patch_file_info(path)["max_disp"]]
                 else:
                     values = [int(ds[i]["max_disp"]) for ds in self.train_datasets()
-                              for i in range(len(ds))]  # type: ignore[arg-type]
+                              for i in range(dataset_length(ds))]
             if not values:
-                raise ValueError(f"max_disp: dataset {self.dataset_name!r} has no pair to take it from; set max_disp")
+                raise InputError(f"max_disp: dataset {self.dataset_name!r} has no pair to take it from; set max_disp")
             self._max_disp = max(values)
         return self._max_disp
-
-
-def benchmark_dataset(module: Any, split: Literal["all", "train", "val"] = "all",
-                      ids: list[str] | None = None) -> Dataset[Any]:
-    """The dataset of a benchmark data module (``dataset_class`` on ``root`` with its channels and split options).
-
-    ``dataset_kwargs()`` adds the benchmark's own options; ``ids`` override ``split``.
-
-    Raises:
-        TypeError: the module has no ``dataset_class``.
-    """
-    if module.dataset_class is None:
-        raise TypeError(f"{type(module).__name__}: no dataset_class; use a benchmark data module")
-    return module.dataset_class(module.root, split=split, ids=ids, channels=module.channels,
-                                val_fraction=module.val_fraction, split_seed=module.split_seed,
-                                **module.dataset_kwargs())
 
 
 def default_patch_path(dataset: str, fingerprint: str, folder: str | Path = "data/patches") -> Path:
@@ -459,11 +439,4 @@ def default_patch_path(dataset: str, fingerprint: str, folder: str | Path = "dat
     return Path(folder) / f"{safe}_{fingerprint[:8]}.h5"
 
 
-__all__ = [
-    "AugmentationPreset",
-    "PatchDataModule",
-    "ValidationPairs",
-    "benchmark_dataset",
-    "default_patch_path",
-    "preset_augmentation",
-]
+__all__ = ["DatasetChoice", "PatchDataModule", "ValidationPairs", "default_patch_path", "resolve_dataset"]

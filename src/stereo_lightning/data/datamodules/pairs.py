@@ -1,4 +1,4 @@
-"""Stereo pairs for ``test`` / ``predict``: one pair, a folder, a manifest or a registered dataset.
+"""Stereo pairs for ``test`` / ``predict``: one pair, a folder, a manifest or a stereo dataset.
 
 :class:`StereoPairDataModule` takes exactly one source:
 
@@ -6,9 +6,9 @@
 * ``folder``: pairs found in a folder (:func:`scan_pair_folder`, layouts below);
 * ``manifest``: a ``scenes.json`` file (:class:`~stereo_lightning.data.datasets.ManifestDataset`), with ``include``
   / ``exclude`` regexes;
-* ``dataset`` + ``root`` (+ ``split``): a registered dataset (:func:`~stereo_lightning.data.registry.make_dataset`);
-  with typed dataset options, the benchmark subclasses of :class:`DatasetPairDataModule`
-  (:mod:`stereo_lightning.data.datamodules.benchmarks`, e.g. ``Kitti2015PairDataModule(root, subset="testing")``).
+* ``dataset`` + ``root`` (+ ``split``, ``subset``, ``dataset_options``): a
+  :class:`~stereo_lightning.data.datasets.StereoDataset` class or its name (``kitti2015``, ``middeval3``, ...),
+  e.g. ``StereoPairDataModule(dataset="kitti2015", root=..., subset="testing")``.
 
 Folder layouts, tried in this order::
 
@@ -36,24 +36,26 @@ import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, Literal
 
 import torch
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset
+from typing_extensions import override
 
 from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
-from stereo_lightning.data.checks import validate_dataset
-from stereo_lightning.data.datasets.base import StereoDataset, image_to_tensor
+from stereo_lightning.checks import check_choice, check_optional_int, check_positive_int
+from stereo_lightning.data.datamodules.patch import DatasetChoice, resolve_dataset
+from stereo_lightning.data.datasets import ManifestDataset
+from stereo_lightning.data.datasets.base import StereoDataset, dataset_length, image_to_tensor
 from stereo_lightning.data.transforms import BottomCrop, HalfResolution
+from stereo_lightning.data.validation import validate_dataset
 from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.io import read_image, read_middlebury_calib
 
 __all__ = [
     "PAIR_SOURCES",
-    "DatasetPairDataModule",
     "ImagePairDataset",
-    "PairDataModule",
     "PairRecord",
     "StereoPairDataModule",
     "downscale_sample",
@@ -66,7 +68,7 @@ PAIR_SOURCES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "left/right": (("left", "right"), ()),
     "folder": (("folder",), ()),
     "manifest": (("manifest",), ("include", "exclude")),
-    "dataset": (("dataset",), ("root",)),
+    "dataset": (("dataset",), ("root", "subset", "dataset_options")),
 }
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".pbm", ".bmp", ".tif", ".tiff", ".webp")
@@ -211,7 +213,7 @@ def _unique(records: list[PairRecord], root: Path) -> list[PairRecord]:
     return records
 
 
-class ImagePairDataset(Dataset):  # type: ignore[type-arg]
+class ImagePairDataset(Dataset[dict[str, Any]]):
     """Stereo pairs given by image paths, without ground truth.
 
     Args:
@@ -276,7 +278,7 @@ def downscale_sample(sample: Mapping[str, Any]) -> dict[str, Any]:
     return HalfResolution(keep_full=True)(sample)
 
 
-class _PreparedPairs(Dataset):  # type: ignore[type-arg]
+class _PreparedPairs(Dataset[dict[str, Any]]):
     """Applies ``max_disp`` override, bottom crop and downscaling to a dataset's samples."""
 
     def __init__(self, base: Dataset[Any], max_disp: int | None, crop_bottom: int | None, downscale: int) -> None:
@@ -293,7 +295,7 @@ class _PreparedPairs(Dataset):  # type: ignore[type-arg]
         return [str(self.base[i]["id"]) for i in range(len(self))]
 
     def __len__(self) -> int:
-        return len(self.base)  # type: ignore[arg-type]
+        return dataset_length(self.base)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         sample = dict(self.base[index])
@@ -313,14 +315,27 @@ class _PreparedPairs(Dataset):  # type: ignore[type-arg]
         return sample
 
 
-class PairDataModule(LightningDataModule):
-    """Base of the whole-pair data modules: one prepared pair per batch for ``test``, ``validate`` and ``predict``.
+class StereoPairDataModule(LightningDataModule):
+    """Stereo pairs for ``test``, ``validate`` and ``predict``: one prepared pair per batch (module docstring).
 
-    Subclasses choose the source in :meth:`build_dataset`; this class applies the options below to its samples
-    (module docstring).
+    On the command line, a source given there replaces the config's: ``--data.left L.png --data.right R.png``
+    with a config that sets ``manifest`` runs that one pair (the config's ``manifest`` / ``include`` /
+    ``exclude`` are dropped; :func:`options_replaced_by`).
 
     Args:
-        split: ``all``, ``train`` or ``val`` part of a dataset's seeded split.
+        left: left image of a single pair (with ``right``); on the command line it replaces the config's source.
+        right: right image of a single pair.
+        folder: a folder of pairs (:func:`scan_pair_folder`); on the command line it replaces the config's source.
+        manifest: a ``scenes.json`` manifest; on the command line it replaces the config's source.
+        include: regex on scene id / family (manifest only).
+        exclude: regex on scene id / family (manifest only).
+        dataset: a :class:`~stereo_lightning.data.datasets.StereoDataset` class, or its name (``kitti2015``,
+            ``middeval3``, ...) or import path, read from ``root``; on the command line it replaces the config's
+            source.
+        root: the dataset root.
+        subset: the dataset's ``subset`` (KITTI: ``training`` / ``testing``, MiddEval3: ``training`` / ``test``).
+        dataset_options: the dataset's other constructor arguments (``ground_truth``, ``resolution``, ...).
+        split: ``all``, or the ``train`` or ``val`` part of a dataset's seeded split.
         ids: explicit sample ids (manifest and datasets; override ``split``).
         max_disp: exclusive disparity bound overriding every pair's (required for pairs without a ``calib.txt``).
         channels: image channels of the samples (3 RGB or 1 gray); the task converts to its network's.
@@ -330,11 +345,21 @@ class PairDataModule(LightningDataModule):
         num_workers: data loader workers.
 
     Raises:
-        ValueError: on a bad option (the message names it).
+        InputError: when not exactly one source is given, on an incomplete one, or on a bad option.
     """
 
     def __init__(
         self,
+        left: str | None = None,
+        right: str | None = None,
+        folder: str | None = None,
+        manifest: str | None = None,
+        include: str | None = None,
+        exclude: str | None = None,
+        dataset: DatasetChoice | None = None,
+        root: str | None = None,
+        subset: str | None = None,
+        dataset_options: dict[str, Any] | None = None,
         split: Literal["all", "train", "val"] = "all",
         ids: list[str] | None = None,
         max_disp: PositiveInt | None = None,
@@ -345,16 +370,33 @@ class PairDataModule(LightningDataModule):
     ) -> None:
         super().__init__()
         name = type(self).__name__
-        if max_disp is not None and (isinstance(max_disp, bool) or not isinstance(max_disp, int) or max_disp < 1):
-            raise InputError(f"{name}: max_disp must be a positive int, got {max_disp!r}")
-        if channels not in (1, 3):
-            raise InputError(f"{name}: channels must be 1 or 3, got {channels!r}")
-        if downscale not in (1, 2):
-            raise InputError(f"{name}: downscale must be 1 or 2, got {downscale!r}")
-        if num_workers < 0:
-            raise InputError(f"{name}: num_workers must be >= 0, got {num_workers!r}")
-        if crop_bottom is not None and crop_bottom < 1:
-            raise InputError(f"{name}: crop_bottom must be a positive row count, got {crop_bottom!r}")
+        sources = {
+            "left/right": left is not None or right is not None,
+            "folder": folder is not None,
+            "manifest": manifest is not None,
+            "dataset": dataset is not None,
+        }
+        chosen = [source for source, given in sources.items() if given]
+        if len(chosen) != 1:
+            raise InputError(f"{name}: give exactly one source among left+right, folder, manifest, dataset+root; "
+                             f"got {chosen or 'none'}")
+        if sources["left/right"] and (left is None or right is None):
+            raise InputError(f"{name}: left and right go together (left={left!r}, right={right!r})")
+        if (include is not None or exclude is not None) and manifest is None:
+            raise InputError(f"{name}: include/exclude filter a manifest; pass manifest=...")
+        if (subset is not None or dataset_options) and dataset is None:
+            raise InputError(f"{name}: subset/dataset_options are options of a dataset; pass dataset=...")
+        check_optional_int(max_disp, "max_disp", name, 1)
+        check_choice(channels, (1, 3), "channels", name)
+        check_choice(downscale, (1, 2), "downscale", name)
+        check_positive_int(num_workers, "num_workers", name)
+        check_optional_int(crop_bottom, "crop_bottom", name, 1)
+        self.source = chosen[0]
+        self.left, self.right, self.folder, self.manifest = left, right, folder, manifest
+        self.include, self.exclude = include, exclude
+        self.dataset_class = None if dataset is None else resolve_dataset(dataset)
+        self.root, self.subset = root, subset
+        self.dataset_options = dict(dataset_options or {})
         self.split, self.ids = split, ids
         self.max_disp = None if max_disp is None else int(max_disp)
         self.channels: Literal[1, 3] = channels
@@ -363,9 +405,36 @@ class PairDataModule(LightningDataModule):
         self.num_workers = int(num_workers)
         self._pairs: _PreparedPairs | None = None
 
+    def describe_source(self) -> str:
+        """``left=... right=...``, ``folder=...``, ``manifest=...`` or ``dataset=... root=...``, for messages."""
+        if self.source == "left/right":
+            return f"left={self.left} right={self.right}"
+        if self.source == "dataset":
+            assert self.dataset_class is not None
+            return f"dataset={self.dataset_class.name or self.dataset_class.__name__} root={self.root}"
+        return f"{self.source}={getattr(self, self.source)}"
+
     def build_dataset(self) -> Dataset[Any]:
-        """The dataset of the source, before cropping / downscaling (subclasses)."""
-        raise NotImplementedError(f"{type(self).__name__} does not define build_dataset")
+        """The dataset of the chosen source, before cropping / downscaling."""
+        if self.source == "left/right":
+            assert self.left is not None and self.right is not None
+            paths = [Path(self.left).expanduser(), Path(self.right).expanduser()]
+            record = PairRecord(_safe_id(paths[0].stem), paths[0], paths[1])
+            return ImagePairDataset([record], self.channels, self.max_disp)
+        if self.source == "folder":
+            assert self.folder is not None
+            return ImagePairDataset(scan_pair_folder(self.folder), self.channels, self.max_disp)
+        if self.source == "manifest":
+            path = Path(str(self.manifest)).expanduser()
+            if not path.is_file():
+                raise MissingFileError(f"{type(self).__name__}: manifest {path} not found")
+            return ManifestDataset(path, include=self.include, exclude=self.exclude, ids=self.ids,
+                                   channels=self.channels)
+        assert self.dataset_class is not None
+        options = {**self.dataset_options, **({"subset": self.subset} if self.subset is not None else {})}
+        if self.dataset_class.requires_root and self.root is None:
+            raise InputError(f"{type(self).__name__}: dataset {self.dataset_class.name!r} needs root (its folder)")
+        return self.dataset_class(self.root, split=self.split, ids=self.ids, channels=self.channels, **options)
 
     @property
     def pairs(self) -> _PreparedPairs:
@@ -374,6 +443,7 @@ class PairDataModule(LightningDataModule):
             self._pairs = _PreparedPairs(self.build_dataset(), self.max_disp, self.crop_bottom, self.downscale)
         return self._pairs
 
+    @override
     def setup(self, stage: str | None = None) -> None:
         """Scan the source and check the files of every pair (:meth:`validate`), before any network runs.
 
@@ -393,7 +463,7 @@ class PairDataModule(LightningDataModule):
 
         Raises:
             InputError: one error listing each bad scene with its file and what is wrong
-                (:func:`~stereo_lightning.data.checks.validate_dataset`).
+                (:func:`~stereo_lightning.data.validation.validate_dataset`).
         """
         base = self.pairs.base
         if isinstance(base, StereoDataset):
@@ -403,146 +473,21 @@ class PairDataModule(LightningDataModule):
                 base.images_only(self.max_disp)
         validate_dataset(base, ground_truth=ground_truth, where=f"{type(self).__name__} ({self.describe_source()})")
 
-    def describe_source(self) -> str:
-        """The source of the pairs, for messages (subclasses name their files)."""
-        return type(self).__name__
-
     def _loader(self) -> DataLoader[Any]:
         return DataLoader(self.pairs, batch_size=1, shuffle=False, num_workers=self.num_workers,
                           persistent_workers=False)
 
+    @override
     def predict_dataloader(self) -> DataLoader[Any]:
         """One pair per batch."""
         return self._loader()
 
+    @override
     def test_dataloader(self) -> DataLoader[Any]:
         """One pair per batch (needs ground truth)."""
         return self._loader()
 
+    @override
     def val_dataloader(self) -> DataLoader[Any]:
         """One pair per batch (needs ground truth)."""
         return self._loader()
-
-
-class StereoPairDataModule(PairDataModule):
-    """Stereo pairs for ``test``, ``validate`` and ``predict`` (module docstring for the sources and layouts).
-
-    On the command line, a source given there replaces the config's: ``--data.left L.png --data.right R.png``
-    with a config that sets ``manifest`` runs that one pair (the config's ``manifest`` / ``include`` /
-    ``exclude`` are dropped; :func:`options_replaced_by`).
-
-    Args:
-        left: left image of a single pair (with ``right``); on the command line it replaces the config's source.
-        right: right image of a single pair.
-        folder: a folder of pairs (:func:`scan_pair_folder`); on the command line it replaces the config's source.
-        manifest: a ``scenes.json`` manifest; on the command line it replaces the config's source.
-        include: regex on scene id / family (manifest only).
-        exclude: regex on scene id / family (manifest only).
-        dataset: a registered dataset name (``kitti2015``, ``middeval3``, ...) or import path (with ``root``); on the
-            command line it replaces the config's source.
-        root: the dataset root.
-        **kwargs: the :class:`PairDataModule` options (``split``, ``ids``, ``max_disp``, ``channels``,
-            ``crop_bottom``, ``downscale``, ``num_workers``).
-
-    Raises:
-        ValueError: when not exactly one source is given, or on an incomplete one.
-    """
-
-    def __init__(
-        self,
-        left: str | None = None,
-        right: str | None = None,
-        folder: str | None = None,
-        manifest: str | None = None,
-        include: str | None = None,
-        exclude: str | None = None,
-        dataset: str | None = None,
-        root: str | None = None,
-        **kwargs: Any,
-    ) -> None:
-        sources = {
-            "left/right": left is not None or right is not None,
-            "folder": folder is not None,
-            "manifest": manifest is not None,
-            "dataset": dataset is not None,
-        }
-        chosen = [name for name, given in sources.items() if given]
-        if len(chosen) != 1:
-            raise InputError(
-                "StereoPairDataModule: give exactly one source among left+right, folder, manifest, dataset+root; "
-                f"got {chosen or 'none'}"
-            )
-        if sources["left/right"] and (left is None or right is None):
-            raise InputError(f"StereoPairDataModule: left and right go together (left={left!r}, right={right!r})")
-        if (include is not None or exclude is not None) and manifest is None:
-            raise InputError("StereoPairDataModule: include/exclude filter a manifest; pass manifest=...")
-        super().__init__(**kwargs)
-        self.source = chosen[0]
-        self.left, self.right, self.folder, self.manifest = left, right, folder, manifest
-        self.include, self.exclude = include, exclude
-        self.dataset, self.root = dataset, root
-
-    def describe_source(self) -> str:
-        """``left=... right=...``, ``folder=...``, ``manifest=...`` or ``dataset=... root=...``."""
-        if self.source == "left/right":
-            return f"left={self.left} right={self.right}"
-        if self.source == "dataset":
-            return f"dataset={self.dataset} root={self.root}"
-        return f"{self.source}={getattr(self, self.source)}"
-
-    def build_dataset(self) -> Dataset[Any]:
-        """The dataset of the chosen source, before cropping / downscaling."""
-        if self.source == "left/right":
-            assert self.left is not None and self.right is not None
-            paths = [Path(self.left).expanduser(), Path(self.right).expanduser()]
-            record = PairRecord(_safe_id(paths[0].stem), paths[0], paths[1])
-            return ImagePairDataset([record], self.channels, self.max_disp)
-        if self.source == "folder":
-            assert self.folder is not None
-            return ImagePairDataset(scan_pair_folder(self.folder), self.channels, self.max_disp)
-        from stereo_lightning.data.registry import make_dataset
-
-        if self.source == "manifest":
-            path = Path(str(self.manifest)).expanduser()
-            if not path.is_file():
-                raise MissingFileError(f"StereoPairDataModule: manifest {path} not found")
-            return make_dataset("manifest", str(path), include=self.include, exclude=self.exclude, ids=self.ids,
-                                channels=self.channels)
-        assert self.dataset is not None
-        options = {"split": self.split, "ids": self.ids, "channels": self.channels}
-        return make_dataset(self.dataset, self.root, **options)
-
-
-class DatasetPairDataModule(PairDataModule):
-    """Whole pairs of one benchmark dataset (base of the ``<Benchmark>PairDataModule`` classes).
-
-    Subclasses set :attr:`dataset_class` / :attr:`dataset_name` and return their typed options from
-    :meth:`dataset_kwargs`.
-
-    Args:
-        root: the dataset root.
-        **kwargs: the :class:`PairDataModule` options (``split``, ``ids``, ``max_disp``, ``channels``,
-            ``crop_bottom``, ``downscale``, ``num_workers``).
-    """
-
-    dataset_class: ClassVar[type[Dataset[Any]] | None] = None
-    dataset_name: ClassVar[str] = "dataset"
-
-    def __init__(self, root: str, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self.root = root
-
-    def describe_source(self) -> str:
-        """``root=...``."""
-        return f"root={self.root}"
-
-    def dataset_kwargs(self) -> dict[str, Any]:
-        """The dataset's own constructor arguments (subclasses return their typed ``__init__`` options)."""
-        return {}
-
-    def build_dataset(self) -> Dataset[Any]:
-        """The benchmark dataset with this module's split, ids, channels and options."""
-        if self.dataset_class is None:
-            raise TypeError(f"{type(self).__name__}: no dataset_class; use a benchmark pair data module")
-        return self.dataset_class(self.root, split=self.split, ids=self.ids, channels=self.channels,  # type: ignore[call-arg]
-                                  **self.dataset_kwargs())
