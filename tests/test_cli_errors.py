@@ -22,9 +22,9 @@ from stereo_lightning.cli_errors import (
     unwrap_error,
 )
 from stereo_lightning.data import StereoPairDataModule
-from stereo_lightning.data.validation import validate_dataset
-from stereo_lightning.data.datasets.manifest import ManifestDataset
 from stereo_lightning.data.datamodules.pairs import options_replaced_by
+from stereo_lightning.data.datasets.manifest import ManifestDataset
+from stereo_lightning.data.validation import validate_dataset
 from stereo_lightning.errors import InputError, MissingFileError, UsageError
 from stereo_lightning.io import read_pfm, write_image
 from stereo_lightning.tools.sgbm import sgbm
@@ -289,8 +289,8 @@ def test_patch_batch_size_is_checked_and_saved_as_a_plain_int(tmp_path: Path) ->
 # ------------------------------------------------------------------------------ one pair from the command line
 def test_a_source_on_the_command_line_replaces_the_configs(manifest: Path, tmp_path: Path) -> None:
     assert options_replaced_by({"left", "right", "max_disp"}) == ["folder", "manifest", "include", "exclude",
-                                                                   "dataset", "root"]
-    assert options_replaced_by({"manifest", "include"}) == ["left", "right", "folder", "dataset", "root"]
+                                                                   "dataset", "root", "subset"]
+    assert options_replaced_by({"manifest", "include"}) == ["left", "right", "folder", "dataset", "root", "subset"]
     assert options_replaced_by({"max_disp"}) == [] and options_replaced_by({"left", "folder"}) == []
     config = write_config(tmp_path / "tiny.yaml")
     spec = yaml.safe_load(config.read_text())

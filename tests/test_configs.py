@@ -6,7 +6,6 @@ the fixture manifest with ``--output_dir``, exactly as documented in their heade
 
 from __future__ import annotations
 
-import importlib
 import json
 from pathlib import Path
 
@@ -67,11 +66,11 @@ def test_config_fast_dev_run(config: Path, tmp_path: Path, monkeypatch: pytest.M
 
 
 def dataset_name(data: dict) -> str:
-    """Registry name of a config's dataset: the data module class's ``dataset_name`` (or its ``dataset`` argument)."""
+    """Name of a config's dataset: its ``dataset`` argument, or the benchmark of its data module class's name."""
     if "dataset" in data.get("init_args", {}):
         return str(data["init_args"]["dataset"])
-    module, _, name = data["class_path"].rpartition(".")
-    return str(getattr(getattr(importlib.import_module(module), name), "dataset_name", "synthetic"))
+    name = data["class_path"].rpartition(".")[2]
+    return name.removesuffix("DataModule").removesuffix("Patch").removesuffix("Cost").lower()
 
 
 def printed_config(config: Path, capsys: pytest.CaptureFixture[str]) -> dict:

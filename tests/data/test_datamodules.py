@@ -332,8 +332,7 @@ def test_dataset_pairs_with_dataset_options(tmp_path: Path) -> None:
     from tests.data import fixtures
 
     root = fixtures.make_kitti2015_tree(tmp_path / "k15")
-    typed = StereoPairDataModule(dataset=Kitti2015Dataset, root=str(root), split="all",
-                                 dataset_options={"ground_truth": "noc"})
+    typed = StereoPairDataModule(dataset=Kitti2015Dataset(root, ground_truth="noc"))
     named = StereoPairDataModule(dataset="kitti2015", root=str(root), split="all")
     assert typed.pairs.ids == named.pairs.ids
     a, b = typed.pairs[0], named.pairs[0]

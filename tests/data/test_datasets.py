@@ -15,7 +15,6 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
-from stereo_lightning.data.validation import validate_dataset
 from stereo_lightning.data.datamodules import ValidationPairs
 from stereo_lightning.data.datasets import (
     DatasetLayoutError,
@@ -39,6 +38,7 @@ from stereo_lightning.data.patch_builder import build_patch_file
 from stereo_lightning.data.patches import PatchAugmentation, PatchPairDataset
 from stereo_lightning.data.splits import num_val_items, select_split, split_indices
 from stereo_lightning.data.transforms import to_gray
+from stereo_lightning.data.validation import validate_dataset
 from tests.data import fixtures as fx
 
 

@@ -18,7 +18,12 @@ from stereo_lightning.data.patch_builder import (
     training_disparity,
     training_positions,
 )
-from stereo_lightning.data.patches import FORMAT_VERSION, patch_file_fingerprint, patch_file_status, read_patch_file_info
+from stereo_lightning.data.patches import (
+    FORMAT_VERSION,
+    patch_file_fingerprint,
+    patch_file_status,
+    read_patch_file_info,
+)
 from stereo_lightning.data.storage import ExistingFileError, dataset_fingerprint
 from stereo_lightning.data.transforms import normalize_image, to_gray
 

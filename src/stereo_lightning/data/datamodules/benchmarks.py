@@ -226,7 +226,7 @@ class MiddleburyPatchDataModule(PatchDataModule):
         self.years, self.calibration, self.lightings = chosen, calibration, bool(lightings)
         self.val_scenes = int(val_scenes)
         self.val_variant_scene = None if val_variant_scene is None else int(val_variant_scene)
-        super().__init__(Middlebury2014Dataset, root, augmentation=augmentation, **kwargs)
+        super().__init__(Middlebury2014Dataset, root, dataset_options={}, augmentation=augmentation, **kwargs)
         self.dataset_name = "middlebury"
 
     def year_root(self, year: int) -> Path:

@@ -6,9 +6,10 @@
 * ``folder``: pairs found in a folder (:func:`scan_pair_folder`, layouts below);
 * ``manifest``: a ``scenes.json`` file (:class:`~stereo_lightning.data.datasets.ManifestDataset`), with ``include``
   / ``exclude`` regexes;
-* ``dataset`` + ``root`` (+ ``split``, ``subset``, ``dataset_options``): a
-  :class:`~stereo_lightning.data.datasets.StereoDataset` class or its name (``kitti2015``, ``middeval3``, ...),
-  e.g. ``StereoPairDataModule(dataset="kitti2015", root=..., subset="testing")``.
+* ``dataset`` + ``root`` (+ ``split``, ``subset``): a :class:`~stereo_lightning.data.datasets.StereoDataset`
+  class or its name (``kitti2015``, ``middeval3``, ...), e.g. ``StereoPairDataModule(dataset="kitti2015",
+  root=..., subset="testing")``; or a dataset instance with all its options (``dataset: {class_path:
+  stereo_lightning.data.Kitti2015Dataset, init_args: {root: ..., ground_truth: noc}}`` in a config).
 
 Folder layouts, tried in this order::
 
@@ -68,7 +69,7 @@ PAIR_SOURCES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "left/right": (("left", "right"), ()),
     "folder": (("folder",), ()),
     "manifest": (("manifest",), ("include", "exclude")),
-    "dataset": (("dataset",), ("root", "subset", "dataset_options")),
+    "dataset": (("dataset",), ("root", "subset")),
 }
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".pbm", ".bmp", ".tif", ".tiff", ".webp")
@@ -330,11 +331,10 @@ class StereoPairDataModule(LightningDataModule):
         include: regex on scene id / family (manifest only).
         exclude: regex on scene id / family (manifest only).
         dataset: a :class:`~stereo_lightning.data.datasets.StereoDataset` class, or its name (``kitti2015``,
-            ``middeval3``, ...) or import path, read from ``root``; on the command line it replaces the config's
-            source.
-        root: the dataset root.
+            ``middeval3``, ...) or import path, read from ``root``; or a dataset instance, used as it is (its own
+            split and options); on the command line it replaces the config's source.
+        root: the dataset root (with a dataset class or name).
         subset: the dataset's ``subset`` (KITTI: ``training`` / ``testing``, MiddEval3: ``training`` / ``test``).
-        dataset_options: the dataset's other constructor arguments (``ground_truth``, ``resolution``, ...).
         split: ``all``, or the ``train`` or ``val`` part of a dataset's seeded split.
         ids: explicit sample ids (manifest and datasets; override ``split``).
         max_disp: exclusive disparity bound overriding every pair's (required for pairs without a ``calib.txt``).
@@ -356,10 +356,9 @@ class StereoPairDataModule(LightningDataModule):
         manifest: str | None = None,
         include: str | None = None,
         exclude: str | None = None,
-        dataset: DatasetChoice | None = None,
+        dataset: DatasetChoice | StereoDataset | None = None,
         root: str | None = None,
         subset: str | None = None,
-        dataset_options: dict[str, Any] | None = None,
         split: Literal["all", "train", "val"] = "all",
         ids: list[str] | None = None,
         max_disp: PositiveInt | None = None,
@@ -384,8 +383,8 @@ class StereoPairDataModule(LightningDataModule):
             raise InputError(f"{name}: left and right go together (left={left!r}, right={right!r})")
         if (include is not None or exclude is not None) and manifest is None:
             raise InputError(f"{name}: include/exclude filter a manifest; pass manifest=...")
-        if (subset is not None or dataset_options) and dataset is None:
-            raise InputError(f"{name}: subset/dataset_options are options of a dataset; pass dataset=...")
+        if subset is not None and (dataset is None or isinstance(dataset, StereoDataset)):
+            raise InputError(f"{name}: subset is an option of a dataset class or name; pass dataset=...")
         check_optional_int(max_disp, "max_disp", name, 1)
         check_choice(channels, (1, 3), "channels", name)
         check_choice(downscale, (1, 2), "downscale", name)
@@ -394,9 +393,10 @@ class StereoPairDataModule(LightningDataModule):
         self.source = chosen[0]
         self.left, self.right, self.folder, self.manifest = left, right, folder, manifest
         self.include, self.exclude = include, exclude
-        self.dataset_class = None if dataset is None else resolve_dataset(dataset)
+        self.dataset_instance = dataset if isinstance(dataset, StereoDataset) else None
+        self.dataset_class = None if dataset is None else (
+            type(dataset) if isinstance(dataset, StereoDataset) else resolve_dataset(dataset))
         self.root, self.subset = root, subset
-        self.dataset_options = dict(dataset_options or {})
         self.split, self.ids = split, ids
         self.max_disp = None if max_disp is None else int(max_disp)
         self.channels: Literal[1, 3] = channels
@@ -431,7 +431,9 @@ class StereoPairDataModule(LightningDataModule):
             return ManifestDataset(path, include=self.include, exclude=self.exclude, ids=self.ids,
                                    channels=self.channels)
         assert self.dataset_class is not None
-        options = {**self.dataset_options, **({"subset": self.subset} if self.subset is not None else {})}
+        if self.dataset_instance is not None:
+            return self.dataset_instance
+        options = {"subset": self.subset} if self.subset is not None else {}
         if self.dataset_class.requires_root and self.root is None:
             raise InputError(f"{type(self).__name__}: dataset {self.dataset_class.name!r} needs root (its folder)")
         return self.dataset_class(self.root, split=self.split, ids=self.ids, channels=self.channels, **options)
