@@ -15,7 +15,7 @@ from torch.utils.data import Dataset, DistributedSampler
 __all__ = ["EpochShuffleSampler"]
 
 
-class EpochShuffleSampler(DistributedSampler[int]):
+class EpochShuffleSampler(DistributedSampler[Any]):
     """A :class:`~torch.utils.data.DistributedSampler` that yields ``(epoch, index)`` pairs.
 
     The pairs let :class:`PatchPairDataset` key its random numbers on the epoch in any worker process. Being a
@@ -50,8 +50,9 @@ class EpochShuffleSampler(DistributedSampler[int]):
         super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=shuffle, seed=seed,
                          drop_last=drop_last)
 
-    # The base yields indices; this sampler yields (epoch, index) pairs for PatchPairDataset.__getitem__.
-    def __iter__(self) -> Iterator[tuple[int, int]]:  # type: ignore[override]
+    # The base yields indices; this sampler yields (epoch, index) pairs for PatchPairDataset.__getitem__ (hence
+    # ``DistributedSampler[Any]``: the items are not the base's ints).
+    def __iter__(self) -> Iterator[tuple[int, int]]:
         """Yield ``(epoch, index)`` for this rank's share of the (shuffled) indices."""
         epoch = int(self.epoch)
         for index in super().__iter__():

@@ -23,13 +23,13 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import Any, ClassVar, Literal, cast
+from typing import Any, Literal, cast
 
 from torch.utils.data import Dataset
 
 from stereo_lightning.data.augmentation import PatchAugmentation
 from stereo_lightning.data.datamodules.cost_patches import CostPatchDataModule
-from stereo_lightning.data.datamodules.patch import PatchDataModule
+from stereo_lightning.data.datamodules.patch import EmptyPairs, PatchDataModule
 from stereo_lightning.data.datasets import (
     Kitti2012Dataset,
     Kitti2015Dataset,
@@ -273,7 +273,7 @@ class MiddleburyPatchDataModule(PatchDataModule):
             if val is None:
                 warnings.warn("MiddleburyPatchDataModule: no 2014 validation scene (val_scenes 0 or no 2014): no "
                               "validation pairs", stacklevel=2)
-            self._splits = (train if train is not None else _EmptyPairs(), val if val is not None else _EmptyPairs())
+            self._splits = (train if train is not None else EmptyPairs(), val if val is not None else EmptyPairs())
         return self._splits
 
     def train_datasets(self) -> list[Dataset[Any]]:
@@ -296,18 +296,6 @@ class MiddleburyPatchDataModule(PatchDataModule):
     def train_crops(self) -> list[int | None]:
         """No bottom crop on Middlebury."""
         return [None] * len(self.train_datasets())
-
-
-class _EmptyPairs(Dataset[Any]):
-    """No pair (a split side without scenes)."""
-
-    ids: ClassVar[list[str]] = []
-
-    def __len__(self) -> int:
-        return 0
-
-    def __getitem__(self, index: int) -> Any:
-        raise IndexError(index)
 
 
 # ------------------------------------------------------------------------------------------------- cost patches

@@ -35,7 +35,7 @@ from stereo_lightning.data.cost_patches import (
     CostVolumeDataset,
     default_cost_patch_path,
 )
-from stereo_lightning.data.datamodules.patch import DatasetChoice, resolve_dataset
+from stereo_lightning.data.datamodules.patch import DatasetChoice, EmptyPairs, resolve_dataset
 from stereo_lightning.data.datasets.base import StereoDataset
 from stereo_lightning.data.samplers import EpochShuffleSampler
 from stereo_lightning.errors import InputError
@@ -51,16 +51,6 @@ __all__ = ["CostPatchDataModule"]
 def _has_ground_truth(files: Any) -> bool:
     """Whether a scan record has a left ground-truth file (``disp``, KITTI's ``disp_occ`` / ``disp_noc``, ...)."""
     return any(role == "disp" or (role.startswith("disp_") and role != "disp_right") for role in files)
-
-
-class _Empty(Dataset[Any]):
-    """No validation pairs."""
-
-    def __len__(self) -> int:
-        return 0
-
-    def __getitem__(self, index: int) -> Any:
-        raise IndexError(index)
 
 
 class CostPatchDataModule(LightningDataModule):
@@ -316,5 +306,5 @@ class CostPatchDataModule(LightningDataModule):
         """Whole validation volumes with their ground truth, one pair per batch."""
         if self.val_set is None and self.val_images is not None:
             self.setup("validate")
-        volumes: Dataset[Any] = self.val_set if self.val_set is not None else _Empty()
+        volumes: Dataset[Any] = self.val_set if self.val_set is not None else EmptyPairs()
         return DataLoader(volumes, batch_size=1, shuffle=False, num_workers=0)

@@ -433,7 +433,7 @@ class StereoPairDataModule(LightningDataModule):
         assert self.dataset_class is not None
         if self.dataset_instance is not None:
             return self.dataset_instance
-        options = {"subset": self.subset} if self.subset is not None else {}
+        options: dict[str, Any] = {"subset": self.subset} if self.subset is not None else {}
         if self.dataset_class.requires_root and self.root is None:
             raise InputError(f"{type(self).__name__}: dataset {self.dataset_class.name!r} needs root (its folder)")
         return self.dataset_class(self.root, split=self.split, ids=self.ids, channels=self.channels, **options)

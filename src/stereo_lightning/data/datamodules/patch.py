@@ -16,7 +16,7 @@ import re
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import torch
 from lightning.pytorch import LightningDataModule
@@ -38,6 +38,18 @@ from stereo_lightning.data.patches import (
 from stereo_lightning.data.samplers import EpochShuffleSampler
 from stereo_lightning.data.transforms import BottomCrop, CenterCrop, Compose, ToChannels
 from stereo_lightning.errors import InputError, MissingFileError
+
+
+class EmptyPairs(Dataset[Any]):
+    """No pair (a split side without scenes, a module without validation pairs)."""
+
+    ids: ClassVar[list[str]] = []
+
+    def __len__(self) -> int:
+        return 0
+
+    def __getitem__(self, index: int) -> Any:
+        raise IndexError(index)
 
 
 class ValidationPairs(Dataset[Any]):
@@ -439,4 +451,4 @@ def default_patch_path(dataset: str, fingerprint: str, folder: str | Path = "dat
     return Path(folder) / f"{safe}_{fingerprint[:8]}.h5"
 
 
-__all__ = ["DatasetChoice", "PatchDataModule", "ValidationPairs", "default_patch_path", "resolve_dataset"]
+__all__ = ["DatasetChoice", "EmptyPairs", "PatchDataModule", "ValidationPairs", "default_patch_path", "resolve_dataset"]
