@@ -7,7 +7,6 @@ fragment: it runs under each recipe stacked on it.
 
 from __future__ import annotations
 
-import importlib
 import json
 import re
 from pathlib import Path
@@ -192,11 +191,11 @@ def test_config_fast_dev_run(config: Path, tmp_path: Path, monkeypatch: pytest.M
 
 
 def dataset_name(data: dict) -> str:
-    """Registry name of a config's dataset: the data module class's ``dataset_name`` (or its ``dataset`` argument)."""
+    """Name of a config's dataset: its ``dataset`` argument, or the benchmark of its data module class's name."""
     if "dataset" in data.get("init_args", {}):
         return str(data["init_args"]["dataset"])
-    module, _, name = data["class_path"].rpartition(".")
-    return str(getattr(getattr(importlib.import_module(module), name), "dataset_name", "synthetic"))
+    name = data["class_path"].rpartition(".")[2]
+    return name.removesuffix("DataModule").removesuffix("Patch").removesuffix("Cost").lower()
 
 
 def printed_config(config: Path, capsys: pytest.CaptureFixture[str]) -> dict:
@@ -289,7 +288,7 @@ def test_table3_configs(name: str) -> None:
 
 def fixtures_ids(name: str, root: Path) -> list[str]:
     """Scene ids of a fixture tree, read through the registry (so ids follow the dataset's own naming)."""
-    from stereo_lightning.data.registry import make_dataset
+    from stereo_lightning.data.datasets import make_dataset
 
     return list(make_dataset(name, str(root)).ids)
 

@@ -139,7 +139,8 @@ class StereoLightningCLI(LightningCLI):
             if config.get("overwrite") or config.get("resume"):
                 raise UsageError(f"--overwrite / --resume are predict options, not {self.subcommand}'s")
             return
-        from stereo_lightning.callbacks.run_record import OutputDirError, plan_predict_run
+        from stereo_lightning.callbacks.run_record import OutputDirError
+        from stereo_lightning.callbacks.writer import plan_predict_run
 
         try:
             self._run_plan = plan_predict_run(config)
@@ -163,8 +164,15 @@ class StereoLightningCLI(LightningCLI):
 
     @override
     def after_instantiate_classes(self) -> None:
-        """Attach ``--output_dir`` and the stop on SIGINT / SIGTERM."""
+        """Give a cost-patch data module its builder; attach ``--output_dir`` and the stop on SIGINT / SIGTERM.
+
+        A cost-patch data module configured with ``--data.matching`` / ``--data.pipeline`` builds its files with a
+        :class:`~stereo_lightning.tasks.cost_patches.CostVolumeBuilder` (the data layer runs no network).
+        """
+        from stereo_lightning.tasks.cost_patches import attach_builder
+
         super().after_instantiate_classes()
+        attach_builder(self.datamodule)
         self._attach_output_dir()
         self._attach_stop_on_signal()
 
@@ -225,11 +233,11 @@ def command_line_options(argv: Sequence[str], group: str) -> set[str]:
 def replace_config_source(config: jsonargparse.Namespace, argv: Sequence[str]) -> None:
     """Set the config's data source options to ``None`` when the command line names another source.
 
-    The rule is :func:`~stereo_lightning.data.pairs.options_replaced_by` (``--data.left`` / ``--data.right``,
-    ``--data.folder``, ``--data.manifest`` or ``--data.dataset`` replace the config's source); data modules without
-    these options are left alone.
+    The rule is :func:`~stereo_lightning.data.datamodules.pairs.options_replaced_by` (``--data.left`` /
+    ``--data.right``, ``--data.folder``, ``--data.manifest`` or ``--data.dataset`` replace the config's source);
+    data modules without these options are left alone.
     """
-    from stereo_lightning.data.pairs import options_replaced_by
+    from stereo_lightning.data.datamodules.pairs import options_replaced_by
 
     init_args = config.get("data.init_args") if config.get("data") is not None else None
     if init_args is None:

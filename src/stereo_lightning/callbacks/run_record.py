@@ -46,7 +46,6 @@ __all__ = [
     "RunRecord",
     "file_digest",
     "method_fingerprint",
-    "plan_predict_run",
     "plan_run",
     "prediction_files",
     "read_run_record",
@@ -131,14 +130,14 @@ def weights_fingerprint(model_config: Any, ckpt_path: str | None = None) -> dict
     return out
 
 
-def _plain(value: Any) -> Any:
+def plain_value(value: Any) -> Any:
     """A JSON-able copy (paths and other objects as strings), so hashing and writing see the same thing."""
     return json.loads(json.dumps(value, default=str, sort_keys=True))
 
 
 def method_fingerprint(method: Mapping[str, Any]) -> str:
     """SHA-256 of the JSON of ``method`` (sorted keys)."""
-    return json_sha256(_plain(method))
+    return json_sha256(plain_value(method))
 
 
 def prediction_files(folder: str | os.PathLike[str]) -> list[Path]:
@@ -243,7 +242,7 @@ def _differences(old: Any, new: Any, key: str = "") -> list[str]:
 
 
 def _difference_text(record: Mapping[str, Any], method: Mapping[str, Any]) -> str:
-    keys = _differences(_plain(record.get("method") or {}), _plain(method))
+    keys = _differences(plain_value(record.get("method") or {}), plain_value(method))
     if not keys:
         return "its fingerprint"
     return ", ".join(keys[:4]) + (f" and {len(keys) - 4} more" if len(keys) > 4 else "")
@@ -314,9 +313,9 @@ def plan_run(
     if overwrite and resume:
         raise InputError(f"{what}: --overwrite and --resume exclude each other")
     root = Path(folder)
-    essentials: dict[str, Any] = _plain(dict(method))
+    essentials: dict[str, Any] = plain_value(dict(method))
     fingerprint = method_fingerprint(essentials)
-    plan = RunPlan(root, fingerprint, essentials, _plain(dict(config)) if config is not None else None)
+    plan = RunPlan(root, fingerprint, essentials, plain_value(dict(config)) if config is not None else None)
     if root.exists() and not root.is_dir():
         raise NotAFolderError(f"{what}: --output_dir {root} is a file, not a folder")
     record = read_run_record(root)
@@ -346,54 +345,3 @@ def plan_run(
     inside = [p for p in listed if p.is_file() and p.resolve().is_relative_to(root.resolve())]
     plan.remove = sorted({*existing, *inside})
     return plan
-
-
-def _writer_options(init_args: Mapping[str, Any]) -> dict[str, Any]:
-    import inspect
-
-    from stereo_lightning.callbacks.writer import DisparityWriter
-
-    options = {name: p.default for name, p in inspect.signature(DisparityWriter.__init__).parameters.items()
-               if p.default is not inspect.Parameter.empty and name not in ("overwrite", "resume")}
-    options.update({k: v for k, v in init_args.items() if k in options})
-    return options
-
-
-def plan_predict_run(config: Any) -> RunPlan | None:
-    """The :class:`RunPlan` of a ``predict`` configuration (the CLI's, before any class is instantiated).
-
-    The output folder is ``output_dir``, else the ``output_dir`` of a configured ``DisparityWriter``; the method is
-    the model configuration, the data configuration without :data:`SCENE_SELECTION_KEYS`, the weights' hashes
-    (:func:`weights_fingerprint`), the trainer's precision and the writer's file options.
-
-    Args:
-        config: the ``predict`` namespace (or a dict of it).
-
-    Returns:
-        The plan, ``None`` when nothing is written.
-
-    Raises:
-        NotAFolderError: the output folder is a file (a :class:`NotADirectoryError`).
-        OutputDirError: see :func:`plan_run`.
-    """
-    cfg: dict[str, Any] = _plain(config.as_dict() if hasattr(config, "as_dict") else dict(config))
-    trainer = cfg.get("trainer") or {}
-    callbacks = trainer.get("callbacks") or []
-    callbacks = [callbacks] if isinstance(callbacks, Mapping) else list(callbacks)
-    writer: dict[str, Any] | None = next(
-        (dict(cb.get("init_args") or {}) for cb in callbacks
-         if isinstance(cb, Mapping) and str(cb.get("class_path", "")).endswith("DisparityWriter")), None)
-    folder = cfg.get("output_dir") or (writer or {}).get("output_dir")
-    if not folder:
-        return None
-    if Path(folder).exists() and not Path(folder).is_dir():
-        raise NotAFolderError(f"--output_dir {folder} is a file, not a folder")
-    data = dict(cfg.get("data") or {})
-    if isinstance(data.get("init_args"), Mapping):
-        data["init_args"] = {k: v for k, v in data["init_args"].items() if k not in SCENE_SELECTION_KEYS}
-    method = {"model": cfg.get("model"), "data": data, "weights": weights_fingerprint(cfg.get("model"),
-                                                                                     cfg.get("ckpt_path")),
-              "precision": str(trainer.get("precision")), "writer": _writer_options(writer or {})}
-    overwrite = bool(cfg.get("overwrite") or (writer or {}).get("overwrite"))
-    resume = bool(cfg.get("resume") or (writer or {}).get("resume"))
-    return plan_run(folder, method, config=cfg, overwrite=overwrite, resume=resume)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -15,13 +15,20 @@ from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from stereo_lightning.callbacks.run_record import RunPlan, RunRecord, plan_run
-from stereo_lightning.errors import InputError
+from stereo_lightning.callbacks.run_record import (
+    SCENE_SELECTION_KEYS,
+    RunPlan,
+    RunRecord,
+    plain_value,
+    plan_run,
+    weights_fingerprint,
+)
+from stereo_lightning.errors import InputError, NotAFolderError
 from stereo_lightning.files import atomic_paths
 from stereo_lightning.io import write_image, write_kitti_disparity, write_pfm
 from stereo_lightning.viz import colorize_disparity
 
-__all__ = ["DisparityWriter", "commit_files"]
+__all__ = ["DisparityWriter", "commit_files", "plan_predict_run"]
 
 Layout = Literal["plain", "kitti2012", "kitti2015", "middlebury"]
 _LAYOUTS = ("plain", "kitti2012", "kitti2015", "middlebury")
@@ -323,3 +330,52 @@ def _map(value: Any, name: str, pair_id: str) -> np.ndarray:
         raise ValueError(f"DisparityWriter: {name} of pair {pair_id!r} must be (H, W) or (1, H, W), got "
                          f"{np.shape(value)}")
     return array.astype(np.float32)
+
+
+def _writer_options(init_args: Mapping[str, Any]) -> dict[str, Any]:
+    import inspect
+
+    options = {name: p.default for name, p in inspect.signature(DisparityWriter.__init__).parameters.items()
+               if p.default is not inspect.Parameter.empty and name not in ("overwrite", "resume")}
+    options.update({k: v for k, v in init_args.items() if k in options})
+    return options
+
+
+def plan_predict_run(config: Any) -> RunPlan | None:
+    """The :class:`RunPlan` of a ``predict`` configuration (the CLI's, before any class is instantiated).
+
+    The output folder is ``output_dir``, else the ``output_dir`` of a configured ``DisparityWriter``; the method is
+    the model configuration, the data configuration without :data:`SCENE_SELECTION_KEYS`, the weights' hashes
+    (:func:`weights_fingerprint`), the trainer's precision and the writer's file options.
+
+    Args:
+        config: the ``predict`` namespace (or a dict of it).
+
+    Returns:
+        The plan, ``None`` when nothing is written.
+
+    Raises:
+        NotAFolderError: the output folder is a file (a :class:`NotADirectoryError`).
+        OutputDirError: see :func:`plan_run`.
+    """
+    cfg: dict[str, Any] = plain_value(config.as_dict() if hasattr(config, "as_dict") else dict(config))
+    trainer = cfg.get("trainer") or {}
+    callbacks = trainer.get("callbacks") or []
+    callbacks = [callbacks] if isinstance(callbacks, Mapping) else list(callbacks)
+    writer: dict[str, Any] | None = next(
+        (dict(cb.get("init_args") or {}) for cb in callbacks
+         if isinstance(cb, Mapping) and str(cb.get("class_path", "")).endswith("DisparityWriter")), None)
+    folder = cfg.get("output_dir") or (writer or {}).get("output_dir")
+    if not folder:
+        return None
+    if Path(folder).exists() and not Path(folder).is_dir():
+        raise NotAFolderError(f"--output_dir {folder} is a file, not a folder")
+    data = dict(cfg.get("data") or {})
+    if isinstance(data.get("init_args"), Mapping):
+        data["init_args"] = {k: v for k, v in data["init_args"].items() if k not in SCENE_SELECTION_KEYS}
+    method = {"model": cfg.get("model"), "data": data, "weights": weights_fingerprint(cfg.get("model"),
+                                                                                     cfg.get("ckpt_path")),
+              "precision": str(trainer.get("precision")), "writer": _writer_options(writer or {})}
+    overwrite = bool(cfg.get("overwrite") or (writer or {}).get("overwrite"))
+    resume = bool(cfg.get("resume") or (writer or {}).get("resume"))
+    return plan_run(folder, method, config=cfg, overwrite=overwrite, resume=resume)

@@ -13,7 +13,7 @@ __all__ = ["batch_geometry", "restore_original_size"]
 
 def restore_original_size(disp: Tensor, orig_size: tuple[int, int], crop_top: int = 0, downscale: int = 1,
                           fill: float = float("nan")) -> Tensor:
-    """Undo :class:`~stereo_lightning.data.pairs.StereoPairDataModule`'s downscaling and bottom crop.
+    """Undo :class:`~stereo_lightning.data.datamodules.pairs.StereoPairDataModule`'s downscaling and bottom crop.
 
     A half-resolution map is upsampled ×2 with nearest neighbours and its disparities doubled (as the MiddEval3 SDK
     does); a bottom-cropped map is pasted into the bottom rows of a map of the original size filled with ``fill``.
