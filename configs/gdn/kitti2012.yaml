@@ -15,8 +15,9 @@ model:
       class_path: stereo_lightning.models.GlobalDisparityNetwork
       init_args: {num_disp: 228}      # = data.num_disp
 data:
-  class_path: stereo_lightning.data.Kitti2012CostPatchDataModule
+  class_path: stereo_lightning.data.CostPatchDataModule
   init_args:
+    dataset: kitti2012             # Kitti2012Dataset: bottom 350 rows, 40 validation frames, ground truth "all"
     root: data/kitti2012           # the folder holding training/ (override with --data.root)
     matching: mccnn_fast_mb        # --data.matching <MatchingCostTask .ckpt or pretrained name>
     max_val_pairs: 10              # of the 40 validation frames of the seeded split

@@ -18,10 +18,11 @@ model:
     val_threshold: 1.0
     val_mask: all
 data:
-  class_path: stereo_lightning.data.MiddEval3CostPatchDataModule
+  class_path: stereo_lightning.data.CostPatchDataModule
   init_args:
+    dataset: middeval3
     root: data/MiddEval3           # the folder holding trainingH/ (override with --data.root)
-    resolution: H
+    dataset_options: {resolution: H}
     matching: mccnn_fast_mb        # --data.matching <MatchingCostTask .ckpt or pretrained name>
     num_disp: 384
     pipeline:                      # the CBCA / SGM values of StereoPipeline.preset('middlebury_fast')

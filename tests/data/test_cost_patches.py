@@ -38,6 +38,7 @@ from stereo_lightning.data.datasets.synthetic import SyntheticStereoDataset
 from stereo_lightning.data.samplers import EpochShuffleSampler
 from stereo_lightning.data.storage import ExistingFileError
 from stereo_lightning.models.gdn import OUT_OF_RANGE_COST
+from stereo_lightning.models.loading import load_matching_network
 from stereo_lightning.models.matching.mccnn import MCCNNFast
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 from stereo_lightning.tasks import cost_patches as cost_patch_builder
@@ -46,7 +47,6 @@ from stereo_lightning.tasks.cost_patches import (
     aggregated_left_cost,
     build_cost_patch_file,
     image_samples,
-    load_matching_network,
 )
 
 SYNTH = {"num_pairs": 3, "height": 32, "width": 48, "max_disp": 16, "channels": 1}
@@ -431,7 +431,7 @@ def test_workers_open_their_own_handles(tmp_path: Path) -> None:
 def test_load_matching_network_sources(tmp_path: Path) -> None:
     net = _net()
     assert load_matching_network(net) is net
-    with pytest.raises(FileNotFoundError, match="neither a pretrained name"):
+    with pytest.raises(FileNotFoundError, match="missing.ckpt not found"):
         load_matching_network(str(tmp_path / "missing.ckpt"))
     # A MatchingCostTask checkpoint without a recorded configuration, loaded into an injected architecture.
     from stereo_lightning.losses import HingeLoss
@@ -439,11 +439,11 @@ def test_load_matching_network_sources(tmp_path: Path) -> None:
 
     torch.save({"state_dict": MatchingCostTask(network=net, loss=HingeLoss()).state_dict(),
                 "pytorch-lightning_version": "2.6"}, tmp_path / "net.ckpt")
-    loaded = load_matching_network(str(tmp_path / "net.ckpt"), MCCNNFast(in_channels=1, num_layers=2, num_features=8))
+    loaded = load_matching_network(str(tmp_path / "net.ckpt"),
+                                   network=MCCNNFast(in_channels=1, num_layers=2, num_features=8))
     assert cost_patches.network_fingerprint(loaded) == cost_patches.network_fingerprint(net)
     pytest.importorskip("mc_cnn")
-    fast = load_matching_network("mccnn_fast_mb")
-    assert type(fast).__name__ == "MCCNNFast" and not fast.training
+    assert type(load_matching_network("mccnn_fast_mb")).__name__ == "MCCNNFast"
 
 
 def test_build_cost_patches_command_with_a_pretrained_name(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -69,6 +69,7 @@ from stereo_lightning.data.storage import (
 )
 from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.errors import InputError
+from stereo_lightning.files import json_sha256
 
 __all__ = [
     "CHUNKS",
@@ -162,7 +163,7 @@ def cost_patch_fingerprint(
         "max_disp": max_disp,
         "crop_bottom": crop_bottom,
     }
-    return hashlib.sha256(json.dumps(source, sort_keys=True).encode()).hexdigest(), source
+    return json_sha256(source), source
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -53,7 +53,6 @@ index uses the dataset's own epoch (:meth:`PatchPairDataset.set_epoch`, 0 by def
 
 from __future__ import annotations
 
-import hashlib
 import json
 import operator
 import os
@@ -76,6 +75,7 @@ from stereo_lightning.data.warps import (
     patch_transform,
     warp_patch,
 )
+from stereo_lightning.files import json_sha256
 
 __all__ = [
     "FORMAT_VERSION",
@@ -147,7 +147,7 @@ def patch_file_fingerprint(
 
 def combine_fingerprints(fingerprints: list[str], channels: int, crops: list[int | None]) -> str:
     payload = {"format_version": FORMAT_VERSION, "channels": channels, "crop_bottom": crops, "datasets": fingerprints}
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+    return json_sha256(payload)
 
 
 def patch_file_summary(path: Path) -> dict[str, Any] | None:

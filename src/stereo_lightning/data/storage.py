@@ -13,8 +13,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import re
-import socket
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -25,7 +23,9 @@ import torch
 from torch import Tensor
 from torch.utils.data import ConcatDataset, Dataset, Subset
 
+from stereo_lightning import files
 from stereo_lightning.data.datasets.base import dataset_length
+from stereo_lightning.files import fsync_dir, fsync_file
 
 __all__ = [
     "ExistingFileError",
@@ -200,27 +200,13 @@ def existing_file_error(
     return ExistingFileError(f"{message}. The file is kept; {hint}.")
 
 
-def _host() -> str:
-    return re.sub(r"[^A-Za-z0-9]+", "", socket.gethostname())[:32]
-
-
 def temporary_path(path: Path) -> Path:
     """``<stem>.tmp-<pid>-<host>.h5`` next to ``path``: where an atomic build writes before its rename.
 
-    pid plus host: two processes, or two nodes on a shared file system, never write the same temporary file.
+    pid plus host: two processes, or two nodes on a shared file system, never write the same temporary file
+    (:func:`stereo_lightning.files.temporary_path`).
     """
-    host = _host()
-    return path.with_name(f"{path.stem}.tmp-{os.getpid()}{'-' + host if host else ''}.h5")
-
-
-def _process_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's live process
-        return True
-    return True
+    return files.temporary_path(path, suffix=".h5")
 
 
 def remove_stale_temporaries(folder: Path, stem: str | None = None) -> list[Path]:
@@ -237,42 +223,7 @@ def remove_stale_temporaries(folder: Path, stem: str | None = None) -> list[Path
     Returns:
         The removed files.
     """
-    if not folder.is_dir():
-        return []
-    pattern = re.compile(r"(?P<stem>.+)\.tmp-(?P<pid>\d+)(?:-(?P<host>[A-Za-z0-9]*))?\.h5")
-    host, removed = _host(), []
-    for path in folder.glob("*.tmp-*.h5"):
-        match = pattern.fullmatch(path.name)
-        if match is None or (stem is not None and match["stem"] != stem) or (match["host"] or "") != host:
-            continue
-        pid = int(match["pid"])
-        if pid != os.getpid() and not _process_alive(pid):
-            path.unlink(missing_ok=True)
-            removed.append(path)
-    return removed
-
-
-def fsync_file(path: Path) -> None:
-    """Flush a written file to disk (before the rename that publishes it)."""
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def fsync_dir(path: Path) -> None:
-    """Flush a directory entry (after a rename), where the platform allows it."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory descriptors
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
+    return files.remove_stale_temporaries(folder, stem, suffix=".h5")
 
 
 def replace_atomically(tmp: Path, out: Path) -> None:

@@ -41,15 +41,13 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
     """
     from stereo_lightning.io import write_image
     from stereo_lightning.metrics.functional import bad_pixel_rate
-    from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network, load_gdn
+    from stereo_lightning.models.loading import load_gdn, load_matching_network
     from stereo_lightning.postprocess.gdn import GDNSelector
     from stereo_lightning.postprocess.pipeline import StereoPipeline
     from stereo_lightning.postprocess.runner import network_input
     from stereo_lightning.signals import check_stop
 
-    pretrained = matching if matching in PRETRAINED_NAMES else None
-    network = build_network(None, None if pretrained else matching, pretrained, None,  # type: ignore[arg-type]
-                            owner="quickstart").eval()
+    network = load_matching_network(matching, owner="quickstart").eval()
     selector = GDNSelector.from_network(load_gdn(gdn))
     pipelines = {
         "wta": StereoPipeline.preset("middlebury_fast"),

@@ -73,7 +73,7 @@ from stereo_lightning.data.storage import (
 )
 from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.errors import InputError
-from stereo_lightning.models.loading import PRETRAINED_NAMES, build_network
+from stereo_lightning.models.loading import load_matching_network
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 from stereo_lightning.postprocess.runner import network_input
@@ -88,40 +88,7 @@ __all__ = [
     "build_cost_patch_file",
     "image_samples",
     "image_shard",
-    "load_matching_network",
 ]
-
-
-def load_matching_network(
-    source: str | os.PathLike[str] | MatchingNetwork, network: MatchingNetwork | None = None
-) -> MatchingNetwork:
-    """A matching network from a checkpoint path or a pretrained name (``mccnn_fast_mb``, ``mccnn_acrt_mb``).
-
-    This is the one place that turns a matching-cost source into a network; it defers to
-    :class:`~stereo_lightning.tasks.pipeline.PipelineTask`, which knows the checkpoint formats.
-
-    Args:
-        source: a :class:`~stereo_lightning.tasks.MatchingCostTask` checkpoint, a pretrained name, or a network
-            instance (returned as is).
-        network: an architecture to load the weights into, for checkpoints that do not record theirs (``None``:
-            built from the checkpoint's own configuration).
-
-    Returns:
-        The network in eval mode.
-
-    Raises:
-        FileNotFoundError: ``source`` is neither a pretrained name nor an existing file.
-    """
-    if isinstance(source, MatchingNetwork):
-        if network is not None:
-            raise ValueError("matching_network: give an architecture only with a checkpoint path or pretrained name")
-        return source
-    name = str(source)
-    if name in PRETRAINED_NAMES:
-        return build_network(network, None, name, None, owner="matching").eval()  # type: ignore[arg-type]
-    if not Path(name).is_file():
-        raise FileNotFoundError(f"matching: {name!r} is neither a pretrained name {PRETRAINED_NAMES} nor a file")
-    return build_network(network, name, None, None, owner="matching").eval()
 
 
 def check_image(image: Tensor, what: str) -> Tensor:
@@ -346,7 +313,7 @@ def _plan(matching: str | os.PathLike[str] | MatchingNetwork, pipeline: StereoPi
         raise InputError(f"path: expected a file name with a suffix such as .h5, got {str(out)!r}")
     check_choice(compression, COMPRESSIONS, "compression", "build_cost_patch_file")
     check_optional_int(max_disp, "max_disp", "build_cost_patch_file", 1)
-    network = load_matching_network(matching)
+    network = load_matching_network(matching, owner="--matching").eval()
     fingerprint, source = cost_patch_fingerprint(network, pipeline, dataset, max_disp=max_disp,
                                                  crop_bottom=crop_bottom)
     status = cost_patch_file_status(out, fingerprint)
@@ -406,7 +373,8 @@ def build_cost_patch_file(
     """Write (or reuse, or finish) the cost-patch file of ``dataset`` through Lightning's predict loop.
 
     Args:
-        matching: checkpoint path, pretrained name or network (:func:`load_matching_network`).
+        matching: checkpoint path, pretrained name or network
+            (:func:`~stereo_lightning.models.loading.load_matching_network`).
         pipeline: the preset whose CBCA + SGM + CBCA are applied.
         dataset: map-style dataset of :class:`~stereo_lightning.types.StereoSample` dicts with ground truth.
         path: the final ``.h5`` file.
@@ -494,7 +462,8 @@ class CostVolumeBuilder:
     def network(self) -> MatchingNetwork:
         """The matching network (loaded on first use)."""
         if self._network is None:
-            self._network = load_matching_network(self.matching, self.matching_network)
+            self._network = load_matching_network(self.matching, network=self.matching_network,
+                                                  owner="--data.matching").eval()
         return self._network
 
     def fingerprint(self, images: Dataset[Any], *, max_disp: int | None, crop_bottom: int | None) -> str:

@@ -18,18 +18,13 @@ from stereo_lightning.callbacks.stop_on_signal import StopOnSignal
 from stereo_lightning.data.transforms import ToChannels
 from stereo_lightning.errors import InputError
 from stereo_lightning.io import write_image
-from stereo_lightning.models.loading import network_from_checkpoint
+from stereo_lightning.models.loading import load_matching_network
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.viz import colorize_disparity, error_map, make_stereo_grid
 
-__all__ = ["evaluate", "format_table", "load_network", "reinitialised", "wta_errors"]
+__all__ = ["evaluate", "format_table", "reinitialised", "wta_errors"]
 
 MaskArg = Literal["all", "noc", "valid", "nonocc"]
-
-
-def load_network(checkpoint: str | Path, map_location: str = "cpu") -> MatchingNetwork:
-    """Load the matching-cost network of a :class:`~stereo_lightning.tasks.MatchingCostTask` checkpoint."""
-    return network_from_checkpoint(None, checkpoint, owner="evaluate", map_location=map_location)
 
 
 def reinitialised(network: MatchingNetwork, seed: int = 0) -> MatchingNetwork:
@@ -190,7 +185,7 @@ def evaluate(
     ds: Any = make_dataset(dataset, root, **options)
     if len(ds) == 0:
         raise InputError(f"evaluate: no pairs selected from {root} (include={include!r}, exclude={exclude!r})")
-    network = load_network(checkpoint)
+    network = load_matching_network(checkpoint, owner="evaluate")
     results = {"trained": wta_errors(network, ds, threshold, mask, device, output_dir)}
     if compare_untrained:
         results["untrained"] = wta_errors(reinitialised(network), ds, threshold, mask, device, None)

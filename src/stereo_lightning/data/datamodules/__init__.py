@@ -14,13 +14,11 @@ from __future__ import annotations
 
 from stereo_lightning.data.datamodules.benchmarks import (
     MIDDLEBURY_YEARS,
-    Kitti2012CostPatchDataModule,
     Kitti2012PatchDataModule,
     Kitti2015CostPatchDataModule,
     Kitti2015PatchDataModule,
     ManifestCostPatchDataModule,
     ManifestPatchDataModule,
-    MiddEval3CostPatchDataModule,
     MiddEval3PatchDataModule,
     MiddleburyPatchDataModule,
     SyntheticCostPatchDataModule,
@@ -33,13 +31,11 @@ from stereo_lightning.data.datamodules.patch import PatchDataModule, ValidationP
 __all__ = [
     "MIDDLEBURY_YEARS",
     "CostPatchDataModule",
-    "Kitti2012CostPatchDataModule",
     "Kitti2012PatchDataModule",
     "Kitti2015CostPatchDataModule",
     "Kitti2015PatchDataModule",
     "ManifestCostPatchDataModule",
     "ManifestPatchDataModule",
-    "MiddEval3CostPatchDataModule",
     "MiddEval3PatchDataModule",
     "MiddleburyPatchDataModule",
     "PatchDataModule",

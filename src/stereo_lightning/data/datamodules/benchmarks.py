@@ -45,13 +45,11 @@ from stereo_lightning.errors import InputError, MissingFileError
 
 __all__ = [
     "MIDDLEBURY_YEARS",
-    "Kitti2012CostPatchDataModule",
     "Kitti2012PatchDataModule",
     "Kitti2015CostPatchDataModule",
     "Kitti2015PatchDataModule",
     "ManifestCostPatchDataModule",
     "ManifestPatchDataModule",
-    "MiddEval3CostPatchDataModule",
     "MiddEval3PatchDataModule",
     "MiddleburyPatchDataModule",
     "SyntheticCostPatchDataModule",
@@ -299,19 +297,6 @@ class MiddleburyPatchDataModule(PatchDataModule):
 
 
 # ------------------------------------------------------------------------------------------------- cost patches
-class Kitti2012CostPatchDataModule(CostPatchDataModule):
-    """GDN training data of KITTI 2012: bottom 350 rows, the KITTI 2012 fast preset by default.
-
-    The dataset options are those of :class:`Kitti2012PatchDataModule`; the GDN samples are the non-occluded pixels
-    whatever ``ground_truth`` says. ``**kwargs``: the :class:`~stereo_lightning.data.CostPatchDataModule` arguments.
-    """
-
-    def __init__(self, root: str, matching: str | None = None, *, gray_source: bool = False,
-                 ground_truth: GroundTruth = "all", num_val: int | None = KITTI_NUM_VAL, **kwargs: Any) -> None:
-        options = {"gray_source": bool(gray_source), "ground_truth": ground_truth, "num_val": num_val}
-        super().__init__(Kitti2012Dataset, root, matching, dataset_options=options, **kwargs)
-
-
 class Kitti2015CostPatchDataModule(CostPatchDataModule):
     """GDN training data of KITTI 2015 (``configs/gdn.yaml``): bottom 350 rows, the KITTI 2015 fast preset.
 
@@ -323,14 +308,6 @@ class Kitti2015CostPatchDataModule(CostPatchDataModule):
                  num_val: int | None = KITTI_NUM_VAL, **kwargs: Any) -> None:
         options = {"ground_truth": ground_truth, "num_val": num_val}
         super().__init__(Kitti2015Dataset, root, matching, dataset_options=options, **kwargs)
-
-
-class MiddEval3CostPatchDataModule(CostPatchDataModule):
-    """GDN training data of MiddEval3 (``resolution`` as the patch module; the Middlebury fast preset)."""
-
-    def __init__(self, root: str, matching: str | None = None, *, resolution: Resolution = "H",
-                 **kwargs: Any) -> None:
-        super().__init__(MiddEval3Dataset, root, matching, dataset_options={"resolution": resolution}, **kwargs)
 
 
 class ManifestCostPatchDataModule(CostPatchDataModule):

@@ -10,10 +10,8 @@ malformed), implement :meth:`StereoDataset._scan` and, when they have ground tru
 
 from __future__ import annotations
 
-import hashlib
 import importlib
 import inspect
-import json
 import logging
 import os
 import sys
@@ -33,6 +31,7 @@ from stereo_lightning.data.splits import select_split
 from stereo_lightning.data.transforms import to_channels
 from stereo_lightning.data.validation import check_image_pair, check_sample_shapes
 from stereo_lightning.errors import InputError, MissingFileError, UnknownKeyError
+from stereo_lightning.files import json_sha256
 from stereo_lightning.io import read_disparity, read_gray8, read_image
 from stereo_lightning.types import StereoSample
 
@@ -297,8 +296,7 @@ class StereoDataset(Dataset[StereoSample], ABC):
             st = os.stat(path)
             entries.append(["", "", self._relative(path), [st.st_size, st.st_mtime_ns]])
         payload = {"class": type(self).__name__, "options": self._options(), "files": entries}
-        blob = json.dumps(payload, sort_keys=True, default=str).encode("utf-8")
-        return hashlib.sha256(blob).hexdigest()
+        return json_sha256(payload, default=str)
 
     @classmethod
     def layout(cls) -> str:
