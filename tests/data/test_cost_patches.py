@@ -431,7 +431,7 @@ def test_workers_open_their_own_handles(tmp_path: Path) -> None:
 def test_load_matching_network_sources(tmp_path: Path) -> None:
     net = _net()
     assert load_matching_network(net) is net
-    with pytest.raises(FileNotFoundError, match="missing.ckpt not found"):
+    with pytest.raises(FileNotFoundError, match=r"missing\.ckpt not found"):
         load_matching_network(str(tmp_path / "missing.ckpt"))
     # A MatchingCostTask checkpoint without a recorded configuration, loaded into an injected architecture.
     from stereo_lightning.losses import HingeLoss
