@@ -17,139 +17,39 @@ Layout:
 * :mod:`~stereo_lightning.data.storage` (atomic writes, fingerprints, file status), :mod:`~stereo_lightning.data.
   validation` (scene-file checks), transforms, augmentation, warps, samplers and splits.
 
-The names below are imported on first access, so that ``import stereo_lightning.data.datasets`` does not pull in
-Lightning; a config names them as ``stereo_lightning.data.Kitti2015PatchDataModule``.
+A config names the data modules as ``stereo_lightning.data.<Name>`` (e.g.
+``stereo_lightning.data.Kitti2015PatchDataModule``).
 """
 
-from __future__ import annotations
-
-import importlib
-from typing import TYPE_CHECKING, Any
-
-if TYPE_CHECKING:
-    from stereo_lightning.data.augmentation import PatchAugmentation
-    from stereo_lightning.data.cost_patches import CostPatchBuilder, CostPatchDataset, CostVolumeDataset
-    from stereo_lightning.data.datamodules import (
-        CostPatchDataModule,
-        Kitti2012PatchDataModule,
-        Kitti2015CostPatchDataModule,
-        Kitti2015PatchDataModule,
-        ManifestCostPatchDataModule,
-        ManifestPatchDataModule,
-        MiddEval3PatchDataModule,
-        MiddleburyPatchDataModule,
-        PatchDataModule,
-        StereoPairDataModule,
-        SyntheticCostPatchDataModule,
-        SyntheticPatchDataModule,
-        ValidationPairs,
-    )
-    from stereo_lightning.data.datamodules.pairs import ImagePairDataset, scan_pair_folder
-    from stereo_lightning.data.datasets import (
-        ETH3DDataset,
-        Kitti2012Dataset,
-        Kitti2015Dataset,
-        ManifestDataset,
-        MiddEval3Dataset,
-        Middlebury2014Dataset,
-        MiddleburyLegacyDataset,
-        StereoDataset,
-        SyntheticStereoDataset,
-        dataset_class,
-        dataset_names,
-        make_dataset,
-    )
-    from stereo_lightning.data.patch_builder import build_patch_file
-    from stereo_lightning.data.patches import PatchPairDataset, patch_file_status, read_patch_file_info
-    from stereo_lightning.data.samplers import EpochShuffleSampler
-
-_DATAMODULES = "stereo_lightning.data.datamodules"
-_DATASETS = "stereo_lightning.data.datasets"
-_EXPORTS = {
-    "CostPatchBuilder": "stereo_lightning.data.cost_patches",
-    "CostPatchDataModule": _DATAMODULES,
-    "CostPatchDataset": "stereo_lightning.data.cost_patches",
-    "CostVolumeDataset": "stereo_lightning.data.cost_patches",
-    "ETH3DDataset": _DATASETS,
-    "EpochShuffleSampler": "stereo_lightning.data.samplers",
-    "ImagePairDataset": "stereo_lightning.data.datamodules.pairs",
-    "Kitti2012Dataset": _DATASETS,
-    "Kitti2012PatchDataModule": _DATAMODULES,
-    "Kitti2015CostPatchDataModule": _DATAMODULES,
-    "Kitti2015Dataset": _DATASETS,
-    "Kitti2015PatchDataModule": _DATAMODULES,
-    "ManifestCostPatchDataModule": _DATAMODULES,
-    "ManifestDataset": _DATASETS,
-    "ManifestPatchDataModule": _DATAMODULES,
-    "MiddEval3Dataset": _DATASETS,
-    "MiddEval3PatchDataModule": _DATAMODULES,
-    "Middlebury2014Dataset": _DATASETS,
-    "MiddleburyLegacyDataset": _DATASETS,
-    "MiddleburyPatchDataModule": _DATAMODULES,
-    "PatchAugmentation": "stereo_lightning.data.augmentation",
-    "PatchDataModule": _DATAMODULES,
-    "PatchPairDataset": "stereo_lightning.data.patches",
-    "StereoDataset": _DATASETS,
-    "StereoPairDataModule": _DATAMODULES,
-    "SyntheticCostPatchDataModule": _DATAMODULES,
-    "SyntheticPatchDataModule": _DATAMODULES,
-    "SyntheticStereoDataset": _DATASETS,
-    "ValidationPairs": _DATAMODULES,
-    "build_patch_file": "stereo_lightning.data.patch_builder",
-    "dataset_class": _DATASETS,
-    "dataset_names": _DATASETS,
-    "make_dataset": _DATASETS,
-    "patch_file_status": "stereo_lightning.data.patches",
-    "read_patch_file_info": "stereo_lightning.data.patches",
-    "scan_pair_folder": "stereo_lightning.data.datamodules.pairs",
-}
+from stereo_lightning.data import datasets
+from stereo_lightning.data.augmentation import PatchAugmentation
+from stereo_lightning.data.cost_patches import CostPatchBuilder, CostPatchDataset, CostVolumeDataset
+from stereo_lightning.data.datamodules import benchmarks as _benchmarks
+from stereo_lightning.data.datamodules import cost_patches as _cost_patch_module
+from stereo_lightning.data.datamodules import pairs as _pairs
+from stereo_lightning.data.datamodules import patch as _patch
+from stereo_lightning.data.datamodules.benchmarks import *
+from stereo_lightning.data.datamodules.cost_patches import *
+from stereo_lightning.data.datamodules.pairs import *
+from stereo_lightning.data.datamodules.patch import *
+from stereo_lightning.data.datasets import *
+from stereo_lightning.data.patch_builder import build_patch_file
+from stereo_lightning.data.patches import PatchPairDataset, patch_file_status, read_patch_file_info
+from stereo_lightning.data.samplers import EpochShuffleSampler
 
 __all__ = [
     "CostPatchBuilder",
-    "CostPatchDataModule",
     "CostPatchDataset",
     "CostVolumeDataset",
-    "ETH3DDataset",
     "EpochShuffleSampler",
-    "ImagePairDataset",
-    "Kitti2012Dataset",
-    "Kitti2012PatchDataModule",
-    "Kitti2015CostPatchDataModule",
-    "Kitti2015Dataset",
-    "Kitti2015PatchDataModule",
-    "ManifestCostPatchDataModule",
-    "ManifestDataset",
-    "ManifestPatchDataModule",
-    "MiddEval3Dataset",
-    "MiddEval3PatchDataModule",
-    "Middlebury2014Dataset",
-    "MiddleburyLegacyDataset",
-    "MiddleburyPatchDataModule",
     "PatchAugmentation",
-    "PatchDataModule",
     "PatchPairDataset",
-    "StereoDataset",
-    "StereoPairDataModule",
-    "SyntheticCostPatchDataModule",
-    "SyntheticPatchDataModule",
-    "SyntheticStereoDataset",
-    "ValidationPairs",
     "build_patch_file",
-    "dataset_class",
-    "dataset_names",
-    "make_dataset",
     "patch_file_status",
     "read_patch_file_info",
-    "scan_pair_folder",
 ]
-
-
-def __getattr__(name: str) -> Any:
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__all__ += _benchmarks.__all__
+__all__ += _cost_patch_module.__all__
+__all__ += _pairs.__all__
+__all__ += _patch.__all__
+__all__ += datasets.__all__

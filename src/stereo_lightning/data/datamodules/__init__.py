@@ -10,38 +10,14 @@
   ``<Benchmark>CostPatchDataModule``, a dataset class and its typed options each.
 """
 
-from __future__ import annotations
+from stereo_lightning.data.datamodules import benchmarks, cost_patches, pairs, patch
+from stereo_lightning.data.datamodules.benchmarks import *
+from stereo_lightning.data.datamodules.cost_patches import *
+from stereo_lightning.data.datamodules.pairs import *
+from stereo_lightning.data.datamodules.patch import *
 
-from stereo_lightning.data.datamodules.benchmarks import (
-    MIDDLEBURY_YEARS,
-    Kitti2012PatchDataModule,
-    Kitti2015CostPatchDataModule,
-    Kitti2015PatchDataModule,
-    ManifestCostPatchDataModule,
-    ManifestPatchDataModule,
-    MiddEval3PatchDataModule,
-    MiddleburyPatchDataModule,
-    SyntheticCostPatchDataModule,
-    SyntheticPatchDataModule,
-)
-from stereo_lightning.data.datamodules.cost_patches import CostPatchDataModule
-from stereo_lightning.data.datamodules.pairs import StereoPairDataModule
-from stereo_lightning.data.datamodules.patch import PatchDataModule, ValidationPairs, default_patch_path
-
-__all__ = [
-    "MIDDLEBURY_YEARS",
-    "CostPatchDataModule",
-    "Kitti2012PatchDataModule",
-    "Kitti2015CostPatchDataModule",
-    "Kitti2015PatchDataModule",
-    "ManifestCostPatchDataModule",
-    "ManifestPatchDataModule",
-    "MiddEval3PatchDataModule",
-    "MiddleburyPatchDataModule",
-    "PatchDataModule",
-    "StereoPairDataModule",
-    "SyntheticCostPatchDataModule",
-    "SyntheticPatchDataModule",
-    "ValidationPairs",
-    "default_patch_path",
-]
+__all__: list[str] = []
+__all__ += benchmarks.__all__
+__all__ += cost_patches.__all__
+__all__ += pairs.__all__
+__all__ += patch.__all__
