@@ -41,7 +41,6 @@ from stereo_lightning.models.gdn import OUT_OF_RANGE_COST
 from stereo_lightning.models.loading import load_matching_network
 from stereo_lightning.models.matching.mccnn import MCCNNFast
 from stereo_lightning.postprocess.pipeline import StereoPipeline
-from stereo_lightning.tasks import cost_patches as cost_patch_builder
 from stereo_lightning.tasks.cost_patches import (
     CostVolumeBuilder,
     aggregated_left_cost,
@@ -276,17 +275,16 @@ def test_failure_while_writing_a_shard_or_the_final_file_leaves_nothing_complete
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     path = tmp_path / "c.h5"
-    real_commit = cost_patches.replace_atomically
+    real_commit = os.replace  # the rename that publishes a shard or the final file (stereo_lightning.files)
     calls: list[Path] = []
 
-    def commit(tmp: Path, out: Path) -> None:
-        calls.append(out)
+    def commit(tmp: Any, out: Any) -> None:
+        calls.append(Path(out))
         if len(calls) in (2, 5):  # shard 1; then, after resuming with shards 1 and 2, the final file
             raise _Injected
         real_commit(tmp, out)
 
-    monkeypatch.setattr(cost_patches, "replace_atomically", commit)  # the final file
-    monkeypatch.setattr(cost_patch_builder, "replace_atomically", commit)  # the shards
+    monkeypatch.setattr(os, "replace", commit)
     with pytest.raises(_Injected):
         _build(path)
     parts = next(tmp_path.glob("c.parts-*"))
@@ -295,8 +293,7 @@ def test_failure_while_writing_a_shard_or_the_final_file_leaves_nothing_complete
         _build(path)
     assert calls[-1] == path and cost_patch_file_status(path) == "missing"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.parts-" + parts.name.split("-")[-1]]
-    monkeypatch.setattr(cost_patches, "replace_atomically", real_commit)
-    monkeypatch.setattr(cost_patch_builder, "replace_atomically", real_commit)
+    monkeypatch.setattr(os, "replace", real_commit)
     _build(path)
     assert cost_patch_file_status(path) == "current"
 

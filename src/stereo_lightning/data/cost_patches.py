@@ -64,12 +64,10 @@ from stereo_lightning.data.storage import (
     dataset_fingerprint,
     hash_value,
     hdf5_file_status,
-    replace_atomically,
-    temporary_path,
 )
 from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.errors import InputError
-from stereo_lightning.files import json_sha256
+from stereo_lightning.files import atomic_path, json_sha256
 
 __all__ = [
     "CHUNKS",
@@ -235,8 +233,7 @@ def join_shards(
     if offsets[-1] == 0:
         raise ValueError(f"{out}: the {num_images} images give no training sample (no non-occluded ground-truth "
                          "pixel survives the visibility filters and d <= D - 1)")
-    tmp = temporary_path(out)
-    try:
+    with atomic_path(out, suffix=".h5") as tmp:  # renamed over out when the block ends; removed on failure
         with h5py.File(tmp, "w") as f:
             f.attrs.update({"format_version": FORMAT_VERSION, "fingerprint": fingerprint,
                             "source": json.dumps(dict(source), sort_keys=True),
@@ -262,10 +259,6 @@ def join_shards(
             meta.create_dataset("offsets", data=offsets)
             f.flush()
             f.attrs["complete"] = True  # last: a file without it is never taken as finished
-        replace_atomically(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return out
 
 

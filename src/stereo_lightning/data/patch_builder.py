@@ -50,10 +50,9 @@ from stereo_lightning.data.storage import (
     existing_file_error,
     needs_overwrite,
     remove_stale_temporaries,
-    replace_atomically,
-    temporary_path,
 )
 from stereo_lightning.data.transforms import BottomCrop, Normalize, to_channels
+from stereo_lightning.files import atomic_path
 from stereo_lightning.signals import check_stop
 
 __all__ = [
@@ -299,11 +298,10 @@ def build_patch_file(
 
     out.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(out.parent, out.stem)
-    tmp = temporary_path(out)
     total = sum(dataset_length(ds) for ds in items)
     from tqdm import tqdm  # a dependency of lightning
 
-    try:
+    with atomic_path(out, suffix=".h5") as tmp:  # renamed over out when the block ends; removed on failure
         with h5py.File(tmp, "w") as f:
             f.attrs["format_version"] = FORMAT_VERSION
             f.attrs["fingerprint"] = fingerprint
@@ -370,8 +368,4 @@ def build_patch_file(
             f.attrs["num_positions"] = int(positions.shape[0])
             f.flush()
             f.attrs["complete"] = True  # last: a file without it is never taken as finished
-        replace_atomically(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return out

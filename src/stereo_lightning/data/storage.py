@@ -37,7 +37,6 @@ __all__ = [
     "hdf5_file_status",
     "needs_overwrite",
     "remove_stale_temporaries",
-    "replace_atomically",
     "temporary_path",
 ]
 
@@ -224,10 +223,3 @@ def remove_stale_temporaries(folder: Path, stem: str | None = None) -> list[Path
         The removed files.
     """
     return files.remove_stale_temporaries(folder, stem, suffix=".h5")
-
-
-def replace_atomically(tmp: Path, out: Path) -> None:
-    """Sync ``tmp``, rename it over ``out`` and sync the folder: ``out`` is then the complete new file."""
-    fsync_file(tmp)
-    os.replace(tmp, out)
-    fsync_dir(out.parent)

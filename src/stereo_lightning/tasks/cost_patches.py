@@ -68,11 +68,10 @@ from stereo_lightning.data.storage import (
     existing_file_error,
     needs_overwrite,
     remove_stale_temporaries,
-    replace_atomically,
-    temporary_path,
 )
 from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.errors import InputError
+from stereo_lightning.files import atomic_path
 from stereo_lightning.models.loading import load_matching_network
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.pipeline import StereoPipeline
@@ -183,8 +182,7 @@ def image_shard(
     if volume.ndim != 3 or volume.dtype != np.float16:
         raise ValueError(f"volume: expected an (H, W, D) float16 array, got {volume.dtype} {volume.shape}")
     h, w, d = volume.shape
-    tmp = temporary_path(path)
-    try:
+    with atomic_path(path, suffix=".h5") as tmp:  # renamed over path when the block ends; removed on failure
         with h5py.File(tmp, "w") as f:
             f.create_dataset("volume", data=volume, chunks=(min(CHUNKS[0], h), min(CHUNKS[1], w), d),
                              compression=compression)
@@ -194,10 +192,6 @@ def image_shard(
                             "rank": int(rank)})
             f.flush()
             f.attrs["complete"] = True
-        replace_atomically(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 class PendingImages(Dataset[Any]):
