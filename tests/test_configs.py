@@ -207,13 +207,17 @@ def printed_config(config: Path, capsys: pytest.CaptureFixture[str]) -> dict:
 
 
 def untyped_dicts(printed: dict, key: str) -> list[str]:
-    """Where ``key`` occurs in the data / model sections of a printed config (at any depth)."""
+    """Where ``key`` is set (not null) in the data / model sections of a printed config (at any depth).
+
+    A generic data module has a ``dataset_options`` escape hatch for datasets without a module of their own; a
+    config that leaves it null chooses its dataset by name or class with the dataset's typed defaults.
+    """
     found: list[str] = []
 
     def walk(node: object, where: str) -> None:
         if isinstance(node, dict):
             for k, v in node.items():
-                if k == key:
+                if k == key and v is not None:
                     found.append(f"{where}.{k}")
                 walk(v, f"{where}.{k}")
         elif isinstance(node, list):

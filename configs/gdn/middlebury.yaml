@@ -20,9 +20,8 @@ model:
 data:
   class_path: stereo_lightning.data.CostPatchDataModule
   init_args:
-    dataset: middeval3
+    dataset: middeval3             # MiddEval3Dataset at its default resolution H (half size, the reference's)
     root: data/MiddEval3           # the folder holding trainingH/ (override with --data.root)
-    dataset_options: {resolution: H}
     matching: mccnn_fast_mb        # --data.matching <MatchingCostTask .ckpt or pretrained name>
     num_disp: 384
     pipeline:                      # the CBCA / SGM values of StereoPipeline.preset('middlebury_fast')
