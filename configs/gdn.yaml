@@ -14,9 +14,10 @@ trainer:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args: {save_dir: logs, name: gdn_kitti2015}
   callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {monitor: val/bad, mode: min, save_last: true, auto_insert_metric_name: false,
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # the best on validation
+      init_args: {monitor: val/bad, mode: min, auto_insert_metric_name: false,
                   filename: "epoch{epoch:02d}-bad{val/bad:.2f}"}
+    - class_path: stereo_lightning.callbacks.LastCheckpoint     # last.ckpt: always the latest step
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args: {logging_interval: epoch}
     - class_path: stereo_lightning.callbacks.LogDisparityImages

@@ -166,6 +166,23 @@ def test_complete_files_agree_with_their_folder_base(config: str) -> None:
     assert differ == own
 
 
+@pytest.mark.parametrize("config", ALL_CONFIGS, ids=relpath)
+def test_fit_configs_keep_last_ckpt_at_the_latest_step(config: Path) -> None:
+    """Every fit config keeps ``last.ckpt`` with a LastCheckpoint; a monitored ModelCheckpoint keeps only the best.
+
+    Lightning's ``ModelCheckpoint(monitor=..., save_last=True)`` rewrites ``last.ckpt`` only when the monitored value
+    improves (docs/failure.md, the checkpoint rule).
+    """
+    callbacks = load(config).get("trainer", {}).get("callbacks", [])
+    paths = [cb["class_path"] for cb in callbacks]
+    monitored = [cb for cb in callbacks if cb["class_path"].endswith(".ModelCheckpoint")]
+    for cb in monitored:
+        assert cb.get("init_args", {}).get("monitor"), f"{relpath(config)}: a ModelCheckpoint without a monitor"
+        assert not cb["init_args"].get("save_last"), f"{relpath(config)}: save_last on a monitored ModelCheckpoint"
+    if monitored or load(config)["model"]["class_path"].rsplit(".", 1)[-1] in ("MatchingCostTask", "GDNTask"):
+        assert paths.count("stereo_lightning.callbacks.LastCheckpoint") == 1, (relpath(config), paths)
+
+
 @pytest.mark.parametrize("config", CONFIGS, ids=relpath)
 def test_config_fast_dev_run(config: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)  # logs/, data/patches/ go to the temporary folder

@@ -19,9 +19,10 @@ trainer:
   logger:
     init_args: {name: mccnn_fast_realdata_finetune}
   callbacks:                        # the base's, with checkpoints named by step
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {monitor: val/bad, mode: min, save_last: true, auto_insert_metric_name: false,
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # the best on validation
+      init_args: {monitor: val/bad, mode: min, auto_insert_metric_name: false,
                   filename: "step{step:06d}-bad{val/bad:.2f}"}
+    - class_path: stereo_lightning.callbacks.LastCheckpoint     # last.ckpt: always the latest step
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
       init_args: {logging_interval: epoch}
     - class_path: stereo_lightning.callbacks.LogDisparityImages

@@ -2,7 +2,8 @@
 
 from stereo_lightning.callbacks.confidence import LogConfidence
 from stereo_lightning.callbacks.disparity_images import LogDisparityImages
+from stereo_lightning.callbacks.last_checkpoint import LastCheckpoint
 from stereo_lightning.callbacks.stop_on_signal import StopOnSignal
 from stereo_lightning.callbacks.writer import DisparityWriter
 
-__all__ = ["DisparityWriter", "LogConfidence", "LogDisparityImages", "StopOnSignal"]
+__all__ = ["DisparityWriter", "LastCheckpoint", "LogConfidence", "LogDisparityImages", "StopOnSignal"]

@@ -24,8 +24,9 @@ class StopOnSignal(Callback):
     is agreed on by all ranks; evaluation and prediction batches (whose number may differ between ranks) are
     checked per process, each of which receives the signal from the launcher or the scheduler. When fitting, it
     then saves a checkpoint with :meth:`~lightning.pytorch.Trainer.save_checkpoint`, as
-    :class:`~lightning.pytorch.callbacks.ModelCheckpoint` does at a step boundary: ``last.ckpt`` in the first
-    ModelCheckpoint's folder (``<default_root_dir>/checkpoints`` without one), written atomically;
+    :class:`~lightning.pytorch.callbacks.ModelCheckpoint` does at a step boundary: ``last.ckpt`` in the folder of
+    the checkpoint callback that keeps it (:class:`~stereo_lightning.callbacks.LastCheckpoint`, else the first
+    ModelCheckpoint) (``<default_root_dir>/checkpoints`` without one), written atomically;
     ``fit ... --ckpt_path <it>`` resumes from its global step. Lightning's own SIGTERM stop
     (:class:`~lightning.pytorch.utilities.exceptions.SIGTERMException`) is handled alike.
 
@@ -114,11 +115,13 @@ class StopOnSignal(Callback):
     def _checkpoint_file(trainer: Trainer) -> Path:
         from lightning.pytorch.callbacks import ModelCheckpoint
 
-        callback = trainer.checkpoint_callback
-        if isinstance(callback, ModelCheckpoint) and callback.dirpath is not None:
-            path = Path(callback.format_checkpoint_name({}, filename=callback.CHECKPOINT_NAME_LAST))
-            if callback.save_last:
-                callback.last_model_path = str(path)
+        callbacks = [cb for cb in trainer.checkpoint_callbacks
+                     if isinstance(cb, ModelCheckpoint) and cb.dirpath is not None]
+        keeper = next((cb for cb in callbacks if cb.save_last), callbacks[0] if callbacks else None)
+        if keeper is not None:  # the one that keeps last.ckpt (a LastCheckpoint), else the first
+            path = Path(keeper.format_checkpoint_name({}, filename=keeper.CHECKPOINT_NAME_LAST))
+            if keeper.save_last:
+                keeper.last_model_path = str(path)
             return path
         return Path(trainer.default_root_dir) / "checkpoints" / "last.ckpt"
 

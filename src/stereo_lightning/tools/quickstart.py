@@ -30,8 +30,11 @@ SYNTHETIC_TEST = {"num_pairs": 4, "height": 128, "width": 224, "max_disp": 40, "
 
 
 def _checkpoint(cli: Any) -> str:
-    callback = cli.trainer.checkpoint_callback
-    path = (callback.last_model_path or callback.best_model_path) if callback is not None else ""
+    """The fit's ``last.ckpt`` (the final weights, :class:`~stereo_lightning.callbacks.LastCheckpoint`), else its best."""
+    callbacks = cli.trainer.checkpoint_callbacks
+    last = [cb.last_model_path for cb in callbacks if getattr(cb, "last_model_path", "")]
+    best = [cb.best_model_path for cb in callbacks if getattr(cb, "best_model_path", "")]
+    path = (last or best or [""])[0]
     if not path:
         raise RuntimeError("the fit run wrote no checkpoint; enable a ModelCheckpoint callback in the config")
     return str(path)
