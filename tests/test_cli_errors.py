@@ -340,3 +340,49 @@ def test_predict_without_a_config_and_without_the_weights(monkeypatch: pytest.Mo
         with_predict_defaults(["predict", "--data.left", "l.png", "--data.right", "r.png"])
     assert with_predict_defaults(["predict", "--config", "c.yaml"]) == ["predict", "--config", "c.yaml"]
     assert with_predict_defaults(["test", "--data.left", "l.png"]) == ["test", "--data.left", "l.png"]
+
+
+# ------------------------------------------------------------------ bad input of the Lightning verbs: one line, exit 2
+def test_a_missing_or_folder_config_is_named() -> None:
+    message = condense_parser_message("Parser key \"config\": File does not exist: '/x/nonexist.yaml'")
+    assert message == "--config: /x/nonexist.yaml: file not found"
+    message = condense_parser_message("Parser key \"config\": Path is not a file: '/x/configs'")
+    assert message == "--config: /x/configs: not a file (a folder?)"
+
+
+@pytest.mark.parametrize("verb", ["predict", "fit", "test"])
+def test_predict_config_that_does_not_exist(verb: str, tmp_path: Path) -> None:
+    missing = tmp_path / "nonexist.yaml"
+    with pytest.raises(UsageError) as info:
+        main([verb, "--config", str(missing)])
+    assert str(info.value) == f"--config: {missing}: file not found (see `stereo-lightning {verb} --help`)"
+
+
+def fit_args(tmp_path: Path) -> list[str]:
+    from tests.tasks.test_last_checkpoint import GDN, QUIET
+
+    return ["fit", *GDN, *QUIET, "--trainer.max_steps=2", f"--trainer.default_root_dir={tmp_path}"]
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--ckpt_path", "missing.ckpt"], "--ckpt_path missing.ckpt: file not found"),
+    (["--ckpt_path", "."], "--ckpt_path .: a folder, not a checkpoint file"),
+    (["--trainer.max_time", "abc"], "--trainer: `Timer(duration='abc')` is not a valid duration"),
+    (["--trainer.devices", "0"], "--trainer: `Trainer(devices='0')` value is not a valid input"),
+    (["--trainer.val_check_interval", "1000"], "--trainer: `val_check_interval` (1000) must be less than or equal"),
+])
+def test_lightnings_refusals_of_a_bad_value_are_input_errors(extra: list[str], message: str, tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(InputError) as info:
+        main([*fit_args(tmp_path), *extra])
+    assert str(info.value).startswith(message)
+
+
+def test_a_missing_checkpoint_is_refused_before_the_data_is_built(manifest: Path, tmp_path: Path) -> None:
+    config = write_config(tmp_path / "tiny.yaml")
+    result = run_cli(["predict", "--config", str(config), "--data.manifest", str(manifest), "--ckpt_path",
+                      "missing.ckpt", "--output_dir", str(tmp_path / "out")], tmp_path)
+    assert result.returncode == 2
+    assert result.stderr.splitlines() == ["stereo-lightning: error: --ckpt_path missing.ckpt: file not found"]
+    assert not (tmp_path / "out").exists()

@@ -14,7 +14,7 @@ from typing import Any, NoReturn
 
 import jsonargparse
 
-from stereo_lightning.cli_errors import pop_traceback_flag, raise_usage_error, run_reporting_errors
+from stereo_lightning.cli_errors import pop_traceback_flag, pop_verbose_flag, raise_usage_error, run_reporting_errors
 from stereo_lightning.errors import UsageError
 from stereo_lightning.lightning_cli import (
     LIGHTNING_VERBS,
@@ -22,6 +22,7 @@ from stereo_lightning.lightning_cli import (
     StereoLightningCLI,
     command_line_options,
     predict_default_config,
+    quiet_lightning,
     replace_config_source,
     with_predict_defaults,
 )
@@ -63,7 +64,9 @@ def main(args: Sequence[str] | None = None) -> Any:
     without (the ``stereo-lightning`` console script, which passes the return value to ``sys.exit``) it returns
     ``None`` so that a successful run exits with status 0, and reports a failure in one line with exit status 2
     (the user's input) or 1 (anything else; :mod:`stereo_lightning.cli_errors`). ``--traceback`` anywhere on the
-    command line (or ``STEREO_LIGHTNING_TRACEBACK=1``) shows the full trace too.
+    command line (or ``STEREO_LIGHTNING_TRACEBACK=1``) shows the full trace too. Lightning's banners and tips
+    ("GPU available: ...", "💡 Tip: ...", the seed messages) are left out unless ``--verbose`` is given anywhere (or
+    ``STEREO_LIGHTNING_VERBOSE=1``; :func:`~stereo_lightning.lightning_cli.quiet_lightning`).
 
     SIGINT / SIGTERM stop the command after its current unit of work with one line and status ``128 + signal``
     (:func:`stereo_lightning.signals.exit_on_stop`).
@@ -71,10 +74,17 @@ def main(args: Sequence[str] | None = None) -> Any:
     from_console = args is None
     argv = list(sys.argv[1:] if args is None else args)
     show_traceback = pop_traceback_flag(argv)
+    verbose = pop_verbose_flag(argv)
     if not from_console:
-        return dispatch(argv, from_console=False)
+        with quiet_lightning(verbose):
+            return dispatch(argv, from_console=False)
     sys.argv[1:] = argv  # LightningCLI reads sys.argv itself
-    return run_reporting_errors(lambda: dispatch(argv, from_console=True), show_traceback)
+
+    def run() -> Any:
+        with quiet_lightning(verbose):
+            return dispatch(argv, from_console=True)
+
+    return run_reporting_errors(run, show_traceback)
 
 
 def dispatch(argv: list[str], from_console: bool) -> Any:
@@ -82,7 +92,7 @@ def dispatch(argv: list[str], from_console: bool) -> Any:
     tools = _tools()
     if not argv or argv[0] in ("-h", "--help"):
         names = ", ".join([*LIGHTNING_VERBS, *tools])
-        print(f"usage: stereo-lightning {{{names}}} [--help] [--traceback] ...")
+        print(f"usage: stereo-lightning {{{names}}} [--help] [--traceback] [--verbose] ...")
         return None
     result: Any
     if argv[0] in LIGHTNING_VERBS:

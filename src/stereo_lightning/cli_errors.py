@@ -7,6 +7,10 @@
   ``--traceback`` and exits with status 1;
 * ``--traceback`` (anywhere on the command line) or ``STEREO_LIGHTNING_TRACEBACK=1`` shows the full trace as well.
 
+Lightning's banners and tips (the accelerator lines, the advertisements, the seed messages) are kept out of every
+command's output; ``--verbose`` (or ``STEREO_LIGHTNING_VERBOSE=1``) shows them
+(:func:`stereo_lightning.lightning_cli.quiet_lightning`).
+
 jsonargparse reports an error raised while it builds a class of the config (a data module whose ``__init__``
 rejects an argument) inside "Does not validate against any of the Union subtypes"; :func:`unwrap_error` finds the
 project's exception in that chain, so the message shown is the class's own.
@@ -27,8 +31,12 @@ __all__ = [
     "PROG",
     "TRACEBACK_ENV",
     "TRACEBACK_FLAG",
+    "VERBOSE_ENV",
+    "VERBOSE_FLAG",
     "condense_parser_message",
+    "pop_flag",
     "pop_traceback_flag",
+    "pop_verbose_flag",
     "raise_usage_error",
     "run_reporting_errors",
     "unwrap_error",
@@ -39,6 +47,8 @@ T = TypeVar("T")
 PROG = "stereo-lightning"
 TRACEBACK_FLAG = "--traceback"
 TRACEBACK_ENV = "STEREO_LIGHTNING_TRACEBACK"
+VERBOSE_FLAG = "--verbose"
+VERBOSE_ENV = "STEREO_LIGHTNING_VERBOSE"
 
 #: Exit status of an error of the user's input (argparse's status for a bad command line).
 INPUT_ERROR_STATUS = 2
@@ -51,16 +61,30 @@ _STRUCTURE = re.compile(
     r"Parser key \"|Problem with given class_path |Expected a <class 'NoneType'>)"
 )
 _RESTRICTION = re.compile(r"Not of type \w+: (?:(\S+) )?does not conform to restriction v([<>=!]+)(\S+)")
+_INLINE_REASON = re.compile(r'^Parser key "[^"]+": (\S.*)$')
+_PATH_PROBLEM = re.compile(r"^(File does not exist|Path is not a file|Path is not a directory): '(.+)'$")
+_PATH_PROBLEMS = {"File does not exist": "file not found", "Path is not a file": "not a file (a folder?)",
+                  "Path is not a directory": "not a folder"}
 _NOT_A_NUMBER = re.compile(
     r"Not of type (\w+): (?:invalid literal for \w+\(\) with base 10|could not convert .*?): (.+)"
 )
 
 
+def pop_flag(argv: list[str], flag: str, env: str) -> bool:
+    """Remove every ``flag`` from ``argv`` (in place); whether it was there or the variable ``env`` is set on."""
+    wanted = flag in argv
+    argv[:] = [a for a in argv if a != flag]
+    return wanted or os.environ.get(env, "").strip().lower() in ("1", "true", "yes", "on")
+
+
 def pop_traceback_flag(argv: list[str]) -> bool:
     """Remove every ``--traceback`` from ``argv`` (in place); whether the full trace is wanted (flag or env)."""
-    wanted = TRACEBACK_FLAG in argv
-    argv[:] = [a for a in argv if a != TRACEBACK_FLAG]
-    return wanted or os.environ.get(TRACEBACK_ENV, "").strip().lower() in ("1", "true", "yes", "on")
+    return pop_flag(argv, TRACEBACK_FLAG, TRACEBACK_ENV)
+
+
+def pop_verbose_flag(argv: list[str]) -> bool:
+    """Remove every ``--verbose`` from ``argv`` (in place); whether Lightning's banners are wanted (flag or env)."""
+    return pop_flag(argv, VERBOSE_FLAG, VERBOSE_ENV)
 
 
 def unwrap_error(error: BaseException) -> BaseException:
@@ -80,6 +104,9 @@ def unwrap_error(error: BaseException) -> BaseException:
 
 
 def _reason(line: str, given: str | None) -> str:
+    match = _PATH_PROBLEM.match(line)
+    if match:
+        return f"{match.group(2)}: {_PATH_PROBLEMS[match.group(1)]}"
     match = _RESTRICTION.search(line)
     if match:
         value = match.group(1) or given
@@ -108,6 +135,8 @@ def condense_parser_message(message: str) -> str:
                   and not line.startswith(("Given value: Namespace(", "Given value: NestedArg("))), None)
     reasons = [line[2:] if line.startswith("- ") else line for line in lines]
     reasons = [line for line in reasons if not _STRUCTURE.match(line)]
+    if not reasons:  # the reason on the key's own line: 'Parser key "config": File does not exist: ...'
+        reasons = [m.group(1) for m in map(_INLINE_REASON.match, lines) if m]
     if not keys and not classes:
         return " ".join(lines)
     reason = _reason(reasons[0], given) if reasons else "invalid value"

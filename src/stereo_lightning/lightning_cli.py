@@ -10,8 +10,12 @@ above the tools and dispatches to them and to this module.
 from __future__ import annotations
 
 import json
+import logging
+import re
 import sys
-from collections.abc import Sequence
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -23,13 +27,59 @@ from typing_extensions import override
 
 from stereo_lightning.callbacks.stop_on_signal import StopOnSignal
 from stereo_lightning.cli_errors import raise_usage_error, unwrap_error
-from stereo_lightning.errors import UsageError
+from stereo_lightning.errors import InputError, MissingFileError, UsageError
 from stereo_lightning.signals import exit_on_stop, release_sigterm_under_slurm
 
-__all__ = ["LIGHTNING_VERBS", "StereoArgumentParser", "StereoLightningCLI", "command_line_options", "main",
-           "predict_default_config", "replace_config_source", "with_predict_defaults"]
+__all__ = ["LIGHTNING_VERBS", "StereoArgumentParser", "StereoLightningCLI", "check_ckpt_path", "command_line_options",
+           "main", "predict_default_config", "quiet_lightning", "replace_config_source", "with_predict_defaults"]
 
 LIGHTNING_VERBS = ("fit", "validate", "test", "predict")
+
+#: Lightning's banners and tips that :func:`quiet_lightning` keeps out of a command's output (the log records).
+BANNERS = re.compile(
+    r"^(?:\[rank: \d+\] )?(?:(?:GPU|TPU|HPU|IPU) available|💡 Tip:|Seed set to |"
+    r"`Trainer\(\w+=1(?:\.0)?\)` was configured so |LOCAL_RANK: \d+ - CUDA_VISIBLE_DEVICES|"
+    r"You are using a CUDA device )"
+)
+#: Lightning's warnings of the same kind: the seed it picked, the data loader worker tip, a deprecation inside
+#: Lightning itself.
+TIP_WARNINGS = (r"No seed found, seed set to", r".*does not have many workers which may be a bottleneck",
+                r"`isinstance\(treespec, LeafSpec\)` is deprecated")
+#: The loggers that emit them (records are filtered where they are made, whatever handlers are configured).
+_BANNER_LOGGERS = ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero",
+                   "lightning.fabric.utilities.seed")
+
+
+class _DropBanners(logging.Filter):
+    @override
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not BANNERS.match(record.getMessage())
+
+
+@contextmanager
+def quiet_lightning(verbose: bool = False) -> Iterator[None]:
+    """Keep Lightning's banners and tips out of the output while the block runs (nothing changes with ``verbose``).
+
+    Dropped: the accelerator lines ("GPU available: ...", "TPU available: ..."), the advertisements ("💡 Tip: ...
+    litlogger / litmodels"), the seed messages, "`Trainer(limit_val_batches=1)` was configured so ..." and the
+    data-loader worker tip. Lightning's other messages (the model summary, why ``fit`` stopped) and every warning
+    about the run itself stay.
+    """
+    if verbose:
+        yield
+        return
+    dropper = _DropBanners()
+    loggers = [logging.getLogger(name) for name in _BANNER_LOGGERS]
+    for logger in loggers:
+        logger.addFilter(dropper)
+    try:
+        with warnings.catch_warnings():
+            for message in TIP_WARNINGS:
+                warnings.filterwarnings("ignore", message=message)
+            yield
+    finally:
+        for logger in loggers:
+            logger.removeFilter(dropper)
 
 
 class StereoArgumentParser(LightningArgumentParser):
@@ -135,6 +185,7 @@ class StereoLightningCLI(LightningCLI):
         if config is None:
             return
         replace_config_source(config, getattr(self, "command_line", []))
+        check_ckpt_path(config.get("ckpt_path"))
         if self.subcommand != "predict":
             if config.get("overwrite") or config.get("resume"):
                 raise UsageError(f"--overwrite / --resume are predict options, not {self.subcommand}'s")
@@ -148,18 +199,36 @@ class StereoLightningCLI(LightningCLI):
 
     @override
     def instantiate_classes(self) -> None:
-        """Build the classes; an error of a class's ``__init__`` is raised as itself.
+        """Build the classes, check the data's inputs, then build the trainer.
 
-        jsonargparse wraps it in "Does not validate against any of the Union subtypes"
-        (:func:`~stereo_lightning.cli_errors.unwrap_error`).
+        An error of a class's ``__init__`` is raised as itself (jsonargparse wraps it in "Does not validate against
+        any of the Union subtypes", :func:`~stereo_lightning.cli_errors.unwrap_error`). The input files of a
+        ``test`` / ``validate`` / ``predict`` data module are checked before the trainer exists
+        (:meth:`_check_inputs`).
         """
         try:
-            super().instantiate_classes()
+            self.config_init = self.parser.instantiate_classes(self.config)
         except ValueError as err:
             inner = unwrap_error(err)
             if inner is err:
                 raise
             raise inner from None
+        self.datamodule = self._get(self.config_init, "data")
+        self.model = self._get(self.config_init, "model")
+        self._add_configure_optimizers_method_to_model(self.subcommand)
+        self._check_inputs()
+        self.trainer = self.instantiate_trainer()
+
+    def _check_inputs(self) -> None:
+        """Check the pairs of a ``test`` / ``validate`` / ``predict`` data module before the trainer is built.
+
+        A data module of pairs (one with a ``validate`` method, as
+        :class:`~stereo_lightning.data.StereoPairDataModule`) checks every pair's files in ``setup``; calling it
+        here makes a missing manifest or image fail before the trainer (and its device banner) exists. Training data
+        modules check their source when they are built.
+        """
+        if self.subcommand in ("test", "validate", "predict") and callable(getattr(self.datamodule, "validate", None)):
+            self.datamodule.setup(self.subcommand)
 
     @override
     def after_instantiate_classes(self) -> None:
@@ -209,6 +278,31 @@ class StereoLightningCLI(LightningCLI):
         for writer in self.trainer.callbacks:  # type: ignore[attr-defined]
             if isinstance(writer, DisparityWriter) and writer.output_dir == plan.folder:
                 writer.plan = plan
+
+
+#: ``--ckpt_path`` values Lightning resolves itself (not file names).
+CKPT_PATH_NAMES = ("last", "best", "hpc")
+
+
+def check_ckpt_path(ckpt_path: Any) -> None:
+    """Refuse a ``--ckpt_path`` that names no file, before any work (Lightning finds out after the data is built).
+
+    ``last`` / ``best`` / ``hpc``, ``registry`` names and URLs (``s3://...``) are Lightning's to resolve.
+
+    Raises:
+        MissingFileError: the path does not exist.
+        InputError: it is a folder.
+    """
+    if ckpt_path is None:
+        return
+    text = str(ckpt_path)
+    if text in CKPT_PATH_NAMES or text.startswith("registry") or "://" in text:
+        return
+    path = Path(text)
+    if not path.exists():
+        raise MissingFileError(f"--ckpt_path {text}: file not found")
+    if not path.is_file():
+        raise InputError(f"--ckpt_path {text}: a folder, not a checkpoint file")
 
 
 def command_line_options(argv: Sequence[str], group: str) -> set[str]:
@@ -289,7 +383,9 @@ def main(args: Sequence[str] | None = None) -> StereoLightningCLI:
     """Run one Lightning verb (``args[0]``: ``fit``, ``validate``, ``test`` or ``predict``) and return its CLI object.
 
     As :func:`stereo_lightning.cli.main` called from Python with a Lightning verb: failures are raised, and a
-    SIGINT / SIGTERM stops the run after the current batch (:func:`~stereo_lightning.signals.exit_on_stop`).
+    SIGINT / SIGTERM stops the run after the current batch (:func:`~stereo_lightning.signals.exit_on_stop`). A
+    trainer option Lightning refuses (``--trainer.accelerator gpu`` without a GPU, ``--trainer.max_time abc``, a
+    ``val_check_interval`` above the epoch's batches) is raised as an :class:`~stereo_lightning.errors.InputError`.
 
     Args:
         args: the command line without the program name; ``None`` reads ``sys.argv`` (as the console does).
@@ -297,4 +393,32 @@ def main(args: Sequence[str] | None = None) -> StereoLightningCLI:
     argv = None if args is None else list(args)
     if argv is not None and (not argv or argv[0] not in LIGHTNING_VERBS):
         raise UsageError(f"expected one of {list(LIGHTNING_VERBS)} first, got {argv[:1]}")
-    return exit_on_stop(lambda: StereoLightningCLI(args=argv))
+
+    def run() -> StereoLightningCLI:
+        from lightning.fabric.utilities.exceptions import MisconfigurationException
+
+        try:
+            return StereoLightningCLI(args=argv)
+        except (MisconfigurationException, ValueError) as err:
+            if isinstance(err, InputError) or not _refused_by_lightning(err):
+                raise
+            raise InputError(f"--trainer: {str(err).strip()}") from None
+
+    return exit_on_stop(run)
+
+
+def _refused_by_lightning(error: BaseException) -> bool:
+    """Whether Lightning refused one of its own options (a bad value of the user's, not a failure).
+
+    That is a MisconfigurationException, or a ValueError raised in Lightning's trainer or loops whose message starts
+    with the option's name (```val_check_interval` (100000) must be ...``).
+    """
+    from lightning.fabric.utilities.exceptions import MisconfigurationException
+
+    if isinstance(error, MisconfigurationException):
+        return True
+    tb = error.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    where = Path(tb.tb_frame.f_code.co_filename).as_posix() if tb is not None else ""
+    return "/lightning/pytorch/" in where and str(error).lstrip().startswith("`")
