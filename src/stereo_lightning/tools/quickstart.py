@@ -30,7 +30,7 @@ SYNTHETIC_TEST = {"num_pairs": 4, "height": 128, "width": 224, "max_disp": 40, "
 
 
 def _checkpoint(cli: Any) -> str:
-    """The fit's ``last.ckpt`` (its final weights: :class:`~stereo_lightning.callbacks.LastCheckpoint`), else the best."""
+    """The fit's ``last.ckpt`` (final weights, :class:`~stereo_lightning.callbacks.LastCheckpoint`), else the best."""
     callbacks = cli.trainer.checkpoint_callbacks
     last = [cb.last_model_path for cb in callbacks if getattr(cb, "last_model_path", "")]
     best = [cb.best_model_path for cb in callbacks if getattr(cb, "best_model_path", "")]
