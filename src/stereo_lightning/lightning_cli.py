@@ -232,10 +232,29 @@ class StereoLightningCLI(LightningCLI):
 
     @override
     def after_instantiate_classes(self) -> None:
-        """Attach ``--output_dir`` and the stop on SIGINT / SIGTERM."""
+        """Attach ``--output_dir``, the stop on SIGINT / SIGTERM and the progress bar over what will run."""
         super().after_instantiate_classes()
         self._attach_output_dir()
         self._attach_stop_on_signal()
+        self._use_budget_progress_bar()
+
+    def _use_budget_progress_bar(self) -> None:
+        """Put :class:`~stereo_lightning.callbacks.BudgetProgressBar` in place of Lightning's default bar.
+
+        Lightning's default is a ``TQDMProgressBar``, or a ``RichProgressBar`` where ``rich`` is installed; both
+        count the epoch's batches. A bar the config names itself (``trainer.callbacks``) is kept; without a bar
+        (``enable_progress_bar: false``) nothing is added.
+        """
+        from lightning.pytorch.callbacks import RichProgressBar, TQDMProgressBar
+
+        from stereo_lightning.callbacks.progress import BudgetProgressBar
+
+        given = self._get(self.config, "trainer.callbacks") or []
+        named = " ".join(str(cb.get("class_path", "")) for cb in (given if isinstance(given, list) else [given]))
+        callbacks = getattr(self.trainer, "callbacks", [])
+        for index, callback in enumerate(callbacks):
+            if type(callback) in (TQDMProgressBar, RichProgressBar) and type(callback).__name__ not in named:
+                callbacks[index] = BudgetProgressBar()
 
     def _attach_output_dir(self) -> None:
         config = self.config.get(self.subcommand) if self.subcommand else self.config
