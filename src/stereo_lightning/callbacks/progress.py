@@ -29,7 +29,7 @@ class BudgetProgressBar(TQDMProgressBar):
     false`` turns it off as usual.
     """
 
-    TIME_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} s{postfix}"
+    TIME_FORMAT = "{l_bar}{bar}| {n_fmt}/{total_fmt} s{postfix}"
 
     def __init__(self, refresh_rate: int = 1, process_position: int = 0, leave: bool = False) -> None:
         super().__init__(refresh_rate=refresh_rate, process_position=process_position, leave=leave)
