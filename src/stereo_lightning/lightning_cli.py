@@ -235,7 +235,8 @@ class StereoLightningCLI(LightningCLI):
     def after_instantiate_classes(self) -> None:
         """Give a cost-patch data module its builder; attach the output folder, the signal stop and the bar.
 
-        ``--output_dir``, the stop on SIGINT / SIGTERM and the progress bar over what will run. A cost-patch data module configured with ``--data.matching`` / ``--data.pipeline`` builds its files with a
+        Attaches ``--output_dir``, the stop on SIGINT / SIGTERM and the progress bar over what will run. A cost-patch
+        data module configured with ``--data.matching`` / ``--data.pipeline`` builds its files with a
         :class:`~stereo_lightning.tasks.cost_patches.CostVolumeBuilder` (the data layer runs no network).
         """
         from stereo_lightning.tasks.cost_patches import attach_builder
