@@ -3,7 +3,9 @@
 # SGM; SGM pi1 1.3 / pi2 13.9, q1 4.5 / q2 2, alpha1 2.75, tau_so 0.13; sub-pixel, 5x5 median, gated Gaussian
 # sigma 1.67 / t 2), variant "ours": the right view is processed too, with the left-right check and the occlusion /
 # mismatch interpolation (`--model.pipeline.left_right_check false --model.pipeline.interpolate false` = reference behaviour,
-# left view only).
+# left view only). The CNES weights were trained with negatives on one side of the match only, which shifts their
+# cost minimum by about +0.4 px: `symmetric_decision: auto` scores each pair in both input orders and averages them
+# (twice the decision work; `--model.pipeline.symmetric_decision false` = the reference's single order).
 # The network runs in bfloat16 where the device runs it natively (2-3x faster on CPUs with AVX-512-BF16 / AMX and on
 # CUDA; the volumes stay float32), in float32 elsewhere (emulated bfloat16 is ~10x slower); `--model.dtype float32`
 # forces full precision. Scores / writes the pairs of the manifest:
@@ -41,6 +43,7 @@ model:
         blur_threshold: 2.0
         left_right_check: true
         interpolate: true
+        symmetric_decision: auto   # both input orders for these one-sided weights (docs/pipeline.md); false = reference
     dtype: auto                  # bfloat16 where the device runs it natively (AMX / AVX-512-BF16 CPUs, CUDA), else float32
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]

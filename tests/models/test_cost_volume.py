@@ -242,6 +242,60 @@ def test_accurate_volume_equals_straightforward_decision(name: str, kw: dict[str
         torch.testing.assert_close(cost_r, ref_r, atol=1e-6, rtol=1e-5)
 
 
+def _naive_symmetric_volumes(mlp: torch.nn.Module, fl, fr, max_disp):
+    """The mean of the scores of both input orders, concat(u_L(x), u_R(x - d)) and concat(u_R(x - d), u_L(x))."""
+    b, f, h, w = fl.shape
+    cl = torch.ones(b, max_disp, h, w)
+    cr = torch.ones(b, max_disp, h, w)
+    for d in range(min(max_disp, w)):
+        ul = fl[..., d:].permute(0, 2, 3, 1).reshape(-1, f)
+        ur = fr[..., : w - d].permute(0, 2, 3, 1).reshape(-1, f)
+        s = ((torch.sigmoid(mlp(ul, ur)) + torch.sigmoid(mlp(ur, ul))) / 2).view(b, h, w - d)
+        cl[:, d, :, d:] = s
+        cr[:, d, :, : w - d] = s
+    return cl, cr
+
+
+@pytest.mark.parametrize("kw", [{}, {"chunk": 1}, {"chunk": 4}, {"chunk": 3, "max_chunk_bytes": 1}])
+def test_symmetric_decision_volume_is_the_mean_of_both_input_orders(kw: dict[str, int]) -> None:
+    torch.manual_seed(3)
+    mlp = DecisionMLP(6, hidden=10, num_hidden=3)
+    with torch.no_grad():
+        for layer in mlp.layers:
+            layer.weight.mul_(3.0)
+    fl, fr = torch.randn(2, 6, 7, 19), torch.randn(2, 6, 7, 19)
+    with torch.no_grad():
+        ref_l, ref_r = _naive_symmetric_volumes(mlp, fl, fr, 9)
+        one_l, _ = _naive_decision_volumes(mlp, fl, fr, 9)
+    cl, cr = decision_cost_volume(mlp, fl, fr, 9, symmetric=True, **kw)
+    torch.testing.assert_close(cl, ref_l, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(cr, ref_r, atol=1e-6, rtol=1e-5)
+    assert (cl - one_l).abs().max() > 1e-2  # the swapped order does change the scores of this network
+    # bias-free layers: the first layer's bias sits on the other operand in the swapped order
+    bias_free = _BiasFreeDecision(6)
+    with torch.no_grad():
+        ref_l, ref_r = _naive_symmetric_volumes(bias_free, fl, fr, 9)
+    cl, cr = decision_cost_volume(bias_free, fl, fr, 9, symmetric=True, **kw)
+    torch.testing.assert_close(cl, ref_l, atol=1e-6, rtol=1e-5)
+
+
+def test_network_symmetric_volume() -> None:
+    net = NETS["mccnn_accurate"]
+    assert net.decision is not None
+    g = torch.Generator().manual_seed(5)
+    left, right = torch.randn(1, 1, 8, 23, generator=g), torch.randn(1, 1, 8, 23, generator=g)
+    net.eval()
+    with torch.no_grad():
+        ul, ur = net.describe(left, same_padding=True), net.describe(right, same_padding=True)
+        ref_l, ref_r = _naive_symmetric_volumes(net.decision, ul, ur, 7)
+    cl, cr = net.cost_volume(left, right, 7, symmetric=True, border_fix=False)
+    net.train()
+    torch.testing.assert_close(cl, ref_l, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(cr, ref_r, atol=1e-6, rtol=1e-5)
+    fast = NETS["mccnn_fast"]  # dot-product networks are symmetric already: the flag changes nothing
+    torch.testing.assert_close(fast.cost_volume(left, right, 7, symmetric=True), fast.cost_volume(left, right, 7))
+
+
 class _BiasFreeDecision(torch.nn.Module):
     def __init__(self, num_features: int) -> None:
         super().__init__()

@@ -347,6 +347,50 @@ def _add_relu(a: Tensor, b: Tensor, out: Tensor) -> None:
         torch.add(a, b, out=out).relu_()
 
 
+class _FirstLayer:
+    """The first decision layer of one input order, split over its two inputs and computed once per pixel.
+
+    ``strided = first_rows W_first^T + b_first`` is read at pixel ``j + d`` for every disparity of a step (one
+    strided view), ``broadcast = second_rows W_second^T + b_second`` at pixel ``j``; a pair's first hidden layer
+    is ``relu(strided(j + d) + broadcast(j))``. For the left-first order the strided operand is the left image's
+    (``U_L W_l + b``) and the broadcast one the right image's (``U_R W_r``); for the swapped order the strided
+    operand is ``U_L W_r`` and the broadcast one ``U_R W_l + b``.
+    """
+
+    def __init__(self, strided_rows: Tensor, strided_weight: Tensor, strided_bias: Tensor | None,
+                 broadcast_rows: Tensor, broadcast_weight: Tensor, broadcast_bias: Tensor | None,
+                 band: int, pad: int, hidden: int) -> None:
+        self.rows = (strided_rows, broadcast_rows)
+        self.weights = (strided_weight, broadcast_weight)
+        self.biases = (strided_bias, broadcast_bias)
+        self.strided = strided_rows.new_empty((band + pad, hidden))
+        self.strided[band:] = 0
+        self.broadcast = strided_rows.new_empty((band, hidden))
+        self.width = strided_rows.shape[2]
+        self.hidden = hidden
+        self.n_rows = 0
+
+    def compute(self, b: int, y0: int, y1: int) -> None:
+        """The products of the rows ``[y0, y1)`` of batch item ``b``."""
+        nf = self.rows[0].shape[-1]
+        band = (y1 - y0) * self.width
+        self.n_rows = y1 - y0
+        for rows, weight, bias, buf in zip(self.rows, self.weights, self.biases, (self.strided, self.broadcast),
+                                           strict=True):
+            x = rows[b, y0:y1].reshape(band, nf)
+            if bias is None:
+                torch.mm(x, weight, out=buf[:band])
+            else:
+                torch.addmm(bias, x, weight, out=buf[:band])
+
+    def views(self, d0: int, shape: tuple[int, int, int, int]) -> tuple[Tensor, Tensor]:
+        """``(strided[y, k, j] = strided(y, j + d0 + k), broadcast[y, k, j] = broadcast(y, j))`` of a step."""
+        hidden, width = self.hidden, self.width
+        strided = self.strided.as_strided(shape, (width * hidden, hidden, hidden, 1), d0 * hidden)
+        broadcast = self.broadcast[: self.n_rows * width].view(self.n_rows, 1, width, hidden)[:, :, : shape[2]]
+        return strided, broadcast.expand(shape)
+
+
 def decision_step_plan(
     height: int, width: int, max_disp: int, hidden: int, itemsize: int, budget: int, chunk: int | None = None
 ) -> tuple[int, int]:
@@ -392,6 +436,7 @@ def decision_cost_volume(
     max_chunk_bytes: int | None = None,
     invalid_value: float = 1.0,
     out: Sequence[Tensor] | None = None,
+    symmetric: bool = False,
 ) -> tuple[Tensor, Tensor]:
     r"""Cost volumes of a decision network, ``C = sigmoid(net(concat(u_L(x), u_R(x - d))))``, both views.
 
@@ -420,6 +465,14 @@ def decision_cost_volume(
             1 GiB on accelerators); see :func:`decision_step_plan`.
         invalid_value: value of the entries without a partner pixel.
         out: optional preallocated ``(cost_left, cost_right)`` float32 contiguous ``(B, D, H, W)`` tensors.
+        symmetric: score every pair in both input orders and store the mean,
+            ``(sigmoid(net(concat(u_L(x), u_R(x - d)))) + sigmoid(net(concat(u_R(x - d), u_L(x))))) / 2`` (twice
+            the work). A decision network trained with negatives on one side of the match only (the CNES
+            Middlebury weights: right patches displaced to the right, i.e. smaller disparities) has a cost
+            minimum that is lopsided towards larger disparities; the swapped order is lopsided the other way,
+            and the mean is not (``docs/pipeline.md``, "The accurate weights' one-sided cost"). ``False`` (the
+            reference) scores the left-first order only. Both orders use the same first-layer products
+            (``U_L W_l``, ``U_R W_r``, ``U_R W_l``, ``U_L W_r``, once per pixel).
 
     Returns:
         ``(cost_left, cost_right)``, each ``(B, D, H, W)`` float32, in ``[0, 1]``.
@@ -458,45 +511,41 @@ def decision_cost_volume(
         # (B, H, W, F) rows; free views when the descriptors are channels-last (as the networks return them).
         lrows = _channels_last_rows(feat_l, work)
         rrows = _channels_last_rows(feat_r, work)
-        # A of a band, row after row, then chunk - 1 zero rows: A(j + d) of a step's last columns (pairs without
-        # a partner, overwritten by fill_invalid) may run past the band's last pixel.
-        a_buf = lrows.new_empty((rows * width + chunk - 1, hidden))
-        a_buf[rows * width :] = 0
-        b_buf = lrows.new_empty((rows * width, hidden))
+        # The first-layer products of a band, row after row. The strided operand (the pixel at j + d, read for
+        # every disparity of a step) has chunk - 1 zero rows after the band: the last columns of a step (pairs
+        # without a partner, overwritten by fill_invalid) may run past the band's last pixel.
+        orders = [_FirstLayer(lrows, w_left, b1, rrows, w_right, None, rows * width, chunk - 1, hidden)]
+        if symmetric:  # first input u_R(j), second input u_L(j + d)
+            orders.append(_FirstLayer(lrows, w_right, None, rrows, w_left, b1, rows * width, chunk - 1, hidden))
         max_pairs = rows * chunk * width
         ping = lrows.new_empty(max_pairs * widest)
         pong = lrows.new_empty(max_pairs * widest)
-        scores = lrows.new_empty(max_pairs)
+        scores = [lrows.new_empty(max_pairs) for _ in orders]
         for b in range(bsz):
             for y0 in range(0, height, rows):
                 y1 = min(height, y0 + rows)
                 n_rows = y1 - y0
-                band = n_rows * width
-                a_map = a_buf[:band]
-                if b1 is None:
-                    torch.mm(lrows[b, y0:y1].reshape(band, nf), w_left, out=a_map)
-                else:
-                    torch.addmm(b1, lrows[b, y0:y1].reshape(band, nf), w_left, out=a_map)
-                b_map = torch.mm(rrows[b, y0:y1].reshape(band, nf), w_right, out=b_buf[:band])
+                for order in orders:
+                    order.compute(b, y0, y1)
                 for d0 in range(0, num_valid_d, chunk):
                     ds = range(d0, min(num_valid_d, d0 + chunk))
                     cols = width - d0  # block columns j: pairs (x = j + d, x - d = j), valid for j < W - d
                     shape = (n_rows, len(ds), cols, hidden)
-                    # a_view[y, k, j] = A(y, j + d0 + k), b_view[y, k, j] = B(y, j)
-                    a_view = a_buf.as_strided(shape, (width * hidden, hidden, hidden, 1), d0 * hidden)
-                    b_view = b_map.view(n_rows, 1, width, hidden)[:, :, :cols].expand(shape)
                     num = n_rows * len(ds) * cols
-                    x = ping[: num * hidden].view(num, hidden)
-                    _add_relu(a_view, b_view, x.view(shape))
-                    for i, (weight, weight_t, bias) in enumerate(middle):  # ping -> pong -> ping ...
-                        y = (pong, ping)[i % 2][: num * weight.shape[0]].view(num, weight.shape[0])
-                        x = _linear_relu(x, weight, weight_t, bias, y)
-                    s = scores[:num]
-                    if b_out is None:
-                        torch.mv(x, w_out, out=s)
-                    else:
-                        torch.addmv(b_out, x, w_out, out=s)
-                    block = s.sigmoid_().view(n_rows, len(ds), cols)
+                    for order, s in zip(orders, scores, strict=True):
+                        x = ping[: num * hidden].view(num, hidden)
+                        _add_relu(*order.views(d0, shape), x.view(shape))
+                        for i, (weight, weight_t, bias) in enumerate(middle):  # ping -> pong -> ping ...
+                            y = (pong, ping)[i % 2][: num * weight.shape[0]].view(num, weight.shape[0])
+                            x = _linear_relu(x, weight, weight_t, bias, y)
+                        if b_out is None:
+                            torch.mv(x, w_out, out=s[:num])
+                        else:
+                            torch.addmv(b_out, x, w_out, out=s[:num])
+                        s[:num].sigmoid_()
+                    if symmetric:
+                        scores[0][:num].add_(scores[1][:num]).mul_(0.5)
+                    block = scores[0][:num].view(n_rows, len(ds), cols)
                     for k, d in enumerate(ds):
                         sv = block[:, k, : width - d]
                         cost_l[b, d, y0:y1, d:] = sv

@@ -29,6 +29,10 @@ Conventions of the package that our networks reproduce:
   a logit whose sigmoid is a *cost* (target 0 for a match), so the output layer is negated:
   ``sigmoid(-z) = 1 - s``. Our accurate cost is therefore exactly the package's cost plus 1 (same ordering,
   values in ``[0, 1]``, and our fill value 1 for pixels without a partner stays the maximum cost).
+* **One-sided negatives**: the package's training generators draw the negative right patch at
+  ``x - d + U(neg_low, neg_high)``, always on the side of the smaller disparities, so the accurate cost at
+  ``d + 1`` is nearly that at ``d``; the loaded accurate networks are flagged ``one_sided_decision`` and the
+  pipeline scores them in both input orders by default (``StereoPipeline(symmetric_decision="auto")``).
 * **Borders**: the package runs its convolutions unpadded (descriptors of ``(H - 10, W - 10)`` for 5 layers) and
   fills disparities without a partner pixel with NaN; our full-image tower zero-pads every convolution, so the
   costs agree wherever the 11×11 window lies inside both images, and the package's NaN entries are 1 here.
@@ -291,4 +295,5 @@ def load_mccnn_pretrained(
             f"unexpected {extra}, wrong shape {wrong}"
         )
     net.load_state_dict(state, strict=True)
+    net.one_sided_decision = kind == "accurate"  # the package draws its negatives at x - d + U(neg_low, neg_high)
     return net.to(map_location).eval()

@@ -110,13 +110,19 @@ class StereoPipeline(nn.Module):
             comparison as keyword arguments.
         subpixel: parabola sub-pixel enhancement on the left post-SGM volume.
         disparity_offset: subtracted from every disparity after the sub-pixel step (results clamped at 0): a
-            calibration of a network's systematic sub-pixel shift (the CNES accurate Middlebury weights predict
-            about 0.4 px too much, ``docs/pipeline.md``); 0 = off.
+            calibration of a network's systematic shift (for the CNES accurate Middlebury weights,
+            ``symmetric_decision`` removes its cause instead); 0 = off.
         median: 5×5 median (``median_size``).
         median_size: odd median window.
         bilateral: the gated Gaussian filter (``blur_sigma``, ``blur_threshold``).
         blur_sigma: σ of the gated Gaussian, in pixels.
         blur_threshold: ``blur_t``, its disparity gate.
+        symmetric_decision: ``True``: a decision network (accurate / hybrid) scores every pair in both input
+            orders and the volume holds the mean (``symmetric`` of :meth:`~stereo_lightning.models.matching.base.
+            MatchingNetwork.cost_volume`, twice the decision work), which removes the +0.4 px shift of weights
+            trained with negatives on one side of the match only (``docs/pipeline.md``); ``False``: the reference's
+            left-first order only; ``"auto"``: ``True`` for networks flagged ``one_sided_decision`` (the CNES
+            ``mccnn`` accurate weights). No effect on dot-product networks.
         volume_storage: ``"float16"`` or ``"float32"``, the storage of the volumes of the one-volume chain of
             :meth:`run_network` (fast networks, no CBCA, one SGM pass, winner-takes-all: every fast preset), which
             reads both views from the one left volume (:mod:`~stereo_lightning.postprocess.one_volume`); SGM
@@ -156,6 +162,7 @@ class StereoPipeline(nn.Module):
         bilateral: bool = True,
         blur_sigma: NonNegativeFloat = 6.0,
         blur_threshold: float = 2.0,
+        symmetric_decision: bool | Literal["auto"] = "auto",
         volume_storage: VolumeStorage = "float16",
     ) -> None:
         super().__init__()
@@ -190,6 +197,9 @@ class StereoPipeline(nn.Module):
         self.bilateral: GatedGaussianFilter | None = (
             GatedGaussianFilter(blur_sigma, blur_threshold, backend) if bilateral else None
         )
+        if symmetric_decision != "auto" and not isinstance(symmetric_decision, bool):
+            raise InputError(f"{_FN}: symmetric_decision must be true, false or 'auto', got {symmetric_decision!r}")
+        self.symmetric_decision: bool | Literal["auto"] = symmetric_decision
         self.volume_storage: VolumeStorage = check_choice(volume_storage, tuple(STORAGE_DTYPES), "volume_storage",
                                                           _FN)
 
@@ -493,6 +503,12 @@ class StereoPipeline(nn.Module):
                                    stage_callback=stage_callback)
         return {"disp": disp, "confidence": None, "labels": labels, "cost_left": post_left, "disp_right": disp_right}
 
+    def symmetric_for(self, network: MatchingNetwork) -> bool:
+        """Whether :meth:`run_network` scores ``network``'s decision head in both input orders."""
+        if self.symmetric_decision == "auto":
+            return network.one_sided_decision
+        return self.symmetric_decision
+
     # ------------------------------------------------------------------ end to end
     def memory_estimate(self, network: MatchingNetwork, height: int, width: int, max_disp: int, batch: int = 1,
                         dtype: torch.dtype | None = None) -> int:
@@ -567,7 +583,7 @@ class StereoPipeline(nn.Module):
                                              stage_callback)
         else:
             volumes: list[Tensor | None] = list(network.cost_volume(images[0], images[1], max_disp, chunk=chunk,
-                                                                    dtype=dtype))
+                                                                    dtype=dtype, symmetric=self.symmetric_for(network)))
             clock.end()
             with torch.inference_mode():
                 out = self._chain(volumes, images[0], images[1], max_disp, timings, stage_callback)
@@ -582,5 +598,6 @@ class StereoPipeline(nn.Module):
         return (f"cbca_arm_length={self.cbca_arm_length}, cbca_tau={self.cbca_tau}, "
                 f"cbca_iterations=({self.cbca_iterations_pre}, {self.cbca_iterations_post}), "
                 f"interpolate={self.interpolate}, subpixel={self.subpixel}, disparity_offset={self.disparity_offset}, "
-                f"swap_right_roles={self.swap_right_roles}, backend={self.backend!r}, "
+                f"swap_right_roles={self.swap_right_roles}, symmetric_decision={self.symmetric_decision!r}, "
+                f"backend={self.backend!r}, "
                 f"volume_storage={self.volume_storage!r}")

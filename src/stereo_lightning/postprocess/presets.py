@@ -2,7 +2,9 @@
 
 Six presets: ``{kitti2012, kitti2015, middlebury}_{fast, accurate}``. ``variant="parity"`` reproduces the reference
 code, which for Middlebury processes only the left volume (no left-right check, no interpolation); ``variant="ours"``
-(default) turns the check and the interpolation on for Middlebury as well. KITTI is identical in both variants.
+(default) turns the check and the interpolation on for Middlebury as well. KITTI is identical in both variants, except
+that ``"parity"`` also sets ``symmetric_decision=False`` (the decision network in the reference's left-first order
+only, even for weights flagged ``one_sided_decision``; ``docs/pipeline.md``).
 
 The YAML configs spell every value out under ``model.init_args.pipeline`` (so ``--print_config`` shows them);
 ``tests/test_configs.py`` checks that they match this table.
@@ -90,7 +92,8 @@ def preset_parameters(name: str, variant: PresetVariant = "ours") -> dict[str, A
     Args:
         name: ``{kitti2012, kitti2015, middlebury}_{fast, accurate}`` (aliases ``k12``, ``k15``, ``mb``, ``acrt``).
         variant: ``"parity"``: the reference code's behaviour (Middlebury: left volume only, no left-right check,
-            no interpolation); ``"ours"``: the left-right check and the interpolation on every dataset.
+            no interpolation, ``symmetric_decision=False``); ``"ours"``: the left-right check and the interpolation
+            on every dataset (``symmetric_decision`` left at its ``"auto"`` default).
 
     Returns:
         A new dict of keyword arguments.
@@ -104,4 +107,6 @@ def preset_parameters(name: str, variant: PresetVariant = "ours") -> dict[str, A
     with_check = variant == "ours" or not canonical.startswith("middlebury")
     params["left_right_check"] = with_check
     params["interpolate"] = with_check
+    if variant == "parity":
+        params["symmetric_decision"] = False
     return params

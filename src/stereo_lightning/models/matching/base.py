@@ -51,6 +51,10 @@ class MatchingNetwork(nn.Module):
             head gives the test-time cost).
         normalize: whether the similarity head L2-normalises the descriptors before the dot product.
         decision: the decision network, or ``None`` for fast networks.
+        one_sided_decision: the decision head was trained with negatives on one side of the match only (the CNES
+            ``mccnn`` accurate weights, set by their loader), so its cost minimum leans towards larger
+            disparities; ``StereoPipeline(symmetric_decision="auto")`` then scores both input orders. ``False``
+            for every network built or trained here (its negatives have a random sign).
     """
 
     in_channels: int
@@ -59,6 +63,7 @@ class MatchingNetwork(nn.Module):
     kind: NetworkKind
     normalize: bool
     decision: DecisionMLP | None
+    one_sided_decision: bool
 
     def __init__(self, in_channels: int, patch_size: int, num_features: int, kind: NetworkKind) -> None:
         """Record the attributes shared by every network.
@@ -79,6 +84,7 @@ class MatchingNetwork(nn.Module):
         self.kind = kind
         self.normalize = True
         self.decision = None
+        self.one_sided_decision = False
 
     # ------------------------------------------------------------------ description
     @property
@@ -239,6 +245,7 @@ class MatchingNetwork(nn.Module):
         border_fix: bool = True,
         dtype: torch.dtype | None = None,
         out: tuple[Tensor, Tensor] | None = None,
+        symmetric: bool = False,
     ) -> tuple[Tensor, Tensor]:
         """Full-image cost volumes for both reference views (Shaked & Wolf, CVPR 2017, §3).
 
@@ -261,6 +268,9 @@ class MatchingNetwork(nn.Module):
                 The volumes are always float32.
             out: optional preallocated float32 contiguous ``(B, D, H, W)`` pair to write into (saves the
                 allocation and first touch of two large tensors per call, ~0.1-0.2 s each for KITTI on CPU).
+            symmetric: decision networks only: the mean of the scores of both input orders (``symmetric`` of
+                :func:`~stereo_lightning.models.cost_volume.decision_cost_volume`; twice the decision work).
+                Ignored by dot-product networks, whose cost is symmetric already.
 
         Returns:
             ``(cost_left, cost_right)``: ``C_L[b, d, y, x] = cost(L(x), R(x - d))`` and
@@ -285,7 +295,8 @@ class MatchingNetwork(nn.Module):
             ul, ur = self._full_image_descriptors(left, right, work)
             if self.has_decision:
                 assert self.decision is not None
-                cost_l, cost_r = decision_cost_volume(self.decision, ul, ur, max_disp, chunk=chunk, dtype=work, out=out)
+                cost_l, cost_r = decision_cost_volume(self.decision, ul, ur, max_disp, chunk=chunk, dtype=work, out=out,
+                                                      symmetric=symmetric)
             else:
                 ul, ur = self.similarity_features(ul), self.similarity_features(ur)
                 cost_l, cost_r = dot_product_cost_volume(ul, ur, max_disp, dtype=work, out=out)
