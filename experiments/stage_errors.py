@@ -1,4 +1,4 @@
-"""Stage-by-stage errors of the Middlebury MC-CNN chains (accurate vs fast) on the pairs of a ``scenes.json`` manifest.
+r"""Stage-by-stage errors of the Middlebury MC-CNN chains (accurate vs fast) on the pairs of a ``scenes.json`` manifest.
 
 For each pair and network, the raw volumes are computed once and cached (``--cache``, float32 ``.pt`` files), then
 every stage of the chain is scored on its own: winner-takes-all on the raw volume, after CBCA (pre), after SGM,

@@ -439,3 +439,29 @@ def test_the_old_import_path_gives_the_same_builders() -> None:
     for name in old.__all__:
         assert getattr(old, name) is getattr(cost_volume, name) is getattr(postprocess, name)
     assert (old.CPU_STEP_BYTES, old.DEVICE_STEP_BYTES) == (cost_volume.CPU_STEP_BYTES, cost_volume.DEVICE_STEP_BYTES)
+
+
+@pytest.mark.parametrize("symmetric", [False, True])
+def test_candidate_volume_scores_the_candidates_like_the_full_volume(symmetric: bool) -> None:
+    from stereo_lightning.models.candidate_volume import candidate_decision_cost_volume, candidate_mask
+
+    torch.manual_seed(4)
+    mlp = DecisionMLP(6, hidden=10, num_hidden=3)
+    fl, fr = torch.randn(2, 6, 7, 19), torch.randn(2, 6, 7, 19)
+    full_l, full_r = decision_cost_volume(mlp, fl, fr, 9, symmetric=symmetric)
+    every_l, every_r = candidate_decision_cost_volume(mlp, fl, fr, 9, 9, symmetric=symmetric)
+    torch.testing.assert_close(every_l, full_l, atol=1e-6, rtol=1e-5)  # every disparity a candidate
+    torch.testing.assert_close(every_r, full_r, atol=1e-6, rtol=1e-5)
+    cl, cr = candidate_decision_cost_volume(mlp, fl, fr, 9, 3, symmetric=symmetric, fill_value=2.0)
+    proxy_l, proxy_r = dot_product_cost_volume(l2_normalize(fl), l2_normalize(fr), 9)
+    mask = candidate_mask(proxy_l, proxy_r, 3)
+    assert 3 * 7 * 19 <= int(mask[0].sum()) <= 6 * 7 * 19  # a pixel's own 3 plus its partners'
+    torch.testing.assert_close(cl[mask], full_l[mask], atol=1e-6, rtol=1e-5)
+    valid = torch.ones_like(mask)
+    fill_invalid(valid, None, 0.0)
+    assert torch.all(cl[valid & ~mask] == 2.0) and torch.all(cl[~valid] == 1.0)
+    for d in range(9):  # the right view holds the same pair scores
+        torch.testing.assert_close(cr[:, d, :, : 19 - d], cl[:, d, :, d:])
+    # each left pixel's own lowest cosine costs are scored, and so are each right pixel's
+    top_l = proxy_l.topk(3, dim=1, largest=False).indices
+    assert torch.all((mask | ~valid).gather(1, top_l))  # (entries without a partner are never scored)

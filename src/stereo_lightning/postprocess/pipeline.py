@@ -13,10 +13,8 @@ Every step can be switched off. The cross-based aggregation (CBCA) and semi-glob
 intensities on **channel 0 of the normalised images** (what the network sees), so their thresholds are in
 normalised units.
 
-The tuned parameters of the published configurations are in :mod:`~stereo_lightning.postprocess.presets`
-(:meth:`StereoPipeline.preset`); the memory estimate in :mod:`~stereo_lightning.postprocess.memory`; the stage clock
-in :mod:`~stereo_lightning.postprocess.timing`. :meth:`StereoPipeline.run_network` (images in ``[0, 1]`` in,
-disparity out, see :mod:`~stereo_lightning.postprocess.runner`) is the convenience entry point.
+Presets: :mod:`~stereo_lightning.postprocess.presets`; memory: :mod:`~stereo_lightning.postprocess.memory`; stage
+clock: :mod:`~stereo_lightning.postprocess.timing`; images in, disparity out: :meth:`StereoPipeline.run_network`.
 """
 
 from __future__ import annotations
@@ -109,25 +107,22 @@ class StereoPipeline(nn.Module):
             :data:`~stereo_lightning.postprocess.disparity.PAPER_THRESHOLDS` holds the paper's four values and
             comparison as keyword arguments.
         subpixel: parabola sub-pixel enhancement on the left post-SGM volume.
-        disparity_offset: subtracted from every disparity after the sub-pixel step (results clamped at 0): a
-            calibration of a network's systematic shift (for the CNES accurate Middlebury weights,
-            ``symmetric_decision`` removes its cause instead); 0 = off.
+        disparity_offset: subtracted from every disparity after the sub-pixel step (results clamped at 0), a
+            calibration of a network's systematic shift (``symmetric_decision`` removes one's cause); 0 = off.
         median: 5×5 median (``median_size``).
         median_size: odd median window.
         bilateral: the gated Gaussian filter (``blur_sigma``, ``blur_threshold``).
         blur_sigma: σ of the gated Gaussian, in pixels.
         blur_threshold: ``blur_t``, its disparity gate.
-        symmetric_decision: ``True``: a decision network (accurate / hybrid) scores every pair in both input
-            orders and the volume holds the mean (``symmetric`` of :meth:`~stereo_lightning.models.matching.base.
-            MatchingNetwork.cost_volume`, twice the decision work), which removes the +0.4 px shift of weights
-            trained with negatives on one side of the match only (``docs/pipeline.md``); ``False``: the reference's
-            left-first order only; ``"auto"``: ``True`` for networks flagged ``one_sided_decision`` (the CNES
-            ``mccnn`` accurate weights). No effect on dot-product networks.
-        volume_storage: ``"float16"`` or ``"float32"``, the storage of the volumes of the one-volume chain of
-            :meth:`run_network` (fast networks, no CBCA, one SGM pass, winner-takes-all: every fast preset), which
-            reads both views from the one left volume (:mod:`~stereo_lightning.postprocess.one_volume`); SGM
-            computes in float32 either way. float16 halves the peak memory (about ``2·B·D·H·W·2`` bytes); float32
-            gives the results of :meth:`forward` on the network's volumes up to float32 rounding.
+        symmetric_decision: a decision network scores every pair in both input orders, the volume holds the
+            mean (twice the work; removes the +0.4 px shift of weights trained with one-sided negatives,
+            ``docs/pipeline.md``); ``False`` = the reference; ``"auto"``: for networks flagged ``one_sided_decision``.
+        decision_candidates: a decision network scores only this many disparities per pixel and view, picked by
+            the cosine of its descriptors; the others cost 1 (``candidates`` of ``MatchingNetwork.cost_volume``,
+            accuracy in ``docs/pipeline.md``). ``None`` (the reference) scores every pair.
+        volume_storage: ``"float16"`` or ``"float32"``, the storage of the one-volume chain of :meth:`run_network`
+            (every fast preset: both views read from one left volume, :mod:`~stereo_lightning.postprocess.one_volume`;
+            SGM in float32 either way); float16 halves the peak memory, float32 gives :meth:`forward`'s results.
     """
 
     def __init__(
@@ -163,6 +158,7 @@ class StereoPipeline(nn.Module):
         blur_sigma: NonNegativeFloat = 6.0,
         blur_threshold: float = 2.0,
         symmetric_decision: bool | Literal["auto"] = "auto",
+        decision_candidates: PositiveInt | None = None,
         volume_storage: VolumeStorage = "float16",
     ) -> None:
         super().__init__()
@@ -200,6 +196,8 @@ class StereoPipeline(nn.Module):
         if symmetric_decision != "auto" and not isinstance(symmetric_decision, bool):
             raise InputError(f"{_FN}: symmetric_decision must be true, false or 'auto', got {symmetric_decision!r}")
         self.symmetric_decision: bool | Literal["auto"] = symmetric_decision
+        self.decision_candidates = None if decision_candidates is None else check_positive_int(
+            decision_candidates, "decision_candidates", _FN, minimum=1)
         self.volume_storage: VolumeStorage = check_choice(volume_storage, tuple(STORAGE_DTYPES), "volume_storage",
                                                           _FN)
 
@@ -505,9 +503,7 @@ class StereoPipeline(nn.Module):
 
     def symmetric_for(self, network: MatchingNetwork) -> bool:
         """Whether :meth:`run_network` scores ``network``'s decision head in both input orders."""
-        if self.symmetric_decision == "auto":
-            return network.one_sided_decision
-        return self.symmetric_decision
+        return network.one_sided_decision if self.symmetric_decision == "auto" else self.symmetric_decision
 
     # ------------------------------------------------------------------ end to end
     def memory_estimate(self, network: MatchingNetwork, height: int, width: int, max_disp: int, batch: int = 1,
@@ -583,7 +579,8 @@ class StereoPipeline(nn.Module):
                                              stage_callback)
         else:
             volumes: list[Tensor | None] = list(network.cost_volume(images[0], images[1], max_disp, chunk=chunk,
-                                                                    dtype=dtype, symmetric=self.symmetric_for(network)))
+                                                                    dtype=dtype, symmetric=self.symmetric_for(network),
+                                                                    candidates=self.decision_candidates))
             clock.end()
             with torch.inference_mode():
                 out = self._chain(volumes, images[0], images[1], max_disp, timings, stage_callback)
@@ -599,5 +596,5 @@ class StereoPipeline(nn.Module):
                 f"cbca_iterations=({self.cbca_iterations_pre}, {self.cbca_iterations_post}), "
                 f"interpolate={self.interpolate}, subpixel={self.subpixel}, disparity_offset={self.disparity_offset}, "
                 f"swap_right_roles={self.swap_right_roles}, symmetric_decision={self.symmetric_decision!r}, "
-                f"backend={self.backend!r}, "
+                f"decision_candidates={self.decision_candidates}, backend={self.backend!r}, "
                 f"volume_storage={self.volume_storage!r}")

@@ -23,6 +23,7 @@ import torch
 from torch import Tensor, nn
 
 from stereo_lightning.errors import InputError
+from stereo_lightning.models.candidate_volume import candidate_decision_cost_volume
 from stereo_lightning.models.cost_volume import (
     decision_cost_volume,
     dot_product_cost_volume,
@@ -246,6 +247,7 @@ class MatchingNetwork(nn.Module):
         dtype: torch.dtype | None = None,
         out: tuple[Tensor, Tensor] | None = None,
         symmetric: bool = False,
+        candidates: int | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Full-image cost volumes for both reference views (Shaked & Wolf, CVPR 2017, §3).
 
@@ -271,6 +273,10 @@ class MatchingNetwork(nn.Module):
             symmetric: decision networks only: the mean of the scores of both input orders (``symmetric`` of
                 :func:`~stereo_lightning.models.cost_volume.decision_cost_volume`; twice the decision work).
                 Ignored by dot-product networks, whose cost is symmetric already.
+            candidates: decision networks only: score just this many disparities per pixel and view, the lowest
+                cosine costs of the network's descriptors, and give the other pairs cost 1
+                (:func:`~stereo_lightning.models.candidate_volume.candidate_decision_cost_volume`; ``out`` is
+                not used). ``None`` scores every pair.
 
         Returns:
             ``(cost_left, cost_right)``: ``C_L[b, d, y, x] = cost(L(x), R(x - d))`` and
@@ -293,7 +299,11 @@ class MatchingNetwork(nn.Module):
         work = dtype or next(self.parameters()).dtype
         with self._inference():
             ul, ur = self._full_image_descriptors(left, right, work)
-            if self.has_decision:
+            if self.has_decision and candidates is not None:
+                assert self.decision is not None
+                cost_l, cost_r = candidate_decision_cost_volume(self.decision, ul, ur, max_disp, candidates,
+                                                                dtype=work, symmetric=symmetric)
+            elif self.has_decision:
                 assert self.decision is not None
                 cost_l, cost_r = decision_cost_volume(self.decision, ul, ur, max_disp, chunk=chunk, dtype=work, out=out,
                                                       symmetric=symmetric)
