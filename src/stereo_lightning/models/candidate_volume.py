@@ -14,7 +14,13 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from stereo_lightning.models.cost_volume import _check_features, _decision_layers, dot_product_cost_volume, fill_invalid
+from stereo_lightning.models.cost_volume import (
+    _check_features,
+    _decision_layers,
+    _linear_relu,
+    dot_product_cost_volume,
+    fill_invalid,
+)
 from stereo_lightning.models.layers import l2_normalize
 
 __all__ = ["candidate_decision_cost_volume", "candidate_mask"]
@@ -89,37 +95,50 @@ def candidate_decision_cost_volume(
         mask = candidate_mask(cost_l, cost_r, candidates)
         cost_l.fill_(fill_value)
         cost_r.fill_(fill_value)
-        weights = [(layer.weight.detach().to(work), None if layer.bias is None else layer.bias.detach().to(work))
-                   for layer in layers]
-        w1, b1 = weights[0]
+        w1 = layers[0].weight.detach().to(work)
+        b1 = None if layers[0].bias is None else layers[0].bias.detach().to(work)
+        middle = [(w.contiguous(), w.t(), None if layer.bias is None else layer.bias.detach().to(work))
+                  for layer in layers[1:-1] for w in [layer.weight.detach().to(work)]]
+        w_out = layers[-1].weight.detach().to(work)[0]
+        b_out = None if layers[-1].bias is None else layers[-1].bias.detach().to(work)
         rows_l = feat_l.permute(0, 2, 3, 1).to(work).reshape(-1, nf)  # (B·H·W, F)
         rows_r = feat_r.permute(0, 2, 3, 1).to(work).reshape(-1, nf)
-        # first-layer products once per pixel: P[:, :h] = u W_l^T, P[:, h:] = u W_r^T (bias added per pair)
-        w_lr = torch.cat([w1[:, :nf], w1[:, nf:]], dim=0).t()  # (F, 2h)
-        prod_l, prod_r = rows_l @ w_lr, rows_r @ w_lr
+        w_first, w_second = w1[:, :nf].t(), w1[:, nf:].t()
+
+        def first_layer(rows: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
+            return rows @ weight if bias is None else torch.addmm(bias, rows, weight)
+
+        # the first layer once per pixel, split over its two inputs: (left-first order, swapped order)
+        orders = [(first_layer(rows_l, w_first, b1), first_layer(rows_r, w_second, None))]
+        if symmetric:
+            orders.append((first_layer(rows_r, w_first, b1), first_layer(rows_l, w_second, None)))
         hidden = w1.shape[0]
+        widest = max([hidden, *(w.shape[0] for w, _, _ in middle)])
+        step = PAIRS_PER_STEP
+        gather = rows_l.new_empty((2, step, hidden))
+        ping, pong = rows_l.new_empty(step * widest), rows_l.new_empty(step * widest)
+        scores = [rows_l.new_empty(step) for _ in orders]
         pairs = mask.nonzero()  # (N, 4): b, d, y, x
         plane = height * width
-        for start in range(0, pairs.shape[0], PAIRS_PER_STEP):
-            b, d, y, x = pairs[start : start + PAIRS_PER_STEP].unbind(1)
+        for start in range(0, pairs.shape[0], step):
+            b, d, y, x = pairs[start : start + step].unbind(1)
+            num = b.shape[0]
             pix_l = (b * height + y) * width + x
-            pix_r = pix_l - d
-            orders = [(prod_l[pix_l, :hidden], prod_r[pix_r, hidden:])]
+            pix = (pix_l, pix_l - d)  # the left pixel x and the right pixel x - d
+            for (first, second), s, (i_first, i_second) in zip(orders, scores, ((0, 1), (1, 0)), strict=False):
+                torch.index_select(first, 0, pix[i_first], out=gather[0, :num])
+                torch.index_select(second, 0, pix[i_second], out=gather[1, :num])
+                h = torch.add(gather[0, :num], gather[1, :num], out=ping[: num * hidden].view(num, hidden)).relu_()
+                for k, (weight, weight_t, bias) in enumerate(middle):
+                    h = _linear_relu(h, weight, weight_t, bias, (pong, ping)[k % 2][: num * weight.shape[0]].view(
+                        num, weight.shape[0]))
+                torch.mv(h, w_out, out=s[:num]) if b_out is None else torch.addmv(b_out, h, w_out, out=s[:num])
+                s[:num].sigmoid_()
             if symmetric:
-                orders.append((prod_r[pix_r, :hidden], prod_l[pix_l, hidden:]))
-            score = None
-            for first, second in orders:
-                h = first + second
-                if b1 is not None:
-                    h += b1
-                h.relu_()
-                for weight, bias in weights[1:-1]:
-                    h = torch.relu(torch.nn.functional.linear(h, weight, bias))
-                weight, bias = weights[-1]
-                s = torch.sigmoid(torch.nn.functional.linear(h, weight, bias)[:, 0].float())
-                score = s if score is None else (score + s) * 0.5
-            assert score is not None
-            cost_l.view(-1)[(b * max_disp + d) * plane + y * width + x] = score
-            cost_r.view(-1)[(b * max_disp + d) * plane + y * width + x - d] = score
+                scores[0][:num].add_(scores[1][:num]).mul_(0.5)
+            score = scores[0][:num].float()
+            flat = (b * max_disp + d) * plane + y * width + x
+            cost_l.view(-1)[flat] = score
+            cost_r.view(-1)[flat - d] = score
         fill_invalid(cost_l, cost_r, invalid_value)
     return cost_l, cost_r
