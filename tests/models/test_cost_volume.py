@@ -242,6 +242,60 @@ def test_accurate_volume_equals_straightforward_decision(name: str, kw: dict[str
         torch.testing.assert_close(cost_r, ref_r, atol=1e-6, rtol=1e-5)
 
 
+def _naive_symmetric_volumes(mlp: torch.nn.Module, fl, fr, max_disp):
+    """The mean of the scores of both input orders, concat(u_L(x), u_R(x - d)) and concat(u_R(x - d), u_L(x))."""
+    b, f, h, w = fl.shape
+    cl = torch.ones(b, max_disp, h, w)
+    cr = torch.ones(b, max_disp, h, w)
+    for d in range(min(max_disp, w)):
+        ul = fl[..., d:].permute(0, 2, 3, 1).reshape(-1, f)
+        ur = fr[..., : w - d].permute(0, 2, 3, 1).reshape(-1, f)
+        s = ((torch.sigmoid(mlp(ul, ur)) + torch.sigmoid(mlp(ur, ul))) / 2).view(b, h, w - d)
+        cl[:, d, :, d:] = s
+        cr[:, d, :, : w - d] = s
+    return cl, cr
+
+
+@pytest.mark.parametrize("kw", [{}, {"chunk": 1}, {"chunk": 4}, {"chunk": 3, "max_chunk_bytes": 1}])
+def test_symmetric_decision_volume_is_the_mean_of_both_input_orders(kw: dict[str, int]) -> None:
+    torch.manual_seed(3)
+    mlp = DecisionMLP(6, hidden=10, num_hidden=3)
+    with torch.no_grad():
+        for layer in mlp.layers:
+            layer.weight.mul_(3.0)
+    fl, fr = torch.randn(2, 6, 7, 19), torch.randn(2, 6, 7, 19)
+    with torch.no_grad():
+        ref_l, ref_r = _naive_symmetric_volumes(mlp, fl, fr, 9)
+        one_l, _ = _naive_decision_volumes(mlp, fl, fr, 9)
+    cl, cr = decision_cost_volume(mlp, fl, fr, 9, symmetric=True, **kw)
+    torch.testing.assert_close(cl, ref_l, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(cr, ref_r, atol=1e-6, rtol=1e-5)
+    assert (cl - one_l).abs().max() > 1e-2  # the swapped order does change the scores of this network
+    # bias-free layers: the first layer's bias sits on the other operand in the swapped order
+    bias_free = _BiasFreeDecision(6)
+    with torch.no_grad():
+        ref_l, ref_r = _naive_symmetric_volumes(bias_free, fl, fr, 9)
+    cl, cr = decision_cost_volume(bias_free, fl, fr, 9, symmetric=True, **kw)
+    torch.testing.assert_close(cl, ref_l, atol=1e-6, rtol=1e-5)
+
+
+def test_network_symmetric_volume() -> None:
+    net = NETS["mccnn_accurate"]
+    assert net.decision is not None
+    g = torch.Generator().manual_seed(5)
+    left, right = torch.randn(1, 1, 8, 23, generator=g), torch.randn(1, 1, 8, 23, generator=g)
+    net.eval()
+    with torch.no_grad():
+        ul, ur = net.describe(left, same_padding=True), net.describe(right, same_padding=True)
+        ref_l, ref_r = _naive_symmetric_volumes(net.decision, ul, ur, 7)
+    cl, cr = net.cost_volume(left, right, 7, symmetric=True, border_fix=False)
+    net.train()
+    torch.testing.assert_close(cl, ref_l, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(cr, ref_r, atol=1e-6, rtol=1e-5)
+    fast = NETS["mccnn_fast"]  # dot-product networks are symmetric already: the flag changes nothing
+    torch.testing.assert_close(fast.cost_volume(left, right, 7, symmetric=True), fast.cost_volume(left, right, 7))
+
+
 class _BiasFreeDecision(torch.nn.Module):
     def __init__(self, num_features: int) -> None:
         super().__init__()
@@ -385,3 +439,29 @@ def test_the_old_import_path_gives_the_same_builders() -> None:
     for name in old.__all__:
         assert getattr(old, name) is getattr(cost_volume, name) is getattr(postprocess, name)
     assert (old.CPU_STEP_BYTES, old.DEVICE_STEP_BYTES) == (cost_volume.CPU_STEP_BYTES, cost_volume.DEVICE_STEP_BYTES)
+
+
+@pytest.mark.parametrize("symmetric", [False, True])
+def test_candidate_volume_scores_the_candidates_like_the_full_volume(symmetric: bool) -> None:
+    from stereo_lightning.models.candidate_volume import candidate_decision_cost_volume, candidate_mask
+
+    torch.manual_seed(4)
+    mlp = DecisionMLP(6, hidden=10, num_hidden=3)
+    fl, fr = torch.randn(2, 6, 7, 19), torch.randn(2, 6, 7, 19)
+    full_l, full_r = decision_cost_volume(mlp, fl, fr, 9, symmetric=symmetric)
+    every_l, every_r = candidate_decision_cost_volume(mlp, fl, fr, 9, 9, symmetric=symmetric)
+    torch.testing.assert_close(every_l, full_l, atol=1e-6, rtol=1e-5)  # every disparity a candidate
+    torch.testing.assert_close(every_r, full_r, atol=1e-6, rtol=1e-5)
+    cl, cr = candidate_decision_cost_volume(mlp, fl, fr, 9, 3, symmetric=symmetric, fill_value=2.0)
+    proxy_l, proxy_r = dot_product_cost_volume(l2_normalize(fl), l2_normalize(fr), 9)
+    mask = candidate_mask(proxy_l, proxy_r, 3)
+    assert 3 * 7 * 19 <= int(mask[0].sum()) <= 6 * 7 * 19  # a pixel's own 3 plus its partners'
+    torch.testing.assert_close(cl[mask], full_l[mask], atol=1e-6, rtol=1e-5)
+    valid = torch.ones_like(mask)
+    fill_invalid(valid, None, 0.0)
+    assert torch.all(cl[valid & ~mask] == 2.0) and torch.all(cl[~valid] == 1.0)
+    for d in range(9):  # the right view holds the same pair scores
+        torch.testing.assert_close(cr[:, d, :, : 19 - d], cl[:, d, :, d:])
+    # each left pixel's own lowest cosine costs are scored, and so are each right pixel's
+    top_l = proxy_l.topk(3, dim=1, largest=False).indices
+    assert torch.all((mask | ~valid).gather(1, top_l))  # (entries without a partner are never scored)

@@ -23,6 +23,7 @@ import torch
 from torch import Tensor, nn
 
 from stereo_lightning.errors import InputError
+from stereo_lightning.models.candidate_volume import candidate_decision_cost_volume
 from stereo_lightning.models.cost_volume import (
     decision_cost_volume,
     dot_product_cost_volume,
@@ -51,6 +52,10 @@ class MatchingNetwork(nn.Module):
             head gives the test-time cost).
         normalize: whether the similarity head L2-normalises the descriptors before the dot product.
         decision: the decision network, or ``None`` for fast networks.
+        one_sided_decision: the decision head was trained with negatives on one side of the match only (the CNES
+            ``mccnn`` accurate weights, set by their loader), so its cost minimum leans towards larger
+            disparities; ``StereoPipeline(symmetric_decision="auto")`` then scores both input orders. ``False``
+            for every network built or trained here (its negatives have a random sign).
     """
 
     in_channels: int
@@ -59,6 +64,7 @@ class MatchingNetwork(nn.Module):
     kind: NetworkKind
     normalize: bool
     decision: DecisionMLP | None
+    one_sided_decision: bool
 
     def __init__(self, in_channels: int, patch_size: int, num_features: int, kind: NetworkKind) -> None:
         """Record the attributes shared by every network.
@@ -79,6 +85,7 @@ class MatchingNetwork(nn.Module):
         self.kind = kind
         self.normalize = True
         self.decision = None
+        self.one_sided_decision = False
 
     # ------------------------------------------------------------------ description
     @property
@@ -239,6 +246,8 @@ class MatchingNetwork(nn.Module):
         border_fix: bool = True,
         dtype: torch.dtype | None = None,
         out: tuple[Tensor, Tensor] | None = None,
+        symmetric: bool = False,
+        candidates: int | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Full-image cost volumes for both reference views (Shaked & Wolf, CVPR 2017, §3).
 
@@ -261,6 +270,13 @@ class MatchingNetwork(nn.Module):
                 The volumes are always float32.
             out: optional preallocated float32 contiguous ``(B, D, H, W)`` pair to write into (saves the
                 allocation and first touch of two large tensors per call, ~0.1-0.2 s each for KITTI on CPU).
+            symmetric: decision networks only: the mean of the scores of both input orders (``symmetric`` of
+                :func:`~stereo_lightning.models.cost_volume.decision_cost_volume`; twice the decision work).
+                Ignored by dot-product networks, whose cost is symmetric already.
+            candidates: decision networks only: score just this many disparities per pixel and view, the lowest
+                cosine costs of the network's descriptors, and give the other pairs cost 1
+                (:func:`~stereo_lightning.models.candidate_volume.candidate_decision_cost_volume`; ``out`` is
+                not used). ``None`` scores every pair.
 
         Returns:
             ``(cost_left, cost_right)``: ``C_L[b, d, y, x] = cost(L(x), R(x - d))`` and
@@ -283,9 +299,14 @@ class MatchingNetwork(nn.Module):
         work = dtype or next(self.parameters()).dtype
         with self._inference():
             ul, ur = self._full_image_descriptors(left, right, work)
-            if self.has_decision:
+            if self.has_decision and candidates is not None:
                 assert self.decision is not None
-                cost_l, cost_r = decision_cost_volume(self.decision, ul, ur, max_disp, chunk=chunk, dtype=work, out=out)
+                cost_l, cost_r = candidate_decision_cost_volume(self.decision, ul, ur, max_disp, candidates,
+                                                                dtype=work, symmetric=symmetric)
+            elif self.has_decision:
+                assert self.decision is not None
+                cost_l, cost_r = decision_cost_volume(self.decision, ul, ur, max_disp, chunk=chunk, dtype=work, out=out,
+                                                      symmetric=symmetric)
             else:
                 ul, ur = self.similarity_features(ul), self.similarity_features(ur)
                 cost_l, cost_r = dot_product_cost_volume(ul, ur, max_disp, dtype=work, out=out)
