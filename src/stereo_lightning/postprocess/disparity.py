@@ -19,47 +19,15 @@ import torch
 from torch import Tensor, nn
 
 from stereo_lightning.checks import check_cost_volume
+from stereo_lightning.postprocess import filters, outliers
 from stereo_lightning.postprocess._checks import check_disp
-from stereo_lightning.postprocess.filters import GatedGaussianFilter, MedianFilter, gated_gaussian_filter, median_filter
+from stereo_lightning.postprocess.filters import *  # noqa: F403 (the steps after the selection, exported here too)
 from stereo_lightning.postprocess.native import Backend as Backend
-from stereo_lightning.postprocess.outliers import (
-    CORRECT,
-    MISMATCH,
-    MISMATCH_DIRECTIONS,
-    OCCLUSION,
-    PAPER_THRESHOLDS,
-    THRESHOLD_COMPARISONS,
-    LeftRightCheck,
-    OutlierInterpolation,
-    ThresholdComparison,
-    interpolate_mismatches,
-    interpolate_occlusions,
-    left_right_labels,
-)
+from stereo_lightning.postprocess.outliers import *  # noqa: F403
 
-__all__ = [
-    "CORRECT",
-    "MISMATCH",
-    "MISMATCH_DIRECTIONS",
-    "OCCLUSION",
-    "PAPER_THRESHOLDS",
-    "THRESHOLD_COMPARISONS",
-    "DisparitySelector",
-    "GatedGaussianFilter",
-    "LeftRightCheck",
-    "MedianFilter",
-    "OutlierInterpolation",
-    "SubpixelRefinement",
-    "ThresholdComparison",
-    "WinnerTakesAll",
-    "gated_gaussian_filter",
-    "interpolate_mismatches",
-    "interpolate_occlusions",
-    "left_right_labels",
-    "median_filter",
-    "subpixel_refinement",
-    "winner_takes_all",
-]
+__all__ = ["DisparitySelector", "SubpixelRefinement", "WinnerTakesAll", "subpixel_refinement", "winner_takes_all"]
+__all__ += filters.__all__
+__all__ += outliers.__all__
 
 
 def winner_takes_all(cost: Tensor) -> Tensor:
