@@ -179,14 +179,19 @@ def test_dot_product_volume_matches_naive(w: int, max_disp: int, block_rows: int
     torch.testing.assert_close(cr2, ref_r, atol=1e-6, rtol=1e-5)
 
 
-def _naive_decision_volumes(mlp: DecisionMLP, fl, fr, max_disp):
+def _naive_decision_volumes(mlp: torch.nn.Module, fl, fr, max_disp, symmetric: bool = False):
+    """Per-disparity loop: the decision score of concat(u_L(x), u_R(x - d)) (and, with ``symmetric``, its mean with
+    the score of the swapped input order concat(u_R(x - d), u_L(x)))."""
     b, f, h, w = fl.shape
     cl = torch.ones(b, max_disp, h, w)
     cr = torch.ones(b, max_disp, h, w)
     for d in range(min(max_disp, w)):
         ul = fl[..., d:].permute(0, 2, 3, 1).reshape(-1, f)
         ur = fr[..., : w - d].permute(0, 2, 3, 1).reshape(-1, f)
-        s = torch.sigmoid(mlp(ul, ur)).view(b, h, w - d)
+        s = torch.sigmoid(mlp(ul, ur))
+        if symmetric:
+            s = (s + torch.sigmoid(mlp(ur, ul))) / 2
+        s = s.view(b, h, w - d)
         cl[:, d, :, d:] = s
         cr[:, d, :, : w - d] = s
     return cl, cr
@@ -242,20 +247,6 @@ def test_accurate_volume_equals_straightforward_decision(name: str, kw: dict[str
         torch.testing.assert_close(cost_r, ref_r, atol=1e-6, rtol=1e-5)
 
 
-def _naive_symmetric_volumes(mlp: torch.nn.Module, fl, fr, max_disp):
-    """The mean of the scores of both input orders, concat(u_L(x), u_R(x - d)) and concat(u_R(x - d), u_L(x))."""
-    b, f, h, w = fl.shape
-    cl = torch.ones(b, max_disp, h, w)
-    cr = torch.ones(b, max_disp, h, w)
-    for d in range(min(max_disp, w)):
-        ul = fl[..., d:].permute(0, 2, 3, 1).reshape(-1, f)
-        ur = fr[..., : w - d].permute(0, 2, 3, 1).reshape(-1, f)
-        s = ((torch.sigmoid(mlp(ul, ur)) + torch.sigmoid(mlp(ur, ul))) / 2).view(b, h, w - d)
-        cl[:, d, :, d:] = s
-        cr[:, d, :, : w - d] = s
-    return cl, cr
-
-
 @pytest.mark.parametrize("kw", [{}, {"chunk": 1}, {"chunk": 4}, {"chunk": 3, "max_chunk_bytes": 1}])
 def test_symmetric_decision_volume_is_the_mean_of_both_input_orders(kw: dict[str, int]) -> None:
     torch.manual_seed(3)
@@ -265,7 +256,7 @@ def test_symmetric_decision_volume_is_the_mean_of_both_input_orders(kw: dict[str
             layer.weight.mul_(3.0)
     fl, fr = torch.randn(2, 6, 7, 19), torch.randn(2, 6, 7, 19)
     with torch.no_grad():
-        ref_l, ref_r = _naive_symmetric_volumes(mlp, fl, fr, 9)
+        ref_l, ref_r = _naive_decision_volumes(mlp, fl, fr, 9, symmetric=True)
         one_l, _ = _naive_decision_volumes(mlp, fl, fr, 9)
     cl, cr = decision_cost_volume(mlp, fl, fr, 9, symmetric=True, **kw)
     torch.testing.assert_close(cl, ref_l, atol=1e-6, rtol=1e-5)
@@ -274,7 +265,7 @@ def test_symmetric_decision_volume_is_the_mean_of_both_input_orders(kw: dict[str
     # bias-free layers: the first layer's bias sits on the other operand in the swapped order
     bias_free = _BiasFreeDecision(6)
     with torch.no_grad():
-        ref_l, ref_r = _naive_symmetric_volumes(bias_free, fl, fr, 9)
+        ref_l, ref_r = _naive_decision_volumes(bias_free, fl, fr, 9, symmetric=True)
     cl, cr = decision_cost_volume(bias_free, fl, fr, 9, symmetric=True, **kw)
     torch.testing.assert_close(cl, ref_l, atol=1e-6, rtol=1e-5)
 
@@ -287,7 +278,7 @@ def test_network_symmetric_volume() -> None:
     net.eval()
     with torch.no_grad():
         ul, ur = net.describe(left, same_padding=True), net.describe(right, same_padding=True)
-        ref_l, ref_r = _naive_symmetric_volumes(net.decision, ul, ur, 7)
+        ref_l, ref_r = _naive_decision_volumes(net.decision, ul, ur, 7, symmetric=True)
     cl, cr = net.cost_volume(left, right, 7, symmetric=True, border_fix=False)
     net.train()
     torch.testing.assert_close(cl, ref_l, atol=1e-6, rtol=1e-5)
