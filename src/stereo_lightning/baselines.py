@@ -24,7 +24,7 @@ import torch
 from stereo_lightning.checks import check_choice
 from stereo_lightning.errors import InputError
 
-__all__ = ["MODES", "background_fill", "check_sgbm_settings", "sgbm_disparity"]
+__all__ = ["MODES", "background_fill", "check_sgbm_settings", "sgbm_disparity", "sgbm_minimum_size"]
 
 #: OpenCV's matcher modes by name.
 MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "hh": cv2.STEREO_SGBM_MODE_HH, "sgbm3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
@@ -84,6 +84,19 @@ def check_sgbm_settings(block_size: object, mode: object, fn: str) -> None:
         raise InputError(f"{fn}: block_size must be odd and positive, got {block_size!r}")
 
 
+def sgbm_minimum_size(max_disp: int, block_size: int) -> tuple[int, int]:
+    """The smallest ``(H, W)`` :func:`sgbm_disparity` matches: a block high, wider than the search and half a block.
+
+    OpenCV's ``StereoSGBM`` needs ``W - numDisparities > block_size // 2``, with ``numDisparities`` = ``max_disp``
+    rounded up to a multiple of 16; the height must hold one block.
+
+    Example:
+        >>> sgbm_minimum_size(64, 5), sgbm_minimum_size(70, 5)
+        ((5, 67), (5, 83))
+    """
+    return int(block_size), 16 * math.ceil(int(max_disp) / 16) + int(block_size) // 2 + 1
+
+
 def sgbm_disparity(
     left: Any,
     right: Any,
@@ -117,7 +130,8 @@ def sgbm_disparity(
         ``(H, W)`` float32 disparities (NaN = none).
 
     Raises:
-        InputError: for a mode, block side or ``max_disp`` out of range, or images of different sizes.
+        InputError: for a mode, block side or ``max_disp`` out of range, images of different sizes, or images
+            smaller than :func:`sgbm_minimum_size`.
     """
     check_sgbm_settings(block_size, mode, "sgbm_disparity")
     if isinstance(max_disp, bool) or int(max_disp) < 1:
@@ -126,6 +140,12 @@ def sgbm_disparity(
     if left_u8.shape != right_u8.shape:
         raise InputError(f"sgbm_disparity: left {left_u8.shape[:2]} and right {right_u8.shape[:2]} sizes differ")
     num_disp = 16 * math.ceil(int(max_disp) / 16)
+    min_height, min_width = sgbm_minimum_size(max_disp, block_size)
+    height, width = left_u8.shape[:2]
+    if height < min_height or width < min_width:
+        raise InputError(f"sgbm_disparity: images of {height}x{width} (H x W) are smaller than the {min_height}x"
+                         f"{min_width} OpenCV StereoSGBM needs for max_disp {max_disp} ({num_disp} disparities) and "
+                         f"block_size {block_size}")
     channels = 3
     matcher = cv2.StereoSGBM.create(
         minDisparity=0,

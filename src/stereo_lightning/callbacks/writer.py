@@ -159,19 +159,21 @@ class DisparityWriter(BasePredictionWriter):
                 "confidence": self.confidence, "cost_volume": self.cost_volume, "method_name": self.method_name,
                 "colormap": self.colormap}
 
-    def begin_run(self, method: dict[str, Any], config: dict[str, Any] | None = None) -> RunPlan:
+    def begin_run(self, method: dict[str, Any], config: dict[str, Any] | None = None,
+                  command: str = "predict") -> RunPlan:
         """Plan the run (unless :attr:`plan` is set) and start its record; for use without a trainer (tools).
 
         Args:
             method: what decides the predictions (model, weights, data options); the file options are added.
             config: the configuration to record.
+            command: the command named in the refusals (``sgbm``).
 
         Returns:
             The plan (its ``skip`` lists the scenes to leave out when resuming).
         """
         if self.plan is None:
             self.plan = plan_run(self.output_dir, {**method, "writer": self.file_options()}, config=config,
-                                 overwrite=self.overwrite, resume=self.resume)
+                                 overwrite=self.overwrite, resume=self.resume, what=command)
         self.record = self.plan.begin()
         return self.plan
 

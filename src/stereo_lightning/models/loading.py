@@ -28,8 +28,9 @@ from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.models.gdn import GlobalDisparityNetwork, Precision
 from stereo_lightning.models.matching.base import MatchingNetwork
 
-__all__ = ["PRETRAINED_NAMES", "MatchingSource", "PretrainedName", "build_network", "load_gdn",
-           "load_matching_network", "load_weights", "network_from_checkpoint", "read_torch_file"]
+__all__ = ["PRETRAINED_NAMES", "CheckpointKind", "MatchingSource", "PretrainedName", "build_network",
+           "describe_checkpoint", "load_gdn", "load_matching_network", "load_weights", "network_from_checkpoint",
+           "read_torch_file"]
 
 PretrainedName = Literal["mccnn_fast_mb", "mccnn_acrt_mb"]
 _PRETRAINED_VARIANT = {"mccnn_fast_mb": "fast", "mccnn_acrt_mb": "accurate"}
@@ -139,19 +140,23 @@ def _pretrained_network(name: str, network: MatchingNetwork | None, pretrained_p
 
 def _checkpoint_network(path: Path, network: MatchingNetwork | None, owner: str,
                         map_location: str) -> MatchingNetwork:
-    content = read_torch_file(path, owner, map_location)
+    expected = f"expected a MatchingCostTask checkpoint or a pretrained name ({', '.join(PRETRAINED_NAMES)})"
+    content = read_torch_file(path, owner, map_location, expected=expected)
+    kind, holds = describe_checkpoint(content)
+    if kind == "gdn":
+        raise InputError(f"{owner}: {path} holds {holds}, not matching-cost weights: {expected}")
     if network is None:
-        if _is_state_dict(content):
+        if kind == "state_dict":
             raise InputError(f"{owner}: {path} is a bare state dict, not a Lightning checkpoint: it does not record "
                              "its architecture; inject it with --model.network (the weights are then loaded)")
         if not isinstance(content, dict) or "pytorch-lightning_version" not in content:
-            raise InputError(f"{owner}: {path} is not a Lightning checkpoint (no 'pytorch-lightning_version')")
+            raise InputError(f"{owner}: {path} holds {holds}, not a Lightning checkpoint (no "
+                             f"'pytorch-lightning_version'): {expected}")
+    if kind in ("other", "no_weights"):
+        raise InputError(f"{owner}: {path} holds {holds} (not a Lightning checkpoint nor a state dict of network "
+                         f"weights): {expected}")
     _, weights = _checkpoint_weights(content, path, owner, "MatchingCostTask")
     spec = _network_spec(content)
-    other = _not_a_matching_network(spec, weights)
-    if other is not None:
-        raise InputError(f"{owner}: {path} holds {other}, not matching-cost weights: expected a MatchingCostTask "
-                         f"checkpoint or a pretrained name ({', '.join(PRETRAINED_NAMES)})")
     if network is None:
         network = _build_recorded_network(spec, path, owner)
         device = next(iter(weights.values())).device
@@ -161,18 +166,63 @@ def _checkpoint_network(path: Path, network: MatchingNetwork | None, owner: str,
     return network
 
 
+CheckpointKind = Literal["gdn", "network", "state_dict", "no_weights", "other"]
+
+
+def describe_checkpoint(content: Any) -> tuple[CheckpointKind, str]:
+    """What the content of a ``torch.save`` file holds, before it is interpreted as a network's weights.
+
+    Returns:
+        ``(kind, description)``; ``kind`` is ``"gdn"`` (the checkpoint or state dict of a Global Disparity Network),
+        ``"network"`` (a Lightning checkpoint with other ``network.*`` weights: a ``MatchingCostTask``'s),
+        ``"state_dict"`` (a bare state dict of another network), ``"no_weights"`` (a Lightning checkpoint without
+        ``network.*`` weights) or ``"other"``; the description reads "a GDNTask checkpoint (a
+        GlobalDisparityNetwork of num_disp=64)", "a MatchingCostTask checkpoint (MCCNNFast)", "a list", ...
+    """
+    if _is_state_dict(content):
+        prefixed = all(k.startswith("network.") for k in content)
+        weights = {k[len("network."):] if prefixed else k: v for k, v in content.items()}
+        if _holds_gdn(None, weights):
+            return "gdn", f"the state dict of {_gdn_name(weights)}"
+        return "state_dict", f"a bare state dict ({len(content)} tensors)"
+    if not isinstance(content, dict):
+        return "other", f"a {type(content).__name__}"
+    state = content.get("state_dict")
+    if not isinstance(state, dict):
+        keys = ", ".join(map(str, list(content)[:4])) + (", ..." if len(content) > 4 else "")
+        return "other", f"a dict without a 'state_dict' (keys: {keys or 'none'})"
+    hparams = content.get("hyper_parameters")
+    task_path = hparams.get("_class_path") if isinstance(hparams, dict) else None
+    task = str(task_path).rsplit(".", 1)[-1] if task_path else None
+    spec = _network_spec(content)
+    class_path = str(spec.get("class_path", "")) if isinstance(spec, dict) else ""
+    weights = {k[len("network."):]: v for k, v in state.items() if isinstance(k, str) and k.startswith("network.")}
+    if task == "GDNTask" or _holds_gdn(spec, weights):
+        return "gdn", f"a GDNTask checkpoint ({_gdn_name(weights)})"
+    owner = f"a {task} checkpoint" if task else "a Lightning checkpoint"
+    if not weights:
+        return "no_weights", f"{owner} with no 'network.*' weights"
+    if class_path:
+        return "network", f"{owner} ({class_path.rsplit('.', 1)[-1]})"
+    names = sorted(weights)
+    return "network", f"{owner} (network.* weights {', '.join(names[:2])}{', ...' if len(names) > 2 else ''})"
+
+
+def _holds_gdn(spec: Any, weights: dict[str, Any]) -> bool:
+    class_path = str(spec.get("class_path", "")) if isinstance(spec, dict) else ""
+    return class_path.rsplit(".", 1)[-1] == GlobalDisparityNetwork.__name__ or "conf_out.weight" in weights
+
+
+def _gdn_name(weights: dict[str, Any]) -> str:
+    first = weights.get("convs.0.weight")
+    size = f" of num_disp={first.shape[0]}" if isinstance(first, Tensor) and first.dim() == 4 else ""
+    return f"a {GlobalDisparityNetwork.__name__}{size}"
+
+
 def _network_spec(content: Any) -> Any:
     """The ``network`` entry of a checkpoint's hyper-parameters (``class_path`` / ``init_args``), if any."""
     hparams = content.get("hyper_parameters") if isinstance(content, dict) else None
     return hparams.get("network") if isinstance(hparams, dict) else None
-
-
-def _not_a_matching_network(spec: Any, weights: dict[str, Tensor]) -> str | None:
-    """What a checkpoint holds when it is recognisably not a matching-cost network (a GDN), else ``None``."""
-    class_path = str(spec.get("class_path", "")) if isinstance(spec, dict) else ""
-    if class_path.rsplit(".", 1)[-1] == GlobalDisparityNetwork.__name__ or "conf_out.weight" in weights:
-        return "a GDNTask checkpoint (the weights of a GlobalDisparityNetwork)"
-    return None
 
 
 def _build_recorded_network(spec: Any, path: Path, owner: str) -> MatchingNetwork:
@@ -194,23 +244,70 @@ def _build_recorded_network(spec: Any, path: Path, owner: str) -> MatchingNetwor
     return built
 
 
-def read_torch_file(path: Path, owner: str, map_location: str = "cpu") -> Any:
-    """Load a ``torch.save`` file, or raise one ``ValueError`` line that names the file and what is wrong with it.
+def read_torch_file(path: Path, owner: str, map_location: str = "cpu", *, expected: str | None = None) -> Any:
+    """Load a ``torch.save`` file, or raise one ``InputError`` line that names the file and what is wrong with it.
 
-    A truncated or corrupt archive, a file that is not a torch file at all (text, an image, ...) and a missing file
-    each get their own message; torch's own advice about ``weights_only`` is never passed on.
+    The file is looked at before it is unpickled: an empty file, a text file, an image, an HDF5 file or a zip
+    archive that is not a torch archive is named as such; a truncated or corrupt torch file and a missing file get
+    their own message; torch's own advice about ``weights_only`` is never passed on.
+
+    Args:
+        path: the file.
+        owner: the caller named in the messages.
+        map_location: where the tensors are loaded.
+        expected: what the caller expected (e.g. ``"expected a GDNTask checkpoint"``), appended to the messages.
     """
     if not path.is_file():
         raise MissingFileError(f"{owner}: checkpoint {path} not found")
+    tail = f": {expected}" if expected else ""
+    holds = _not_a_torch_file(path)
+    if holds is not None:
+        raise InputError(f"{owner}: {path} is not a PyTorch checkpoint: it is {holds}{tail}")
     try:
         # A checkpoint is a trusted local file here, as for Lightning's ``load_from_checkpoint``.
         return torch.load(path, map_location=map_location, weights_only=False)
     except (pickle.UnpicklingError, UnicodeDecodeError) as err:
         raise InputError(f"{owner}: {path} is not a PyTorch checkpoint (its content is not a torch.save file: "
-                         f"{_first_line(err)})") from err
-    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile) as err:
+                         f"{_first_line(err)}){tail}") from err
+    except MemoryError:
+        raise
+    except Exception as err:  # a damaged pickle fails with whatever its first bad opcode raises
         raise InputError(f"{owner}: {path} is a truncated or corrupt checkpoint ({path.stat().st_size} bytes; "
-                         f"{_first_line(err)})") from err
+                         f"{_first_line(err)}){tail}") from err
+
+
+#: File signatures of what is most often given by mistake instead of a checkpoint.
+_SIGNATURES = ((b"\x89PNG\r\n\x1a\n", "a PNG image"), (b"\xff\xd8\xff", "a JPEG image"),
+               (b"\x89HDF\r\n\x1a\n", "an HDF5 file"), (b"PF\n", "a PFM image"), (b"Pf\n", "a PFM image"))
+
+
+def _not_a_torch_file(path: Path) -> str | None:
+    """What ``path`` holds when it is recognisably not a ``torch.save`` file, else ``None`` (it may be one)."""
+    size = path.stat().st_size
+    if size == 0:
+        return "an empty file (0 bytes)"
+    with open(path, "rb") as fh:
+        head = fh.read(256)
+    if head.startswith(b"PK\x03\x04"):
+        try:
+            with zipfile.ZipFile(path) as archive:
+                names = archive.namelist()
+        except (zipfile.BadZipFile, OSError):
+            return None  # a truncated torch archive is reported by torch.load's failure
+        if any(name == "data.pkl" or name.endswith("/data.pkl") for name in names):
+            return None
+        return f"a zip archive ({len(names)} files: {', '.join(names[:3])}{', ...' if len(names) > 3 else ''})"
+    if head.startswith(b"\x80"):
+        return None  # a pickle: torch's legacy format
+    for signature, what in _SIGNATURES:
+        if head.startswith(signature):
+            return what
+    try:
+        text = head.decode("utf-8")
+    except UnicodeDecodeError:
+        return f"a {size}-byte binary file that is not a torch.save file"
+    first = text.strip().splitlines()[0][:40] if text.strip() else ""
+    return f"a text file (starting {first!r})"
 
 
 def _first_line(err: BaseException) -> str:
@@ -220,11 +317,6 @@ def _first_line(err: BaseException) -> str:
 
 def _is_state_dict(content: Any) -> bool:
     return isinstance(content, dict) and bool(content) and all(isinstance(v, Tensor) for v in content.values())
-
-
-def _read_checkpoint(path: Path, owner: str, map_location: str, task: str) -> tuple[dict[str, Any], dict[str, Tensor]]:
-    """The content of a checkpoint file and its ``network.*`` weights (:func:`_checkpoint_weights`)."""
-    return _checkpoint_weights(read_torch_file(path, owner, map_location), path, owner, task)
 
 
 def _checkpoint_weights(content: Any, path: Path, owner: str, task: str) -> tuple[dict[str, Any], dict[str, Tensor]]:
@@ -273,7 +365,12 @@ def load_gdn(path: str | Path, map_location: str = "cpu", *, precision: Precisio
     path = Path(path).expanduser()
     if not path.is_file():
         raise MissingFileError(f"{owner}: GDN checkpoint {path} not found")
-    content, weights = _read_checkpoint(path, owner, map_location, "GDNTask")
+    expected = "expected the checkpoint of a GDNTask (stereo-lightning fit --config configs/gdn/...)"
+    raw = read_torch_file(path, owner, map_location, expected=expected)
+    kind, holds = describe_checkpoint(raw)
+    if kind != "gdn":
+        raise InputError(f"{owner}: {path} is not a GDNTask checkpoint: it holds {holds}; {expected}")
+    content, weights = _checkpoint_weights(raw, path, owner, "GDNTask")
     hparams = content.get("hyper_parameters")
     spec = hparams.get("network") if isinstance(hparams, dict) else None
     init_args: dict[str, Any] = {}

@@ -32,10 +32,12 @@ from stereo_lightning.models.loading import PretrainedName, build_network, load_
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.disparity import WinnerTakesAll
 from stereo_lightning.postprocess.gdn import GDNSelector
+from stereo_lightning.postprocess.limits import disparity_limit, minimum_image_side
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 from stereo_lightning.postprocess.resize import batch_geometry, restore_original_size
 from stereo_lightning.reporting import format_metrics_table, pair_metrics, threshold_key, write_rows_json, write_text
 from stereo_lightning.tasks.base import MASKS, StereoTask, batch_mask, pair_id
+from stereo_lightning.tasks.scene_sizes import SceneSize, check_scenes, scene_max_disp, scene_sizes
 
 __all__ = ["PipelineTask"]
 
@@ -200,6 +202,55 @@ class PipelineTask(StereoTask):
 
         return callback
 
+    def _too_small(self, scene: SceneSize) -> str | None:
+        side, window = minimum_image_side(self.pipeline, self.network)
+        if min(scene.run_size) >= side:
+            return None
+        on_disk = "" if scene.downscale == 1 else f" as run ({side * scene.downscale}x{side * scene.downscale} on disk)"
+        return f"{scene.describe()}: this pipeline needs images of at least {side}x{side}{on_disk}, {window}"
+
+    def _too_wide(self, name: str, max_disp: int) -> str | None:
+        limit = disparity_limit(self.pipeline)
+        if limit is None or max_disp <= limit:
+            return None
+        source = self.gdn_checkpoint if self.gdn_checkpoint is not None else "pipeline.selector"
+        return (f"pair {name!r} has max_disp {max_disp} but the Global Disparity Network ({source}) scores "
+                f"num_disp={limit}: use a network trained for at least {max_disp} disparities, or leave this pair out "
+                "(e.g. --data.include / --data.exclude)")
+
+    def check_pairs(self, pairs: Any) -> None:
+        """Check every pair of a data source against the pipeline before the first runs (``setup`` calls it).
+
+        Every image side must reach the pipeline's largest window
+        (:func:`~stereo_lightning.postprocess.limits.minimum_image_side`: the network's patch, the median, the
+        Global Disparity Network's window) and every ``max_disp`` must be at most the Global Disparity Network's
+        ``num_disp`` (the bound of a pair known only from its ground truth is read for that). The sizes come from
+        the image headers (:func:`~stereo_lightning.tasks.scene_sizes.scene_sizes`); a source without file
+        records (generated pairs) is checked pair by pair in :meth:`run_pair` instead.
+
+        Args:
+            pairs: a pair data module's ``pairs`` (or a dataset with records).
+
+        Raises:
+            InputError: one line naming the first pair refused (its file and the minimum size, or its
+                ``max_disp`` and the network's ``num_disp``) and the count of the others.
+        """
+        scenes = scene_sizes(pairs)
+        if scenes is None:
+            return
+        check_scenes(scenes, self._too_small, _FN)
+        if disparity_limit(self.pipeline) is not None:
+            check_scenes(scenes, lambda scene: self._too_wide(scene.id, scene_max_disp(pairs, scene)), _FN)
+
+    @override
+    def setup(self, stage: str) -> None:
+        """Check every pair of the data module (:meth:`check_pairs`) before the first runs and anything is written."""
+        trainer = self._trainer
+        datamodule = getattr(trainer, "datamodule", None) if trainer is not None else None
+        pairs = getattr(datamodule, "pairs", None)
+        if stage in ("test", "validate", "predict") and pairs is not None:
+            self.check_pairs(pairs)
+
     def run_pair(self, batch: dict[str, Any]) -> dict[str, Any]:
         """Run the network and the pipeline on one batch (one pair); returns :meth:`StereoPipeline.run_network`'s."""
         left, right = batch["left"], batch["right"]
@@ -207,14 +258,13 @@ class PipelineTask(StereoTask):
             raise InputError(f"PipelineTask: batches hold one pair (images differ in size), got {left.shape[0]}")
         max_disp = int(torch.as_tensor(batch["max_disp"]).reshape(-1)[0])
         name = pair_id(batch)
-        selector = self.pipeline.selector
-        if isinstance(selector, GDNSelector) and max_disp > selector.num_disp:
-            source = self.gdn_checkpoint if self.gdn_checkpoint is not None else "pipeline.selector"
-            raise InputError(
-                f"{_FN}: pair {name!r} has max_disp {max_disp} but the Global Disparity Network ({source}) scores "
-                f"num_disp={selector.num_disp}: use a network trained for at least {max_disp} disparities, or "
-                "leave this pair out (e.g. --data.include / --data.exclude)"
-            )
+        side, window = minimum_image_side(self.pipeline, self.network)
+        if min(left.shape[-2:]) < side:
+            raise InputError(f"{_FN}: pair {name!r} is {left.shape[-2]}x{left.shape[-1]} (H x W) as run: this "
+                             f"pipeline needs images of at least {side}x{side}, {window}")
+        too_wide = self._too_wide(name, max_disp)
+        if too_wide is not None:
+            raise InputError(f"{_FN}: {too_wide}")
         return self.pipeline.run_network(self.network, left, right, max_disp, chunk=self.chunk,
                                          dtype=self.compute_dtype, memory_budget=self._budget(),
                                          stage_callback=self._stage_callback(name))

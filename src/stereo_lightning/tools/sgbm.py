@@ -7,12 +7,16 @@ reads the pairs, runs the matcher on each, prints the table and writes the predi
 from __future__ import annotations
 
 import time
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import torch
 
 from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
-from stereo_lightning.baselines import check_sgbm_settings, sgbm_disparity
+from stereo_lightning.baselines import check_sgbm_settings, sgbm_disparity, sgbm_minimum_size
+from stereo_lightning.errors import InputError
+
+if TYPE_CHECKING:
+    from stereo_lightning.tasks.scene_sizes import SceneSize
 
 __all__ = ["sgbm"]
 
@@ -80,6 +84,7 @@ def sgbm(
     from stereo_lightning.data.pairs import StereoPairDataModule
     from stereo_lightning.reporting import format_metrics_table, pair_metrics, threshold_key, write_rows_json
     from stereo_lightning.signals import check_stop
+    from stereo_lightning.tasks.scene_sizes import check_scenes, scene_sizes
 
     check_sgbm_settings(block_size, mode, "sgbm")  # before any pair is read
     if left is not None or right is not None:
@@ -89,8 +94,13 @@ def sgbm(
     else:
         source = {"manifest": manifest, "include": include, "exclude": exclude}
     data = StereoPairDataModule(**source, max_disp=max_disp, channels=3)
+    if overwrite and resume:
+        raise InputError("sgbm: --overwrite and --resume exclude each other")
     data.setup("test")  # every pair's files, before the first is matched
     pairs = data.pairs
+    scenes = scene_sizes(pairs)
+    if scenes is not None:  # every pair's size against the matcher's, before anything is matched or written
+        check_scenes(scenes, lambda scene: _too_small(scene, block_size), "sgbm")
     ts = [float(t) for t in (thresholds or (1.0, 2.0, 3.0, 4.0))]
     writer = DisparityWriter(output_dir, overwrite=overwrite, resume=resume) if output_dir is not None else None
     skip: set[str] = set()
@@ -102,7 +112,7 @@ def sgbm(
         method = {"model": {"class_path": "stereo_lightning.tools.sgbm.sgbm_disparity", "init_args": settings},
                   "data": {**{k: v for k, v in source.items() if k not in SCENE_SELECTION_KEYS}, "max_disp": max_disp},
                   "weights": {}}
-        skip = writer.begin_run(method, config={**method, "output_dir": output_dir}).skip
+        skip = writer.begin_run(method, config={**method, "output_dir": output_dir}, command="sgbm").skip
     rows: list[dict[str, Any]] = []
     for index, pair_id in enumerate(pairs.ids):
         check_stop(f"after {index} of {len(pairs)} pairs; " + (
@@ -139,3 +149,14 @@ def sgbm(
     if json_out is not None:
         write_rows_json(json_out, rows)
     return rows
+
+
+def _too_small(scene: SceneSize, block_size: int) -> str | None:
+    """What is wrong with a pair too small for OpenCV SGBM; a bound known only from the ground truth counts as 1."""
+    max_disp = scene.max_disp if scene.max_disp is not None else 1
+    height, width = sgbm_minimum_size(max_disp, block_size)
+    if scene.size[0] >= height and scene.size[1] >= width:
+        return None
+    search = f"max_disp {scene.max_disp}" if scene.max_disp is not None else "the smallest max_disp"
+    return (f"{scene.describe()}: OpenCV SGBM needs images of at least {height}x{width} here (block_size "
+            f"{block_size}, {search}: a width above the disparities searched, a multiple of 16, plus half a block)")
