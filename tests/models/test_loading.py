@@ -164,3 +164,78 @@ def test_a_pretrained_name_loads_the_cnes_weights() -> None:
     assert load_matching_network("mccnn_fast_mb", network=into) is into
     with pytest.raises(InputError, match="do not fit"):
         load_matching_network("mccnn_fast_mb", network=tiny())
+
+
+# ------------------------------------------------------------------------------ files classified before reading
+def matching_fit_checkpoint(path: Path) -> Path:
+    """A MatchingCostTask checkpoint with what ``stereo-lightning fit`` records (the task and the network)."""
+    state = {f"network.{k}": v for k, v in tiny().state_dict().items()}
+    hparams = {"network": TINY_SPEC, "_class_path": "stereo_lightning.tasks.MatchingCostTask"}
+    torch.save({"state_dict": state, "pytorch-lightning_version": "2.6.0", "hyper_parameters": hparams}, path)
+    return path
+
+
+def not_torch_files(folder: Path) -> dict[str, tuple[Path, str]]:
+    """Files given by mistake as checkpoints, with what the message must say they are."""
+    import zipfile
+
+    import numpy as np
+
+    from stereo_lightning.io import write_image
+
+    # "garbage" parses as the pickle opcode GET with the argument "arbage", which int() rejects.
+    (folder / "garbage.ckpt").write_text("garbage\n")
+    (folder / "empty.ckpt").write_bytes(b"")
+    write_image(folder / "picture.png", np.zeros((4, 4, 3), np.uint8))
+    with zipfile.ZipFile(folder / "notes.zip", "w") as archive:
+        archive.writestr("notes.txt", "epoch 3")
+    return {"text": (folder / "garbage.ckpt", "a text file (starting 'garbage')"),
+            "empty": (folder / "empty.ckpt", "an empty file (0 bytes)"),
+            "png": (folder / "picture.png", "a PNG image"),
+            "zip": (folder / "notes.zip", "a zip archive (1 files: notes.txt)")}
+
+
+@pytest.mark.parametrize("kind", ["text", "empty", "png", "zip"])
+def test_a_file_that_is_not_a_torch_file_is_named_before_it_is_unpickled(tmp_path: Path, kind: str) -> None:
+    from stereo_lightning.models.loading import load_gdn
+
+    path, holds = not_torch_files(tmp_path)[kind]
+    for load, expected in ((lambda: load_gdn(path, owner="PipelineTask"), "expected the checkpoint of a GDNTask"),
+                           (lambda: load_matching_network(path, owner="PipelineTask"),
+                            "expected a MatchingCostTask checkpoint")):
+        with pytest.raises(InputError) as err:
+            load()
+        message = one_line(err, path)
+        assert f"{path} is not a PyTorch checkpoint: it is {holds}" in message and expected in message, message
+
+
+def test_a_matching_checkpoint_where_a_gdn_is_expected(tmp_path: Path) -> None:
+    from stereo_lightning.models.loading import load_gdn
+
+    path = matching_fit_checkpoint(tmp_path / "mccnn.ckpt")
+    with pytest.raises(InputError) as err:
+        load_gdn(path, owner="PipelineTask")
+    message = one_line(err, path)
+    assert message.startswith(f"PipelineTask: {path} is not a GDNTask checkpoint: it holds a MatchingCostTask "
+                              "checkpoint (MCCNNFast); expected the checkpoint of a GDNTask"), message
+
+
+def test_describe_checkpoint_says_what_a_file_holds(tmp_path: Path) -> None:
+    from stereo_lightning.models.gdn import GlobalDisparityNetwork
+    from stereo_lightning.models.loading import describe_checkpoint
+    from tests.postprocess.gdn_checkpoint import save_gdn_checkpoint
+
+    def content(path: Path) -> object:
+        return torch.load(path, weights_only=False)
+
+    gdn = content(save_gdn_checkpoint(tmp_path / "gdn.ckpt", num_disp=12))
+    assert describe_checkpoint(gdn) == ("gdn", "a GDNTask checkpoint (a GlobalDisparityNetwork of num_disp=12)")
+    assert describe_checkpoint(GlobalDisparityNetwork(6).state_dict()) == (
+        "gdn", "the state dict of a GlobalDisparityNetwork of num_disp=6")
+    assert describe_checkpoint(content(matching_fit_checkpoint(tmp_path / "m.ckpt"))) == (
+        "network", "a MatchingCostTask checkpoint (MCCNNFast)")
+    assert describe_checkpoint(tiny().state_dict())[0] == "state_dict"
+    assert describe_checkpoint({"state_dict": {"loss.weight": torch.ones(1)}}) == (
+        "no_weights", "a Lightning checkpoint with no 'network.*' weights")
+    assert describe_checkpoint([1, 2]) == ("other", "a list")
+    assert describe_checkpoint({"epoch": 3}) == ("other", "a dict without a 'state_dict' (keys: epoch)")

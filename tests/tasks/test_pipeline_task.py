@@ -14,6 +14,7 @@ from lightning.pytorch.loggers import TensorBoardLogger
 
 from stereo_lightning.callbacks import DisparityWriter
 from stereo_lightning.data import StereoPairDataModule
+from stereo_lightning.errors import InputError
 from stereo_lightning.io import read_image, read_pfm
 from stereo_lightning.losses import HingeLoss
 from stereo_lightning.models import GlobalDisparityNetwork, MCCNNFast
@@ -309,3 +310,28 @@ def test_predict_writes_timing_rows_to_the_results_file(manifest: Path, tmp_path
     assert (first["height"], first["width"]) == fixtures.FIXTURE_SHAPE
     assert {"cost_volume", "sgm", "median", "bilateral", "total"} <= set(first["timings"])
     assert first["seconds"] >= first["timings"]["sgm"] > 0
+
+
+def test_scene_sizes_come_from_the_headers_at_run_resolution(manifest: Path) -> None:
+    from stereo_lightning.tasks.scene_sizes import scene_sizes
+
+    data = StereoPairDataModule(manifest=str(manifest), crop_bottom=10, downscale=2)
+    data.setup("predict")
+    scenes = scene_sizes(data.pairs)
+    assert scenes is not None and [s.id for s in scenes] == data.pairs.ids
+    by_id = {s.id: s for s in scenes}
+    assert by_id["kit_a"].size == fixtures.FIXTURE_SHAPE and by_id["kit_a"].run_size == (5, 16)
+    assert by_id["kit_a"].max_disp == 4 and by_id["npz_d"].max_disp is None  # npz_d's bound is in its GT only
+    assert by_id["kit_a"].describe().endswith("(pair 'kit_a') is 16x32 (H x W; 5x16 as run)")
+
+
+def test_a_bound_known_only_from_the_ground_truth_is_checked_before_the_first_pair(manifest: Path,
+                                                                                 tmp_path: Path) -> None:
+    data = StereoPairDataModule(manifest=str(manifest), include="npz_d")
+    data.setup("predict")
+    bound = int(data.pairs[0]["max_disp"])
+    ckpt = save_gdn_checkpoint(tmp_path / "gdn.ckpt", num_disp=bound - 1)
+    task = PipelineTask(network=tiny_network(), pipeline=StereoPipeline.preset("middlebury_fast"),
+                        gdn_checkpoint=str(ckpt))
+    with pytest.raises(InputError, match=rf"pair 'npz_d' has max_disp {bound} but .* num_disp={bound - 1}"):
+        task.check_pairs(data.pairs)

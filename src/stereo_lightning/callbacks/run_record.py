@@ -227,8 +227,7 @@ def _describe(record: Mapping[str, Any]) -> str:
     weights = method.get("weights") if isinstance(method, Mapping) else None
     names = ", ".join(str(v).split(" sha256:")[0] for v in weights.values()) if isinstance(weights, Mapping) else ""
     scenes = record.get("scenes") if isinstance(record.get("scenes"), Mapping) else {}
-    count = len(scenes or {})
-    return (f"{count} {'scene' if count == 1 else 'scenes'} by {model_class or 'an unknown model'}"
+    return (f"{len(scenes or {})} scenes by {model_class or 'an unknown model'}"
             f"{f' with weights {names}' if names else ''} (fingerprint {str(record.get('fingerprint'))[:12]}, "
             f"started {record.get('started')}, version {record.get('version')})")
 
@@ -334,9 +333,8 @@ def plan_run(
     if record is None:
         no_record = (f"a {RUN_RECORD} that is not a readable run record" if (root / RUN_RECORD).exists()
                      else f"no {RUN_RECORD}")
-        holds = (f"holds {len(existing)} prediction {'file' if len(existing) == 1 else 'files'} "
-                 f"({', '.join(str(p.relative_to(root)) for p in existing[:3])}{', ...' if len(existing) > 3 else ''})"
-                 f" but {no_record}, so what wrote them is unknown")
+        holds = (f"holds {len(existing)} prediction files ({', '.join(str(p.relative_to(root)) for p in existing[:3])}"
+                 f"{', ...' if len(existing) > 3 else ''}) but {no_record}, so what wrote them is unknown")
     else:
         holds = (f"was written by another run: {_describe(record)}; this run differs in "
                  f"{_difference_text(record, essentials)}")
