@@ -8,7 +8,9 @@ a :class:`~stereo_lightning.tasks.MatchingCostTask` checkpoint, or comes from th
 makes a trained Global Disparity Network (a ``GDNTask`` checkpoint) the pipeline's disparity selector.
 ``predict`` returns one disparity map per pair at the size of the images on disk; ``test`` / ``validate`` score
 every pair on the ALL (every ground-truth pixel) and NOC (non-occluded) masks, log the means and a per-pair table,
-and print the table at the end of ``test``.
+and print the table at the end of ``test``. Before the first pair runs (and before ``predict`` writes anything),
+:meth:`PipelineTask.check_pairs` refuses a pair smaller than the pipeline's largest window or wider in disparity
+than its Global Disparity Network, naming it.
 """
 
 from __future__ import annotations
@@ -95,7 +97,7 @@ class PipelineTask(StereoTask):
             output, which enables the confidence clause of the left-right check). A pipeline whose ``selector`` is
             already a ``GDNSelector`` keeps its options (``border``, ``tile_rows``, ...) and gets the checkpoint's
             network; another non-default selector is an error. Every pair's ``max_disp`` must be at most the
-            network's ``num_disp``.
+            network's ``num_disp`` (checked for every pair before the first runs, :meth:`check_pairs`).
         gdn_precision: compute precision of that network: ``"auto"`` (bfloat16 where the CPU / GPU runs it
             natively, else float32), ``"bf16"``, ``"fp32"``, or ``None`` for the checkpoint's setting.
         dtype: compute dtype of the network: ``"auto"`` (bfloat16 where the network's device runs it natively,
