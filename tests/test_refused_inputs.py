@@ -47,7 +47,7 @@ def manifest(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture
 def config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """The tiny predict configuration (a 2-layer MC-CNN: 5x5 patch, the KITTI 2015 fast chain: 5x5 median)."""
+    """The tiny predict configuration (a 2-layer MC-CNN: a 5x5 patch, so images at least 3 pixels wide)."""
     monkeypatch.chdir(tmp_path)
     return write_config(tmp_path / "tiny.yaml")
 
@@ -91,15 +91,15 @@ def test_predict_refuses_an_image_smaller_than_the_pipeline_windows(config: Path
     done = run_cli("predict", "--config", str(config), "--data.left", str(left), "--data.right", str(right),
                    "--data.max_disp", "8", "--output_dir", str(out), cwd=tmp_path)
     error = the_error(done)
-    assert (f"PipelineTask: {left} (pair 'tiny_left') is 1x1 (H x W): this pipeline needs images of at least "
-            "5x5") in error
+    assert (f"PipelineTask: {left} (pair 'tiny_left') is 1x1 (H x W): this pipeline needs images at least 3 pixels "
+            "wide, as the 5x5 patch of the matching network (MCCNNFast) leaves 2 border columns") in error
     assert "nothing was run" in error and not out.exists()  # no run.json either
 
 
 def test_test_refuses_a_scene_smaller_than_the_pipeline_windows(config: Path, tmp_path: Path) -> None:
-    """The first scene is fine, the second is 4 pixels wide: refused before the first scene is scored."""
+    """The first scene is fine, the second is 2 pixels wide: refused before the first scene is scored."""
     scenes = []
-    for name, shape in (("a_fine", (16, 32)), ("b_narrow", (16, 4))):
+    for name, shape in (("a_fine", (16, 32)), ("b_narrow", (16, 2))):
         left, right = write_pair(tmp_path / name, shape)
         write_pfm(tmp_path / name / "disp.pfm", np.full(shape, 2.0, np.float32))
         scenes.append({"id": name, "left": str(left), "right": str(right), "max_disp": 8,
@@ -107,8 +107,8 @@ def test_test_refuses_a_scene_smaller_than_the_pipeline_windows(config: Path, tm
     manifest = tmp_path / "scenes.json"
     manifest.write_text(json.dumps({"scenes": scenes}))
     narrow = tmp_path / "b_narrow" / "tiny_left.png"
-    with pytest.raises(InputError, match=rf"^PipelineTask: {narrow} \(pair 'b_narrow'\) is 16x4 \(H x W\): this "
-                                         r"pipeline needs images of at least 5x5, .*; nothing was run$"):
+    with pytest.raises(InputError, match=rf"^PipelineTask: {narrow} \(pair 'b_narrow'\) is 16x2 \(H x W\): this "
+                                         r"pipeline needs images at least 3 pixels wide, .*; nothing was run$"):
         main(["test", "--config", str(config), "--data.manifest", str(manifest), "--output_dir", str(tmp_path / "s")])
     assert not (tmp_path / "s").exists()
 
@@ -120,19 +120,21 @@ def test_sgbm_refuses_an_image_smaller_than_its_window_and_search(tmp_path: Path
                    cwd=tmp_path)
     error = the_error(done)
     assert error.startswith(f"stereo-lightning: error: sgbm: {left} (pair 'tiny_left') is 1x1 (H x W): OpenCV SGBM "
-                            "needs images of at least 5x19"), error
+                            "needs images at least 19 pixels wide here (max_disp 8 searches 16 disparities"), error
     assert "error: error:" not in done.stderr and "OpenCV(" not in done.stderr and not out.exists()
 
 
 def test_sgbm_disparity_checks_the_size_before_opencv() -> None:
     from stereo_lightning.baselines import sgbm_disparity, sgbm_minimum_size
 
-    assert sgbm_minimum_size(64, 5) == (5, 67) and sgbm_minimum_size(65, 11) == (11, 86)
+    assert sgbm_minimum_size(64, 5) == (1, 67) and sgbm_minimum_size(65, 11) == (1, 86)
     image = np.zeros((20, 66, 3), np.uint8)
-    with pytest.raises(InputError, match=r"images of 20x66 \(H x W\) are smaller than the 5x67 OpenCV StereoSGBM "
-                                         r"needs for max_disp 64 \(64 disparities\) and block_size 5"):
+    with pytest.raises(InputError, match=r"images of 20x66 \(H x W\) are smaller than the 1x67 \(H x W\) OpenCV "
+                                         r"StereoSGBM needs for max_disp 64 \(64 disparities\) and block_size 5"):
         sgbm_disparity(image, image, 64)
-    assert sgbm_disparity(np.zeros((5, 67, 3), np.uint8), np.zeros((5, 67, 3), np.uint8), 64).shape == (5, 67)
+    for shape in ((1, 67), (20, 86)):  # the minimum itself runs
+        assert sgbm_disparity(np.zeros((*shape, 3), np.uint8), np.zeros((*shape, 3), np.uint8), 64,
+                              block_size=5 if shape[1] == 67 else 11).shape == shape
 
 
 # --------------------------------------------------------------------------- a too narrow GDN (item 8)

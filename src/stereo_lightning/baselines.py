@@ -85,16 +85,16 @@ def check_sgbm_settings(block_size: object, mode: object, fn: str) -> None:
 
 
 def sgbm_minimum_size(max_disp: int, block_size: int) -> tuple[int, int]:
-    """The smallest ``(H, W)`` :func:`sgbm_disparity` matches: a block high, wider than the search and half a block.
+    """The smallest ``(H, W)`` :func:`sgbm_disparity` matches: any height, wider than the search and half a block.
 
     OpenCV's ``StereoSGBM`` needs ``W - numDisparities > block_size // 2``, with ``numDisparities`` = ``max_disp``
-    rounded up to a multiple of 16; the height must hold one block.
+    rounded up to a multiple of 16 (a narrower pair fails inside OpenCV).
 
     Example:
         >>> sgbm_minimum_size(64, 5), sgbm_minimum_size(70, 5)
-        ((5, 67), (5, 83))
+        ((1, 67), (1, 83))
     """
-    return int(block_size), 16 * math.ceil(int(max_disp) / 16) + int(block_size) // 2 + 1
+    return 1, 16 * math.ceil(int(max_disp) / 16) + int(block_size) // 2 + 1
 
 
 def sgbm_disparity(
@@ -144,8 +144,8 @@ def sgbm_disparity(
     height, width = left_u8.shape[:2]
     if height < min_height or width < min_width:
         raise InputError(f"sgbm_disparity: images of {height}x{width} (H x W) are smaller than the {min_height}x"
-                         f"{min_width} OpenCV StereoSGBM needs for max_disp {max_disp} ({num_disp} disparities) and "
-                         f"block_size {block_size}")
+                         f"{min_width} (H x W) OpenCV StereoSGBM needs for max_disp {max_disp} ({num_disp} "
+                         f"disparities) and block_size {block_size}")
     channels = 3
     matcher = cv2.StereoSGBM.create(
         minDisparity=0,

@@ -1,9 +1,10 @@
 """What a pipeline accepts: the smallest image and the widest disparity range, for the checks before any pair runs.
 
-:func:`minimum_image_side` is the largest window of the chain, which every image side must reach: the matching
-network's patch (its border fix, :func:`~stereo_lightning.models.cost_volume.fix_border`, drops ``(p - 1) / 2``
-columns, and the one-volume chain starts its search there), the median window and the Global Disparity Network's
-window. CBCA's crosses are clipped at the image border and SGM runs on any size, so they set no minimum.
+:func:`minimum_image_size` is the one size rule of the chain: an image must be wider than the border of the matching
+network's patch. The border fix (:func:`~stereo_lightning.models.cost_volume.fix_border`) copies the costs of
+column ``(p - 1) / 2`` into the columns before it, and the one-volume chain starts its search there, so a narrower
+image has no column to copy from. The other windows set no minimum: CBCA's crosses are clipped at the image
+border, SGM, the median, the gated Gaussian and the Global Disparity Network pad, and any height works.
 :func:`disparity_limit` is the largest ``max_disp`` the pipeline scores: the Global Disparity Network's
 ``num_disp``, and no limit with winner-takes-all.
 """
@@ -18,36 +19,27 @@ if TYPE_CHECKING:
     from stereo_lightning.models.matching.base import MatchingNetwork
     from stereo_lightning.postprocess.pipeline import StereoPipeline
 
-__all__ = ["disparity_limit", "minimum_image_side"]
+__all__ = ["disparity_limit", "minimum_image_size"]
 
 
-def minimum_image_side(pipeline: StereoPipeline, network: MatchingNetwork) -> tuple[int, str]:
-    """The smallest height and width that ``pipeline`` runs on with ``network``, and the window that sets it.
+def minimum_image_size(network: MatchingNetwork) -> tuple[int, int, str]:
+    """The smallest ``(H, W)`` the pipeline runs on with ``network`` (at run resolution), and why.
 
     Example:
         >>> from stereo_lightning.models import MCCNNFast
-        >>> from stereo_lightning.postprocess import StereoPipeline
-        >>> minimum_image_side(StereoPipeline(), MCCNNFast(num_layers=5))
-        (11, 'the 11x11 patch of the matching network (MCCNNFast)')
+        >>> minimum_image_size(MCCNNFast(num_layers=5))
+        (1, 6, 'the 11x11 patch of the matching network (MCCNNFast) leaves 5 border columns')
 
     Args:
-        pipeline: the post-processing chain.
         network: the matching-cost network.
 
     Returns:
-        ``(side, window)``: the side in pixels (at the resolution the network runs at) and a description of the
-        window, for messages.
+        ``(height, width, reason)``: the smallest sides in pixels and a description of the rule, for messages.
     """
-    patch = int(network.full_receptive_field)
-    windows = [(patch, f"the {patch}x{patch} patch of the matching network ({type(network).__name__})")]
-    if pipeline.median is not None:
-        size = int(pipeline.median.size)
-        windows.append((size, f"the {size}x{size} median"))
-    selector = pipeline.selector
-    if isinstance(selector, GDNSelector):
-        size = int(selector.network.patch_size)
-        windows.append((size, f"the {size}x{size} window of the Global Disparity Network"))
-    return max(windows, key=lambda window: window[0])
+    border = int(network.border_width)
+    patch = int(network.patch_size)
+    return 1, border + 1, (f"the {patch}x{patch} patch of the matching network ({type(network).__name__}) leaves "
+                           f"{border} border columns")
 
 
 def disparity_limit(pipeline: StereoPipeline) -> int | None:

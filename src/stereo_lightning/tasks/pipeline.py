@@ -9,7 +9,7 @@ makes a trained Global Disparity Network (a ``GDNTask`` checkpoint) the pipeline
 ``predict`` returns one disparity map per pair at the size of the images on disk; ``test`` / ``validate`` score
 every pair on the ALL (every ground-truth pixel) and NOC (non-occluded) masks, log the means and a per-pair table,
 and print the table at the end of ``test``. Before the first pair runs (and before ``predict`` writes anything),
-:meth:`PipelineTask.check_pairs` refuses a pair smaller than the pipeline's largest window or wider in disparity
+:meth:`PipelineTask.check_pairs` refuses a pair narrower than the border of the network's patch or wider in disparity
 than its Global Disparity Network, naming it.
 """
 
@@ -34,12 +34,12 @@ from stereo_lightning.models.loading import PretrainedName, build_network, load_
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.disparity import WinnerTakesAll
 from stereo_lightning.postprocess.gdn import GDNSelector
-from stereo_lightning.postprocess.limits import disparity_limit, minimum_image_side
+from stereo_lightning.postprocess.limits import disparity_limit, minimum_image_size
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 from stereo_lightning.postprocess.resize import batch_geometry, restore_original_size
 from stereo_lightning.reporting import format_metrics_table, pair_metrics, threshold_key, write_rows_json, write_text
 from stereo_lightning.tasks.base import MASKS, StereoTask, batch_mask, pair_id
-from stereo_lightning.tasks.scene_sizes import SceneSize, check_scenes, scene_max_disp, scene_sizes
+from stereo_lightning.tasks.scene_sizes import check_scenes, scene_max_disp, scene_sizes
 
 __all__ = ["PipelineTask"]
 
@@ -204,12 +204,13 @@ class PipelineTask(StereoTask):
 
         return callback
 
-    def _too_small(self, scene: SceneSize) -> str | None:
-        side, window = minimum_image_side(self.pipeline, self.network)
-        if min(scene.run_size) >= side:
+    def _size_problem(self, name: str, run_size: tuple[int, int], downscale: int = 1) -> str | None:
+        """Why a pair of ``run_size`` (H, W) is too small for the pipeline, starting with ``name``; else ``None``."""
+        height, width, reason = minimum_image_size(self.network)
+        if run_size[0] >= height and run_size[1] >= width:
             return None
-        on_disk = "" if scene.downscale == 1 else f" as run ({side * scene.downscale}x{side * scene.downscale} on disk)"
-        return f"{scene.describe()}: this pipeline needs images of at least {side}x{side}{on_disk}, {window}"
+        on_disk = "" if downscale == 1 else f" as run ({width * downscale} on disk)"
+        return f"{name}: this pipeline needs images at least {width} pixels wide{on_disk}, as {reason}"
 
     def _too_wide(self, name: str, max_disp: int) -> str | None:
         limit = disparity_limit(self.pipeline)
@@ -223,12 +224,11 @@ class PipelineTask(StereoTask):
     def check_pairs(self, pairs: Any) -> None:
         """Check every pair of a data source against the pipeline before the first runs (``setup`` calls it).
 
-        Every image side must reach the pipeline's largest window
-        (:func:`~stereo_lightning.postprocess.limits.minimum_image_side`: the network's patch, the median, the
-        Global Disparity Network's window) and every ``max_disp`` must be at most the Global Disparity Network's
-        ``num_disp`` (the bound of a pair known only from its ground truth is read for that). The sizes come from
-        the image headers (:func:`~stereo_lightning.tasks.scene_sizes.scene_sizes`); a source without file
-        records (generated pairs) is checked pair by pair in :meth:`run_pair` instead.
+        Every image must be wider than the border of the network's patch
+        (:func:`~stereo_lightning.postprocess.limits.minimum_image_size`) and every ``max_disp`` must be at most the
+        Global Disparity Network's ``num_disp`` (the bound of a pair known only from its ground truth is read for
+        that). The sizes come from the image headers (:func:`~stereo_lightning.tasks.scene_sizes.scene_sizes`); a
+        source without file records (generated pairs) is checked pair by pair in :meth:`run_pair` instead.
 
         Args:
             pairs: a pair data module's ``pairs`` (or a dataset with records).
@@ -240,7 +240,7 @@ class PipelineTask(StereoTask):
         scenes = scene_sizes(pairs)
         if scenes is None:
             return
-        check_scenes(scenes, self._too_small, _FN)
+        check_scenes(scenes, lambda scene: self._size_problem(scene.describe(), scene.run_size, scene.downscale), _FN)
         if disparity_limit(self.pipeline) is not None:
             check_scenes(scenes, lambda scene: self._too_wide(scene.id, scene_max_disp(pairs, scene)), _FN)
 
@@ -260,10 +260,10 @@ class PipelineTask(StereoTask):
             raise InputError(f"PipelineTask: batches hold one pair (images differ in size), got {left.shape[0]}")
         max_disp = int(torch.as_tensor(batch["max_disp"]).reshape(-1)[0])
         name = pair_id(batch)
-        side, window = minimum_image_side(self.pipeline, self.network)
-        if min(left.shape[-2:]) < side:
-            raise InputError(f"{_FN}: pair {name!r} is {left.shape[-2]}x{left.shape[-1]} (H x W) as run: this "
-                             f"pipeline needs images of at least {side}x{side}, {window}")
+        size = (int(left.shape[-2]), int(left.shape[-1]))
+        too_small = self._size_problem(f"pair {name!r} is {size[0]}x{size[1]} (H x W) as run", size)
+        if too_small is not None:
+            raise InputError(f"{_FN}: {too_small}")
         too_wide = self._too_wide(name, max_disp)
         if too_wide is not None:
             raise InputError(f"{_FN}: {too_wide}")

@@ -158,5 +158,6 @@ def _too_small(scene: SceneSize, block_size: int) -> str | None:
     if scene.size[0] >= height and scene.size[1] >= width:
         return None
     search = f"max_disp {scene.max_disp}" if scene.max_disp is not None else "the smallest max_disp"
-    return (f"{scene.describe()}: OpenCV SGBM needs images of at least {height}x{width} here (block_size "
-            f"{block_size}, {search}: a width above the disparities searched, a multiple of 16, plus half a block)")
+    return (f"{scene.describe()}: OpenCV SGBM needs images at least {width} pixels wide here ({search} searches "
+            f"{width - block_size // 2 - 1} disparities, a multiple of 16, and block_size {block_size} adds half a "
+            "block)")
