@@ -245,6 +245,8 @@ def _difference_text(record: Mapping[str, Any], method: Mapping[str, Any]) -> st
     keys = _differences(plain_value(record.get("method") or {}), plain_value(method))
     if not keys:
         return "its fingerprint"
+    if "" in keys:  # a record whose method is not a mapping
+        return "its whole method"
     return ", ".join(keys[:4]) + (f" and {len(keys) - 4} more" if len(keys) > 4 else "")
 
 
@@ -328,8 +330,10 @@ def plan_run(
             plan.skip = set(plan.keep)
         return plan
     if record is None:
+        no_record = (f"a {RUN_RECORD} that is not a readable run record" if (root / RUN_RECORD).exists()
+                     else f"no {RUN_RECORD}")
         holds = (f"holds {len(existing)} prediction files ({', '.join(str(p.relative_to(root)) for p in existing[:3])}"
-                 f"{', ...' if len(existing) > 3 else ''}) but no {RUN_RECORD}, so what wrote them is unknown")
+                 f"{', ...' if len(existing) > 3 else ''}) but {no_record}, so what wrote them is unknown")
     else:
         holds = (f"was written by another run: {_describe(record)}; this run differs in "
                  f"{_difference_text(record, essentials)}")

@@ -8,7 +8,9 @@ a :class:`~stereo_lightning.tasks.MatchingCostTask` checkpoint, or comes from th
 makes a trained Global Disparity Network (a ``GDNTask`` checkpoint) the pipeline's disparity selector.
 ``predict`` returns one disparity map per pair at the size of the images on disk; ``test`` / ``validate`` score
 every pair on the ALL (every ground-truth pixel) and NOC (non-occluded) masks, log the means and a per-pair table,
-and print the table at the end of ``test``.
+and print the table at the end of ``test``. Before the first pair runs (and before ``predict`` writes anything),
+:meth:`PipelineTask.check_pairs` refuses a pair narrower than the border of the network's patch or wider in disparity
+than its Global Disparity Network, naming it.
 """
 
 from __future__ import annotations
@@ -32,10 +34,12 @@ from stereo_lightning.models.loading import PretrainedName, build_network, load_
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.disparity import WinnerTakesAll
 from stereo_lightning.postprocess.gdn import GDNSelector
+from stereo_lightning.postprocess.limits import disparity_limit, minimum_image_size
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 from stereo_lightning.postprocess.resize import batch_geometry, restore_original_size
 from stereo_lightning.reporting import format_metrics_table, pair_metrics, threshold_key, write_rows_json, write_text
 from stereo_lightning.tasks.base import MASKS, StereoTask, batch_mask, pair_id
+from stereo_lightning.tasks.scene_sizes import check_scenes, scene_max_disp, scene_sizes
 
 __all__ = ["PipelineTask"]
 
@@ -93,7 +97,7 @@ class PipelineTask(StereoTask):
             output, which enables the confidence clause of the left-right check). A pipeline whose ``selector`` is
             already a ``GDNSelector`` keeps its options (``border``, ``tile_rows``, ...) and gets the checkpoint's
             network; another non-default selector is an error. Every pair's ``max_disp`` must be at most the
-            network's ``num_disp``.
+            network's ``num_disp`` (checked for every pair before the first runs, :meth:`check_pairs`).
         gdn_precision: compute precision of that network: ``"auto"`` (bfloat16 where the CPU / GPU runs it
             natively, else float32), ``"bf16"``, ``"fp32"``, or ``None`` for the checkpoint's setting.
         dtype: compute dtype of the network: ``"auto"`` (bfloat16 where the network's device runs it natively,
@@ -200,6 +204,55 @@ class PipelineTask(StereoTask):
 
         return callback
 
+    def _size_problem(self, name: str, run_size: tuple[int, int], downscale: int = 1) -> str | None:
+        """Why a pair of ``run_size`` (H, W) is too small for the pipeline, starting with ``name``; else ``None``."""
+        height, width, reason = minimum_image_size(self.network)
+        if run_size[0] >= height and run_size[1] >= width:
+            return None
+        on_disk = "" if downscale == 1 else f" as run ({width * downscale} on disk)"
+        return f"{name}: this pipeline needs images at least {width} pixels wide{on_disk}, as {reason}"
+
+    def _too_wide(self, name: str, max_disp: int) -> str | None:
+        limit = disparity_limit(self.pipeline)
+        if limit is None or max_disp <= limit:
+            return None
+        source = self.gdn_checkpoint if self.gdn_checkpoint is not None else "pipeline.selector"
+        return (f"pair {name!r} has max_disp {max_disp} but the Global Disparity Network ({source}) scores "
+                f"num_disp={limit}: use a network trained for at least {max_disp} disparities, or leave this pair out "
+                "(e.g. --data.include / --data.exclude)")
+
+    def check_pairs(self, pairs: Any) -> None:
+        """Check every pair of a data source against the pipeline before the first runs (``setup`` calls it).
+
+        Every image must be wider than the border of the network's patch
+        (:func:`~stereo_lightning.postprocess.limits.minimum_image_size`) and every ``max_disp`` must be at most the
+        Global Disparity Network's ``num_disp`` (the bound of a pair known only from its ground truth is read for
+        that). The sizes come from the image headers (:func:`~stereo_lightning.tasks.scene_sizes.scene_sizes`); a
+        source without file records (generated pairs) is checked pair by pair in :meth:`run_pair` instead.
+
+        Args:
+            pairs: a pair data module's ``pairs`` (or a dataset with records).
+
+        Raises:
+            InputError: one line naming the first pair refused (its file and the minimum size, or its
+                ``max_disp`` and the network's ``num_disp``) and the count of the others.
+        """
+        scenes = scene_sizes(pairs)
+        if scenes is None:
+            return
+        check_scenes(scenes, lambda scene: self._size_problem(scene.describe(), scene.run_size, scene.downscale), _FN)
+        if disparity_limit(self.pipeline) is not None:
+            check_scenes(scenes, lambda scene: self._too_wide(scene.id, scene_max_disp(pairs, scene)), _FN)
+
+    @override
+    def setup(self, stage: str) -> None:
+        """Check every pair of the data module (:meth:`check_pairs`) before the first runs and anything is written."""
+        trainer = self._trainer
+        datamodule = getattr(trainer, "datamodule", None) if trainer is not None else None
+        pairs = getattr(datamodule, "pairs", None)
+        if stage in ("test", "validate", "predict") and pairs is not None:
+            self.check_pairs(pairs)
+
     def run_pair(self, batch: dict[str, Any]) -> dict[str, Any]:
         """Run the network and the pipeline on one batch (one pair); returns :meth:`StereoPipeline.run_network`'s."""
         left, right = batch["left"], batch["right"]
@@ -207,14 +260,13 @@ class PipelineTask(StereoTask):
             raise InputError(f"PipelineTask: batches hold one pair (images differ in size), got {left.shape[0]}")
         max_disp = int(torch.as_tensor(batch["max_disp"]).reshape(-1)[0])
         name = pair_id(batch)
-        selector = self.pipeline.selector
-        if isinstance(selector, GDNSelector) and max_disp > selector.num_disp:
-            source = self.gdn_checkpoint if self.gdn_checkpoint is not None else "pipeline.selector"
-            raise InputError(
-                f"{_FN}: pair {name!r} has max_disp {max_disp} but the Global Disparity Network ({source}) scores "
-                f"num_disp={selector.num_disp}: use a network trained for at least {max_disp} disparities, or "
-                "leave this pair out (e.g. --data.include / --data.exclude)"
-            )
+        size = (int(left.shape[-2]), int(left.shape[-1]))
+        too_small = self._size_problem(f"pair {name!r} is {size[0]}x{size[1]} (H x W) as run", size)
+        if too_small is not None:
+            raise InputError(f"{_FN}: {too_small}")
+        too_wide = self._too_wide(name, max_disp)
+        if too_wide is not None:
+            raise InputError(f"{_FN}: {too_wide}")
         return self.pipeline.run_network(self.network, left, right, max_disp, chunk=self.chunk,
                                          dtype=self.compute_dtype, memory_budget=self._budget(),
                                          stage_callback=self._stage_callback(name))
