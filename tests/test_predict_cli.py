@@ -42,6 +42,14 @@ def manifest(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return fixtures.make_manifest(tmp_path_factory.mktemp("manifest"))
 
 
+@pytest.fixture
+def config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """The tiny predict configuration (a 2-layer MC-CNN: a 5x5 patch, so images at least 3 pixels wide), written in
+    ``tmp_path``, the working folder of the test."""
+    monkeypatch.chdir(tmp_path)
+    return write_config(tmp_path / "tiny.yaml")
+
+
 def write_config(path: Path) -> Path:
     config = {
         "trainer": {"accelerator": "cpu", "logger": False, "enable_progress_bar": False,

@@ -16,24 +16,13 @@ from stereo_lightning.callbacks.run_record import RUN_RECORD, OutputDirError, pl
 from stereo_lightning.cli import main
 from stereo_lightning.errors import UsageError
 from stereo_lightning.tools.sgbm import sgbm
-from tests.data import fixtures
-from tests.test_predict_cli import write_config
+from tests import test_predict_cli
 
 REPO = Path(__file__).resolve().parents[1]
+manifest = test_predict_cli.manifest  # the fixtures of the predict tests: a manifest of the fixture scenes
+config = test_predict_cli.config  # and the tiny predict configuration, written in the working folder
 IDS = ["kit_a", "nogt_e", "npz_d", "pfm_b", "png8_c"]
 OTHER_NETWORK = ["--model.network.init_args.num_features", "4"]
-
-
-@pytest.fixture(scope="module")
-def manifest(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return fixtures.make_manifest(tmp_path_factory.mktemp("manifest"))
-
-
-@pytest.fixture
-def config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """The tiny predict configuration, written in ``tmp_path`` (the working folder of the test)."""
-    monkeypatch.chdir(tmp_path)
-    return write_config(tmp_path / "tiny.yaml")
 
 
 def predict(config: Path, manifest: Path, out: Path, *args: str) -> Any:

@@ -20,11 +20,12 @@ from stereo_lightning.cli import main
 from stereo_lightning.errors import InputError
 from stereo_lightning.io import write_image, write_pfm
 from stereo_lightning.tools.sgbm import sgbm
-from tests.data import fixtures
+from tests import test_predict_cli
 from tests.postprocess.gdn_checkpoint import save_gdn_checkpoint
-from tests.test_predict_cli import write_config
 
 REPO = Path(__file__).resolve().parents[1]
+manifest = test_predict_cli.manifest  # the fixtures of the predict tests: a manifest of the fixture scenes
+config = test_predict_cli.config  # and the tiny predict configuration, written in the working folder
 
 
 def run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -38,18 +39,6 @@ def the_error(done: subprocess.CompletedProcess[str]) -> str:
     errors = [line for line in done.stderr.splitlines() if line.startswith("stereo-lightning: error:")]
     assert done.returncode == 2 and len(errors) == 1 and "Traceback" not in done.stderr, done.stderr
     return errors[0]
-
-
-@pytest.fixture(scope="module")
-def manifest(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return fixtures.make_manifest(tmp_path_factory.mktemp("manifest"))
-
-
-@pytest.fixture
-def config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
-    """The tiny predict configuration (a 2-layer MC-CNN: a 5x5 patch, so images at least 3 pixels wide)."""
-    monkeypatch.chdir(tmp_path)
-    return write_config(tmp_path / "tiny.yaml")
 
 
 def write_pair(folder: Path, shape: tuple[int, int]) -> tuple[Path, Path]:

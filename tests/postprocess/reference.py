@@ -45,21 +45,19 @@ def cross_arms_reference(image: np.ndarray, arm_length: int, tau: float) -> np.n
     batch, height, width = image.shape
     arms = np.zeros((batch, 4, height, width), dtype=np.int64)
     steps = ((-1, 0), (1, 0), (0, -1), (0, 1))
-    for b in range(batch):
-        for y in range(height):
-            for x in range(width):
-                for k, (dx, dy) in enumerate(steps):
-                    xx, yy = x + dx, y + dy
-                    while 0 <= xx < width and 0 <= yy < height:
-                        dist = max(abs(xx - x), abs(yy - y))
-                        if dist > 1:
-                            if abs(float(image[b, yy, xx]) - float(image[b, y, x])) >= tau:
-                                break
-                            if dist >= arm_length:
-                                break
-                        xx += dx
-                        yy += dy
-                    arms[b, k, y, x] = xx if k < 2 else yy
+    for b, y, x in np.ndindex(batch, height, width):
+        for k, (dx, dy) in enumerate(steps):
+            xx, yy = x + dx, y + dy
+            while 0 <= xx < width and 0 <= yy < height:
+                dist = max(abs(xx - x), abs(yy - y))
+                if dist > 1:
+                    if abs(float(image[b, yy, xx]) - float(image[b, y, x])) >= tau:
+                        break
+                    if dist >= arm_length:
+                        break
+                xx += dx
+                yy += dy
+            arms[b, k, y, x] = xx if k < 2 else yy
     return arms
 
 
@@ -136,14 +134,12 @@ def wta_reference(cost: np.ndarray) -> np.ndarray:
     """Arg-min over disparities, first minimum on ties, as ``(B, 1, H, W)`` float."""
     batch, num_disp, height, width = cost.shape
     out = np.zeros((batch, 1, height, width), dtype=np.float32)
-    for b in range(batch):
-        for y in range(height):
-            for x in range(width):
-                best = 0
-                for d in range(1, num_disp):
-                    if cost[b, d, y, x] < cost[b, best, y, x]:
-                        best = d
-                out[b, 0, y, x] = best
+    for b, y, x in np.ndindex(batch, height, width):
+        best = 0
+        for d in range(1, num_disp):
+            if cost[b, d, y, x] < cost[b, best, y, x]:
+                best = d
+        out[b, 0, y, x] = best
     return out
 
 
@@ -162,28 +158,26 @@ def left_right_labels_reference(disp_left: np.ndarray, disp_right: np.ndarray, m
 
     batch, _, height, width = disp_left.shape
     labels = np.zeros((batch, height, width), dtype=np.int8)
-    for b in range(batch):
-        for y in range(height):
-            for x in range(width):
-                d = float(disp_left[b, 0, y, x])
-                di = int(d)
-                if x - di < 0:
-                    labels[b, y, x] = OCCLUSION
-                    continue
-                dr = float(disp_right[b, 0, y, x - di])
-                confident = False
-                if conf_left is not None and conf_right is not None:
-                    cl = float(conf_left[b, 0, y, x])
-                    confident = above(cl, tau_confidence) and above(cl - float(conf_right[b, 0, y, x - di]),
-                                                                    tau_margin)
-                if within(abs(d - dr), tau_consistency) or confident:
-                    labels[b, y, x] = CORRECT
-                    continue
-                labels[b, y, x] = OCCLUSION
-                for dd in range(max_disp):
-                    if x - dd >= 0 and within(abs(dd - float(disp_right[b, 0, y, x - dd])), tau_mismatch):
-                        labels[b, y, x] = MISMATCH
-                        break
+    for b, y, x in np.ndindex(batch, height, width):
+        d = float(disp_left[b, 0, y, x])
+        di = int(d)
+        if x - di < 0:
+            labels[b, y, x] = OCCLUSION
+            continue
+        dr = float(disp_right[b, 0, y, x - di])
+        confident = False
+        if conf_left is not None and conf_right is not None:
+            cl = float(conf_left[b, 0, y, x])
+            confident = above(cl, tau_confidence) and above(cl - float(conf_right[b, 0, y, x - di]),
+                                                            tau_margin)
+        if within(abs(d - dr), tau_consistency) or confident:
+            labels[b, y, x] = CORRECT
+            continue
+        labels[b, y, x] = OCCLUSION
+        for dd in range(max_disp):
+            if x - dd >= 0 and within(abs(dd - float(disp_right[b, 0, y, x - dd])), tau_mismatch):
+                labels[b, y, x] = MISMATCH
+                break
     return labels
 
 
@@ -235,18 +229,16 @@ def subpixel_reference(disp: np.ndarray, cost: np.ndarray) -> np.ndarray:
     """Parabola fit through the costs at ``d - 1, d, d + 1`` (``d`` truncated to an integer)."""
     out = np.zeros_like(disp)
     batch, num_disp, height, width = cost.shape
-    for b in range(batch):
-        for y in range(height):
-            for x in range(width):
-                d = int(disp[b, 0, y, x])
-                out[b, 0, y, x] = d
-                if 1 <= d < num_disp - 1:
-                    cn = float(cost[b, d - 1, y, x])
-                    cz = float(cost[b, d, y, x])
-                    cp = float(cost[b, d + 1, y, x])
-                    denom = 2 * (cp + cn - 2 * cz)
-                    if denom > 1e-5:
-                        out[b, 0, y, x] = d - min(1.0, max(-1.0, (cp - cn) / denom))
+    for b, y, x in np.ndindex(batch, height, width):
+        d = int(disp[b, 0, y, x])
+        out[b, 0, y, x] = d
+        if 1 <= d < num_disp - 1:
+            cn = float(cost[b, d - 1, y, x])
+            cz = float(cost[b, d, y, x])
+            cp = float(cost[b, d + 1, y, x])
+            denom = 2 * (cp + cn - 2 * cz)
+            if denom > 1e-5:
+                out[b, 0, y, x] = d - min(1.0, max(-1.0, (cp - cn) / denom))
     return out
 
 
@@ -255,16 +247,14 @@ def median_reference(disp: np.ndarray, size: int = 5) -> np.ndarray:
     radius = size // 2
     out = np.empty_like(disp)
     batch, _, height, width = disp.shape
-    for b in range(batch):
-        for y in range(height):
-            for x in range(width):
-                vals = sorted(
-                    float(disp[b, 0, yy, xx])
-                    for yy in range(y - radius, y + radius + 1)
-                    for xx in range(x - radius, x + radius + 1)
-                    if 0 <= yy < height and 0 <= xx < width
-                )
-                out[b, 0, y, x] = vals[len(vals) // 2]
+    for b, y, x in np.ndindex(batch, height, width):
+        vals = sorted(
+            float(disp[b, 0, yy, xx])
+            for yy in range(y - radius, y + radius + 1)
+            for xx in range(x - radius, x + radius + 1)
+            if 0 <= yy < height and 0 <= xx < width
+        )
+        out[b, 0, y, x] = vals[len(vals) // 2]
     return out
 
 
@@ -273,18 +263,16 @@ def gated_gaussian_reference(disp: np.ndarray, sigma: float, threshold: float) -
     radius = math.ceil(3 * sigma)
     out = np.empty_like(disp)
     batch, _, height, width = disp.shape
-    for b in range(batch):
-        for y in range(height):
-            for x in range(width):
-                center = float(disp[b, 0, y, x])
-                total, weight = 0.0, 0.0
-                for yy in range(y - radius, y + radius + 1):
-                    for xx in range(x - radius, x + radius + 1):
-                        if 0 <= yy < height and 0 <= xx < width:
-                            v = float(disp[b, 0, yy, xx])
-                            if abs(v - center) < threshold:
-                                w = math.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * sigma * sigma))
-                                total += w * v
-                                weight += w
-                out[b, 0, y, x] = total / weight
+    for b, y, x in np.ndindex(batch, height, width):
+        center = float(disp[b, 0, y, x])
+        total, weight = 0.0, 0.0
+        for yy in range(y - radius, y + radius + 1):
+            for xx in range(x - radius, x + radius + 1):
+                if 0 <= yy < height and 0 <= xx < width:
+                    v = float(disp[b, 0, yy, xx])
+                    if abs(v - center) < threshold:
+                        w = math.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * sigma * sigma))
+                        total += w * v
+                        weight += w
+        out[b, 0, y, x] = total / weight
     return out

@@ -126,9 +126,7 @@ def _count(mask: Tensor) -> Tensor:
 # ---------------------------------------------------------------------------------------------------------------------
 # Update / compute
 # ---------------------------------------------------------------------------------------------------------------------
-def _bad_pixel_update(
-    pred: Tensor, target: Tensor, valid: Tensor | None = None, threshold: float = 3.0
-) -> tuple[Tensor, Tensor]:
+def _bad_pixel_update(pred: Tensor, target: Tensor, valid: Tensor | None, threshold: float) -> tuple[Tensor, Tensor]:
     """Per-image ``(num_wrong, num_valid)``, both ``(B,)`` int64; wrong = ``|pred - target| > threshold`` or hole."""
     fn = "bad_pixel_rate"
     threshold = _check_threshold(threshold, "threshold", fn)
@@ -138,11 +136,7 @@ def _bad_pixel_update(
 
 
 def _d1_update(
-    pred: Tensor,
-    target: Tensor,
-    valid: Tensor | None = None,
-    abs_threshold: float = 3.0,
-    rel_threshold: float = 0.05,
+    pred: Tensor, target: Tensor, valid: Tensor | None, abs_threshold: float, rel_threshold: float
 ) -> tuple[Tensor, Tensor]:
     """Per-image ``(num_outliers, num_valid)``; outlier = ``|e| > abs_threshold`` **and** ``|e| > rel * target``."""
     fn = "d1_error"
@@ -154,7 +148,7 @@ def _d1_update(
     return _count(wrong & mask), _count(mask)
 
 
-def _epe_update(pred: Tensor, target: Tensor, valid: Tensor | None = None) -> tuple[Tensor, Tensor]:
+def _epe_update(pred: Tensor, target: Tensor, valid: Tensor | None) -> tuple[Tensor, Tensor]:
     """Per-image ``(sum |pred - target|, num_pixels)`` over valid non-hole pixels; float64 and int64 ``(B,)``."""
     p, t, mask = _check_pair(pred, target, valid, "end_point_error")
     mask = mask & ~hole_mask(p)
@@ -162,7 +156,7 @@ def _epe_update(pred: Tensor, target: Tensor, valid: Tensor | None = None) -> tu
     return err.sum(dim=(-2, -1), dtype=torch.float64), _count(mask)
 
 
-def _density_update(pred: Tensor, valid: Tensor | None = None) -> tuple[Tensor, Tensor]:
+def _density_update(pred: Tensor, valid: Tensor | None) -> tuple[Tensor, Tensor]:
     """Per-image ``(num_predicted, num_valid)``; ``valid=None`` counts every pixel."""
     fn = "density"
     p = _as_bhw(pred, "pred", fn)

@@ -32,6 +32,13 @@ convolution (types B/C), ``conv_lambda`` = λ·conv1×1(x) (type D), ``none`` = 
 SHORTCUT_TYPES: tuple[str, ...] = get_args(ShortcutType)
 
 
+def _weight_layers(module: nn.Module) -> Iterator[nn.Conv2d | nn.Linear]:
+    """The ``nn.Conv2d`` and ``nn.Linear`` layers among the modules of ``module`` (itself included)."""
+    for m in module.modules():
+        if isinstance(m, (nn.Conv2d, nn.Linear)):
+            yield m
+
+
 def torch7_init_(module: nn.Module) -> nn.Module:
     """Initialise every convolution and linear layer of ``module`` as Torch-7 does by default.
 
@@ -46,14 +53,13 @@ def torch7_init_(module: nn.Module) -> nn.Module:
     Returns:
         ``module`` itself.
     """
-    for m in module.modules():
-        if isinstance(m, (nn.Conv2d, nn.Linear)):
-            fan_in = m.weight[0].numel()
-            bound = 1.0 / math.sqrt(fan_in)
-            with torch.no_grad():
-                m.weight.uniform_(-bound, bound)
-                if m.bias is not None:
-                    m.bias.uniform_(-bound, bound)
+    for m in _weight_layers(module):
+        fan_in = m.weight[0].numel()
+        bound = 1.0 / math.sqrt(fan_in)
+        with torch.no_grad():
+            m.weight.uniform_(-bound, bound)
+            if m.bias is not None:
+                m.bias.uniform_(-bound, bound)
     return module
 
 
@@ -65,19 +71,12 @@ def he_init_(module: nn.Module) -> nn.Module:
     variance of a linear layer's input and shrinks the signal at every layer of a plain stack: MC-CNN accurate
     then starts with first-layer gradients around 1e-4 and, under SGD, stays on the BCE plateau (loss ln 2) for the
     600 steps tried. Meant for plain stacks: in a residual tower every shortcut sum adds the branch's variance.
-    λ gates are not touched (they start at 1).
-
-    Args:
-        module: any module; its ``nn.Conv2d`` and ``nn.Linear`` submodules are re-initialised in place.
-
-    Returns:
-        ``module`` itself.
+    λ gates are not touched (they start at 1). Argument and result as :func:`torch7_init_`.
     """
-    for m in module.modules():
-        if isinstance(m, (nn.Conv2d, nn.Linear)):
-            nn.init.kaiming_uniform_(m.weight, nonlinearity="relu")
-            if m.bias is not None:
-                nn.init.zeros_(m.bias)
+    for m in _weight_layers(module):
+        nn.init.kaiming_uniform_(m.weight, nonlinearity="relu")
+        if m.bias is not None:
+            nn.init.zeros_(m.bias)
     return module
 
 
