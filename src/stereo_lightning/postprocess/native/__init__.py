@@ -50,7 +50,7 @@ Backend = Literal["auto", "torch", "native"]
 builds, else the tensor code), ``torch`` (the tensor code, every device) or ``native``."""
 
 _SOURCES = ("sgm.c", "sgm_one_volume.c", "cbca.c", "refine.c")
-_HEADERS = ("sgm_common.h",)
+_HEADERS = ("sgm_common.h", "team.h")
 _FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
 
 _lock = threading.Lock()

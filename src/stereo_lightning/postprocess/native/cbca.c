@@ -11,6 +11,8 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "team.h"
+
 static void aggregate_plane(const float *cost, float *out, const int32_t *r_lo_h, const int32_t *r_hi_h,
                             const int32_t *r_lo_v, const int32_t *r_hi_v, const int32_t *o_lo_h,
                             const int32_t *o_hi_h, const int32_t *o_lo_v, const int32_t *o_hi_v, int height,
@@ -78,12 +80,7 @@ int sl_cbca(const float *cost, float *out, const int32_t *arms_ref, const int32_
         double *prefix = malloc(sizeof(double) * (plane + width));
         int32_t *counts = malloc(sizeof(int32_t) * (plane + width));
         double *row = malloc(sizeof(double) * (width + 1));
-        if (prefix == NULL || counts == NULL || row == NULL) {
-#pragma omp atomic write
-            failed = 1;
-        }
-#pragma omp barrier
-        if (!failed) {
+        if (team_allocated(prefix != NULL && counts != NULL && row != NULL, &failed)) {
 #pragma omp for schedule(dynamic, 1)
             for (long t = 0; t < (long)batch * n_disp; ++t) {
                 long b = t / n_disp;

@@ -9,6 +9,8 @@
 #include <math.h>
 #include <stdlib.h>
 
+#include "team.h"
+
 /*
  * Gated Gaussian: out(p) = D(p) + sum_q w(q - p) g (D(q) - D(p)) / sum_q w(q - p) g over the in-image q of the
  * (2r+1)^2 window, g = [|D(q) - D(p)| < threshold]. weights: (2r+1)^2 float32, row-major (dy, dx). The sums run in
@@ -52,12 +54,7 @@ int sl_gated_gaussian(const float *disp, float *out, int batch, int height, int 
 #pragma omp parallel num_threads(threads)
     {
         float *buf = malloc(sizeof(float) * 2 * (size_t)width);
-        if (buf == NULL) {
-#pragma omp atomic write
-            failed = 1;
-        }
-#pragma omp barrier
-        if (!failed) {
+        if (team_allocated(buf != NULL, &failed)) {
 #pragma omp for schedule(dynamic, 2)
             for (long t = 0; t < (long)batch * height; ++t) {
                 const long b = t / height, y = t % height;
@@ -158,12 +155,7 @@ int sl_median(const float *disp, float *out, int batch, int height, int width, i
 #pragma omp parallel num_threads(threads)
     {
         float *buf = malloc(sizeof(float) * ((size_t)keys * width + n));
-        if (buf == NULL) {
-#pragma omp atomic write
-            failed = 1;
-        }
-#pragma omp barrier
-        if (!failed) {
+        if (team_allocated(buf != NULL, &failed)) {
 #pragma omp for schedule(dynamic, 4)
             for (long t = 0; t < (long)batch * height; ++t) {
                 const long b = t / height, y = t % height;

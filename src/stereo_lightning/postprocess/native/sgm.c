@@ -17,6 +17,7 @@
 #include <string.h>
 
 #include "sgm_common.h"
+#include "team.h"
 
 static inline __attribute__((always_inline)) void h_step(float *restrict cur, const float *restrict prev,
                                                          const float *restrict cost, float *restrict acc,
@@ -186,12 +187,7 @@ int sl_sgm4(const float *cost, float *out, const float *ref, const float *other,
 #pragma omp parallel num_threads(threads)
     {
         float *buf = malloc(sizeof(float) * (hbuf > vbuf ? hbuf : vbuf));
-        if (buf == NULL) {
-#pragma omp atomic write
-            failed = 1;
-        }
-#pragma omp barrier
-        if (!failed) {
+        if (team_allocated(buf != NULL, &failed)) {
 #pragma omp for schedule(dynamic, 4)
             for (long t = 0; t < (long)batch * height; ++t) {
                 long b = t / height, y = t % height;

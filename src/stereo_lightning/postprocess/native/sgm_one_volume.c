@@ -24,6 +24,7 @@
 #include <string.h>
 
 #include "sgm_common.h"
+#include "team.h"
 
 typedef _Float16 half;
 
@@ -304,12 +305,7 @@ int sl_sgm4_one_volume(const void *cost, void *acc, float *disp, const float *re
 #pragma omp parallel num_threads(threads)
     {
         float *buf = malloc(sizeof(float) * (hbuf > vbuf ? hbuf : vbuf));
-        if (buf == NULL) {
-#pragma omp atomic write
-            failed = 1;
-        }
-#pragma omp barrier
-        if (!failed) {
+        if (team_allocated(buf != NULL, &failed)) {
 #pragma omp for schedule(dynamic, 1)
             for (long t = 0; t < (long)batch * tiles; ++t) {
                 long b = t / tiles;
