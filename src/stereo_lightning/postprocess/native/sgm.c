@@ -92,29 +92,15 @@ static void horizontal_row(const float *cost, float *out, const float *ref, cons
         }
 }
 
-/* One disparity row of a vertical step over the TILE columns of a tile (see h_one for the formula). */
-static inline __attribute__((always_inline)) void v_row(float *restrict cv, const float *restrict pv,
-                                                        const float *restrict src, float *restrict o,
-                                                        const float *restrict low, const float *restrict d1,
-                                                        const float *g, const penalties *pen, float k_lo,
-                                                        float k_hi, int nx, int lo, int hi) {
+/* v_row (sgm_common.h), then the row's share of the mean of the four paths added into the output row o. */
+static inline __attribute__((always_inline)) void v_row_acc(float *restrict cv, const float *restrict pv,
+                                                            const float *restrict src, float *restrict o,
+                                                            const float *restrict low, const float *restrict d1,
+                                                            const float *g, const penalties *pen, float k_lo,
+                                                            float k_hi, int nx, int lo, int hi) {
+    v_row(cv, pv, src, low, d1, g, pen, k_lo, k_hi, nx, lo, hi);
 #pragma omp simd
-    for (int j = 0; j < nx; ++j) {
-        float p = p2_of(pen, d1[j], g[j]);
-        float a = pv[j] - low[j];
-        float best = a < p ? a : p;
-        if (lo) {
-            float t = (pv[j - TILE] - low[j]) + k_lo * p;
-            best = t < best ? t : best;
-        }
-        if (hi) {
-            float t = (pv[j + TILE] - low[j]) + k_hi * p;
-            best = t < best ? t : best;
-        }
-        float v = src[j] + best;
-        cv[j] = v;
-        o[j] += 0.25f * v;
-    }
+    for (int j = 0; j < nx; ++j) o[j] += 0.25f * cv[j];
 }
 
 static void vertical_tile(const float *cost, float *out, const float *ref, const float *other, int n_disp,
@@ -161,13 +147,13 @@ static void vertical_tile(const float *cost, float *out, const float *ref, const
                 float *o = out + d * plane + (size_t)y * width + x0;
                 float *cv = cur + d * TILE;
                 if (n_disp == 1)
-                    v_row(cv, pv, src, o, low, d1, g, pen, k_lo, k_hi, nx, 0, 0);
+                    v_row_acc(cv, pv, src, o, low, d1, g, pen, k_lo, k_hi, nx, 0, 0);
                 else if (d == 0)
-                    v_row(cv, pv, src, o, low, d1, g, pen, k_lo, k_hi, nx, 0, 1);
+                    v_row_acc(cv, pv, src, o, low, d1, g, pen, k_lo, k_hi, nx, 0, 1);
                 else if (d == n_disp - 1)
-                    v_row(cv, pv, src, o, low, d1, g, pen, k_lo, k_hi, nx, 1, 0);
+                    v_row_acc(cv, pv, src, o, low, d1, g, pen, k_lo, k_hi, nx, 1, 0);
                 else
-                    v_row(cv, pv, src, o, low, d1, g, pen, k_lo, k_hi, nx, 1, 1);
+                    v_row_acc(cv, pv, src, o, low, d1, g, pen, k_lo, k_hi, nx, 1, 1);
             }
             float *t = prev; prev = cur; cur = t;
         }

@@ -45,4 +45,30 @@ static inline __attribute__((always_inline)) void h_one(float *restrict cur, con
     acc[d] = first ? 0.25f * v : acc[d] + 0.25f * v;
 }
 
+/* One disparity row of a vertical step over the TILE columns of a tile (the formula of h_one, with the tile's
+ * state rows prev / cur of stride TILE):
+ *   cv[j] = src[j] + min(a[j], a_lo[j] + k_lo P2[j], a_hi[j] + k_hi P2[j], P2[j]),  a = pv - low,
+ * where a_lo / a_hi are the rows of disparity d - 1 / d + 1 (present when lo / hi). */
+static inline __attribute__((always_inline)) void v_row(float *restrict cv, const float *restrict pv,
+                                                        const float *restrict src, const float *restrict low,
+                                                        const float *restrict d1, const float *g,
+                                                        const penalties *pen, float k_lo, float k_hi, int nx, int lo,
+                                                        int hi) {
+#pragma omp simd
+    for (int j = 0; j < nx; ++j) {
+        float p = p2_of(pen, d1[j], g[j]);
+        float a = pv[j] - low[j];
+        float best = a < p ? a : p;
+        if (lo) {
+            float t = (pv[j - TILE] - low[j]) + k_lo * p;
+            best = t < best ? t : best;
+        }
+        if (hi) {
+            float t = (pv[j + TILE] - low[j]) + k_hi * p;
+            best = t < best ? t : best;
+        }
+        cv[j] = src[j] + best;
+    }
+}
+
 #endif

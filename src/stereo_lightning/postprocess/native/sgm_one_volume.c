@@ -89,28 +89,6 @@ static void load_view_row(float *restrict dst, const volume_view *v, size_t base
 }
 
 /* ----------------------------------------------------------------------------------------- vertical paths */
-static inline __attribute__((always_inline)) void v_row(float *restrict cv, const float *restrict pv,
-                                                        const float *restrict src, const float *restrict low,
-                                                        const float *restrict d1, const float *g,
-                                                        const penalties *pen, float k_lo, float k_hi, int nx, int lo,
-                                                        int hi) {
-#pragma omp simd
-    for (int j = 0; j < nx; ++j) {
-        float p = p2_of(pen, d1[j], g[j]);
-        float a = pv[j] - low[j];
-        float best = a < p ? a : p;
-        if (lo) {
-            float t = (pv[j - TILE] - low[j]) + k_lo * p;
-            best = t < best ? t : best;
-        }
-        if (hi) {
-            float t = (pv[j + TILE] - low[j]) + k_hi * p;
-            best = t < best ? t : best;
-        }
-        cv[j] = src[j] + best;
-    }
-}
-
 /* Add 0.25 * (path - shift) of one row (D x TILE state) into acc (first pass: assign). */
 static void v_store(const volume_view *v, size_t base, int y, int x0, int nx, const float *state, const float *low,
                     int normalize, int first, float *tmp) {
