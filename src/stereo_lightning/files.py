@@ -12,34 +12,56 @@ same temporary, the target's suffix is kept (writers that pick the format by suf
 a killed process (``SIGKILL``, a machine going down) left behind can be found and removed
 (:func:`remove_stale_temporaries`).
 
+An advisory lock (:func:`folder_lock`, :class:`FileLock`) keeps two processes from writing one output folder or
+one file at once: ``<target>.lock`` is created with ``O_CREAT | O_EXCL`` and holds the pid, the host and the
+command of its holder; it is removed when the holder ends (normally, by an exception or at interpreter exit). A
+lock left by a killed process of this host (its pid no longer runs) is taken over; a live holder, or one of
+another host (which cannot be checked from here), is an :class:`InUseError` naming the target and the holder.
+
+Writes that fail for lack of space or any other :class:`OSError` are reported in one line naming the file
+(:func:`reported_write_errors`, :class:`WriteError`); :func:`check_free_space` compares the free space of a
+target's file system with an estimate of what a build will write, before it starts.
+
 Fingerprints are hex SHA-256 digests: of a file's bytes (:func:`file_sha256`), of byte strings
 (:func:`bytes_sha256`) and of a JSON-able object, dumped with sorted keys (:func:`json_sha256`).
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import hashlib
 import json
 import os
 import re
+import shutil
 import socket
+import sys
+import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+from stereo_lightning.errors import InputError
+
 __all__ = [
+    "FileLock",
+    "InUseError",
     "PathLike",
+    "WriteError",
     "atomic_path",
     "atomic_paths",
     "atomic_write_bytes",
     "atomic_write_text",
     "bytes_sha256",
+    "check_free_space",
     "file_sha256",
+    "folder_lock",
     "fsync_dir",
     "fsync_file",
     "json_sha256",
     "remove_stale_temporaries",
+    "reported_write_errors",
     "stale_temporaries",
     "temporary_path",
 ]
@@ -259,3 +281,178 @@ def json_sha256(value: Any, *, default: Callable[[Any], Any] | None = None) -> s
         default: how other objects are dumped (e.g. ``str``); ``None``: they raise :class:`TypeError`.
     """
     return hashlib.sha256(json.dumps(value, sort_keys=True, default=default).encode("utf-8")).hexdigest()
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Advisory locks
+# --------------------------------------------------------------------------------------------------------------
+
+
+class InUseError(InputError):
+    """Another live process holds the lock of the folder or file this run would write."""
+
+
+#: Seconds an unreadable lock file (its holder between create and write) is waited for before it is taken over.
+_UNREADABLE_LOCK_GRACE = 2.0
+
+
+def lock_path(target: PathLike) -> Path:
+    """``<target>.lock``: the lock file of a folder or file (next to it)."""
+    path = Path(target)
+    return path.with_name(f"{path.name}.lock")
+
+
+def _secondary_rank() -> bool:
+    """Whether this process is a non-zero rank of a distributed run (its rank 0 holds the locks)."""
+    return any(os.environ.get(key, "0") not in ("", "0") for key in ("RANK", "LOCAL_RANK", "NODE_RANK"))
+
+
+def _read_lock(path: Path) -> dict[str, Any] | None:
+    try:
+        holder = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return holder if isinstance(holder, dict) and isinstance(holder.get("pid"), int) else None
+
+
+class FileLock:
+    """The advisory lock ``<target>.lock`` of one folder or file (module docstring); re-entrant in one process.
+
+    Args:
+        target: the folder or file to protect.
+        what: the command or writer, for the message (e.g. ``"predict"``).
+    """
+
+    def __init__(self, target: PathLike, *, what: str) -> None:
+        self.target, self.what = Path(target), what
+        self.path = lock_path(target)
+        self.held = False
+
+    def acquire(self) -> FileLock:
+        """Take the lock (taking over a dead holder's); returns ``self``.
+
+        Raises:
+            InUseError: a live process (or one of another host) holds it.
+        """
+        if self.held or _secondary_rank():
+            return self
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        content = json.dumps({"pid": os.getpid(), "host": _host(), "command": " ".join(sys.argv)[:500],
+                              "started": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        for _ in range(50):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                if self._stale():
+                    self.path.unlink(missing_ok=True)
+                continue
+            try:
+                os.write(fd, content.encode("utf-8"))
+            finally:
+                os.close(fd)
+            self.held = True
+            atexit.register(self.release)
+            return self
+        raise InUseError(f"{self.what}: cannot take the lock {self.path} of {self.target}")  # pragma: no cover
+
+    def _stale(self) -> bool:
+        """Whether the existing lock may be taken over; raises :class:`InUseError` when a live holder has it."""
+        holder = _read_lock(self.path)
+        if holder is None:
+            try:
+                age = time.time() - self.path.stat().st_mtime
+            except FileNotFoundError:
+                return False
+            if age > _UNREADABLE_LOCK_GRACE:
+                return True
+            time.sleep(0.1)
+            return False
+        pid, host = int(holder["pid"]), str(holder.get("host", ""))
+        if host == _host() and (pid == os.getpid() or not _process_alive(pid)):
+            return True  # a killed run's lock, or this process's own from an earlier run
+        where = "this host" if host == _host() else f"host {host or '?'}"
+        raise InUseError(f"{self.what}: {self.target} is being written by another process (pid {pid} on {where}, "
+                         f"started {holder.get('started', '?')}: {str(holder.get('command', ''))[:120]}); nothing "
+                         f"was done. Wait for it to end, or choose another path (the lock is {self.path}; delete it "
+                         "only if that process is gone)")
+
+    def release(self) -> None:
+        """Remove the lock file if this object holds it."""
+        if not self.held:
+            return
+        self.held = False
+        holder = _read_lock(self.path)
+        if holder is not None and holder.get("pid") == os.getpid() and holder.get("host") == _host():
+            self.path.unlink(missing_ok=True)
+        atexit.unregister(self.release)
+
+    def __enter__(self) -> FileLock:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def folder_lock(target: PathLike, *, what: str) -> FileLock:
+    """The advisory lock of a folder or file, for ``with folder_lock(out, what="predict"): ...``.
+
+    Raises:
+        InUseError: another live process holds it (when the block is entered).
+    """
+    return FileLock(target, what=what)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Disk space and write errors
+# --------------------------------------------------------------------------------------------------------------
+
+
+class WriteError(InputError, OSError):
+    """A file could not be written (a full disk, a read-only file system); the message names it (also an OSError)."""
+
+
+def _size(num_bytes: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if num_bytes < 1024 or unit == "GiB":
+            return f"{num_bytes:.0f} {unit}" if unit == "B" else f"{num_bytes:.1f} {unit}"
+        num_bytes /= 1024
+    return f"{num_bytes:.1f} TiB"  # pragma: no cover
+
+
+def check_free_space(target: PathLike, needed: int, *, what: str) -> None:
+    """Stop before a build when the file system of ``target`` has less than ``needed`` bytes free.
+
+    Args:
+        target: the file or folder to be written (its nearest existing folder is measured).
+        needed: the estimate of what the build writes, in bytes.
+        what: the command or writer, for the message.
+
+    Raises:
+        WriteError: not enough free space.
+    """
+    folder = Path(target).absolute()
+    while not folder.is_dir() and folder != folder.parent:
+        folder = folder.parent
+    free = shutil.disk_usage(folder).free
+    if needed > free:
+        raise WriteError(f"{what}: {target} needs about {_size(needed)} but its file system ({folder}) has "
+                         f"{_size(free)} free; nothing was written. Free some space or choose another path")
+
+
+@contextlib.contextmanager
+def reported_write_errors(target: PathLike, *, what: str) -> Iterator[None]:
+    """Turn an :class:`OSError` of the block (e.g. ``ENOSPC``) into a one-line :class:`WriteError` naming ``target``.
+
+    Use it around :func:`atomic_path` (which removes its temporary first). Errors of the user's input
+    (:class:`~stereo_lightning.errors.InputError`, some of which are ``OSError``) pass unchanged.
+    """
+    try:
+        yield
+    except InputError:
+        raise
+    except OSError as err:
+        reason = os.strerror(err.errno) if err.errno else str(err).splitlines()[0] if str(err) else type(err).__name__
+        if "errno = 28" in str(err) or "No space left" in str(err):
+            reason = os.strerror(28)
+        raise WriteError(f"{what}: cannot write {target}: {reason}; the partial file was removed. Free some space "
+                         "(or fix the file system) and rerun the same command") from err

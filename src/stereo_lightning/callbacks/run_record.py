@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from stereo_lightning.errors import InputError, NotAFolderError
-from stereo_lightning.files import atomic_write_text, file_sha256, json_sha256
+from stereo_lightning.files import FileLock, atomic_write_text, file_sha256, json_sha256
 
 __all__ = [
     "RUN_RECORD",
@@ -260,6 +260,8 @@ class RunPlan:
         skip: scene ids whose files are complete from a run of the same fingerprint (``resume``).
         keep: those scenes' files (kept in the new record).
         remove: old prediction files deleted by :meth:`begin` (``overwrite``).
+        lock: the advisory lock of the folder (:class:`~stereo_lightning.files.FileLock`), held from
+            :func:`plan_run` until :meth:`release` (or the end of the process).
     """
 
     folder: Path
@@ -269,6 +271,12 @@ class RunPlan:
     skip: set[str] = field(default_factory=set)
     keep: dict[str, list[str]] = field(default_factory=dict)
     remove: list[Path] = field(default_factory=list)
+    lock: FileLock | None = None
+
+    def release(self) -> None:
+        """Release the folder's lock (the run is over)."""
+        if self.lock is not None:
+            self.lock.release()
 
     def begin(self) -> RunRecord:
         """Delete the files of the replaced run (if any) and write the new record; returns it."""
@@ -292,7 +300,10 @@ def plan_run(
     resume: bool = False,
     what: str = "predict",
 ) -> RunPlan:
-    """Check an output folder before any work and say what the run may do there (module docstring).
+    """Lock an output folder, check it before any work and say what the run may do there (module docstring).
+
+    The lock (``<folder>.lock``, :class:`~stereo_lightning.files.FileLock`) is held by the plan until
+    :meth:`RunPlan.release`, an error of this check, or the end of the process.
 
     Args:
         folder: the output folder.
@@ -307,6 +318,7 @@ def plan_run(
 
     Raises:
         InputError: ``overwrite`` and ``resume`` together.
+        InUseError: another live process writes the folder (an :class:`InputError`).
         OutputDirError: the folder holds predictions of another run, or prediction files without a record, and
             ``overwrite`` is not set (or ``resume`` is).
     """
@@ -318,6 +330,17 @@ def plan_run(
     plan = RunPlan(root, fingerprint, essentials, plain_value(dict(config)) if config is not None else None)
     if root.exists() and not root.is_dir():
         raise NotAFolderError(f"{what}: --output_dir {root} is a file, not a folder")
+    plan.lock = FileLock(root, what=what).acquire()
+    try:
+        return _plan_folder(plan, overwrite=overwrite, resume=resume, what=what)
+    except BaseException:
+        plan.release()
+        raise
+
+
+def _plan_folder(plan: RunPlan, *, overwrite: bool, resume: bool, what: str) -> RunPlan:
+    """The checks of :func:`plan_run` once the folder is locked."""
+    root, essentials, fingerprint = plan.folder, plan.method, plan.fingerprint
     record = read_run_record(root)
     existing = prediction_files(root)
     if record is None and not existing:

@@ -24,7 +24,7 @@ from stereo_lightning.callbacks.run_record import (
     weights_fingerprint,
 )
 from stereo_lightning.errors import InputError, NotAFolderError
-from stereo_lightning.files import atomic_paths
+from stereo_lightning.files import atomic_paths, reported_write_errors
 from stereo_lightning.io import write_image, write_kitti_disparity, write_pfm
 from stereo_lightning.viz import colorize_disparity
 
@@ -52,7 +52,8 @@ def commit_files(files: Sequence[tuple[Path, Callable[[Path], Any]]]) -> list[Pa
     targets = [target for target, _ in files]
     with atomic_paths(targets, durable=False, hidden=True) as temporaries:
         for tmp, (target, write) in zip(temporaries, files, strict=True):
-            write(tmp)
+            with reported_write_errors(target, what="DisparityWriter"):
+                write(tmp)
             if not tmp.is_file():
                 raise RuntimeError(f"DisparityWriter: writing {target} produced no file")
     return targets
@@ -186,6 +187,13 @@ class DisparityWriter(BasePredictionWriter):
         """Mark the record finished."""
         if self.record is not None:
             self.record.finish()
+        if self.plan is not None:
+            self.plan.release()
+
+    def teardown(self, trainer: Trainer, pl_module: LightningModule, stage: str) -> None:
+        """Release the output folder's lock, also after an error."""
+        if stage == "predict" and self.plan is not None:
+            self.plan.release()
 
     def setup(self, trainer: Trainer, pl_module: LightningModule, stage: str) -> None:
         """Check ``output_dir`` before the first pair; when resuming, leave the complete pairs out of the data."""
@@ -289,6 +297,8 @@ class DisparityWriter(BasePredictionWriter):
                 for scene_id, files in part.items():
                     self.record.scenes[scene_id] = sorted(str(Path(f).relative_to(self.output_dir)) for f in files)
             self.record.finish()
+        if self.plan is not None:
+            self.plan.release()
         self.plan, self._scenes = None, {}  # a later predict call plans again (the folder then holds this run)
 
     def write_on_batch_end(
