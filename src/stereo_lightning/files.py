@@ -394,7 +394,7 @@ class FileLock:
 
 
 def folder_lock(target: PathLike, *, what: str) -> FileLock:
-    """The advisory lock of a folder or file, for ``with folder_lock(out, what="predict"): ...``.
+    """The advisory lock (a :class:`FileLock`) of a folder or file, to hold for a ``with`` block.
 
     Raises:
         InUseError: another live process holds it (when the block is entered).

@@ -67,7 +67,7 @@ from stereo_lightning.data.storage import (
 )
 from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.errors import InputError
-from stereo_lightning.files import atomic_path, json_sha256
+from stereo_lightning.files import atomic_path, json_sha256, reported_write_errors
 
 __all__ = [
     "CHUNKS",
@@ -233,8 +233,8 @@ def join_shards(
     if offsets[-1] == 0:
         raise ValueError(f"{out}: the {num_images} images give no training sample (no non-occluded ground-truth "
                          "pixel survives the visibility filters and d <= D - 1)")
-    with atomic_path(out, suffix=".h5") as tmp:  # renamed over out when the block ends; removed on failure
-        with h5py.File(tmp, "w") as f:
+    with reported_write_errors(out, what="cost patches"), atomic_path(out, suffix=".h5") as tmp:
+        with h5py.File(tmp, "w") as f:  # tmp is renamed over out when the block ends; removed on failure
             f.attrs.update({"format_version": FORMAT_VERSION, "fingerprint": fingerprint,
                             "source": json.dumps(dict(source), sort_keys=True),
                             "preset": json.dumps(dict(preset), sort_keys=True),

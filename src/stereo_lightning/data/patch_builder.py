@@ -52,7 +52,7 @@ from stereo_lightning.data.storage import (
     remove_stale_temporaries,
 )
 from stereo_lightning.data.transforms import BottomCrop, Normalize, to_channels
-from stereo_lightning.files import atomic_path
+from stereo_lightning.files import FileLock, atomic_path, check_free_space, reported_write_errors
 from stereo_lightning.signals import check_stop
 
 __all__ = [
@@ -296,8 +296,39 @@ def build_patch_file(
                  "format_version": FORMAT_VERSION, "fingerprint": fingerprint[:12]}
         raise existing_file_error(out, "patch file", status, patch_file_summary(out), asked, PATCH_FILE_HINT)
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(out.parent, out.stem)
+    with reported_write_errors(out, what="build_patch_file"):
+        out.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(out, what="build_patch_file"):
+        remove_stale_temporaries(out.parent, out.stem)
+        check_free_space(out, patch_file_estimate(items, channels, crops), what="build_patch_file")
+        with reported_write_errors(out, what="build_patch_file"):
+            _write_patch_file(out, items, crops, fingerprints, fingerprint, channels, compression, progress)
+    return out
+
+
+def patch_file_estimate(items: Sequence[Dataset[Any]], channels: int, crops: Sequence[int | None]) -> int:
+    """The size of a patch file, estimated from the first image of each dataset.
+
+    Every image of a dataset is taken to be the size of its first: ``2 x C x H x W`` float32 values (and two more
+    images per lighting variant), uncompressed (compression only makes the file smaller).
+    """
+    total = 0
+    for ds, crop in zip(items, crops, strict=True):
+        count = dataset_length(ds)
+        sample = ds[0] if count else None
+        if not isinstance(sample, dict) or sample.get("left") is None:
+            continue
+        height, width = (int(v) for v in torch.as_tensor(sample["left"]).shape[-2:])
+        if crop:
+            height = min(height, int(crop))
+        views = 2 + 2 * sum(len(e) for e in (sample.get("lightings") or []))
+        total += count * views * int(channels) * height * width * 4
+    return total
+
+
+def _write_patch_file(out: Path, items: Sequence[Dataset[Any]], crops: Sequence[int | None], fingerprints: list[str],
+                      fingerprint: str, channels: int, compression: str | None, progress: bool) -> None:
+    """Write the patch file of :func:`build_patch_file` through a temporary (removed on failure)."""
     total = sum(dataset_length(ds) for ds in items)
     from tqdm import tqdm  # a dependency of lightning
 
@@ -368,4 +399,4 @@ def build_patch_file(
             f.attrs["num_positions"] = int(positions.shape[0])
             f.flush()
             f.attrs["complete"] = True  # last: a file without it is never taken as finished
-    return out
+

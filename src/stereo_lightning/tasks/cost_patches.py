@@ -71,7 +71,7 @@ from stereo_lightning.data.storage import (
 )
 from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.errors import InputError
-from stereo_lightning.files import atomic_path
+from stereo_lightning.files import FileLock, atomic_path, check_free_space, reported_write_errors
 from stereo_lightning.models.loading import load_matching_network
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.pipeline import StereoPipeline
@@ -163,8 +163,13 @@ def image_shard(
     num_dropped: int = 0,
     compression: str | None = "lzf",
     rank: int = 0,
+    remaining: int = 1,
 ) -> None:
-    """Write the shard of one image atomically (temporary file, fsync, rename).
+    """Write the shard of one image atomically (temporary file, fsync, rename), if the disk has room.
+
+    The free space is checked first against this shard's size (uncompressed: compression only makes it smaller)
+    times ``remaining``: the first shard of a build checks the estimate of the whole build, the images still to
+    compute taken to be the size of this one.
 
     Args:
         path: the shard file.
@@ -176,14 +181,21 @@ def image_shard(
         num_dropped: ground-truth pixels left out for ``d > D - 1``.
         compression: ``"lzf"``, ``"gzip"`` or ``None``.
         rank: global rank of the writing process (stored for bookkeeping).
+        remaining: the shards this one stands for in the free-space check (itself included).
+
+    Raises:
+        WriteError: not enough free space for ``remaining`` such shards (nothing is written), or the write failed
+            (the temporary is removed); an :class:`~stereo_lightning.errors.InputError`.
     """
     if compression not in COMPRESSIONS:
         raise ValueError(f"compression: expected 'lzf', 'gzip' or None, got {compression!r}")
     if volume.ndim != 3 or volume.dtype != np.float16:
         raise ValueError(f"volume: expected an (H, W, D) float16 array, got {volume.dtype} {volume.shape}")
     h, w, d = volume.shape
-    with atomic_path(path, suffix=".h5") as tmp:  # renamed over path when the block ends; removed on failure
-        with h5py.File(tmp, "w") as f:
+    needed = (volume.nbytes + samples.nbytes) * max(1, int(remaining))
+    check_free_space(path.parent, needed, what=f"cost patches ({max(1, int(remaining))} images)")
+    with reported_write_errors(path, what="cost patches"), atomic_path(path, suffix=".h5") as tmp:
+        with h5py.File(tmp, "w") as f:  # tmp is renamed over path when the block ends; removed on failure
             f.create_dataset("volume", data=volume, chunks=(min(CHUNKS[0], h), min(CHUNKS[1], w), d),
                              compression=compression)
             f.create_dataset("samples", data=np.asarray(samples, np.float32).reshape(-1, 4))
@@ -223,8 +235,12 @@ def _single(batch: list[Any]) -> Any:
 
 def compute_image_shard(network: MatchingNetwork, pipeline: StereoPipeline, parts: Path, fingerprint: str, k: int,
                         sample: Any, *, max_disp: int | None, crop_bottom: int | None, compression: str | None,
-                        dtype: torch.dtype | None, rank: int = 0) -> dict[str, Any]:
-    """Compute and write the shard of image ``k``; returns ``{"index", "samples", "seconds"}``."""
+                        dtype: torch.dtype | None, rank: int = 0, remaining: int = 1) -> dict[str, Any]:
+    """Compute and write the shard of image ``k``; returns ``{"index", "samples", "seconds"}``.
+
+    ``remaining``: the images of this process still to compute, this one included, for the free-space check of
+    :func:`image_shard` (the first image of a build passes them all).
+    """
     start = time.perf_counter()
     what = f"image {k} ({sample.get('id', '?')!r})" if isinstance(sample, dict) else f"image {k}"
     if not isinstance(sample, dict) or "left" not in sample or "right" not in sample:
@@ -237,7 +253,8 @@ def compute_image_shard(network: MatchingNetwork, pipeline: StereoPipeline, part
     samples, dropped = image_samples(sample, num_disp, k, what)
     volume = aggregated_left_cost(network, pipeline, sample["left"], sample["right"], num_disp, dtype=dtype)
     image_shard(shard_path(parts, k), volume.cpu().numpy(), samples, fingerprint=fingerprint, index=k,
-                scene_id=str(sample.get("id", k)), num_dropped=dropped, compression=compression, rank=rank)
+                scene_id=str(sample.get("id", k)), num_dropped=dropped, compression=compression, rank=rank,
+                remaining=remaining)
     return {"index": k, "samples": int(samples.shape[0]), "seconds": time.perf_counter() - start}
 
 
@@ -253,6 +270,8 @@ class CostVolumeExportTask(pl.LightningModule):
         crop_bottom: keep the bottom rows of every image (``None``: whole images).
         compression: ``"lzf"``, ``"gzip"`` or ``None``.
         dtype: compute dtype of the network (``None``: float32).
+        num_pending: the images still to compute over all ranks (the first shard of each rank checks the free
+            space for its share of them).
     """
 
     def __init__(
@@ -266,8 +285,10 @@ class CostVolumeExportTask(pl.LightningModule):
         crop_bottom: int | None = None,
         compression: str | None = "lzf",
         dtype: torch.dtype | None = None,
+        num_pending: int = 1,
     ) -> None:
         super().__init__()
+        self.num_pending = int(num_pending)
         self.network = network
         self.pipeline = pipeline
         self.parts = Path(parts)
@@ -281,9 +302,11 @@ class CostVolumeExportTask(pl.LightningModule):
     def predict_step(self, batch: tuple[int, Any], batch_idx: int, dataloader_idx: int = 0) -> dict[str, Any]:
         """Compute and write the shard of one image; returns ``{"index", "samples", "seconds"}``."""
         k, sample = batch
+        per_rank = -(-self.num_pending // max(1, self.trainer.world_size))  # the images of this rank
         return compute_image_shard(self.network, self.pipeline, self.parts, self.fingerprint, k, sample,
                                    max_disp=self.max_disp, crop_bottom=self.crop_bottom,
-                                   compression=self.compression, dtype=self.compute_dtype, rank=self.global_rank)
+                                   compression=self.compression, dtype=self.compute_dtype, rank=self.global_rank,
+                                   remaining=per_rank if batch_idx == 0 else 1)
 
 
 class _Plan(NamedTuple):
@@ -329,12 +352,18 @@ def _start(plan: _Plan, force: bool, rank_zero: bool) -> list[int]:
     Every rank decides the same pending list (the shards are on a shared file system); with ``force`` every image
     is recomputed and its shard replaced atomically, so no rank can see a half-deleted directory.
     """
-    plan.parts.mkdir(parents=True, exist_ok=True)
+    with reported_write_errors(plan.parts, what="cost patches"):
+        plan.parts.mkdir(parents=True, exist_ok=True)
     if rank_zero:
         remove_stale_temporaries(plan.parts)
         remove_stale_temporaries(plan.out.parent, plan.out.stem)
     return list(range(plan.num_images)) if force else [
         k for k in range(plan.num_images) if not shard_status(shard_path(plan.parts, k), plan.fingerprint, k)]
+
+
+def _lock(plan: _Plan) -> FileLock:
+    """The lock of the file being built (taken on rank 0; the other ranks work for it)."""
+    return FileLock(plan.out, what="cost patches")
 
 
 def _finish(plan: _Plan, pipeline: StereoPipeline) -> None:
@@ -404,18 +433,20 @@ def build_cost_patch_file(
                          enable_model_summary=False, inference_mode=True, callbacks=[StopOnSignal(
                              unit="image", kept=f"the shards of the images done are complete in {plan.parts}",
                              resume="rerun the same command to go on from them")])
-    pending = _start(plan, force, trainer.global_rank == 0)
-    if pending:
-        task = CostVolumeExportTask(plan.network, pipeline, plan.parts, plan.fingerprint, max_disp=max_disp,
-                                    crop_bottom=crop, compression=compression, dtype=dtype)
-        loader = DataLoader(PendingImages(dataset, pending), batch_size=1, shuffle=False, num_workers=num_workers,
-                            collate_fn=_single)
-        trainer.predict(task, loader, return_predictions=False)
-    # After predict the process group (if any) is up: wait for every rank's shards before joining.
-    trainer.strategy.barrier("cost_patches_join")
-    if trainer.is_global_zero:
-        _finish(plan, pipeline)
-    trainer.strategy.barrier("cost_patches_done")
+    with _lock(plan):
+        pending = _start(plan, force, trainer.global_rank == 0)
+        if pending:
+            task = CostVolumeExportTask(plan.network, pipeline, plan.parts, plan.fingerprint, max_disp=max_disp,
+                                        crop_bottom=crop, compression=compression, dtype=dtype,
+                                        num_pending=len(pending))
+            loader = DataLoader(PendingImages(dataset, pending), batch_size=1, shuffle=False,
+                                num_workers=num_workers, collate_fn=_single)
+            trainer.predict(task, loader, return_predictions=False)
+        # After predict the process group (if any) is up: wait for every rank's shards before joining.
+        trainer.strategy.barrier("cost_patches_join")
+        if trainer.is_global_zero:
+            _finish(plan, pipeline)
+        trainer.strategy.barrier("cost_patches_done")
     return plan.out
 
 
@@ -473,6 +504,12 @@ class CostVolumeBuilder:
                      compression=compression, force=force, overwrite=overwrite)
         if plan.done:
             return plan.out
+        with _lock(plan):
+            return self._build(plan, images, max_disp=max_disp, crop=crop, compression=compression, force=force,
+                               progress=progress)
+
+    def _build(self, plan: _Plan, images: Dataset[Any], *, max_disp: int | None, crop: int | None,
+               compression: str | None, force: bool, progress: bool) -> Path:
         pending = _start(plan, force, rank_zero=True)
         device = _device(self.accelerator)
         network, pipeline = self.network, self.pipeline
@@ -489,7 +526,8 @@ class CostVolumeBuilder:
                     sample = {key: value.to(device) if isinstance(value, Tensor) else value
                               for key, value in sample.items()}
                 compute_image_shard(network, pipeline, plan.parts, plan.fingerprint, k, sample, max_disp=max_disp,
-                                    crop_bottom=crop, compression=compression, dtype=self.dtype)
+                                    crop_bottom=crop, compression=compression, dtype=self.dtype,
+                                    remaining=len(pending) if done == 0 else 1)
         finally:
             network.train(was_training).to(network_device)
         _finish(plan, pipeline)
