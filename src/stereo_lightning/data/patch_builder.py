@@ -52,6 +52,7 @@ from stereo_lightning.data.storage import (
     remove_stale_temporaries,
 )
 from stereo_lightning.data.transforms import BottomCrop, Normalize, to_channels
+from stereo_lightning.errors import InputError
 from stereo_lightning.files import FileLock, atomic_path, check_free_space, reported_write_errors
 from stereo_lightning.signals import check_stop
 
@@ -193,7 +194,7 @@ def _prepare_sample(sample: Any, channels: int, crop: int | None, what: str) -> 
         if key not in sample:
             raise KeyError(f"{what}: sample has no {key!r} image")
     if "disp" not in sample:
-        raise ValueError(f"{what}: sample has no 'disp' ground truth; patch training needs disparities")
+        raise InputError(f"{what}: sample has no 'disp' ground truth; patch training needs disparities")
     left = to_channels(_check_image(torch.as_tensor(sample["left"]), f"{what} left"), channels)
     right = to_channels(_check_image(torch.as_tensor(sample["right"]), f"{what} right"), channels)
     if left.shape != right.shape:
@@ -355,8 +356,9 @@ def _write_patch_file(out: Path, items: Sequence[Dataset[Any]], crops: Sequence[
                     for i in range(dataset_length(ds)):
                         check_stop(f"after {k} of {total} images of {out}; no patch file was written (the "
                                    "temporary one is removed); rerun the same command to build it")
-                        what = f"datasets[{s}][{i}]"
-                        sample = _prepare_sample(ds[i], channels, crop, what)
+                        raw = ds[i]
+                        scene = f" (scene {raw['id']!r})" if isinstance(raw, dict) and "id" in raw else ""
+                        sample = _prepare_sample(raw, channels, crop, f"datasets[{s}][{i}]{scene}")
                         group = images.create_group(str(k))
                         views = [(group, key, sample[key]) for key in ("left", "right")]
                         if sample["lightings"]:

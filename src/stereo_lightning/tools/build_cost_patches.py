@@ -26,6 +26,7 @@ def build_cost_patches(
     strategy: str = "auto",
     num_workers: NonNegativeInt = 0,
     progress: bool = True,
+    dataset_options: dict[str, Any] | None = None,
     **options: Any,
 ) -> str:
     """Compute the left volumes after CBCA + SGM + CBCA of a dataset's images and write the cost-patch files.
@@ -58,6 +59,8 @@ def build_cost_patches(
         strategy: Lightning strategy (``ddp`` for several devices).
         num_workers: data-loader workers reading the images.
         progress: show a progress bar.
+        dataset_options: the dataset's own options from the command line (``--dataset_options '{year: 2005}'``
+            for ``middlebury_legacy``, ``{num_pairs: 8}`` for ``synthetic``).
         **options: the data module's options (``val_ids=[...]``, ``pipeline=...``) and the dataset's own, from
             Python (e.g. ``num_pairs=8`` for ``synthetic``, ``include="Middlebury"`` for ``manifest``).
 
@@ -80,7 +83,7 @@ def build_cost_patches(
 
     known = set(inspect.signature(CostPatchDataModule).parameters)
     module_options = {key: value for key, value in options.items() if key in known}
-    dataset_options = {key: value for key, value in options.items() if key not in known}
+    dataset_options = {**(dataset_options or {}), **{key: value for key, value in options.items() if key not in known}}
     module = CostPatchDataModule(dataset_class(dataset), root, matching, num_disp=num_disp, cost_patches=output,
                                  cache_dir=cache_dir, max_disp=max_disp, compression=compression,
                                  dataset_options=dataset_options, **module_options)

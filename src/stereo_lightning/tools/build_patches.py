@@ -22,6 +22,7 @@ def build_patches(
     extra_exclude: str | None = None,
     compression: Literal["lzf", "gzip"] | None = "lzf",
     progress: bool = True,
+    dataset_options: dict[str, Any] | None = None,
     **options: Any,
 ) -> str:
     """Write the normalised images and MC-CNN training positions of a dataset split to one HDF5 file.
@@ -51,8 +52,9 @@ def build_patches(
         extra_exclude: regex of scene ids / families to leave out of the extra manifests.
         compression: image compression in the file.
         progress: show a progress bar.
-        **options: the dataset's own options (``resolution="Q"`` for MiddEval3, ``num_pairs=8`` for the synthetic
-            pairs, ...; Python calls only).
+        dataset_options: the dataset's own options (``--dataset_options '{year: 2005}'`` for
+            ``middlebury_legacy``, ``{num_pairs: 8}`` for ``synthetic``, ``{resolution: Q}`` for MiddEval3).
+        **options: more of the dataset's options (Python calls).
 
     Returns:
         The path of the file.
@@ -73,6 +75,7 @@ def build_patches(
                               "train_ids": ids if split == "train" else None, "val_fraction": val_fraction,
                               "split_seed": split_seed, "channels": channels, "crop_bottom": crop_bottom,
                               "patch_file": output}
+    options = {**(dataset_options or {}), **options}
     module = _module_class(dataset)
     if module is not None:
         dm = module(**({"root": root} if root is not None else {}), **common, **options)
