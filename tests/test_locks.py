@@ -105,3 +105,13 @@ def test_a_second_predict_on_a_locked_folder_stops_before_any_work(
     assert files.lock_path(out).is_file()
     main(args)  # ... which the next run takes over
     assert (out / "kit_a.pfm").is_file() and not files.lock_path(out).exists()
+
+
+def test_a_predict_that_fails_in_process_releases_its_lock(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    config = write_config(tmp_path / "tiny.yaml")
+    out = tmp_path / "out"
+    with pytest.raises(InputError, match=r"missing\.json"):
+        main(["predict", "--config", str(config), "--data.manifest", str(tmp_path / "missing.json"),
+              "--output_dir", str(out)])
+    assert not files.lock_path(out).exists()  # another process may write the folder now

@@ -88,7 +88,20 @@ def main(args: Sequence[str] | None = None) -> Any:
 
 
 def dispatch(argv: list[str], from_console: bool) -> Any:
-    """Run the verb or tool named by ``argv[0]`` (:func:`main` without the error reporting)."""
+    """Run the verb or tool named by ``argv[0]`` (:func:`main` without the error reporting).
+
+    The output-folder locks the command took are released when it ends, also by an error
+    (:func:`~stereo_lightning.files.release_locks`).
+    """
+    from stereo_lightning.files import release_locks
+
+    try:
+        return _dispatch(argv, from_console)
+    finally:
+        release_locks()
+
+
+def _dispatch(argv: list[str], from_console: bool) -> Any:
     tools = _tools()
     if not argv or argv[0] in ("-h", "--help"):
         names = ", ".join([*LIGHTNING_VERBS, *tools])

@@ -60,8 +60,11 @@ __all__ = [
     "fsync_dir",
     "fsync_file",
     "json_sha256",
+    "lock_path",
+    "release_locks",
     "remove_stale_temporaries",
     "reported_write_errors",
+    "sampled_sha256",
     "stale_temporaries",
     "temporary_path",
 ]
@@ -265,6 +268,20 @@ def file_sha256(path: PathLike) -> str:
     return h.hexdigest()
 
 
+def sampled_sha256(path: PathLike, block: int = 4096) -> str:
+    """A cheap fingerprint of a large file: SHA-256 (hex) of its size and of its first, middle and last ``block`` bytes.
+
+    It tells a truncated, extended or overwritten header / tail from the file that was written, reading 12 KiB.
+    """
+    size = os.path.getsize(path)
+    h = hashlib.sha256(str(size).encode("ascii"))
+    with open(path, "rb") as fh:
+        for start in dict.fromkeys((0, max(0, size // 2 - block // 2), max(0, size - block))):
+            fh.seek(start)
+            h.update(fh.read(block))
+    return h.hexdigest()
+
+
 def bytes_sha256(*parts: bytes) -> str:
     """SHA-256 (hex) of the concatenation of ``parts``."""
     h = hashlib.sha256()
@@ -291,6 +308,9 @@ def json_sha256(value: Any, *, default: Callable[[Any], Any] | None = None) -> s
 class InUseError(InputError):
     """Another live process holds the lock of the folder or file this run would write."""
 
+
+#: The locks this process holds (:func:`release_locks`).
+_HELD: set[FileLock] = set()
 
 #: Seconds an unreadable lock file (its holder between create and write) is waited for before it is taken over.
 _UNREADABLE_LOCK_GRACE = 2.0
@@ -351,6 +371,7 @@ class FileLock:
             finally:
                 os.close(fd)
             self.held = True
+            _HELD.add(self)
             atexit.register(self.release)
             return self
         raise InUseError(f"{self.what}: cannot take the lock {self.path} of {self.target}")  # pragma: no cover
@@ -381,6 +402,7 @@ class FileLock:
         if not self.held:
             return
         self.held = False
+        _HELD.discard(self)
         holder = _read_lock(self.path)
         if holder is not None and holder.get("pid") == os.getpid() and holder.get("host") == _host():
             self.path.unlink(missing_ok=True)
@@ -391,6 +413,16 @@ class FileLock:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def release_locks() -> None:
+    """Release every lock this process holds: a command run from Python that ended, also by an error.
+
+    A lock held by a process that goes on (a notebook, a test session) would otherwise stop every other process
+    until that one exits.
+    """
+    for lock in list(_HELD):
+        lock.release()
 
 
 def folder_lock(target: PathLike, *, what: str) -> FileLock:

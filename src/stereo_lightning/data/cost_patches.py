@@ -20,6 +20,8 @@ Layout of the final file ``<name>.h5`` (written by rank 0 after every image is d
     /meta/max_disp          int32 (K,) D_k, the disparities of volume k
     /meta/sizes             int32 (K, 2) (H_k, W_k)
     /meta/offsets           int64 (K + 1,) samples of image k are rows offsets[k]:offsets[k+1]
+    /meta/shard_bytes       int64 (K,) size of shard k when joined; /meta/shard_digests str (K,) its sampled SHA-256
+                            (files joined before these were added are checked by their shards' headers only)
 
 and one *shard* file per image in ``<name>.parts-<fp12>/`` (the data the virtual datasets point to)::
 
@@ -59,6 +61,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from stereo_lightning.data.cost_patch_shards import damaged_shards, shard_damage, shard_dir, shard_path, shard_status
 from stereo_lightning.data.datasets.base import dataset_length
 from stereo_lightning.data.storage import (
     dataset_fingerprint,
@@ -67,7 +70,7 @@ from stereo_lightning.data.storage import (
 )
 from stereo_lightning.data.transforms import BottomCrop
 from stereo_lightning.errors import InputError
-from stereo_lightning.files import atomic_path, json_sha256, reported_write_errors
+from stereo_lightning.files import atomic_path, json_sha256, reported_write_errors, sampled_sha256
 
 __all__ = [
     "CHUNKS",
@@ -83,11 +86,13 @@ __all__ = [
     "cost_patch_file_summary",
     "cost_patch_fingerprint",
     "cut_window",
+    "damaged_shards",
     "default_cost_patch_path",
     "join_shards",
     "network_fingerprint",
     "pipeline_description",
     "read_cost_patch_info",
+    "shard_damage",
     "shard_dir",
     "shard_path",
     "shard_status",
@@ -169,30 +174,6 @@ def cost_patch_fingerprint(
 # --------------------------------------------------------------------------------------------------------------
 
 
-def shard_dir(path: str | os.PathLike[str], fingerprint: str) -> Path:
-    """Directory of the per-image shards of the final file ``path`` (named by the fingerprint)."""
-    p = Path(path)
-    return p.with_name(f"{p.stem}.parts-{fingerprint[:12]}")
-
-
-def shard_path(parts: Path, index: int) -> Path:
-    """Shard file of image ``index``."""
-    return parts / f"{index:06d}.h5"
-
-
-def shard_status(path: Path, fingerprint: str, index: int) -> bool:
-    """Whether ``path`` is a complete shard of image ``index`` of the build ``fingerprint``."""
-    if not path.is_file():
-        return False
-    try:
-        with h5py.File(path, "r") as f:
-            return (bool(f.attrs.get("complete", False)) and str(f.attrs.get("fingerprint", "")) == fingerprint
-                    and int(f.attrs.get("index", -1)) == index and "volume" in f and "samples" in f)
-    except (OSError, KeyError, ValueError):
-        return False
-
-
-
 def join_shards(
     path: str | os.PathLike[str],
     num_images: int,
@@ -233,6 +214,7 @@ def join_shards(
     if offsets[-1] == 0:
         raise ValueError(f"{out}: the {num_images} images give no training sample (no non-occluded ground-truth "
                          "pixel survives the visibility filters and d <= D - 1)")
+    written = [shard_path(parts, k) for k in range(num_images)]
     with reported_write_errors(out, what="cost patches"), atomic_path(out, suffix=".h5") as tmp:
         with h5py.File(tmp, "w") as f:  # tmp is renamed over out when the block ends; removed on failure
             f.attrs.update({"format_version": FORMAT_VERSION, "fingerprint": fingerprint,
@@ -257,6 +239,9 @@ def join_shards(
             meta.create_dataset("max_disp", data=np.asarray([s[2] for s, _, _, _ in infos], np.int32))
             meta.create_dataset("sizes", data=np.asarray([s[:2] for s, _, _, _ in infos], np.int32).reshape(-1, 2))
             meta.create_dataset("offsets", data=offsets)
+            meta.create_dataset("shard_bytes", data=np.asarray([p.stat().st_size for p in written], np.int64))
+            meta.create_dataset("shard_digests", data=np.array([sampled_sha256(p) for p in written], dtype=object),
+                                dtype=h5py.string_dtype())
             f.flush()
             f.attrs["complete"] = True  # last: a file without it is never taken as finished
     return out
@@ -284,7 +269,7 @@ def cost_patch_file_status(path: str | os.PathLike[str], fingerprint: str | None
         parts = shard_dir(p, str(f.attrs.get("fingerprint", "")))
         if not all(shard_path(parts, k).is_file() for k in range(int(f.attrs["num_images"]))):
             return "incomplete"
-        return None
+        return "damaged" if shard_damage(p, f) else None
 
     return hdf5_file_status(p, fingerprint, FORMAT_VERSION, shards_present)
 
@@ -334,6 +319,9 @@ def read_cost_patch_info(path: str | os.PathLike[str]) -> dict[str, Any]:
     status = cost_patch_file_status(p)
     if status == "missing":
         raise FileNotFoundError(f"cost-patch file {p} does not exist; build it with build-cost-patches")
+    if status == "damaged":
+        raise InputError(f"cost-patch file {p} is damaged: {next(iter(damaged_shards(p).values()))}; rebuild it "
+                         "(--data.force_rebuild true, build-cost-patches --force)")
     if status != "current":
         raise InputError(f"cost-patch file {p} is {status} (interrupted build, missing shards or an old format); "
                          "rebuild it")

@@ -37,6 +37,7 @@ __all__ = [
     "hdf5_file_status",
     "needs_overwrite",
     "remove_stale_temporaries",
+    "shard_fault",
     "temporary_path",
 ]
 
@@ -127,6 +128,40 @@ def hdf5_file_status(path: str | os.PathLike[str], fingerprint: str | None, form
     except (OSError, KeyError, ValueError):
         return "unreadable"
     return "current"
+
+
+def shard_fault(path: Path, *, attrs: Mapping[str, Any], shapes: Mapping[str, tuple[int, ...]],
+                size: int | None = None, digest: str | None = None) -> str | None:
+    """What is wrong with one shard file of a joined HDF5 file (``None``: it is as it was written).
+
+    Args:
+        path: the shard.
+        attrs: attributes it must carry (``complete`` is always checked).
+        shapes: datasets it must hold, with their shapes (``-1``: any length on that axis).
+        size: its size in bytes when it was joined (``None``: not recorded, files of older builds).
+        digest: its :func:`~stereo_lightning.files.sampled_sha256` when it was joined (``None``: not recorded).
+    """
+    if not path.is_file():
+        return "missing"
+    actual = path.stat().st_size
+    if size is not None and actual != size:
+        return f"{actual} bytes where {size} were written (truncated or overwritten)"
+    if digest is not None and files.sampled_sha256(path) != digest:
+        return "its content changed since it was written (checksum)"
+    try:
+        with h5py.File(path, "r") as f:
+            if not bool(f.attrs.get("complete", False)):
+                return "not complete"
+            for key, value in attrs.items():
+                if f.attrs.get(key) != value:
+                    return f"attribute {key} is {f.attrs.get(key)!r}, not {value!r}"
+            for name, shape in shapes.items():
+                got = tuple(f[name].shape) if name in f else ()
+                if len(got) != len(shape) or any(e not in (-1, g) for e, g in zip(shape, got, strict=True)):
+                    return f"dataset {name} has shape {got}, not {shape}"
+    except (OSError, KeyError, ValueError) as err:
+        return f"unreadable ({str(err).splitlines()[0] if str(err) else type(err).__name__})"
+    return None
 
 
 class ExistingFileError(FileExistsError):

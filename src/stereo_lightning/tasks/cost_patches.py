@@ -54,6 +54,7 @@ from stereo_lightning.data.cost_patches import (
     cost_patch_file_status,
     cost_patch_file_summary,
     cost_patch_fingerprint,
+    damaged_shards,
     join_shards,
     pipeline_description,
     shard_dir,
@@ -319,6 +320,8 @@ class _Plan(NamedTuple):
     parts: Path
     num_images: int
     done: bool
+    #: Images whose shard of the joined file is damaged (their shards are recomputed).
+    damaged: tuple[int, ...] = ()
 
 
 def _plan(matching: str | os.PathLike[str] | MatchingNetwork, pipeline: StereoPipeline, dataset: Dataset[Any],
@@ -338,18 +341,24 @@ def _plan(matching: str | os.PathLike[str] | MatchingNetwork, pipeline: StereoPi
     parts = shard_dir(out, fingerprint)
     if not force and status == "current":
         return _Plan(out, network, fingerprint, source, parts, num_images, True)
+    damaged = damaged_shards(out) if status == "damaged" else {}
+    if damaged and not (force or overwrite):
+        raise InputError(f"cost-patch file {out} is damaged: {next(iter(damaged.values()))}"
+                         f"{f' (and {len(damaged) - 1} more)' if len(damaged) > 1 else ''}; rebuild it with "
+                         "--data.force_rebuild true or build-cost-patches --force, or delete it")
     if not (force or overwrite) and needs_overwrite(out, status):
         raise existing_file_error(out, "cost-patch file", status, cost_patch_file_summary(out),
                                   source_summary(source, num_images, fingerprint), COST_PATCH_HINT)
     if num_images == 0:
         raise InputError(f"dataset: {type(dataset).__name__} is empty; nothing to build {out} from")
-    return _Plan(out, network, fingerprint, source, parts, num_images, False)
+    return _Plan(out, network, fingerprint, source, parts, num_images, False, tuple(damaged))
 
 
 def _start(plan: _Plan, force: bool, rank_zero: bool) -> list[int]:
     """Create the shard folder, remove killed builds' temporaries (rank 0) and list the images still to compute.
 
-    Every rank decides the same pending list (the shards are on a shared file system); with ``force`` every image
+    The damaged shards of the joined file (:attr:`_Plan.damaged`) are deleted first. Every rank decides the same
+    pending list (the shards are on a shared file system); with ``force`` every image
     is recomputed and its shard replaced atomically, so no rank can see a half-deleted directory.
     """
     with reported_write_errors(plan.parts, what="cost patches"):
@@ -357,6 +366,8 @@ def _start(plan: _Plan, force: bool, rank_zero: bool) -> list[int]:
     if rank_zero:
         remove_stale_temporaries(plan.parts)
         remove_stale_temporaries(plan.out.parent, plan.out.stem)
+        for k in plan.damaged:  # a damaged shard of a default-path file: computed again
+            shard_path(plan.parts, k).unlink(missing_ok=True)
     return list(range(plan.num_images)) if force else [
         k for k in range(plan.num_images) if not shard_status(shard_path(plan.parts, k), plan.fingerprint, k)]
 
