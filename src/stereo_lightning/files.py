@@ -356,7 +356,8 @@ class FileLock:
         """
         if self.held or _secondary_rank():
             return self
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with reported_write_errors(self.path, what=self.what):
+            self.path.parent.mkdir(parents=True, exist_ok=True)
         content = json.dumps({"pid": os.getpid(), "host": _host(), "command": " ".join(sys.argv)[:500],
                               "started": time.strftime("%Y-%m-%dT%H:%M:%S")})
         for _ in range(50):
@@ -366,6 +367,9 @@ class FileLock:
                 if self._stale():
                     self.path.unlink(missing_ok=True)
                 continue
+            except OSError as err:  # a read-only or missing file system
+                raise WriteError(f"{self.what}: cannot create the lock {self.path} of {self.target}: "
+                                 f"{os.strerror(err.errno) if err.errno else err}") from err
             try:
                 os.write(fd, content.encode("utf-8"))
             finally:
