@@ -115,3 +115,13 @@ def test_a_predict_that_fails_in_process_releases_its_lock(tmp_path: Path, monke
         main(["predict", "--config", str(config), "--data.manifest", str(tmp_path / "missing.json"),
               "--output_dir", str(out)])
     assert not files.lock_path(out).exists()  # another process may write the folder now
+
+
+def test_sgbm_on_a_locked_folder_stops_before_any_work(tmp_path: Path, holder: subprocess.Popen[str]) -> None:
+    from stereo_lightning.tools.sgbm import sgbm
+
+    manifest = fixtures.make_manifest(tmp_path / "data")
+    out = tmp_path / "out"
+    with pytest.raises(files.InUseError, match=rf"{out} is being written by another process \(pid {holder.pid} "):
+        sgbm(manifest=str(manifest), include="kit_a", output_dir=str(out))
+    assert not out.exists() or not list(out.rglob("*.pfm"))

@@ -301,35 +301,18 @@ def build_patch_file(
         out.parent.mkdir(parents=True, exist_ok=True)
     with FileLock(out, what="build_patch_file"):
         remove_stale_temporaries(out.parent, out.stem)
-        check_free_space(out, patch_file_estimate(items, channels, crops), what="build_patch_file")
         with reported_write_errors(out, what="build_patch_file"):
             _write_patch_file(out, items, crops, fingerprints, fingerprint, channels, compression, progress)
     return out
 
 
-def patch_file_estimate(items: Sequence[Dataset[Any]], channels: int, crops: Sequence[int | None]) -> int:
-    """The size of a patch file, estimated from the first image of each dataset.
-
-    Every image of a dataset is taken to be the size of its first: ``2 x C x H x W`` float32 values (and two more
-    images per lighting variant), uncompressed (compression only makes the file smaller).
-    """
-    total = 0
-    for ds, crop in zip(items, crops, strict=True):
-        count = dataset_length(ds)
-        sample = ds[0] if count else None
-        if not isinstance(sample, dict) or sample.get("left") is None:
-            continue
-        height, width = (int(v) for v in torch.as_tensor(sample["left"]).shape[-2:])
-        if crop:
-            height = min(height, int(crop))
-        views = 2 + 2 * sum(len(e) for e in (sample.get("lightings") or []))
-        total += count * views * int(channels) * height * width * 4
-    return total
-
-
 def _write_patch_file(out: Path, items: Sequence[Dataset[Any]], crops: Sequence[int | None], fingerprints: list[str],
                       fingerprint: str, channels: int, compression: str | None, progress: bool) -> None:
-    """Write the patch file of :func:`build_patch_file` through a temporary (removed on failure)."""
+    """Write the patch file of :func:`build_patch_file` through a temporary (removed on failure).
+
+    When the first image of each dataset is read, the free space is checked against that dataset's images taken to
+    be the size of the first (float32 views, uncompressed: compression only makes the file smaller).
+    """
     total = sum(dataset_length(ds) for ds in items)
     from tqdm import tqdm  # a dependency of lightning
 
@@ -359,6 +342,10 @@ def _write_patch_file(out: Path, items: Sequence[Dataset[Any]], crops: Sequence[
                         raw = ds[i]
                         scene = f" (scene {raw['id']!r})" if isinstance(raw, dict) and "id" in raw else ""
                         sample = _prepare_sample(raw, channels, crop, f"datasets[{s}][{i}]{scene}")
+                        if i == 0:  # the dataset's images taken to be the size of its first, uncompressed
+                            size = sum(4 * v.numel() for v in (sample["left"], sample["right"], *(
+                                view for exposures in sample["lightings"] for pair in exposures for view in pair)))
+                            check_free_space(out, size * dataset_length(ds), what="build_patch_file")
                         group = images.create_group(str(k))
                         views = [(group, key, sample[key]) for key in ("left", "right")]
                         if sample["lightings"]:
