@@ -125,3 +125,11 @@ def test_sgbm_on_a_locked_folder_stops_before_any_work(tmp_path: Path, holder: s
     with pytest.raises(files.InUseError, match=rf"{out} is being written by another process \(pid {holder.pid} "):
         sgbm(manifest=str(manifest), include="kit_a", output_dir=str(out))
     assert not out.exists() or not list(out.rglob("*.pfm"))
+
+
+def test_the_other_ranks_of_a_distributed_run_leave_the_lock_to_rank_0(tmp_path: Path,
+                                                                       holder: subprocess.Popen[str],
+                                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("LOCAL_RANK", "1")  # a DDP child of the holder: it works for rank 0, which holds the lock
+    lock = files.FileLock(tmp_path / "out", what="predict").acquire()
+    assert not lock.held and json.loads(files.lock_path(tmp_path / "out").read_text())["pid"] == holder.pid

@@ -324,7 +324,7 @@ def lock_path(target: PathLike) -> Path:
 
 def _secondary_rank() -> bool:
     """Whether this process is a non-zero rank of a distributed run (its rank 0 holds the locks)."""
-    return any(os.environ.get(key, "0") not in ("", "0") for key in ("RANK", "LOCAL_RANK", "NODE_RANK"))
+    return any(os.environ.get(key, "0") not in ("", "0") for key in ("RANK", "LOCAL_RANK", "NODE_RANK", "SLURM_PROCID"))
 
 
 def _read_lock(path: Path) -> dict[str, Any] | None:
