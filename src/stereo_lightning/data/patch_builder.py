@@ -52,7 +52,8 @@ from stereo_lightning.data.storage import (
     remove_stale_temporaries,
 )
 from stereo_lightning.data.transforms import BottomCrop, Normalize, to_channels
-from stereo_lightning.files import atomic_path
+from stereo_lightning.errors import InputError
+from stereo_lightning.files import FileLock, atomic_path, check_free_space, reported_write_errors
 from stereo_lightning.signals import check_stop
 
 __all__ = [
@@ -193,7 +194,7 @@ def _prepare_sample(sample: Any, channels: int, crop: int | None, what: str) -> 
         if key not in sample:
             raise KeyError(f"{what}: sample has no {key!r} image")
     if "disp" not in sample:
-        raise ValueError(f"{what}: sample has no 'disp' ground truth; patch training needs disparities")
+        raise InputError(f"{what}: sample has no 'disp' ground truth; patch training needs disparities")
     left = to_channels(_check_image(torch.as_tensor(sample["left"]), f"{what} left"), channels)
     right = to_channels(_check_image(torch.as_tensor(sample["right"]), f"{what} right"), channels)
     if left.shape != right.shape:
@@ -296,8 +297,22 @@ def build_patch_file(
                  "format_version": FORMAT_VERSION, "fingerprint": fingerprint[:12]}
         raise existing_file_error(out, "patch file", status, patch_file_summary(out), asked, PATCH_FILE_HINT)
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(out.parent, out.stem)
+    with reported_write_errors(out, what="build_patch_file"):
+        out.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(out, what="build_patch_file"):
+        remove_stale_temporaries(out.parent, out.stem)
+        with reported_write_errors(out, what="build_patch_file"):
+            _write_patch_file(out, items, crops, fingerprints, fingerprint, channels, compression, progress)
+    return out
+
+
+def _write_patch_file(out: Path, items: Sequence[Dataset[Any]], crops: Sequence[int | None], fingerprints: list[str],
+                      fingerprint: str, channels: int, compression: str | None, progress: bool) -> None:
+    """Write the patch file of :func:`build_patch_file` through a temporary (removed on failure).
+
+    When the first image of each dataset is read, the free space is checked against that dataset's images taken to
+    be the size of the first (float32 views, uncompressed: compression only makes the file smaller).
+    """
     total = sum(dataset_length(ds) for ds in items)
     from tqdm import tqdm  # a dependency of lightning
 
@@ -324,8 +339,13 @@ def build_patch_file(
                     for i in range(dataset_length(ds)):
                         check_stop(f"after {k} of {total} images of {out}; no patch file was written (the "
                                    "temporary one is removed); rerun the same command to build it")
-                        what = f"datasets[{s}][{i}]"
-                        sample = _prepare_sample(ds[i], channels, crop, what)
+                        raw = ds[i]
+                        scene = f" (scene {raw['id']!r})" if isinstance(raw, dict) and "id" in raw else ""
+                        sample = _prepare_sample(raw, channels, crop, f"datasets[{s}][{i}]{scene}")
+                        if i == 0:  # the dataset's images taken to be the size of its first, uncompressed
+                            size = sum(4 * v.numel() for v in (sample["left"], sample["right"], *(
+                                view for exposures in sample["lightings"] for pair in exposures for view in pair)))
+                            check_free_space(out, size * dataset_length(ds), what="build_patch_file")
                         group = images.create_group(str(k))
                         views = [(group, key, sample[key]) for key in ("left", "right")]
                         if sample["lightings"]:
@@ -368,4 +388,4 @@ def build_patch_file(
             f.attrs["num_positions"] = int(positions.shape[0])
             f.flush()
             f.attrs["complete"] = True  # last: a file without it is never taken as finished
-    return out
+
