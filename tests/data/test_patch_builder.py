@@ -347,3 +347,18 @@ def test_stale_temporaries_of_dead_processes_are_removed(tmp_path: Path) -> None
     assert remove_stale_temporaries(tmp_path, "kitti_ab12") == [stale]
     assert mine.exists() and other.exists() and foreign_host.exists()  # live process, other file, other host
     assert remove_stale_temporaries(tmp_path) == [other]
+
+
+def test_the_refusal_of_another_file_is_an_input_error_on_the_command_line(tmp_path: Path) -> None:
+    """``build-patches`` over a file it did not write: one line naming the file, exit status 2 (bad input)."""
+    import subprocess
+    import sys
+
+    target = tmp_path / "notes.h5"
+    target.write_text("my notes")
+    done = subprocess.run([sys.executable, "-m", "stereo_lightning", "build-patches", "--dataset", "synthetic",
+                           "--output", str(target)], capture_output=True, text=True, timeout=300, check=False)
+    errors = [line for line in done.stderr.splitlines() if line.startswith("stereo-lightning: error:")]
+    assert done.returncode == 2 and len(errors) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert str(target) in errors[0] and "is not an HDF5 file" in errors[0]
+    assert target.read_text() == "my notes"

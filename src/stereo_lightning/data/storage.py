@@ -25,6 +25,7 @@ from torch.utils.data import ConcatDataset, Dataset, Subset
 
 from stereo_lightning import files
 from stereo_lightning.data.datasets.base import dataset_length
+from stereo_lightning.errors import InputError
 from stereo_lightning.files import fsync_dir, fsync_file
 
 __all__ = [
@@ -164,8 +165,11 @@ def shard_fault(path: Path, *, attrs: Mapping[str, Any], shapes: Mapping[str, tu
     return None
 
 
-class ExistingFileError(FileExistsError):
-    """A build's target holds a complete file built from other inputs, or a file that this builder did not write."""
+class ExistingFileError(InputError, FileExistsError):
+    """A build's target holds a complete file built from other inputs, or a file that this builder did not write.
+
+    An input error (exit 2 on the command line): the file is kept, and the message says how to replace it.
+    """
 
 
 def needs_overwrite(path: str | os.PathLike[str], status: str) -> bool:
