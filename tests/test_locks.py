@@ -17,6 +17,7 @@ from stereo_lightning.cli import main
 from stereo_lightning.cli_errors import run_reporting_errors
 from stereo_lightning.errors import InputError
 from tests.data import fixtures
+from tests.lock_holder import holding
 from tests.test_predict_cli import write_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,14 +35,8 @@ sys.stdin.read()
 @pytest.fixture
 def holder(tmp_path: Path) -> Iterator[subprocess.Popen[str]]:
     """A second process holding the lock of ``tmp_path / "out"``."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.Popen([sys.executable, "-c", HOLDER, str(tmp_path / "out")], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True, env=env)
-    assert proc.stdout is not None and proc.stdout.readline().strip() == "locked"
-    yield proc
-    if proc.poll() is None:
-        proc.kill()
-    proc.wait()
+    with holding(HOLDER, tmp_path / "out") as proc:
+        yield proc
 
 
 def _dead_pid() -> int:

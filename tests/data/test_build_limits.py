@@ -5,7 +5,6 @@ from __future__ import annotations
 import errno
 import os
 import subprocess
-import sys
 from collections import namedtuple
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -22,6 +21,7 @@ from stereo_lightning.data.cost_patches import cost_patch_file_status
 from stereo_lightning.data.patch_builder import build_patch_file
 from tests.data.test_cost_patches import _build
 from tests.data.test_patch_builder import PairList, shifted_pair
+from tests.lock_holder import holding
 from tests.test_predict_cli import prediction
 
 REPO = Path(__file__).resolve().parents[2]
@@ -114,13 +114,8 @@ sys.stdin.read()
 @pytest.fixture
 def holder(tmp_path: Path) -> Iterator[subprocess.Popen[str]]:
     """Another process holding the lock of ``tmp_path / "c.h5"``."""
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.Popen([sys.executable, "-c", HOLDER, str(tmp_path / "c.h5")], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True, env=env)
-    assert proc.stdout is not None and proc.stdout.readline().strip() == "locked"
-    yield proc
-    proc.kill()
-    proc.wait()
+    with holding(HOLDER, tmp_path / "c.h5") as proc:
+        yield proc
 
 
 @pytest.mark.parametrize("kind", list(BUILDS))
