@@ -56,10 +56,10 @@ def test_a_dead_holders_lock_is_taken_over_and_released(tmp_path: Path) -> None:
     target = tmp_path / "cache.h5"
     lock = files.lock_path(target)
     lock.write_text(json.dumps({"pid": _dead_pid(), "host": files._host(), "command": "killed"}))
-    with files.folder_lock(target, what="build-patches") as held:
+    with files.FileLock(target, what="build-patches") as held:
         assert json.loads(lock.read_text())["pid"] == os.getpid() and held.held
     assert not lock.exists()
-    with pytest.raises(RuntimeError, match="boom"), files.folder_lock(target, what="build-patches"):
+    with pytest.raises(RuntimeError, match="boom"), files.FileLock(target, what="build-patches"):
         raise RuntimeError("boom")
     assert not lock.exists()  # released on an exception too
 

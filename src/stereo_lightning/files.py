@@ -12,7 +12,7 @@ same temporary, the target's suffix is kept (writers that pick the format by suf
 a killed process (``SIGKILL``, a machine going down) left behind can be found and removed
 (:func:`remove_stale_temporaries`).
 
-An advisory lock (:func:`folder_lock`, :class:`FileLock`) keeps two processes from writing one output folder or
+An advisory lock (:class:`FileLock`) keeps two processes from writing one output folder or
 one file at once: ``<target>.lock`` is created with ``O_CREAT | O_EXCL`` and holds the pid, the host and the
 command of its holder; it is removed when the holder ends (normally, by an exception or at interpreter exit). A
 lock left by a killed process of this host (its pid no longer runs) is taken over; a live holder, or one of
@@ -56,7 +56,6 @@ __all__ = [
     "bytes_sha256",
     "check_free_space",
     "file_sha256",
-    "folder_lock",
     "fsync_dir",
     "fsync_file",
     "json_sha256",
@@ -364,7 +363,9 @@ class FileLock:
             try:
                 fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
             except FileExistsError:
-                if self._stale():
+                seen = _read_lock(self.path)
+                # unlinked only while it still holds what was judged stale: not another taker's fresh lock
+                if self._stale(seen) and _read_lock(self.path) == seen:
                     self.path.unlink(missing_ok=True)
                 continue
             except OSError as err:  # a read-only or missing file system
@@ -380,9 +381,8 @@ class FileLock:
             return self
         raise InUseError(f"{self.what}: cannot take the lock {self.path} of {self.target}")  # pragma: no cover
 
-    def _stale(self) -> bool:
-        """Whether the existing lock may be taken over; raises :class:`InUseError` when a live holder has it."""
-        holder = _read_lock(self.path)
+    def _stale(self, holder: dict[str, Any] | None) -> bool:
+        """Whether the existing lock (holding ``holder``) may be taken over; :class:`InUseError` for a live holder."""
         if holder is None:
             try:
                 age = time.time() - self.path.stat().st_mtime
@@ -427,15 +427,6 @@ def release_locks() -> None:
     """
     for lock in list(_HELD):
         lock.release()
-
-
-def folder_lock(target: PathLike, *, what: str) -> FileLock:
-    """The advisory lock (a :class:`FileLock`) of a folder or file, to hold for a ``with`` block.
-
-    Raises:
-        InUseError: another live process holds it (when the block is entered).
-    """
-    return FileLock(target, what=what)
 
 
 # --------------------------------------------------------------------------------------------------------------

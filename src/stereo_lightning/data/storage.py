@@ -1,8 +1,9 @@
-"""File plumbing of the data package's HDF5 files: atomic writes, stale temporaries, fingerprints, file status.
+"""File plumbing of the data package's HDF5 files: temporary names, stale temporaries, fingerprints, file status.
 
 Used by the patch files (:mod:`stereo_lightning.data.patches`) and the cost-patch files
-(:mod:`stereo_lightning.data.cost_patches`): a file is written under :func:`temporary_path`, synced
-(:func:`fsync_file`) and renamed over its final name, its ``complete`` attribute set last; :func:`hdf5_file_status`
+(:mod:`stereo_lightning.data.cost_patches`): a file is written under :func:`temporary_path` through
+:func:`stereo_lightning.files.atomic_path` (synced, renamed over its final name), its ``complete`` attribute set
+last; :func:`hdf5_file_status`
 tells a current file from a missing, unreadable, interrupted or stale one; :func:`existing_file_error` describes a
 file of other data that a build will not replace on its own. :func:`hash_value` and :func:`dataset_fingerprint`
 give the SHA-256 fingerprints the files are named and checked by.
@@ -26,14 +27,11 @@ from torch.utils.data import ConcatDataset, Dataset, Subset
 from stereo_lightning import files
 from stereo_lightning.data.datasets.base import dataset_length
 from stereo_lightning.errors import InputError
-from stereo_lightning.files import fsync_dir, fsync_file
 
 __all__ = [
     "ExistingFileError",
     "dataset_fingerprint",
     "existing_file_error",
-    "fsync_dir",
-    "fsync_file",
     "hash_value",
     "hdf5_file_status",
     "needs_overwrite",

@@ -404,6 +404,7 @@ class StereoPairDataModule(LightningDataModule):
         self.downscale = int(downscale)
         self.num_workers = int(num_workers)
         self._pairs: _PreparedPairs | None = None
+        self._checked: bool | None = None  # the ``ground_truth`` of the last successful check (None: none yet)
 
     def describe_source(self) -> str:
         """``left=... right=...``, ``folder=...``, ``manifest=...`` or ``dataset=... root=...``, for messages."""
@@ -454,7 +455,10 @@ class StereoPairDataModule(LightningDataModule):
         """
         if stage == "fit":
             raise InputError(f"{type(self).__name__} serves test/validate/predict only; use a training data module")
-        self.validate(ground_truth=stage != "predict")
+        ground_truth = stage != "predict"
+        if self._checked != ground_truth:  # the CLI checks before it builds the trainer, which calls setup again
+            self.validate(ground_truth=ground_truth)
+            self._checked = ground_truth
 
     def validate(self, ground_truth: bool = True) -> None:
         """Check the files of every pair at once: existence, readable headers, left / right (and ground-truth) sizes.
