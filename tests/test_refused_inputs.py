@@ -85,6 +85,17 @@ def test_predict_refuses_an_image_smaller_than_the_pipeline_windows(config: Path
     assert "nothing was run" in error and not out.exists()  # no run.json either
 
 
+def test_a_refused_predict_leaves_no_log_folder_either(tmp_path: Path) -> None:
+    """The pairs are checked before the trainer exists: its TensorBoard logger writes no version folder."""
+    pytest.importorskip("mc_cnn")
+    left, right = write_pair(tmp_path / "pair", (1, 1))
+    config = Path(__file__).resolve().parents[1] / "configs" / "mb_mccnn_fast.yaml"
+    done = run_cli("predict", "--config", str(config), "--data.left", str(left), "--data.right", str(right),
+                   "--data.max_disp", "8", "--output_dir", str(tmp_path / "out"), cwd=tmp_path)
+    assert "nothing was run" in the_error(done)
+    assert not (tmp_path / "out").exists() and not (tmp_path / "logs").exists()
+
+
 def test_test_refuses_a_scene_smaller_than_the_pipeline_windows(config: Path, tmp_path: Path) -> None:
     """The first scene is fine, the second is 2 pixels wide: refused before the first scene is scored."""
     scenes = []

@@ -225,11 +225,17 @@ class StereoLightningCLI(LightningCLI):
 
         A data module of pairs (one with a ``validate`` method, as
         :class:`~stereo_lightning.data.StereoPairDataModule`) checks every pair's files in ``setup``; calling it
-        here makes a missing manifest or image fail before the trainer (and its device banner) exists. Training data
-        modules check their source when they are built.
+        here makes a missing manifest or image fail before the trainer (and its device banner and log folder)
+        exists; a model with a ``check_pairs`` rule (:meth:`~stereo_lightning.tasks.PipelineTask.check_pairs`: image
+        sizes, a GDN's ``num_disp``) applies it then too. Training data modules check their source when they are
+        built.
         """
         if self.subcommand in ("test", "validate", "predict") and callable(getattr(self.datamodule, "validate", None)):
             self.datamodule.setup(self.subcommand)
+            check_pairs = getattr(self.model, "check_pairs", None)
+            pairs = getattr(self.datamodule, "pairs", None)
+            if callable(check_pairs) and pairs is not None:
+                check_pairs(pairs)
 
     @override
     def after_instantiate_classes(self) -> None:

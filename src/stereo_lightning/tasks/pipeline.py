@@ -149,6 +149,7 @@ class PipelineTask(StereoTask):
         if dtype is not None:
             check_choice(dtype, ("auto", *_DTYPES), "dtype", _FN)
         self.network_dtype = dtype
+        self._checked_pairs: Any = None  # the pairs check_pairs last accepted (a data source is checked once)
         self.chunk = chunk
         if memory_budget_gb is not None and memory_budget_gb != "auto" and not float(memory_budget_gb) > 0:
             raise InputError(f"{_FN}: memory_budget_gb must be positive, 'auto' or None, got {memory_budget_gb!r}")
@@ -240,9 +241,11 @@ class PipelineTask(StereoTask):
         scenes = scene_sizes(pairs)
         if scenes is None:
             return
+        self._checked_pairs = None
         check_scenes(scenes, lambda scene: self._size_problem(scene.describe(), scene.run_size, scene.downscale), _FN)
         if disparity_limit(self.pipeline) is not None:
             check_scenes(scenes, lambda scene: self._too_wide(scene.id, scene_max_disp(pairs, scene)), _FN)
+        self._checked_pairs = pairs
 
     @override
     def setup(self, stage: str) -> None:
@@ -250,8 +253,8 @@ class PipelineTask(StereoTask):
         trainer = self._trainer
         datamodule = getattr(trainer, "datamodule", None) if trainer is not None else None
         pairs = getattr(datamodule, "pairs", None)
-        if stage in ("test", "validate", "predict") and pairs is not None:
-            self.check_pairs(pairs)
+        if stage in ("test", "validate", "predict") and pairs is not None and pairs is not self._checked_pairs:
+            self.check_pairs(pairs)  # once: the CLI checks the same pairs before it builds the trainer
 
     def run_pair(self, batch: dict[str, Any]) -> dict[str, Any]:
         """Run the network and the pipeline on one batch (one pair); returns :meth:`StereoPipeline.run_network`'s."""
