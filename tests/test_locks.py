@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -17,26 +16,13 @@ from stereo_lightning.cli import main
 from stereo_lightning.cli_errors import run_reporting_errors
 from stereo_lightning.errors import InputError
 from tests.data import fixtures
-from tests.lock_holder import holding
+from tests.lock_holder import holder_fixture
 from tests.test_predict_cli import write_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: A process that takes the lock of argv[1] as ``predict`` does (plan_run), says so, and waits for stdin to close.
-HOLDER = """
-import sys
-from stereo_lightning.callbacks.run_record import plan_run
-plan = plan_run(sys.argv[1], {"model": "other"})
-print("locked", flush=True)
-sys.stdin.read()
-"""
-
-
-@pytest.fixture
-def holder(tmp_path: Path) -> Iterator[subprocess.Popen[str]]:
-    """A second process holding the lock of ``tmp_path / "out"``."""
-    with holding(HOLDER, tmp_path / "out") as proc:
-        yield proc
+#: A second process holding the lock of ``tmp_path / "out"`` as ``predict`` does.
+holder = holder_fixture("predict", "out")
 
 
 def _dead_pid() -> int:

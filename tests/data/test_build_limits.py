@@ -6,7 +6,7 @@ import errno
 import os
 import subprocess
 from collections import namedtuple
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +21,7 @@ from stereo_lightning.data.cost_patches import cost_patch_file_status
 from stereo_lightning.data.patch_builder import build_patch_file
 from tests.data.test_cost_patches import _build
 from tests.data.test_patch_builder import PairList, shifted_pair
-from tests.lock_holder import holding
+from tests.lock_holder import holder_fixture
 from tests.test_predict_cli import prediction
 
 REPO = Path(__file__).resolve().parents[2]
@@ -102,20 +102,8 @@ def test_enospc_while_writing_a_prediction_names_the_file(tmp_path: Path, monkey
     assert list(tmp_path.iterdir()) == []
 
 
-HOLDER = """
-import sys
-from stereo_lightning.files import FileLock
-FileLock(sys.argv[1], what="build").acquire()
-print("locked", flush=True)
-sys.stdin.read()
-"""
-
-
-@pytest.fixture
-def holder(tmp_path: Path) -> Iterator[subprocess.Popen[str]]:
-    """Another process holding the lock of ``tmp_path / "c.h5"``."""
-    with holding(HOLDER, tmp_path / "c.h5") as proc:
-        yield proc
+#: Another process building (holding the lock of) ``tmp_path / "c.h5"``.
+holder = holder_fixture("build", "c.h5")
 
 
 @pytest.mark.parametrize("kind", list(BUILDS))
