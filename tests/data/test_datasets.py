@@ -7,7 +7,9 @@ import math
 import os
 import shutil
 import time
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,24 +18,19 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
 from stereo_lightning.data.datamodules import ValidationPairs
-from stereo_lightning.data.datasets import (
-    DatasetLayoutError,
-    ETH3DDataset,
-    Kitti2012Dataset,
-    Kitti2015Dataset,
-    ManifestDataset,
+from stereo_lightning.data.datasets.base import DatasetLayoutError, StereoDataset
+from stereo_lightning.data.datasets.eth3d import ETH3DDataset
+from stereo_lightning.data.datasets.kitti import Kitti2012Dataset, Kitti2015Dataset
+from stereo_lightning.data.datasets.manifest import ManifestDataset
+from stereo_lightning.data.datasets.middlebury import (
     MiddEval3Dataset,
     Middlebury2014Dataset,
     MiddleburyLegacyDataset,
-    StereoDataset,
-    SyntheticStereoDataset,
-    render_synthetic_pair,
-)
-from stereo_lightning.data.datasets.middlebury import (
     downsample_disparity_half,
     downsample_image_half,
     left_right_consistency,
 )
+from stereo_lightning.data.datasets.synthetic import SyntheticStereoDataset, render_synthetic_pair
 from stereo_lightning.data.patch_builder import build_patch_file
 from stereo_lightning.data.patches import PatchAugmentation, PatchPairDataset
 from stereo_lightning.data.splits import num_val_items, select_split, split_indices
@@ -48,6 +45,15 @@ def _u8(x: np.ndarray) -> torch.Tensor:
     if q.ndim == 2:
         q = q[:, :, None]
     return torch.from_numpy(q).permute(2, 0, 1)
+
+
+def _fixture_samples(
+    ds: StereoDataset, ids: Sequence[str], scene: Callable[[int], dict[str, np.ndarray]]
+) -> Iterator[tuple[int, dict[str, Any], dict[str, np.ndarray]]]:
+    """Check that ``ds`` reads the fixture ``ids`` in order; yield each index, sample and the scene written there."""
+    assert ds.ids == list(ids) and len(ds) == len(ids)
+    for k in range(len(ids)):
+        yield k, ds[k], scene(k)
 
 
 @pytest.fixture(scope="module")
@@ -88,10 +94,7 @@ def test_split_indices_reference_procedure() -> None:
 @pytest.mark.parametrize("cls, key", [(Kitti2012Dataset, "k12"), (Kitti2015Dataset, "k15")])
 def test_kitti_samples_match_fixture(trees: dict[str, Path], cls: type, key: str) -> None:
     ds = cls(trees[key])
-    assert ds.ids == list(fx.KITTI_FRAMES) and len(ds) == 3
-    for k in range(3):
-        s = ds[k]
-        scene = fx.fixture_scene(k)
+    for k, s, scene in _fixture_samples(ds, fx.KITTI_FRAMES, fx.fixture_scene):
         valid = fx.kitti_valid(k)
         assert s["id"] == fx.KITTI_FRAMES[k] and s["max_disp"] == 228
         torch.testing.assert_close(s["left"], _u8(scene["left"]))
@@ -162,10 +165,7 @@ def test_kitti_split_defaults_and_ids(trees: dict[str, Path]) -> None:
 # ---------------------------------------------------------------------------------- MiddEval3
 def test_middeval3(trees: dict[str, Path]) -> None:
     ds = MiddEval3Dataset(trees["me3"])
-    assert ds.ids == list(fx.MIDDEVAL3_SCENES)
-    for k in range(3):
-        s = ds[k]
-        scene = fx.fixture_scene(k)
+    for k, s, scene in _fixture_samples(ds, fx.MIDDEVAL3_SCENES, fx.fixture_scene):
         valid = fx.middeval3_valid(k)
         assert s["max_disp"] == fx.FIXTURE_MAX_DISP + k  # calib ndisp
         torch.testing.assert_close(s["left"], _u8(scene["left"]))
@@ -211,10 +211,7 @@ def test_left_right_consistency() -> None:
 
 def test_middlebury2014_half_size(trees: dict[str, Path]) -> None:
     ds = Middlebury2014Dataset(trees["mb14"])
-    assert ds.ids == list(fx.MB2014_SCENES)
-    for k in range(3):
-        s = ds[k]
-        scene = fx.mb2014_scene(k)
+    for k, s, scene in _fixture_samples(ds, fx.MB2014_SCENES, fx.mb2014_scene):
         full = np.where(fx.mb2014_valid(k), scene["disp"], np.inf)
         blocks = np.sort((full / 2).reshape(16, 2, 32, 2).transpose(0, 2, 1, 3).reshape(16, 32, 4), axis=-1)[..., 1]
         assert s["max_disp"] == fx.MB2014_NDISP // 2
@@ -331,9 +328,7 @@ def test_legacy_errors(trees: dict[str, Path], tmp_path: Path) -> None:
 # ------------------------------------------------------------------------------------ ETH3D
 def test_eth3d(trees: dict[str, Path], tmp_path: Path) -> None:
     ds = ETH3DDataset(trees["eth"])
-    assert ds.ids == list(fx.ETH3D_SCENES)
-    for k, s in enumerate(ds):
-        scene = fx.fixture_scene(50 + k)
+    for k, s, scene in _fixture_samples(ds, fx.ETH3D_SCENES, lambda k: fx.fixture_scene(50 + k)):
         valid = fx.middeval3_valid(k)
         torch.testing.assert_close(s["disp"][0], torch.from_numpy(np.where(valid, scene["disp"], 0)))
         if k < 2:
