@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import pytest
 import torch
 from torch import nn
 
+from stereo_lightning.errors import InputError
 from stereo_lightning.losses import HybridLoss
 from stereo_lightning.models import (
     LambdaResMatch,
@@ -368,3 +370,17 @@ def test_a_failed_fused_convolution_relu_is_turned_off_for_its_dtype_only(monkey
     out = layers._fused_conv_relu(torch.zeros(1, 1, 2, 2), w, None, 0)  # float32 still takes the fused path
     assert out is not None and torch.equal(out, torch.ones(1, 1, 2, 2))
     assert layers._fused_relu_failed == {torch.bfloat16}
+
+
+@pytest.mark.parametrize("build, message", [
+    (lambda: MCCNNAccurate(num_layers=0), "MCCNNAccurate: num_layers must be an int >= 1, got 0"),
+    (lambda: MCCNNFast(in_channels=0), "MCCNNFast: in_channels must be an int >= 1, got 0"),
+    (lambda: MCCNNFast(num_features=2.5), "MCCNNFast: num_features must be an int >= 1, got 2.5"),
+    (lambda: ResMatchFast(inner_blocks=0), "ResMatchFast: inner_blocks must be an int >= 1, got 0"),
+    (lambda: ResMatchAccurate(outer_shortcut="B"), "ResMatchAccurate: outer_shortcut must be 'lambda', "),
+    (lambda: LambdaResMatch(head="slow"), "LambdaResMatch: head must be 'fast', 'accurate' or 'hybrid', got 'slow'"),
+])
+def test_a_bad_network_argument_is_an_input_error_naming_the_class(build: Any, message: str) -> None:
+    with pytest.raises(InputError) as err:
+        build()
+    assert str(err.value).startswith(message)

@@ -13,6 +13,7 @@ from torchmetrics import MetricCollection
 from typing_extensions import override
 
 from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
+from stereo_lightning.checks import check_choice
 from stereo_lightning.data.transforms import normalize_image
 from stereo_lightning.errors import InputError
 from stereo_lightning.metrics import BadPixelRate, EndPointError
@@ -26,6 +27,7 @@ from stereo_lightning.postprocess.presets import PresetVariant, canonical_preset
 from stereo_lightning.reporting import threshold_key
 from stereo_lightning.tasks.base import MASKS, StereoTask, batch_mask, pair_id, resolve_mask
 from stereo_lightning.tasks.precision import (
+    TRAINING_PRECISIONS,
     TrainingPrecision,
     apply_channels_last,
     autocast_context,
@@ -143,8 +145,8 @@ class MatchingCostTask(StereoTask):
                                    compute_groups=False)
             for mask in MASKS
         } if self._val_pipeline else {})
-        resolve_training_precision(precision, "cpu")  # checks the name now; the device is known at fit start
-        self.precision_choice = precision
+        # resolved against the device at fit start
+        self.precision_choice = check_choice(precision, TRAINING_PRECISIONS, "precision", "MatchingCostTask")
         self.channels_last_choice = channels_last
         self._bf16 = False
         self._channels_last = False

@@ -22,6 +22,7 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
+from stereo_lightning.checks import check_choice, check_positive_int
 from stereo_lightning.errors import InputError
 from stereo_lightning.models.candidate_volume import candidate_decision_cost_volume
 from stereo_lightning.models.cost_volume import (
@@ -32,10 +33,11 @@ from stereo_lightning.models.cost_volume import (
 )
 from stereo_lightning.models.layers import DecisionMLP, l2_normalize
 
-__all__ = ["MatchingNetwork", "NetworkKind"]
+__all__ = ["NETWORK_KINDS", "MatchingNetwork", "NetworkKind"]
 
 NetworkKind = Literal["fast", "accurate", "hybrid"]
-_KINDS = ("fast", "accurate", "hybrid")
+#: The accepted values of :attr:`MatchingNetwork.kind`.
+NETWORK_KINDS: tuple[NetworkKind, ...] = ("fast", "accurate", "hybrid")
 
 
 class MatchingNetwork(nn.Module):
@@ -66,24 +68,21 @@ class MatchingNetwork(nn.Module):
     decision: DecisionMLP | None
     one_sided_decision: bool
 
-    def __init__(self, in_channels: int, patch_size: int, num_features: int, kind: NetworkKind) -> None:
-        """Record the attributes shared by every network.
+    def __init__(
+        self, in_channels: int, patch_size: int, num_features: int, kind: NetworkKind, normalize: bool = True
+    ) -> None:
+        """Record the attributes shared by every network (``normalize``: :attr:`normalize`).
 
         Raises:
-            ValueError: on a non-positive size or an unknown ``kind``.
+            InputError: on a non-positive size or an unknown ``kind``.
         """
         super().__init__()
-        if in_channels < 1 or num_features < 1:
-            raise InputError(
-                f"{type(self).__name__}: in_channels and num_features must be >= 1, got {in_channels}, {num_features}"
-            )
-        if kind not in _KINDS:
-            raise InputError(f"{type(self).__name__}: kind must be one of {_KINDS}, got {kind!r}")
-        self.in_channels = in_channels
+        name = type(self).__name__
+        self.in_channels = check_positive_int(in_channels, "in_channels", name, minimum=1)
         self.patch_size = patch_size
-        self.num_features = num_features
-        self.kind = kind
-        self.normalize = True
+        self.num_features = check_positive_int(num_features, "num_features", name, minimum=1)
+        self.kind = check_choice(kind, NETWORK_KINDS, "kind", name)
+        self.normalize = normalize
         self.decision = None
         self.one_sided_decision = False
 

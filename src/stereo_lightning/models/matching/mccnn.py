@@ -13,19 +13,11 @@ from __future__ import annotations
 
 from torch import Tensor, nn
 
-from stereo_lightning.errors import InputError
+from stereo_lightning.checks import check_positive_int
 from stereo_lightning.models.layers import DecisionMLP, conv2d, torch7_init_
-from stereo_lightning.models.matching.base import MatchingNetwork
+from stereo_lightning.models.matching.base import MatchingNetwork, NetworkKind
 
 __all__ = ["MCCNNAccurate", "MCCNNFast"]
-
-
-def _conv_tower(in_channels: int, num_layers: int, num_features: int) -> nn.ModuleList:
-    if num_layers < 1:
-        raise InputError(f"num_layers must be >= 1, got {num_layers}")
-    return nn.ModuleList(
-        nn.Conv2d(in_channels if i == 0 else num_features, num_features, 3) for i in range(num_layers)
-    )
 
 
 class _MCCNN(MatchingNetwork):
@@ -33,6 +25,16 @@ class _MCCNN(MatchingNetwork):
 
     convs: nn.ModuleList
     relu_last: bool
+
+    def __init__(self, in_channels: int, num_layers: int, num_features: int, kind: NetworkKind,
+                 relu_last: bool) -> None:
+        """The tower of ``num_layers`` convolutions (``relu_last``: a ReLU after the last one too)."""
+        super().__init__(in_channels, 2 * num_layers + 1, num_features, kind)
+        self.num_layers = check_positive_int(num_layers, "num_layers", type(self).__name__, minimum=1)
+        self.convs = nn.ModuleList(
+            nn.Conv2d(in_channels if i == 0 else num_features, num_features, 3) for i in range(num_layers)
+        )
+        self.relu_last = relu_last
 
     def _describe(self, x: Tensor, same_padding: bool) -> Tensor:
         pad = 1 if same_padding else 0
@@ -60,10 +62,7 @@ class MCCNNFast(_MCCNN):
             num_layers: number of 3×3 convolutions (KITTI 4, Middlebury 5); patch size ``2 * num_layers + 1``.
             num_features: feature maps per layer (64).
         """
-        super().__init__(in_channels, 2 * num_layers + 1, num_features, "fast")
-        self.num_layers = num_layers
-        self.convs = _conv_tower(in_channels, num_layers, num_features)
-        self.relu_last = False
+        super().__init__(in_channels, num_layers, num_features, "fast", relu_last=False)
         torch7_init_(self)
 
 
@@ -93,9 +92,6 @@ class MCCNNAccurate(_MCCNN):
             fc_layers: hidden fully connected layers of the decision network (KITTI 4, Middlebury 3).
             fc_units: units per hidden layer (384).
         """
-        super().__init__(in_channels, 2 * num_layers + 1, num_features, "accurate")
-        self.num_layers = num_layers
-        self.convs = _conv_tower(in_channels, num_layers, num_features)
-        self.relu_last = True
+        super().__init__(in_channels, num_layers, num_features, "accurate", relu_last=True)
         self.decision = DecisionMLP(num_features, fc_units, fc_layers)
         torch7_init_(self)

@@ -23,6 +23,7 @@ from typing import Literal
 
 from torch import Tensor, nn
 
+from stereo_lightning.checks import check_choice, check_positive_int
 from stereo_lightning.errors import InputError
 from stereo_lightning.models.layers import (
     SHORTCUT_TYPES,
@@ -33,7 +34,7 @@ from stereo_lightning.models.layers import (
     conv2d,
     torch7_init_,
 )
-from stereo_lightning.models.matching.base import MatchingNetwork
+from stereo_lightning.models.matching.base import NETWORK_KINDS, MatchingNetwork
 
 __all__ = ["LambdaResMatch", "ResMatchAccurate", "ResMatchFast", "ResMatchHybrid"]
 
@@ -103,26 +104,18 @@ class LambdaResMatch(MatchingNetwork):
             normalize_fast: L2-normalise the descriptors before the dot product of the similarity head.
 
         Raises:
-            ValueError: on an unknown head/shortcut, non-positive sizes, or ``fc_layers`` with a fast head.
+            InputError: on an unknown head/shortcut, non-positive sizes, or ``fc_layers`` with a fast head.
         """
-        if head not in ("fast", "accurate", "hybrid"):
-            raise InputError(f"LambdaResMatch: head must be 'fast', 'accurate' or 'hybrid', got {head!r}")
-        if num_stacks < 1 or inner_blocks < 1:
-            raise InputError(
-                f"LambdaResMatch: num_stacks and inner_blocks must be >= 1, got {num_stacks}, {inner_blocks}"
-            )
-        for name, value in (("inner_shortcut", inner_shortcut), ("outer_shortcut", outer_shortcut)):
-            if value not in SHORTCUT_TYPES:
-                raise InputError(f"LambdaResMatch: {name} must be one of {SHORTCUT_TYPES}, got {value!r}")
+        name = type(self).__name__
+        check_choice(head, NETWORK_KINDS, "head", name)
         if head == "fast" and fc_layers is not None:
-            raise InputError("LambdaResMatch: fc_layers must be None for head='fast' (there is no decision network)")
-        super().__init__(in_channels, 2 * num_stacks + 1, num_features, head)
-        self.num_stacks = num_stacks
-        self.inner_blocks = inner_blocks
-        self.inner_shortcut = inner_shortcut
-        self.outer_shortcut = outer_shortcut
+            raise InputError(f"{name}: fc_layers must be None for head='fast' (there is no decision network)")
+        super().__init__(in_channels, 2 * num_stacks + 1, num_features, head, normalize_fast)
+        self.num_stacks = check_positive_int(num_stacks, "num_stacks", name, minimum=1)
+        self.inner_blocks = check_positive_int(inner_blocks, "inner_blocks", name, minimum=1)
+        self.inner_shortcut = check_choice(inner_shortcut, SHORTCUT_TYPES, "inner_shortcut", name)
+        self.outer_shortcut = check_choice(outer_shortcut, SHORTCUT_TYPES, "outer_shortcut", name)
         self.relu_after_block = relu_after_block
-        self.normalize = normalize_fast
         stacks = []
         for s in range(num_stacks):
             flags = [relu_after_block] * inner_blocks
