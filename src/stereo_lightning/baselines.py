@@ -24,11 +24,14 @@ import torch
 from stereo_lightning.checks import check_choice
 from stereo_lightning.errors import InputError
 
-__all__ = ["MODES", "background_fill", "check_sgbm_settings", "sgbm_disparity", "sgbm_minimum_size"]
+__all__ = ["MODES", "SGBMMode", "background_fill", "check_sgbm_settings", "sgbm_disparity", "sgbm_minimum_size"]
+
+#: The names of OpenCV's matcher modes (``mode`` of :func:`sgbm_disparity`).
+SGBMMode = Literal["sgbm", "hh", "sgbm3way", "hh4"]
 
 #: OpenCV's matcher modes by name.
-MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "hh": cv2.STEREO_SGBM_MODE_HH, "sgbm3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
-          "hh4": cv2.STEREO_SGBM_MODE_HH4}
+MODES: dict[SGBMMode, int] = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "hh": cv2.STEREO_SGBM_MODE_HH,
+                               "sgbm3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY, "hh4": cv2.STEREO_SGBM_MODE_HH4}
 
 
 def background_fill(disp: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
@@ -103,7 +106,7 @@ def sgbm_disparity(
     max_disp: int,
     *,
     block_size: int = 5,
-    mode: Literal["sgbm", "hh", "sgbm3way", "hh4"] = "hh",
+    mode: SGBMMode = "hh",
     uniqueness_ratio: int = 10,
     speckle_window: int = 100,
     speckle_range: int = 32,

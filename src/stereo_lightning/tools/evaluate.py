@@ -90,7 +90,7 @@ def wta_errors(
     dataset: Any,
     threshold: float = 2.0,
     mask: MaskArg = "all",
-    device: str = "cpu",
+    device: torch.device | str = "cpu",
     output_dir: str | Path | None = None,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
@@ -102,7 +102,7 @@ def wta_errors(
         threshold: bad-pixel threshold in pixels.
         mask: score every GT pixel (``"all"``) or non-occluded ones only (``"noc"``; the old spellings
             ``"valid"`` / ``"nonocc"`` are accepted).
-        device: torch device (``cpu``, ``cuda``, ``cuda:1``).
+        device: torch device, or its name (``cpu``, ``cuda``, ``cuda:1``).
         output_dir: if given, writes ``<id>_wta.png`` (colourised disparity and error map) per pair.
         progress: print one line per pair.
 

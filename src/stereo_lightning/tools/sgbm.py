@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import torch
 
 from stereo_lightning.argtypes import NonNegativeInt, PositiveInt
-from stereo_lightning.baselines import check_sgbm_settings, sgbm_disparity, sgbm_minimum_size
+from stereo_lightning.baselines import SGBMMode, check_sgbm_settings, sgbm_disparity, sgbm_minimum_size
 from stereo_lightning.errors import InputError
 
 if TYPE_CHECKING:
@@ -32,7 +32,7 @@ def sgbm(
     right: str | None = None,
     max_disp: PositiveInt | None = None,
     block_size: PositiveInt = 5,
-    mode: Literal["sgbm", "hh", "sgbm3way", "hh4"] = "hh",
+    mode: SGBMMode = "hh",
     uniqueness_ratio: NonNegativeInt = 10,
     speckle_window: NonNegativeInt = 100,
     speckle_range: NonNegativeInt = 32,
@@ -103,11 +103,11 @@ def sgbm(
         check_scenes(scenes, lambda scene: _too_small(scene, block_size), "sgbm")
     ts = [float(t) for t in (thresholds or (1.0, 2.0, 3.0, 4.0))]
     writer = DisparityWriter(output_dir, overwrite=overwrite, resume=resume) if output_dir is not None else None
+    settings: dict[str, Any] = {"block_size": block_size, "mode": mode, "uniqueness_ratio": uniqueness_ratio,
+                                "speckle_window": speckle_window, "speckle_range": speckle_range,
+                                "disp12_max_diff": disp12_max_diff, "fill": fill}
     skip: set[str] = set()
     if writer is not None:
-        settings = {"block_size": block_size, "mode": mode, "uniqueness_ratio": uniqueness_ratio,
-                    "speckle_window": speckle_window, "speckle_range": speckle_range,
-                    "disp12_max_diff": disp12_max_diff, "fill": fill}
         # the method's name in the run record, as earlier versions wrote it (their folders resume)
         method = {"model": {"class_path": "stereo_lightning.tools.sgbm.sgbm_disparity", "init_args": settings},
                   "data": {**{k: v for k, v in source.items() if k not in SCENE_SELECTION_KEYS}, "max_disp": max_disp},
@@ -123,9 +123,7 @@ def sgbm(
             continue
         sample = pairs[index]
         start = time.perf_counter()
-        disp = sgbm_disparity(sample["left"], sample["right"], int(sample["max_disp"]), block_size=block_size,
-                              mode=mode, uniqueness_ratio=uniqueness_ratio, speckle_window=speckle_window,
-                              speckle_range=speckle_range, disp12_max_diff=disp12_max_diff, fill=fill)
+        disp = sgbm_disparity(sample["left"], sample["right"], int(sample["max_disp"]), **settings)
         seconds = time.perf_counter() - start
         row: dict[str, Any] = {"id": sample["id"], "seconds": seconds}
         pred = torch.from_numpy(disp)[None]
