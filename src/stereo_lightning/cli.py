@@ -49,12 +49,13 @@ def _tools() -> dict[str, Callable[..., Any]]:
     from stereo_lightning.tools.build_patches import build_patches
     from stereo_lightning.tools.confidence import confidence
     from stereo_lightning.tools.evaluate import evaluate
+    from stereo_lightning.tools.export import export
     from stereo_lightning.tools.quickstart import quickstart
     from stereo_lightning.tools.score import score
     from stereo_lightning.tools.sgbm import sgbm
 
     return {"build-cost-patches": build_cost_patches, "build-patches": build_patches, "confidence": confidence,
-            "evaluate": evaluate, "quickstart": quickstart, "score": score, "sgbm": sgbm}
+            "evaluate": evaluate, "export": export, "quickstart": quickstart, "score": score, "sgbm": sgbm}
 
 
 def main(args: Sequence[str] | None = None) -> Any:

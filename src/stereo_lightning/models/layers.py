@@ -135,6 +135,8 @@ def conv2d(conv: nn.Conv2d, x: Tensor, padding: int, channels_last: bool = False
     """
     weight = conv.weight.to(x.dtype)
     bias = conv.bias.to(x.dtype) if conv.bias is not None else None
+    if channels_last and torch.jit.is_tracing():
+        channels_last = False  # a traced graph (ONNX, TorchScript) would freeze the strides below at one size
     if channels_last:
         if x.shape[1] == 1 and x.is_contiguous():
             # A 1-channel tensor is NCHW and NHWC at once; unambiguous NHWC strides make the backend pick the
