@@ -40,6 +40,7 @@ from typing import Any, Literal
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.jit import TracerWarning  # type: ignore[attr-defined]  # not in torch.jit's __all__
 
 from stereo_lightning.checks import check_choice
 from stereo_lightning.errors import InputError, MissingFileError
@@ -231,8 +232,9 @@ def _write_onnx(module: nn.Module, graph: str, sample: tuple[Tensor, ...], path:
     with warnings.catch_warnings():
         # The TorchScript-based exporter: the torch.export one needs onnxscript, and traces no better here.
         warnings.filterwarnings("ignore", category=DeprecationWarning)
-        warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)
-        torch.onnx.export(module, sample, buffer, input_names=list(inputs), output_names=list(outputs),
+        warnings.filterwarnings("ignore", category=TracerWarning)
+        torch.onnx.export(module, sample, buffer,  # type: ignore[arg-type]  # a file object is accepted
+                          input_names=list(inputs), output_names=list(outputs),
                           dynamic_axes=_dynamic_axes(graph), opset_version=ONNX_OPSET, dynamo=False)
     model = onnx.load_from_string(buffer.getvalue())
     entry = model.metadata_props.add()
@@ -243,8 +245,8 @@ def _write_onnx(module: nn.Module, graph: str, sample: tuple[Tensor, ...], path:
 
 def _write_torchscript(module: nn.Module, sample: tuple[Tensor, ...], path: Path, meta: dict[str, Any]) -> None:
     with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)
-        traced = torch.jit.trace(module, sample, check_trace=False)
+        warnings.filterwarnings("ignore", category=TracerWarning)
+        traced = torch.jit.trace(module, sample, check_trace=False)  # type: ignore[no-untyped-call]
     extra = {f"{METADATA_KEY}.json": json.dumps(meta, sort_keys=True)}
     torch.jit.save(traced, str(path), _extra_files=extra)
 
@@ -266,7 +268,7 @@ def run_exported(path: str | os.PathLike[str], inputs: Sequence[Tensor], format:
     """
     check_choice(format, EXPORT_FORMATS, "format", "export")
     if format == "torchscript":
-        loaded = torch.jit.load(str(path), map_location="cpu")
+        loaded = torch.jit.load(str(path), map_location="cpu")  # type: ignore[no-untyped-call]
         with torch.no_grad():
             result = loaded(*[t.cpu() for t in inputs])
         return list(result) if isinstance(result, tuple) else [result]

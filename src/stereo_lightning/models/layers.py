@@ -135,7 +135,7 @@ def conv2d(conv: nn.Conv2d, x: Tensor, padding: int, channels_last: bool = False
     """
     weight = conv.weight.to(x.dtype)
     bias = conv.bias.to(x.dtype) if conv.bias is not None else None
-    if channels_last and torch.jit.is_tracing():
+    if channels_last and torch._C._get_tracing_state() is not None:  # torch.jit.is_tracing(), typed
         channels_last = False  # a traced graph (ONNX, TorchScript) would freeze the strides below at one size
     if channels_last:
         if x.shape[1] == 1 and x.is_contiguous():
