@@ -73,7 +73,7 @@ def test_predict_cli_exact_form(manifest: Path, tmp_path: Path, monkeypatch: pyt
     assert len(ids) == 5
     for pair_id in ids:
         assert read_pfm(out / f"{pair_id}.pfm").shape == fixtures.FIXTURE_SHAPE
-        assert read_image(out / f"{pair_id}.png").shape == (*fixtures.FIXTURE_SHAPE, 3)
+        assert read_image(out / f"{pair_id}.png").shape[1:] == (320, 3)  # the 32-px map over a 320-px colour bar
     assert not list(out.glob(".*"))  # no temporary files left
 
 
@@ -171,7 +171,7 @@ def test_gdn_config_exact_form_writes_pfms_and_confidences(manifest: Path, tmp_p
     for pair_id in ids:
         disp = read_pfm(out / f"{pair_id}.pfm")
         assert disp.shape == fixtures.FIXTURE_SHAPE and np.isfinite(disp).all()
-        assert read_image(out / f"{pair_id}.png").shape == (*fixtures.FIXTURE_SHAPE, 3)
+        assert read_image(out / f"{pair_id}.png").shape[1:] == (320, 3)  # the 32-px map over a 320-px colour bar
         assert not (out / f"{pair_id}_conf.pfm").exists()
     # The confidence map on request: the option of the config's last callback, the DisparityWriter.
     conf_out = tmp_path / "conf"

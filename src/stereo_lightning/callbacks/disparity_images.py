@@ -10,11 +10,11 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
 from typing_extensions import override
 
-from stereo_lightning.viz import colorize_disparity, error_map, make_stereo_grid, to_chw_float
+from stereo_lightning.viz import disparity_comparison, to_chw_float
 
 
 class LogDisparityImages(Callback):
-    """Log, for a fixed set of validation / test pairs, left image | predicted disparity | GT | error map.
+    """Log, for a fixed set of validation / test pairs, left image | GT | predicted disparity, its error map.
 
     The task keeps its first ``num_logged_images`` pairs of an epoch in ``pl_module.image_examples`` (a list of
     dicts with ``id``, ``disp``, ``target``, ``mask``, ``max_disp`` and optionally ``left``, see
@@ -57,20 +57,18 @@ class LogDisparityImages(Callback):
 
     @staticmethod
     def render(example: dict[str, Any], threshold: float) -> np.ndarray:
-        """Return the ``(H', W', 3)`` uint8 picture of one example (without ``left``: disparity, GT, error)."""
+        """The ``(H', W', 3)`` uint8 picture of one example (:func:`~stereo_lightning.viz.disparity_comparison`).
+
+        [left |] ground truth | prediction (titled, with its bad-N), then its error map, a colour bar of
+        ``0 ... max_disp`` and the legend of the error colours.
+        """
         disp = example["disp"].squeeze(0).float().numpy()
         target = example["target"].squeeze(0).float().numpy()
         mask = example["mask"].numpy().astype(bool)
-        max_disp = float(example["max_disp"])
-        tiles = [
-            colorize_disparity(disp, max_disp=max_disp),
-            colorize_disparity(target, max_disp=max_disp, valid=mask),
-            error_map(disp, target, mask, threshold=threshold),
-        ]
-        if example.get("left") is None:
-            return make_stereo_grid([tiles])
-        left = example["left"].float().numpy()
-        left = np.repeat(left, 3, axis=0) if left.shape[0] == 1 else left[:3]
-        left_u8 = (np.clip(left.transpose(1, 2, 0), 0.0, 1.0) * 255).astype(np.uint8)
-        row = [left_u8, *tiles]
-        return make_stereo_grid([row[:2], row[2:]])
+        left_u8 = None
+        if example.get("left") is not None:
+            left = example["left"].float().numpy()
+            left = np.repeat(left, 3, axis=0) if left.shape[0] == 1 else left[:3]
+            left_u8 = (np.clip(left.transpose(1, 2, 0), 0.0, 1.0) * 255).astype(np.uint8)
+        return disparity_comparison({"prediction": disp}, target, mask, left_u8,
+                                    max_disp=float(example["max_disp"]), threshold=threshold)

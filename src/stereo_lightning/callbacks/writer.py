@@ -26,7 +26,7 @@ from stereo_lightning.callbacks.run_record import (
 from stereo_lightning.errors import InputError, NotAFolderError
 from stereo_lightning.files import atomic_paths, reported_write_errors
 from stereo_lightning.io import write_image, write_kitti_disparity, write_pfm
-from stereo_lightning.viz import colorize_disparity
+from stereo_lightning.viz import annotated_disparity
 
 __all__ = ["DisparityWriter", "commit_files", "plan_predict_run"]
 
@@ -82,7 +82,8 @@ class DisparityWriter(BasePredictionWriter):
     ``layout="plain"`` writes into ``output_dir``::
 
         <id>.pfm            left disparity, float32, standard little-endian PFM (rows bottom-up), inf = none
-        <id>.png            colourised disparity (``colormap``, 0 .. max_disp), black = none
+        <id>.png            colourised disparity (``colormap``, 0 .. max_disp), black = none; the map keeps the
+                            image's pixel coordinates, the pair id and a colour bar of the range are below it
         <id>_disp16.png     KITTI uint16 PNG (value = floor(256 d), 0 = none)          if kitti_png
         <id>_conf.pfm       confidence, when the selector gives one                      if confidence
         <id>_cost.npy       left post-SGM cost volume (D, h, w) float16                  if cost_volume
@@ -254,7 +255,7 @@ class DisparityWriter(BasePredictionWriter):
         if self.pfm and self.layout != "middlebury":
             files.append((extra / f"{pair_id}.pfm", lambda p: write_pfm(p, pfm_disp)))
         if self.color:
-            picture = colorize_disparity(disp, max_disp=max_disp, colormap=self.colormap)
+            picture = annotated_disparity(disp, max_disp=max_disp, colormap=self.colormap, title=pair_id)
             files.append((extra / f"{pair_id}.png", lambda p: write_image(p, picture)))
         if self.kitti_png and self.layout not in ("kitti2012", "kitti2015"):
             files.append((extra / f"{pair_id}_disp16.png",

@@ -77,26 +77,22 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
         rows.append(row)
         print(f"[{index + 1}/{len(pairs)}] {sample['id']}: " + ", ".join(
             f"{LABELS[m]} {row[m]:.2f} %" for m in METHODS) + f" ({row['seconds']:.1f} s)")
-        write_image(Path(output_dir) / f"{sample['id']}.png", _picture(sample, disps, threshold))
+        write_image(Path(output_dir) / f"{sample['id']}.png", _picture(sample, disps, threshold, row))
     return rows
 
 
-def _picture(sample: dict[str, Any], disps: dict[str, torch.Tensor], threshold: float) -> np.ndarray:
-    """Left | GT | SGBM | WTA | GDN + CR, then under each method its error map (green correct, red wrong)."""
-    from stereo_lightning.viz import colorize_disparity, error_map, make_stereo_grid
+def _picture(sample: dict[str, Any], disps: dict[str, torch.Tensor], threshold: float,
+             rates: dict[str, float] | None = None) -> np.ndarray:
+    """Left | GT | SGBM | WTA | GDN + CR (titled, with their bad-N), their error maps, a colour bar and a legend."""
+    from stereo_lightning.viz import disparity_comparison
 
-    max_disp = float(sample["max_disp"])
-    target = sample["disp"][0].numpy()
-    valid = sample["valid"].numpy()
-    maps = {name: disps[name][0, 0].numpy() for name in ("sgbm", "wta", "gdn_cr")}
+    maps = {LABELS[name]: disps[name][0, 0].numpy() for name in ("sgbm", "wta", "gdn_cr")}
     left = sample["left"].numpy()
     left = np.repeat(left, 3, axis=0) if left.shape[0] == 1 else left[:3]
     left_u8 = (np.clip(left.transpose(1, 2, 0), 0.0, 1.0) * 255).astype(np.uint8)
-    top = [left_u8, colorize_disparity(target, max_disp=max_disp, valid=valid),
-           *(colorize_disparity(d, max_disp=max_disp) for d in maps.values())]
-    blank = np.full_like(left_u8, 255)  # the error maps stand under the disparity maps they belong to
-    bottom = [blank, blank, *(error_map(d, target, valid, threshold=threshold) for d in maps.values())]
-    return make_stereo_grid([top, bottom])
+    shown = None if rates is None else {LABELS[name]: rates[name] for name in ("sgbm", "wta", "gdn_cr")}
+    return disparity_comparison(maps, sample["disp"][0].numpy(), sample["valid"].numpy(), left_u8,
+                                max_disp=float(sample["max_disp"]), threshold=threshold, rates=shown)
 
 
 def format_table(rows: list[dict[str, Any]], mean: dict[str, float], threshold: float, where: str) -> str:

@@ -20,7 +20,7 @@ from stereo_lightning.errors import InputError
 from stereo_lightning.io import write_image
 from stereo_lightning.models.loading import load_matching_network
 from stereo_lightning.models.matching.base import MatchingNetwork
-from stereo_lightning.viz import colorize_disparity, error_map, make_stereo_grid
+from stereo_lightning.viz import disparity_comparison
 
 __all__ = ["evaluate", "format_table", "reinitialised", "wta_errors"]
 
@@ -80,8 +80,8 @@ class _PairReport(Callback):
         target = batch["disp"][0, 0].float().cpu().numpy()
         mask = (batch["nonocc"] if pl_module.val_mask == "noc" else batch["valid"])[0].cpu().numpy()
         max_disp = float(torch.as_tensor(batch["max_disp"]).reshape(-1)[0])
-        picture = make_stereo_grid([[colorize_disparity(disp, max_disp=max_disp),
-                                     error_map(disp, target, mask, threshold=self.threshold)]])
+        picture = disparity_comparison({"WTA": disp}, target, mask.astype(bool), max_disp=max_disp,
+                                       threshold=self.threshold, rates={"WTA": float(outputs["bad"])})
         write_image(self.output_dir / f"{outputs['id']}_wta.png", picture)
 
 
@@ -103,7 +103,8 @@ def wta_errors(
         mask: score every GT pixel (``"all"``) or non-occluded ones only (``"noc"``; the old spellings
             ``"valid"`` / ``"nonocc"`` are accepted).
         device: torch device (``cpu``, ``cuda``, ``cuda:1``).
-        output_dir: if given, writes ``<id>_wta.png`` (colourised disparity and error map) per pair.
+        output_dir: if given, writes ``<id>_wta.png`` (ground truth, the titled disparity, its error map, a colour
+            bar and the error colours) per pair.
         progress: print one line per pair.
 
     Returns:

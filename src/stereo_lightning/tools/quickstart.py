@@ -12,7 +12,8 @@
    winner-takes-all, with the GDN's disparity (the confidence clause of the left-right check off) and with the GDN
    plus confidence refinement (the clause on, the paper's τ2 = 0.7 / τ3 = 0.1), next to OpenCV StereoSGBM. The
    table of bad-2 rates is printed and written with one picture per pair (left | ground truth | SGBM | WTA | GDN +
-   CR, then the error maps) to ``output_dir`` (:mod:`stereo_lightning.tasks.comparison`).
+   CR, titled with their bad-2, then the error maps, a colour bar of the disparity range and a legend of the error
+   colours) to ``output_dir`` (:mod:`stereo_lightning.tasks.comparison`).
 """
 
 from __future__ import annotations
