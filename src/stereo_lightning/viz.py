@@ -557,8 +557,8 @@ def error_legend(
             entries.append(((r, g, b), span))
         entries[-1] = (entries[-1][0], f"{entries[-1][1]} or none")
         entries.append(((0, 0, 0), "no ground truth"))
-        relative = f", relative to {100 * rel_threshold:g} % of the disparity where smaller" if rel_threshold is not None else ""
-        header = text_band(f"error in px (threshold {t} px{relative})", width, scale=scale)
+        header = text_band(f"error in px (outlier above {t} px{rel} of the disparity)" if rel else
+                           f"error in px (outlier above {t} px)", width, scale=scale)
         return stack_pictures([header, _swatch_rows(entries, width, scale)], gap=0)
     else:
         raise InputError(f"{fn}: `style` must be 'overlay' or 'kitti', got {style!r}")
