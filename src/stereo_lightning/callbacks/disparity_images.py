@@ -65,10 +65,6 @@ class LogDisparityImages(Callback):
         disp = example["disp"].squeeze(0).float().numpy()
         target = example["target"].squeeze(0).float().numpy()
         mask = example["mask"].numpy().astype(bool)
-        left_u8 = None
-        if example.get("left") is not None:
-            left = example["left"].float().numpy()
-            left = np.repeat(left, 3, axis=0) if left.shape[0] == 1 else left[:3]
-            left_u8 = (np.clip(left.transpose(1, 2, 0), 0.0, 1.0) * 255).astype(np.uint8)
-        return disparity_comparison({"prediction": disp}, target, mask, left_u8,
+        left = example.get("left")
+        return disparity_comparison({"prediction": disp}, target, mask, None if left is None else left.float()[:3],
                                     max_disp=float(example["max_disp"]), threshold=threshold)

@@ -87,11 +87,8 @@ def _picture(sample: dict[str, Any], disps: dict[str, torch.Tensor], threshold: 
     from stereo_lightning.viz import disparity_comparison
 
     maps = {LABELS[name]: disps[name][0, 0].numpy() for name in ("sgbm", "wta", "gdn_cr")}
-    left = sample["left"].numpy()
-    left = np.repeat(left, 3, axis=0) if left.shape[0] == 1 else left[:3]
-    left_u8 = (np.clip(left.transpose(1, 2, 0), 0.0, 1.0) * 255).astype(np.uint8)
     shown = None if rates is None else {LABELS[name]: rates[name] for name in ("sgbm", "wta", "gdn_cr")}
-    return disparity_comparison(maps, sample["disp"][0].numpy(), sample["valid"].numpy(), left_u8,
+    return disparity_comparison(maps, sample["disp"][0].numpy(), sample["valid"].numpy(), sample["left"][:3],
                                 max_disp=float(sample["max_disp"]), threshold=threshold, rates=shown)
 
 
