@@ -159,3 +159,26 @@ def test_bad_inputs_are_input_errors(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["net.decision.pt", "net.pt", "notes.ckpt"]
     with pytest.raises(InputError, match=r"--format"):
         main(["export", "--checkpoint", "mccnn_fast_mb", "--format", "tflite", "--output", str(out)])
+
+
+def test_the_callers_network_is_left_as_it_was(tmp_path: Path) -> None:
+    network = MCCNNAccurate(num_layers=2, num_features=8, fc_layers=1, fc_units=8).to(torch.bfloat16).train()
+    export_network(network, "torchscript", tmp_path / "net.pt")
+    assert network.training and next(network.parameters()).dtype == torch.bfloat16
+
+
+@pytest.mark.parametrize("relu_after_fc3", [False, True])
+def test_gdn_graph_is_the_dense_mode(relu_after_fc3: bool) -> None:
+    from stereo_lightning.models.export import GDNGraph
+    from stereo_lightning.models.gdn import cost_to_gdn_input
+
+    torch.manual_seed(2)
+    network = GlobalDisparityNetwork(10, precision="fp32", relu_after_fc3=relu_after_fc3).eval()
+    cost = torch.randn(2, 10, 13, 21)
+    cost[:, 7:] = float("inf")
+    with torch.no_grad():
+        log_prob, confidence, disparity = GDNGraph(network)(cost)
+        dense = network.forward_dense(cost_to_gdn_input(cost), tile_rows=4)
+    assert torch.allclose(log_prob, dense["log_prob"], atol=1e-5)
+    assert torch.allclose(confidence, dense["confidence"], atol=1e-6)
+    assert torch.equal(disparity, dense["log_prob"].argmax(1, keepdim=True).float())

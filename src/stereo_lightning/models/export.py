@@ -28,6 +28,7 @@ input size; :func:`check_export` gives the largest absolute difference to PyTorc
 
 from __future__ import annotations
 
+import copy
 import io
 import json
 import os
@@ -313,7 +314,8 @@ def export_network(source: MatchingSource | MatchingNetwork | GlobalDisparityNet
     """Export a matching network (tower, and decision graph when it has one) or a GDN (see the module doc).
 
     Args:
-        source: a pretrained name, a ``MatchingCostTask`` / ``GDNTask`` checkpoint or a network.
+        source: a pretrained name, a ``MatchingCostTask`` / ``GDNTask`` checkpoint or a network (on any device: a
+            float32 CPU copy is traced, so the files hold no device).
         format: ``"onnx"`` or ``"torchscript"``.
         output: the file of the tower or the GDN; an accurate network's decision graph goes to
             :func:`decision_path` of it.
@@ -330,8 +332,9 @@ def export_network(source: MatchingSource | MatchingNetwork | GlobalDisparityNet
     """
     check_choice(format, EXPORT_FORMATS, "format", "export")
     target = Path(output).expanduser()
-    network = source if isinstance(source, nn.Module) else load_export_source(source)
-    network = network.float().eval()
+    # A copy of a given network: tracing runs on the CPU in float32 and eval mode, the caller's module stays as it is.
+    network = copy.deepcopy(source) if isinstance(source, nn.Module) else load_export_source(source)
+    network = network.float().cpu().eval()
     graphs: list[tuple[str, nn.Module, Path]]
     if isinstance(network, GlobalDisparityNetwork):
         graphs = [("gdn", GDNGraph(network), target)]
