@@ -75,7 +75,8 @@ class TowerGraph(nn.Module):
 
     def __init__(self, network: MatchingNetwork) -> None:
         super().__init__()
-        self.network = network
+        self.network = copy.deepcopy(network)
+        self.network.decision = None  # the tower's file does not carry the decision network's weights
         self.normalize = network.kind == "fast" and network.normalize
 
     def forward(self, image: Tensor) -> Tensor:
