@@ -350,7 +350,7 @@ def export_network(source: MatchingSource | MatchingNetwork | GlobalDisparityNet
         if path.is_dir():
             raise InputError(f"export: --output {path} is a folder; give a file name")
         if path.exists() and not force:
-            raise InputError(f"export: {path} exists; pass --force to replace it")
+            raise InputError(f"export: {path} exists; pass --force true to replace it")
     if format == "onnx":
         _require("onnx")
     written: list[ExportedGraph] = []
