@@ -31,7 +31,8 @@ from stereo_lightning.errors import InputError, MissingFileError, UsageError
 from stereo_lightning.signals import exit_on_stop, release_sigterm_under_slurm
 
 __all__ = ["LIGHTNING_VERBS", "StereoArgumentParser", "StereoLightningCLI", "check_ckpt_path", "command_line_options",
-           "main", "predict_default_config", "quiet_lightning", "replace_config_source", "with_predict_defaults"]
+           "main", "predict_default_config", "predict_output_options", "quiet_lightning", "replace_config_source",
+           "with_predict_defaults"]
 
 LIGHTNING_VERBS = ("fit", "validate", "test", "predict")
 
@@ -171,6 +172,8 @@ class StereoLightningCLI(LightningCLI):
             "configuration and weights (refused when they differ)",
         )
 
+        _add_predict_output_arguments(parser)
+
     @override
     def before_instantiate_classes(self) -> None:
         """Before any class is built: the command line's data source, then ``predict``'s output folder.
@@ -186,10 +189,17 @@ class StereoLightningCLI(LightningCLI):
             return
         replace_config_source(config, getattr(self, "command_line", []))
         check_ckpt_path(config.get("ckpt_path"))
+        outputs = predict_output_options(config)
         if self.subcommand != "predict":
             if config.get("overwrite") or config.get("resume"):
                 raise UsageError(f"--overwrite / --resume are predict options, not {self.subcommand}'s")
+            if outputs:
+                raise UsageError(f"--{' / --'.join(outputs)}: predict options, not {self.subcommand}'s")
             return
+        if outputs:
+            from stereo_lightning.callbacks.writer import DisparityWriter
+
+            DisparityWriter(".", **outputs)  # a bad value fails here, before the network is built
         from stereo_lightning.callbacks.run_record import OutputDirError
         from stereo_lightning.callbacks.writer import plan_predict_run
 
@@ -293,6 +303,7 @@ class StereoLightningCLI(LightningCLI):
                 callbacks.extend(writers)
             for writer in writers:  # the folder was checked before the network was built
                 writer.plan = getattr(self, "_run_plan", None)
+                writer.apply_options(predict_output_options(config))
         elif self.subcommand in ("test", "validate") and hasattr(self.model, "results_file"):
             if getattr(self.model, "results_file", None) is None:
                 self.model.results_file = str(Path(output_dir) / "results.json")
@@ -309,9 +320,42 @@ class StereoLightningCLI(LightningCLI):
             return
         from stereo_lightning.callbacks.writer import DisparityWriter
 
+        config = self.config.get(self.subcommand) if self.subcommand else self.config
         for writer in self.trainer.callbacks:  # type: ignore[attr-defined]
             if isinstance(writer, DisparityWriter) and writer.output_dir == plan.folder:
                 writer.plan = plan
+                writer.apply_options(predict_output_options(config))
+
+
+def _add_predict_output_arguments(parser: LightningArgumentParser) -> None:
+    """``predict``'s output options (:data:`~stereo_lightning.callbacks.writer.PREDICT_OUTPUT_OPTIONS`)."""
+    parser.add_argument("--output_format", type=str | None, default=None,
+                        help="predict: comma-separated files per pair among pfm, png, png16, depth, ply (default: "
+                        "pfm,png); depth and ply need a calibration (--calib, the dataset's calib file, or "
+                        "--focal/--baseline)")
+    parser.add_argument("--write_confidence", action=ActionYesNo, nargs="?", default=False,
+                        help="predict: also write <id>_conf.pfm/.png and the left-right classes <id>_lr.png/_lr8.png")
+    parser.add_argument("--confidence_measure", type=str | None, default=None,
+                        help="predict: auto (the GDN's, else PKRN), gdn, pkrn, lrd, msm, cur or nem")
+    parser.add_argument("--density", type=float | None, default=None,
+                        help="predict: also write <id>_semi.pfm / _semi_disp16.png keeping this share (0-1] of the "
+                        "pixels, the most confident")
+    parser.add_argument("--calib", type=str | None, default=None,
+                        help="predict: calibration file of every pair (Middlebury/ETH3D calib.txt or KITTI's)")
+    parser.add_argument("--focal", type=float | None, default=None, help="predict: focal length in pixels")
+    parser.add_argument("--baseline", type=float | None, default=None, help="predict: baseline in metres")
+    parser.add_argument("--doffs", type=float | None, default=None,
+                        help="predict: x-difference of the principal points in pixels (Middlebury doffs)")
+
+
+def predict_output_options(config: Any) -> dict[str, Any]:
+    """The ``predict`` output options given on the command line (not at their defaults), by name."""
+    from stereo_lightning.callbacks.writer import PREDICT_OUTPUT_OPTIONS
+
+    if config is None:
+        return {}
+    values = {name: config.get(name) for name in PREDICT_OUTPUT_OPTIONS}
+    return {name: value for name, value in values.items() if value is not None and value is not False}
 
 
 #: ``--ckpt_path`` values Lightning resolves itself (not file names).

@@ -1,4 +1,8 @@
-"""Writing predicted disparity maps: PFM, colour PNG, KITTI PNG16 and benchmark submission layouts."""
+"""Writing predictions: disparity maps and what comes with them.
+
+Disparity (PFM, colour PNG, KITTI PNG16), depth and point clouds, confidence, left-right classes, semi-dense maps,
+and the benchmark submission layouts.
+"""
 
 from __future__ import annotations
 
@@ -25,10 +29,75 @@ from stereo_lightning.callbacks.run_record import (
 )
 from stereo_lightning.errors import InputError, NotAFolderError
 from stereo_lightning.files import atomic_paths, reported_write_errors
-from stereo_lightning.io import write_image, write_kitti_disparity, write_pfm
+from stereo_lightning.io import read_image, write_image, write_kitti_disparity, write_pfm
+from stereo_lightning.io.calib import Calibration, find_calibration, kitti_cameras, read_calibration
+from stereo_lightning.io.depth import depth_from_disparity, points_from_disparity, write_depth_png16, write_ply
 from stereo_lightning.viz import colorize_disparity
 
-__all__ = ["DisparityWriter", "commit_files", "plan_predict_run"]
+__all__ = ["CONFIDENCE_MEASURES", "LABEL_COLORS", "OUTPUT_FORMATS", "PREDICT_OUTPUT_OPTIONS", "DisparityWriter",
+           "commit_files", "labels_picture", "parse_output_format", "plan_predict_run"]
+
+#: The files ``output_format`` can ask for (see :class:`DisparityWriter`).
+OUTPUT_FORMATS = ("pfm", "png", "png16", "depth", "ply")
+#: ``confidence_measure`` values: the selector's (``gdn``), a classic measure, or ``auto``.
+CONFIDENCE_MEASURES = ("auto", "gdn", "pkrn", "lrd", "msm", "cur", "nem")
+#: The writer options that ``stereo-lightning predict`` takes on its command line (``--output_format ...``).
+PREDICT_OUTPUT_OPTIONS = ("output_format", "write_confidence", "confidence_measure", "density", "calib", "focal",
+                          "baseline", "doffs")
+#: RGB colour and name of each left-right class in ``<id>_lr.png`` (0 correct, 1 mismatch, 2 occlusion).
+LABEL_COLORS: dict[int, tuple[tuple[int, int, int], str]] = {0: ((40, 170, 60), "correct"),
+                                                             1: ((240, 170, 0), "mismatch"),
+                                                             2: ((200, 30, 30), "occlusion")}
+_NO_LABEL = 255
+
+
+def parse_output_format(value: str | Sequence[str] | None) -> tuple[str, ...] | None:
+    """``"pfm,png16,depth"`` (or a list) as a tuple of :data:`OUTPUT_FORMATS`; ``None`` stays ``None``.
+
+    Example:
+        >>> parse_output_format("pfm, ply")
+        ('pfm', 'ply')
+    """
+    if value is None:
+        return None
+    items = value.split(",") if isinstance(value, str) else [str(v) for v in value]
+    formats = tuple(dict.fromkeys(item.strip().lower() for item in items if item.strip()))
+    unknown = [f for f in formats if f not in OUTPUT_FORMATS]
+    if unknown or not formats:
+        raise InputError(f"--output_format: expected a comma-separated list of {', '.join(OUTPUT_FORMATS)}, got "
+                         f"{value!r}")
+    return formats
+
+
+def labels_picture(labels: np.ndarray) -> np.ndarray:
+    """The left-right classes as an RGB picture with a colour legend below (black: not predicted)."""
+    import cv2
+
+    codes = np.asarray(labels)
+    height, width = codes.shape
+    picture = np.zeros((height, width, 3), np.uint8)
+    for code, (color, _) in LABEL_COLORS.items():
+        picture[codes == code] = color
+    scale = max(0.3, min(1.0, width / 420))
+    row = max(14, round(26 * scale))
+    legend = np.full((row, width, 3), 255, np.uint8)
+    x = 4
+    for color, name in LABEL_COLORS.values():
+        cv2.rectangle(legend, (x, 3), (x + row - 7, row - 4), color, thickness=-1)
+        x += row - 3
+        cv2.putText(legend, name, (x, row - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45 * scale, (0, 0, 0), 1, cv2.LINE_AA)
+        x += round(cv2.getTextSize(name, cv2.FONT_HERSHEY_SIMPLEX, 0.45 * scale, 1)[0][0]) + 10
+    return np.concatenate([picture, legend], axis=0)
+
+
+def _confidence_picture(conf: np.ndarray) -> np.ndarray:
+    """A confidence map as 8-bit gray: its finite range stretched to 0 .. 255 (the PFM keeps the values)."""
+    finite = np.isfinite(conf)
+    if not finite.any():
+        return np.zeros(conf.shape, np.uint8)
+    lo, hi = float(conf[finite].min()), float(conf[finite].max())
+    unit = (np.where(finite, conf, lo) - lo) / (hi - lo if hi > lo else 1.0)
+    return np.rint(np.clip(unit, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 Layout = Literal["plain", "kitti2012", "kitti2015", "middlebury"]
 _LAYOUTS = ("plain", "kitti2012", "kitti2015", "middlebury")
@@ -86,6 +155,25 @@ class DisparityWriter(BasePredictionWriter):
         <id>_disp16.png     KITTI uint16 PNG (value = floor(256 d), 0 = none)          if kitti_png
         <id>_conf.pfm       confidence, when the selector gives one                      if confidence
         <id>_cost.npy       left post-SGM cost volume (D, h, w) float16                  if cost_volume
+        <id>_depth.pfm      depth in metres, float32, inf = none                         output_format depth
+        <id>_depth.png      depth, uint16 PNG in millimetres, 0 = none                   output_format depth
+        <id>.ply            coloured point cloud (binary PLY, metres)                    output_format ply
+        <id>_conf.pfm       confidence (confidence_measure), float32, higher = surer     if write_confidence
+        <id>_conf.png       the same stretched to 8-bit gray                             if write_confidence
+        <id>_lr.png         left-right classes in colour with a legend                   if write_confidence
+        <id>_lr8.png        the classes as uint8 codes: 0 correct, 1 mismatch,           if write_confidence
+                            2 occlusion, 255 not predicted
+        <id>_semi.pfm       the disparity at the most confident ``density`` of the       if density
+                            pixels, inf elsewhere
+        <id>_semi_disp16.png  the same as KITTI uint16 PNG, 0 elsewhere                  if density
+
+    ``output_format`` (``"pfm,png16,depth,ply"``: several at once) replaces ``pfm`` / ``color`` / ``kitti_png``:
+    ``pfm`` -> ``<id>.pfm``, ``png`` -> the colour ``<id>.png``, ``png16`` -> ``<id>_disp16.png``, ``depth`` and
+    ``ply`` as above. Depth and points need the pair's calibration: ``calib`` (one file for every pair), else the
+    file the dataset ships next to the left image (:func:`~stereo_lightning.io.calib.find_calibration`:
+    Middlebury / ETH3D ``calib.txt``, KITTI ``calib`` / ``calib_cam_to_cam``), with ``focal`` / ``baseline`` /
+    ``doffs`` given by hand replacing the file's values (or standing alone). A pair without a calibration is
+    refused before the first pair runs.
 
     Submission layouts (the other files, when enabled, go to ``output_dir/extra/``)::
 
@@ -116,6 +204,16 @@ class DisparityWriter(BasePredictionWriter):
         colormap: OpenCV colormap name of the colour image.
         overwrite: replace the predictions of another run in ``output_dir`` (they are deleted when the run starts).
         resume: skip the pairs already complete in ``output_dir`` from a run of the same configuration and weights.
+        output_format: comma-separated :data:`OUTPUT_FORMATS` (replaces ``pfm``, ``color``, ``kitti_png``).
+        write_confidence: write the confidence map and the left-right classes of every pair.
+        confidence_measure: ``auto`` (the selector's, a GDN's, else PKRN), ``gdn`` (the selector's; refused
+            without one), or a classic measure read from the left post-SGM volume: ``pkrn``, ``lrd``, ``msm``,
+            ``cur``, ``nem`` (:mod:`~stereo_lightning.metrics.prediction`).
+        density: also write the semi-dense map that keeps this share of the pixels, the most confident.
+        calib: a calibration file used for every pair (Middlebury / ETH3D ``calib.txt`` or KITTI's).
+        focal: focal length in pixels (replaces the calibration file's).
+        baseline: baseline in metres (replaces the calibration file's).
+        doffs: the principal points' x-difference in pixels (Middlebury; default the file's, else 0).
     """
 
     def __init__(
@@ -131,6 +229,14 @@ class DisparityWriter(BasePredictionWriter):
         colormap: str = "jet",
         overwrite: bool = False,
         resume: bool = False,
+        output_format: str | list[str] | None = None,
+        write_confidence: bool = False,
+        confidence_measure: str = "auto",
+        density: float | None = None,
+        calib: str | None = None,
+        focal: float | None = None,
+        baseline: float | None = None,
+        doffs: float | None = None,
     ) -> None:
         super().__init__(write_interval="batch")
         if overwrite and resume:
@@ -160,12 +266,92 @@ class DisparityWriter(BasePredictionWriter):
         self.record: RunRecord | None = None
         self._scenes: dict[str, list[Path]] = {}
         self._warned_no_confidence = False
+        self._warned_no_labels = False
+        self.depth = self.ply = False
+        self.formats: tuple[str, ...] | None = None
+        self.write_confidence = False
+        self.confidence_measure = "auto"
+        self.density: float | None = None
+        self.calib: str | None = None
+        self.focal = self.baseline = self.doffs = None
+        self.apply_options({"output_format": output_format, "write_confidence": write_confidence,
+                            "confidence_measure": confidence_measure, "density": density, "calib": calib,
+                            "focal": focal, "baseline": baseline, "doffs": doffs})
+        #: The calibration and left image file of every pair (:meth:`setup`, when depth or points are written).
+        self.calibrations: dict[str, Calibration] = {}
+        self.left_files: dict[str, Path] = {}
+
+    def apply_options(self, options: Mapping[str, Any]) -> None:
+        """Set the output options of :data:`PREDICT_OUTPUT_OPTIONS` (``None`` values are left as they are)."""
+        options = {k: v for k, v in options.items() if v is not None}
+        unknown = sorted(set(options) - set(PREDICT_OUTPUT_OPTIONS))
+        if unknown:
+            raise InputError(f"DisparityWriter: unknown output option(s) {unknown}")
+        if "output_format" in options:
+            formats = parse_output_format(options["output_format"])
+            assert formats is not None
+            self.formats = formats
+            self.pfm, self.color, self.kitti_png = "pfm" in formats, "png" in formats, "png16" in formats
+            self.depth, self.ply = "depth" in formats, "ply" in formats
+        if "write_confidence" in options:
+            self.write_confidence = bool(options["write_confidence"])
+        if "confidence_measure" in options:
+            measure = str(options["confidence_measure"]).lower()
+            if measure not in CONFIDENCE_MEASURES:
+                raise InputError(f"--confidence_measure: expected one of {', '.join(CONFIDENCE_MEASURES)}, got "
+                                 f"{options['confidence_measure']!r}")
+            self.confidence_measure = measure
+        if "density" in options:
+            density = float(options["density"])
+            if not 0.0 < density <= 1.0:
+                raise InputError(f"--density: the share of pixels to keep must be in (0, 1], got {density}")
+            self.density = density
+        if "calib" in options:
+            self.calib = str(options["calib"])
+        for name in ("focal", "baseline", "doffs"):
+            if name in options:
+                value = float(options[name])
+                if name != "doffs" and not value > 0:
+                    raise InputError(f"--{name}: must be positive, got {options[name]!r}")
+                setattr(self, name, value)
+
+    @property
+    def needs_calibration(self) -> bool:
+        """Whether the files of a pair include depth or points."""
+        return self.depth or self.ply
+
+    @property
+    def needs_confidence(self) -> bool:
+        """Whether the files of a pair include a confidence map or a semi-dense map."""
+        return self.write_confidence or self.density is not None
+
+    def pair_calibration(self, pair_id: str, left: Path | None) -> Calibration:
+        """The calibration of one pair: ``calib``, else the dataset's file next to ``left``, with the given values.
+
+        Raises:
+            InputError: none is found and ``focal`` / ``baseline`` are not both given (names the pair).
+        """
+        path = Path(self.calib) if self.calib is not None else (find_calibration(left) if left is not None else None)
+        if path is not None:
+            return read_calibration(path, kitti_cameras(left) if left is not None else (2, 3)).with_overrides(
+                self.focal, self.baseline, self.doffs)
+        if self.focal is None or self.baseline is None:
+            where = f" (no calib.txt or KITTI calib file next to {left})" if left is not None else ""
+            raise InputError(f"DisparityWriter: pair {pair_id!r} has no calibration{where}: depth and point clouds "
+                             "need --calib <file> or --focal <pixels> --baseline <metres> [--doffs <pixels>]")
+        return Calibration(self.focal, self.baseline, self.doffs or 0.0, source="--focal/--baseline")
 
     def file_options(self) -> dict[str, Any]:
         """The options that decide which files a pair gets (part of the run's fingerprint)."""
-        return {"layout": self.layout, "pfm": self.pfm, "color": self.color, "kitti_png": self.kitti_png,
-                "confidence": self.confidence, "cost_volume": self.cost_volume, "method_name": self.method_name,
-                "colormap": self.colormap}
+        options = {"layout": self.layout, "pfm": self.pfm, "color": self.color, "kitti_png": self.kitti_png,
+                   "confidence": self.confidence, "cost_volume": self.cost_volume, "method_name": self.method_name,
+                   "colormap": self.colormap}
+        extra = {"depth": self.depth, "ply": self.ply, "write_confidence": self.write_confidence,
+                 "confidence_measure": self.confidence_measure if self.needs_confidence else None,
+                 "density": self.density, "calib": self.calib, "focal": self.focal, "baseline": self.baseline,
+                 "doffs": self.doffs}
+        options.update({k: v for k, v in extra.items() if v not in (None, False)})  # default runs: as before
+        return options
 
     def begin_run(self, method: dict[str, Any], config: dict[str, Any] | None = None,
                   command: str = "predict") -> RunPlan:
@@ -211,6 +397,7 @@ class DisparityWriter(BasePredictionWriter):
             self.plan = plan_run(self.output_dir, method, overwrite=self.overwrite, resume=self.resume)
         skip = self.plan.skip
         datamodule = getattr(trainer, "datamodule", None)
+        self.resolve_pairs(getattr(datamodule, "pairs", None))
         if skip and datamodule is not None:
             original = datamodule.predict_dataloader
 
@@ -218,6 +405,23 @@ class DisparityWriter(BasePredictionWriter):
                 return _without_scenes(original(), skip, self.output_dir)
 
             datamodule.predict_dataloader = predict_dataloader
+
+    def resolve_pairs(self, pairs: Any) -> None:
+        """Find the left image and, when depth or points are written, the calibration of every pair, before any runs.
+
+        Args:
+            pairs: a pair data module's ``pairs`` (``None`` or a source without file records: only ``--calib`` /
+                ``--focal`` / ``--baseline`` can calibrate its pairs, checked pair by pair).
+
+        Raises:
+            InputError: a pair without a calibration (:meth:`pair_calibration`), before anything is written.
+        """
+        from stereo_lightning.tasks.scene_sizes import scene_sizes
+
+        scenes = scene_sizes(pairs) if pairs is not None else None
+        self.left_files = {scene.id: scene.left for scene in scenes or []}
+        if self.needs_calibration:
+            self.calibrations = {pair: self.pair_calibration(pair, left) for pair, left in self.left_files.items()}
 
     def on_predict_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
         """Start the run record (deleting a replaced run's files); ask the task for cost volumes if needed."""
@@ -230,9 +434,22 @@ class DisparityWriter(BasePredictionWriter):
                                 "volumes (use PipelineTask)")
             # nn.Module.__setattr__ is annotated for tensors and modules only; this is a plain flag.
             pl_module.return_cost_volume = True  # type: ignore[assignment]
+        if self.needs_confidence:
+            if not hasattr(pl_module, "confidence_measure"):
+                raise TypeError(f"DisparityWriter(write_confidence / density): {type(pl_module).__name__} gives no "
+                                "confidence maps (use PipelineTask)")
+            measure = None if self.confidence_measure == "gdn" else self.confidence_measure
+            pl_module.confidence_measure = measure  # type: ignore[assignment]
 
-    def files_for(self, prediction: dict[str, Any]) -> list[tuple[Path, Callable[[Path], Any]]]:
-        """The ``(target, writer)`` list of one prediction (see the class docstring)."""
+    def files_for(self, prediction: dict[str, Any],
+                  image: np.ndarray | None = None) -> list[tuple[Path, Callable[[Path], Any]]]:
+        """The ``(target, writer)`` list of one prediction (see the class docstring).
+
+        Args:
+            prediction: a :meth:`~stereo_lightning.tasks.PipelineTask.predict_step` dict.
+            image: the left image ``(H, W, C)`` in ``[0, 1]`` that colours the point cloud (default: read from the
+                pair's file; gray points where neither is at hand).
+        """
         pair_id = str(prediction["id"])
         if not _SAFE.match(pair_id) or ".." in pair_id:
             raise InputError(f"DisparityWriter: pair id {pair_id!r} is not a safe file name")
@@ -264,9 +481,12 @@ class DisparityWriter(BasePredictionWriter):
             self._warned_no_confidence = True
             rank_zero_warn(f"DisparityWriter(confidence=True): pair {pair_id!r} has no confidence map (the selector "
                            "gives none, e.g. winner-takes-all); no <id>_conf.pfm is written")
-        if self.confidence and conf is not None:
+        if self.confidence and conf is not None and not self.write_confidence:
             conf_map = np.nan_to_num(_map(conf, "confidence", pair_id), nan=0.0).astype(np.float32)
             files.append((extra / f"{pair_id}_conf.pfm", lambda p: write_pfm(p, conf_map)))
+        files.extend(self._confidence_files(prediction, disp, holes, extra / pair_id))
+        if self.needs_calibration:
+            files.extend(self._depth_files(pair_id, disp, extra / pair_id, image))
         volume = prediction.get("cost_volume")
         if self.cost_volume:
             if volume is None:
@@ -275,9 +495,69 @@ class DisparityWriter(BasePredictionWriter):
             files.append((extra / f"{pair_id}_cost.npy", _save_npy(array)))
         return files
 
-    def write_prediction(self, prediction: dict[str, Any]) -> list[Path]:
+    def _confidence_files(self, prediction: dict[str, Any], disp: np.ndarray, holes: np.ndarray,
+                          stem: Path) -> list[tuple[Path, Callable[[Path], Any]]]:
+        """``<id>_conf.*``, ``<id>_lr*.png`` and the semi-dense maps (see the class docstring)."""
+        if not self.needs_confidence:
+            return []
+        from stereo_lightning.metrics.prediction import most_confident
+
+        pair_id = stem.name
+        conf = prediction.get("confidence")
+        if conf is None:
+            raise InputError(f"DisparityWriter(confidence_measure={self.confidence_measure!r}): pair {pair_id!r} has "
+                             "no confidence: the selector gives none (only a Global Disparity Network does, "
+                             "--model.gdn_checkpoint); choose a classic measure (pkrn, lrd, ...) or auto")
+        conf_map = _map(conf, "confidence", pair_id)
+        conf_map = np.where(holes, np.nan, conf_map).astype(np.float32)
+        files: list[tuple[Path, Callable[[Path], Any]]] = []
+        if self.write_confidence:
+            stored = np.nan_to_num(conf_map, nan=-np.inf, posinf=np.finfo(np.float32).max).astype(np.float32)
+            files.append((stem.with_name(f"{pair_id}_conf.pfm"), lambda p: write_pfm(p, stored)))
+            gray = _confidence_picture(np.where(holes, np.nan, conf_map))
+            files.append((stem.with_name(f"{pair_id}_conf.png"), lambda p: write_image(p, gray)))
+            labels = prediction.get("labels")
+            if labels is None and not self._warned_no_labels:
+                self._warned_no_labels = True
+                rank_zero_warn(f"DisparityWriter(write_confidence=True): pair {pair_id!r} has no left-right classes "
+                               "(the pipeline runs no left-right check); no <id>_lr.png is written")
+            if labels is not None:
+                codes = np.squeeze(labels.numpy() if isinstance(labels, Tensor) else np.asarray(labels))
+                codes8 = np.where(codes < 0, _NO_LABEL, codes).astype(np.uint8)
+                files.append((stem.with_name(f"{pair_id}_lr.png"), lambda p: write_image(p, labels_picture(codes8))))
+                files.append((stem.with_name(f"{pair_id}_lr8.png"), lambda p: write_image(p, codes8)))
+        if self.density is not None:
+            import torch
+
+            keep = most_confident(torch.from_numpy(conf_map), self.density, torch.from_numpy(~holes)).numpy()
+            semi = np.where(keep, disp, np.float32(np.inf)).astype(np.float32)
+            files.append((stem.with_name(f"{pair_id}_semi.pfm"), lambda p: write_pfm(p, semi)))
+            files.append((stem.with_name(f"{pair_id}_semi_disp16.png"),
+                          lambda p: write_kitti_disparity(p, np.where(keep, disp, 0.0), keep)))
+        return files
+
+    def _depth_files(self, pair_id: str, disp: np.ndarray, stem: Path,
+                     image: np.ndarray | None) -> list[tuple[Path, Callable[[Path], Any]]]:
+        """``<id>_depth.pfm`` / ``<id>_depth.png`` and ``<id>.ply`` (see the class docstring)."""
+        left = self.left_files.get(pair_id)
+        calib = self.calibrations.get(pair_id) or self.pair_calibration(pair_id, left)
+        files: list[tuple[Path, Callable[[Path], Any]]] = []
+        if self.depth:
+            depth = depth_from_disparity(disp, calib)
+            files.append((stem.with_name(f"{pair_id}_depth.pfm"), lambda p: write_pfm(p, depth)))
+            files.append((stem.with_name(f"{pair_id}_depth.png"), lambda p: write_depth_png16(p, depth)))
+        if self.ply:
+            if image is None and left is not None:
+                image = read_image(left)
+            if image is not None and image.shape[:2] != disp.shape:
+                image = None
+            points, rgb = points_from_disparity(disp, calib, image)
+            files.append((stem.with_name(f"{pair_id}.ply"), lambda p: write_ply(p, points, rgb)))
+        return files
+
+    def write_prediction(self, prediction: dict[str, Any], image: np.ndarray | None = None) -> list[Path]:
         """Write the files of one prediction (all or nothing), then record them; returns their paths."""
-        written = commit_files(self.files_for(prediction))
+        written = commit_files(self.files_for(prediction, image))
         self.written.extend(written)
         self._scenes[str(prediction["id"])] = written
         if self.record is not None:
@@ -344,13 +624,20 @@ def _map(value: Any, name: str, pair_id: str) -> np.ndarray:
     return array.astype(np.float32)
 
 
-def _writer_options(init_args: Mapping[str, Any]) -> dict[str, Any]:
+def _writer_options(init_args: Mapping[str, Any], given: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The file options of a configured writer with the command line's output options (``given``) applied.
+
+    The output options left at their defaults are not part of the result, so the fingerprint of a run that writes
+    only disparities is what it was before they existed.
+    """
     import inspect
 
-    options = {name: p.default for name, p in inspect.signature(DisparityWriter.__init__).parameters.items()
-               if p.default is not inspect.Parameter.empty and name not in ("overwrite", "resume")}
+    defaults = {name: p.default for name, p in inspect.signature(DisparityWriter.__init__).parameters.items()
+                if p.default is not inspect.Parameter.empty and name not in ("overwrite", "resume")}
+    options = dict(defaults)
     options.update({k: v for k, v in init_args.items() if k in options})
-    return options
+    options.update({k: v for k, v in (given or {}).items() if k in options and v is not None})
+    return {k: v for k, v in options.items() if k not in PREDICT_OUTPUT_OPTIONS or v != defaults[k]}
 
 
 def plan_predict_run(config: Any) -> RunPlan | None:
@@ -387,7 +674,8 @@ def plan_predict_run(config: Any) -> RunPlan | None:
         data["init_args"] = {k: v for k, v in data["init_args"].items() if k not in SCENE_SELECTION_KEYS}
     method = {"model": cfg.get("model"), "data": data, "weights": weights_fingerprint(cfg.get("model"),
                                                                                      cfg.get("ckpt_path")),
-              "precision": str(trainer.get("precision")), "writer": _writer_options(writer or {})}
+              "precision": str(trainer.get("precision")),
+              "writer": _writer_options(writer or {}, {k: cfg.get(k) for k in PREDICT_OUTPUT_OPTIONS})}
     overwrite = bool(cfg.get("overwrite") or (writer or {}).get("overwrite"))
     resume = bool(cfg.get("resume") or (writer or {}).get("resume"))
     return plan_run(folder, method, config=cfg, overwrite=overwrite, resume=resume)

@@ -160,6 +160,11 @@ class PipelineTask(StereoTask):
         self.results_file = results_file
         #: Set by :class:`~stereo_lightning.callbacks.DisparityWriter` to receive the left post-SGM volume.
         self.return_cost_volume = False
+        #: Set by :class:`~stereo_lightning.callbacks.DisparityWriter` and :class:`~stereo_lightning.api.StereoMatcher`:
+        #: the confidence of a prediction: ``None`` the selector's (a GDN's) only; a classic measure's name
+        #: (:func:`~stereo_lightning.metrics.prediction.prediction_confidence`) that measure; ``"auto"`` the
+        #: selector's, else PKRN.
+        self.confidence_measure: str | None = None
         metrics: dict[str, Any] = {threshold_key(t): BadPixelRate(threshold=t) for t in self.thresholds}
         metrics.update({"d1": D1Error(), "epe": EndPointError(), "density": _DensityMetric()})
         self.configure_metrics(metrics, masks=MASKS)
@@ -285,21 +290,36 @@ class PipelineTask(StereoTask):
 
         Returns:
             ``id``, ``disp`` ``(1, H, W)`` float32 on CPU (NaN where nothing was predicted, e.g. cropped rows),
-            ``confidence`` (same shape) or ``None``, ``max_disp``, ``seconds``, ``timings`` and, when
+            ``confidence`` (same shape; the selector's, else the classic :attr:`confidence_measure` when set) or
+            ``None``, ``confidence_measure`` (``"selector"``, the classic measure's name or ``None``), ``labels``
+            (``(H, W)`` int8 left-right classes, 0 correct, 1 mismatch, 2 occlusion, -1 not predicted; ``None``
+            without the check), ``max_disp``, ``seconds``, ``timings`` and, when
             :attr:`return_cost_volume` is set, ``cost_volume``: the left post-SGM volume ``(D, h, w)`` float16 at
             run resolution.
         """
         out = self.run_pair(batch)
         orig, crop_top, downscale = batch_geometry(batch, out["disp"])
         disp = restore_original_size(out["disp"], orig, crop_top, downscale)
-        conf = out["confidence"]
+        conf, measure = out["confidence"], self.confidence_measure
+        if measure == "auto":
+            measure = None if conf is not None else "pkrn"
+        if measure is not None:
+            from stereo_lightning.metrics.prediction import prediction_confidence
+
+            conf = prediction_confidence(measure, out["cost_left"], out["disp"])
         if conf is not None:
             conf = F.interpolate(conf.float(), size=(orig[0] - crop_top, orig[1]), mode="nearest")
             conf = restore_original_size(conf, orig, crop_top, 1)
+        labels = out["labels"]
+        if labels is not None:  # -1 where nothing was predicted (cropped rows)
+            labels = F.interpolate(labels.unsqueeze(1).float(), size=(orig[0] - crop_top, orig[1]), mode="nearest")
+            labels = restore_original_size(labels, orig, crop_top, 1, fill=-1.0)[0, 0].to(torch.int8).cpu()
         result: dict[str, Any] = {
             "id": pair_id(batch),
             "disp": disp[0].float().cpu(),
             "confidence": None if conf is None else conf[0].float().cpu(),
+            "confidence_measure": measure or ("selector" if conf is not None else None),
+            "labels": labels,
             "max_disp": int(torch.as_tensor(batch["max_disp"]).reshape(-1)[0]) * downscale,
             "seconds": float(out["timings"]["total"]),
             "timings": dict(out["timings"]),
