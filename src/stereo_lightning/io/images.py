@@ -12,7 +12,7 @@ from stereo_lightning.io._common import WHITESPACE, PathLike, decode, encode, ex
 from stereo_lightning.io.disparity import read_npz_disparity
 from stereo_lightning.io.pfm import pfm_header
 
-__all__ = ["image_size", "read_image", "write_image"]
+__all__ = ["image_size", "read_image", "unit_image", "write_image"]
 
 
 def _png_size(p: Path, head: bytes, size: int) -> tuple[int, int]:
@@ -124,21 +124,48 @@ def read_image(path: PathLike) -> np.ndarray:
         expanded) and ``C = 1`` for gray files.
     """
     raw = decode(path)
+    if raw.ndim == 3 and raw.shape[2] in (3, 4):
+        raw = raw[:, :, 2::-1]  # BGR(A) -> RGB, alpha dropped
+    return unit_image(raw, str(path))
+
+
+def unit_image(pixels: np.ndarray, what: str = "image") -> np.ndarray:
+    """Pixels as float32 ``(H, W, C)`` in ``[0, 1]``: uint8 / 255, uint16 / 65535, floats as they are.
+
+    The conversion of :func:`read_image` (which applies it to the decoded file), for arrays from elsewhere.
+
+    Example:
+        >>> unit_image(np.array([[0, 255]], np.uint8))[..., 0].tolist()
+        [[0.0, 1.0]]
+
+    Args:
+        pixels: ``(H, W)`` or ``(H, W, C)``; uint8, uint16 or float (then in ``[0, 1]``, finite).
+        what: the name of the image in messages.
+
+    Raises:
+        InputError: another sample type, non-finite or out-of-range floats, or not an image shape.
+    """
+    raw = np.asarray(pixels)
     if raw.dtype == np.uint8:
         scale = 255.0
     elif raw.dtype == np.uint16:
         scale = 65535.0
+    elif np.issubdtype(raw.dtype, np.floating):
+        scale = 1.0
+        if not np.isfinite(raw).all():
+            raise InputError(f"{what}: float image contains NaN or inf")
+        if raw.size and (float(raw.min()) < 0.0 or float(raw.max()) > 1.0):
+            raise InputError(f"{what}: float pixels must be in [0, 1], got {float(raw.min()):.4g} .. "
+                             f"{float(raw.max()):.4g} (divide 8-bit values by 255)")
     else:
-        raise InputError(f"{path}: unsupported image sample type {raw.dtype} (expected 8- or 16-bit)")
+        raise InputError(f"{what}: unsupported image sample type {raw.dtype} (expected 8- or 16-bit, or float)")
     if raw.ndim == 2:
-        rgb = raw[:, :, None]
-    elif raw.shape[2] == 1:
-        rgb = raw
-    elif raw.shape[2] in (3, 4):
-        rgb = raw[:, :, 2::-1]  # BGR(A) -> RGB, alpha dropped
-    else:
-        raise InputError(f"{path}: unsupported number of channels {raw.shape[2]}")
-    return np.ascontiguousarray(rgb, dtype=np.float32) / np.float32(scale)
+        raw = raw[:, :, None]
+    if raw.ndim != 3 or raw.shape[2] not in (1, 3):
+        raise InputError(f"{what}: unsupported image shape {raw.shape} (expected (H, W), (H, W, 1) or (H, W, 3))")
+    if scale == 1.0:
+        return np.ascontiguousarray(raw, dtype=np.float32)
+    return np.ascontiguousarray(raw, dtype=np.float32) / np.float32(scale)
 
 
 def write_image(path: PathLike, array: np.ndarray) -> Path:
