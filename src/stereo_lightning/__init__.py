@@ -6,6 +6,7 @@ stereo_lightning`` stays light.
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 __version__ = "0.1.0"
@@ -15,7 +16,6 @@ __all__ = ["StereoMatcher", "StereoResult", "__version__"]
 
 def __getattr__(name: str) -> Any:
     if name in ("StereoMatcher", "StereoResult"):
-        from stereo_lightning import api
-
-        return getattr(api, name)
+        # by name: the package root is imported by every layer (``__version__``) and must not depend on the API
+        return getattr(importlib.import_module("stereo_lightning.api"), name)
     raise AttributeError(f"module 'stereo_lightning' has no attribute {name!r}")

@@ -274,7 +274,7 @@ class StereoMatcher:
         The ``model`` section is built as the command line builds it; the ``data`` section gives the channels,
         ``crop_bottom`` and ``downscale`` of the prepared pair (its source is not used).
         """
-        import yaml
+        import yaml  # type: ignore[import-untyped]
 
         file = Path(path)
         if not file.is_file():
@@ -320,8 +320,9 @@ class StereoMatcher:
     def _from_sections(cls, model: Mapping[str, Any], data: Mapping[str, Any], device: str | torch.device | None,
                        options: dict[str, Any]) -> StereoMatcher:
         data_args = dict(data.get("init_args") or {}) if isinstance(data, Mapping) else {}
-        prepared = {"channels": int(data_args.get("channels") or 3), "crop_bottom": data_args.get("crop_bottom"),
-                    "downscale": int(data_args.get("downscale") or 1)}
+        prepared: dict[str, Any] = {"channels": int(data_args.get("channels") or 3),
+                                    "crop_bottom": data_args.get("crop_bottom"),
+                                    "downscale": int(data_args.get("downscale") or 1)}
         prepared.update(options)
         return cls(_instantiate_model(model), device, **prepared)
 

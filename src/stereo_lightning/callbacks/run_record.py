@@ -61,7 +61,7 @@ SCENE_SELECTION_KEYS = ("include", "exclude", "ids", "split", "num_workers")
 #: Model options that name files a run writes, not weights it reads (never hashed into the weights fingerprint).
 OUTPUT_FILE_KEYS = ("results_file",)
 #: Suffixes of the files the prediction writers produce (disparities, colour images, cost volumes).
-PREDICTION_SUFFIXES = (".pfm", ".png", ".npy")
+PREDICTION_SUFFIXES = (".pfm", ".png", ".npy", ".ply")
 
 
 class OutputDirError(InputError, FileExistsError):

@@ -273,7 +273,9 @@ class DisparityWriter(BasePredictionWriter):
         self.confidence_measure = "auto"
         self.density: float | None = None
         self.calib: str | None = None
-        self.focal = self.baseline = self.doffs = None
+        self.focal: float | None = None
+        self.baseline: float | None = None
+        self.doffs: float | None = None
         self.apply_options({"output_format": output_format, "write_confidence": write_confidence,
                             "confidence_measure": confidence_measure, "density": density, "calib": calib,
                             "focal": focal, "baseline": baseline, "doffs": doffs})
@@ -343,10 +345,11 @@ class DisparityWriter(BasePredictionWriter):
 
     def file_options(self) -> dict[str, Any]:
         """The options that decide which files a pair gets (part of the run's fingerprint)."""
-        options = {"layout": self.layout, "pfm": self.pfm, "color": self.color, "kitti_png": self.kitti_png,
-                   "confidence": self.confidence, "cost_volume": self.cost_volume, "method_name": self.method_name,
-                   "colormap": self.colormap}
-        extra = {"depth": self.depth, "ply": self.ply, "write_confidence": self.write_confidence,
+        options: dict[str, Any] = {
+            "layout": self.layout, "pfm": self.pfm, "color": self.color, "kitti_png": self.kitti_png,
+            "confidence": self.confidence, "cost_volume": self.cost_volume, "method_name": self.method_name,
+            "colormap": self.colormap}
+        extra: dict[str, Any] = {"depth": self.depth, "ply": self.ply, "write_confidence": self.write_confidence,
                  "confidence_measure": self.confidence_measure if self.needs_confidence else None,
                  "density": self.density, "calib": self.calib, "focal": self.focal, "baseline": self.baseline,
                  "doffs": self.doffs}
