@@ -419,10 +419,14 @@ class DisparityWriter(BasePredictionWriter):
         Raises:
             InputError: a pair without a calibration (:meth:`pair_calibration`), before anything is written.
         """
-        from stereo_lightning.tasks.scene_sizes import scene_sizes
-
-        scenes = scene_sizes(pairs) if pairs is not None else None
-        self.left_files = {scene.id: scene.left for scene in scenes or []}
+        base = getattr(pairs, "base", pairs)  # a pair data module's prepared pairs wrap the dataset
+        records = getattr(base, "records", None) or []
+        self.left_files = {}
+        for record in records:  # the records of a StereoDataset (files) or an ImagePairDataset (left)
+            files = getattr(record, "files", None)
+            left = files.get("left") if isinstance(files, Mapping) else getattr(record, "left", None)
+            if left is not None:
+                self.left_files[str(record.id)] = Path(left)
         if self.needs_calibration:
             self.calibrations = {pair: self.pair_calibration(pair, left) for pair, left in self.left_files.items()}
 
