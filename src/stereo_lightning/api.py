@@ -290,7 +290,7 @@ class StereoMatcher:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device | None = None, *,
-                        pipeline: Any = None, gdn_checkpoint: str | Path | None = None,
+                        pipeline: Any = None, gdn_checkpoint: str | Path | None = None, network: Any = None,
                         **options: Any) -> StereoMatcher:
         """A trained ``MatchingCostTask`` checkpoint with a post-processing.
 
@@ -301,6 +301,8 @@ class StereoMatcher:
                 (``"middlebury_fast"``, ``"kitti2015_fast"``, ...), or ``None`` for the Middlebury fast preset of
                 ``predict``.
             gdn_checkpoint: a ``GDNTask`` checkpoint whose network selects the disparities (and gives confidences).
+            network: the architecture, for a checkpoint that does not record it (a ``stereo-lightning fit``
+                checkpoint does); its weights are replaced by the checkpoint's.
             **options: :class:`StereoMatcher` options.
         """
         from stereo_lightning.postprocess import StereoPipeline
@@ -312,7 +314,7 @@ class StereoMatcher:
         chosen = pipeline if pipeline is not None else "middlebury_fast"
         if isinstance(chosen, str):
             chosen = StereoPipeline.preset(chosen)
-        task = PipelineTask(checkpoint=str(file), pipeline=chosen,
+        task = PipelineTask(network=network, checkpoint=str(file), pipeline=chosen,
                             gdn_checkpoint=None if gdn_checkpoint is None else str(gdn_checkpoint))
         return cls(task, device, **options)
 
