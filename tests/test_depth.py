@@ -25,7 +25,8 @@ MIDDLEBURY_CALIB = ("cam0=[ 935 0 148 ; 0 935 138 ; 0 0 1 ] \ncam1=[ 935 0 198 ;
                     " dyavg= 0\n dymax= 0\n")
 #: ETH3D's form: no vmin / vmax, doffs 0.
 ETH3D_CALIB = ("cam0=[711.499 0 376.135; 0 711.499 227.447; 0 0 1]\n"
-               "cam1=[711.499 0 376.135; 0 711.499 227.447; 0 0 1]\ndoffs=0\nbaseline=59.9432\nwidth=713\nheight=434\nndisp=713\n")
+               "cam1=[711.499 0 376.135; 0 711.499 227.447; 0 0 1]\n"
+               "doffs=0\nbaseline=59.9432\nwidth=713\nheight=434\nndisp=713\n")
 #: A KITTI 2012 per-frame calibration (cameras 0-3) and a KITTI 2015 calib_cam_to_cam excerpt.
 KITTI2012_CALIB = (
     "P0: 7.188560e+02 0 6.071928e+02 0 0 7.188560e+02 1.852157e+02 0 0 0 1 0\n"
