@@ -304,9 +304,13 @@ class PipelineTask(StereoTask):
         if measure == "auto":
             measure = None if conf is not None else "pkrn"
         if measure is not None:
+            import time
+
             from stereo_lightning.metrics.prediction import prediction_confidence
 
+            start = time.perf_counter()
             conf = prediction_confidence(measure, out["cost_left"], out["disp"])
+            out["timings"]["confidence"] = time.perf_counter() - start
         if conf is not None:
             conf = F.interpolate(conf.float(), size=(orig[0] - crop_top, orig[1]), mode="nearest")
             conf = restore_original_size(conf, orig, crop_top, 1)
