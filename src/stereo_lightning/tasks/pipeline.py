@@ -16,6 +16,7 @@ than its Global Disparity Network, naming it.
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
 from typing import Any, Literal
 
@@ -304,8 +305,6 @@ class PipelineTask(StereoTask):
         if measure == "auto":
             measure = None if conf is not None else "pkrn"
         if measure is not None:
-            import time
-
             from stereo_lightning.metrics.prediction import prediction_confidence
 
             start = time.perf_counter()
