@@ -106,7 +106,8 @@ def test_the_package_exports_the_matcher_lazily() -> None:
 
 @pytest.mark.slow
 def test_pretrained_api_equals_predict_on_a_middlebury_pair(realdata: Path, tmp_path: Path) -> None:
-    """``from_pretrained`` on mbe3q_artl (347x277) == ``stereo-lightning predict`` without a config (~15 s)."""
+    """``from_pretrained`` and ``from_config(configs/mb_mccnn_fast.yaml)`` on mbe3q_artl (347x277) ==
+    ``stereo-lightning predict`` without a config (~30 s)."""
     pytest.importorskip("mc_cnn", reason="the pretrained weights come from `pip install --no-deps mccnn==1.4.1`")
     from stereo_lightning.io import read_image
 
@@ -120,6 +121,8 @@ def test_pretrained_api_equals_predict_on_a_middlebury_pair(realdata: Path, tmp_
     result = matcher(left, right, max_disp=64, calib=scene / "calib.txt")
     written = read_pfm(out / "mbe3q_artl.pfm")
     assert np.array_equal(result.disparity, written)
+    config = Path(__file__).resolve().parents[1] / "configs" / "mb_mccnn_fast.yaml"  # the same pipeline, spelt out
+    assert np.array_equal(StereoMatcher.from_config(config, device="cpu")(left, right, 64).disparity, written)
     assert result.calibration is not None and result.calibration.doffs == 50.0
     depth = result.depth()
     finite = np.isfinite(written)
