@@ -107,7 +107,7 @@ def test_the_package_exports_the_matcher_lazily() -> None:
 @pytest.mark.slow
 def test_pretrained_api_equals_predict_on_a_middlebury_pair(realdata: Path, tmp_path: Path) -> None:
     """``from_pretrained`` and ``from_config(configs/mb_mccnn_fast.yaml)`` on mbe3q_artl (347x277) ==
-    ``stereo-lightning predict`` without a config (~30 s)."""
+    ``stereo-lightning predict`` without a config (10-30 s on two cores, by their load)."""
     pytest.importorskip("mc_cnn", reason="the pretrained weights come from `pip install --no-deps mccnn==1.4.1`")
     from stereo_lightning.io import read_image
 
