@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
+from stereo_lightning.data.occlusion import cross_check_visibility
 from stereo_lightning.data.splits import select_split
 from stereo_lightning.data.transforms import to_channels
 from stereo_lightning.data.validation import check_image_pair, check_sample_shapes
@@ -140,12 +141,17 @@ def gt_fields(
     valid: np.ndarray,
     nonocc: np.ndarray | None = None,
     disp_right: np.ndarray | None = None,
+    valid_right: np.ndarray | None = None,
 ) -> dict[str, Tensor]:
     """Ground-truth arrays -> the ``disp``/``valid``/``nonocc``/``disp_right`` sample entries.
 
-    ``disp`` is zeroed where ``valid`` is False and ``nonocc`` is restricted to ``valid``; when no
-    occlusion mask is given ``nonocc`` equals ``valid``.
+    ``disp`` is zeroed where ``valid`` is False and ``nonocc`` is restricted to ``valid``. Without an occlusion
+    mask, ``nonocc`` comes from the ground-truth cross-check
+    (:func:`~stereo_lightning.data.occlusion.cross_check_visibility`) when ``disp_right`` and ``valid_right`` are
+    both given, and equals ``valid`` otherwise.
     """
+    if nonocc is None and disp_right is not None and valid_right is not None:
+        nonocc = cross_check_visibility(disp, valid, disp_right, valid_right)
     valid_t = torch.from_numpy(np.ascontiguousarray(valid, dtype=bool))
     disp_t = torch.from_numpy(np.ascontiguousarray(disp, dtype=np.float32)).where(valid_t, torch.tensor(0.0))
     out: dict[str, Tensor] = {"disp": disp_t.unsqueeze(0), "valid": valid_t}
@@ -162,18 +168,19 @@ def read_pfm_ground_truth(files: Mapping[str, Path]) -> dict[str, Tensor]:
     """The ground truth of a MiddEval3 / ETH3D style scene (:func:`gt_fields`); ``{}`` without ``files["disp"]``.
 
     ``disp`` (and the optional ``disp_right``) are PFM files with ``inf`` where there is no ground truth; the
-    optional ``mask`` is read with :func:`read_nonocc_mask`.
+    optional ``mask`` is read with :func:`read_nonocc_mask`; without it, a right ground truth gives ``nonocc`` by the
+    cross-check (:func:`gt_fields`).
     """
     if "disp" not in files:
         return {}
     disp, valid = read_disparity(files["disp"], "pfm", invalid="inf")
     nonocc = read_nonocc_mask(files["mask"], disp.shape) if "mask" in files else None
-    disp_right = None
+    disp_right = valid_right = None
     if "disp_right" in files:
-        disp_right, _ = read_disparity(files["disp_right"], "pfm", invalid="inf")
+        disp_right, valid_right = read_disparity(files["disp_right"], "pfm", invalid="inf")
         if disp_right.shape != disp.shape:
             raise InputError(f"{files['disp_right']}: shape {disp_right.shape} differs from {disp.shape}")
-    return gt_fields(disp, valid, nonocc, disp_right)
+    return gt_fields(disp, valid, nonocc, disp_right, valid_right)
 
 
 class StereoDataset(Dataset[StereoSample], ABC):

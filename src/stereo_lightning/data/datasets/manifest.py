@@ -43,7 +43,8 @@ class ManifestDataset(StereoDataset):
     = no GT), ``inf`` (non-finite = no GT) or ``none`` (dense). ``scale`` defaults to 1 and
     ``invalid`` to ``zero`` for PNGs and ``inf`` otherwise. A mask pixel is non-occluded where it
     equals ``valid_value``, or where it is non-zero when no ``valid_value`` is given. Without
-    ``max_disp`` the bound is ``floor(max GT) + 1``. Other keys (``note``...) are ignored.
+    ``max_disp`` the bound is ``floor(max GT) + 1``. Other keys (``note``...) are ignored. A scene with
+    ``disp_right`` and no mask gets ``nonocc`` from the ground-truth cross-check (``lr_check``).
 
     Args:
         root: path of the JSON manifest.
@@ -51,6 +52,10 @@ class ManifestDataset(StereoDataset):
             (the split runs over the manifest order).
         include: regex; keep only scenes whose ``id`` or ``family`` matches (``re.search``).
         exclude: regex; drop scenes whose ``id`` or ``family`` matches.
+        lr_check: for a scene with ``disp_right`` and no ``nonocc_mask``, derive ``nonocc`` by the ground-truth
+            cross-check (:func:`~stereo_lightning.data.occlusion.cross_check_visibility`: a left pixel is visible
+            when the right GT at ``round(x - d)`` is within 1 px of ``d``); ``False``: ``nonocc`` equals ``valid``
+            there (NOC = ALL).
 
     The files are not opened at construction: :func:`~stereo_lightning.data.validation.validate_dataset` checks them
     (existence, headers, sizes) for every scene at once, and each sample reads its own.
@@ -70,10 +75,12 @@ class ManifestDataset(StereoDataset):
         *,
         include: str | None = None,
         exclude: str | None = None,
+        lr_check: bool = True,
         **kwargs: Unpack[DatasetOptions],
     ) -> None:
         self.include = include
         self.exclude = exclude
+        self.lr_check = bool(lr_check)
         try:
             self._include_re = None if include is None else re.compile(include)
             self._exclude_re = None if exclude is None else re.compile(exclude)
@@ -82,7 +89,7 @@ class ManifestDataset(StereoDataset):
         super().__init__(root, **kwargs)
 
     def _options(self) -> dict[str, Any]:
-        return {**super()._options(), "include": self.include, "exclude": self.exclude}
+        return {**super()._options(), "include": self.include, "exclude": self.exclude, "lr_check": self.lr_check}
 
     def _extra_files(self) -> list[Path]:
         assert self.root is not None
@@ -193,9 +200,9 @@ class ManifestDataset(StereoDataset):
         if "disp" not in files:
             return {}
         disp, valid = read_disparity(files["disp"], **meta["disp"])
-        disp_right = None
+        disp_right = valid_right = None
         if "disp_right" in files:
-            disp_right, _ = read_disparity(files["disp_right"], **meta["disp_right"])
+            disp_right, valid_right = read_disparity(files["disp_right"], **meta["disp_right"])
             if disp_right.shape != disp.shape:
                 raise InputError(
                     f"ManifestDataset: {self.root}, scene {record.id!r}: disp_right {files['disp_right']} shape "
@@ -211,7 +218,7 @@ class ManifestDataset(StereoDataset):
                 )
             value = meta.get("mask_value")
             nonocc = mask != 0 if value is None else mask == value
-        return gt_fields(disp, valid, nonocc, disp_right)
+        return gt_fields(disp, valid, nonocc, disp_right, valid_right if self.lr_check else None)
 
     def _load(self, record: SceneRecord) -> StereoSample:
         try:

@@ -22,6 +22,7 @@ from stereo_lightning.data.datasets.base import (
     read_nonocc_mask,
     read_pfm_ground_truth,
 )
+from stereo_lightning.data.occlusion import cross_check_visibility
 from stereo_lightning.data.transforms import half_disparity, half_image_array, half_nonocc
 from stereo_lightning.errors import InputError
 from stereo_lightning.io import read_disparity, read_gray8, read_image, read_middlebury_calib
@@ -42,44 +43,8 @@ Split = Literal["all", "train", "val"]
 # --------------------------------------------------------------------------------------------
 # functional helpers
 # --------------------------------------------------------------------------------------------
-def left_right_consistency(
-    disp_left: np.ndarray,
-    valid_left: np.ndarray,
-    disp_right: np.ndarray,
-    valid_right: np.ndarray,
-    threshold: float = 1.0,
-) -> np.ndarray:
-    """Visibility of left pixels from a left/right ground-truth consistency check.
-
-    A left pixel ``(x, y)`` with disparity ``d0`` is visible when ``x' = round(x - d0)`` lies in the
-    image, the right ground truth ``d1`` at ``(x', y)`` is valid and ``|d0 - d1| <= threshold``.
-    This is the core of the MiddEval3 ``computemask`` tool (without its y-disparity test).
-
-    Args:
-        disp_left: ``(H, W)`` left-referenced disparity.
-        valid_left: ``(H, W)`` bool, left ground truth present.
-        disp_right: ``(H, W)`` right-referenced disparity (``x_left = x_right + d``).
-        valid_right: ``(H, W)`` bool.
-        threshold: largest accepted disagreement in pixels.
-
-    Returns:
-        ``(H, W)`` bool, True where the left pixel is visible (non-occluded) and valid.
-    """
-    d0 = np.asarray(disp_left, dtype=np.float64)
-    d1 = np.asarray(disp_right, dtype=np.float64)
-    if d0.ndim != 2 or d0.shape != d1.shape or np.shape(valid_left) != d0.shape or np.shape(valid_right) != d0.shape:
-        raise InputError(
-            f"left_right_consistency: disp_left {d0.shape}, valid_left {np.shape(valid_left)}, disp_right "
-            f"{d1.shape} and valid_right {np.shape(valid_right)} must all be the same (H,W)"
-        )
-    width = d0.shape[1]
-    d0_safe = np.where(np.isfinite(d0), d0, 0.0)
-    xr = np.rint(np.arange(width)[None, :] - d0_safe).astype(np.int64)
-    inside = (xr >= 0) & (xr < width)
-    xr = np.clip(xr, 0, width - 1)
-    d1_at = np.take_along_axis(d1, xr, axis=1)
-    v1_at = np.take_along_axis(np.asarray(valid_right, dtype=bool), xr, axis=1)
-    return np.asarray(valid_left, dtype=bool) & inside & v1_at & (np.abs(d0_safe - d1_at) <= threshold)
+#: The ground-truth cross-check (:func:`~stereo_lightning.data.occlusion.cross_check_visibility`), by its old name.
+left_right_consistency = cross_check_visibility
 
 
 def downsample_image_half(image: np.ndarray) -> np.ndarray:
@@ -209,8 +174,8 @@ class Middlebury2014Dataset(StereoDataset):
     (:func:`downsample_disparity_half`), and ``max_disp = ceil(ndisp / 2)``. An odd last row or
     column is dropped. ``nonocc`` comes from ``mask0nocc.png`` (255) when the scene folder has one,
     otherwise from a left-right consistency check of ``disp0.pfm`` and ``disp1.pfm``
-    (:func:`left_right_consistency`: ``|d0(x) - d1(x - d0)| <= 1`` is visible) done at the output
-    resolution; without ``disp1.pfm`` it equals ``valid``. ``disp_right`` is ``disp1.pfm``.
+    (:func:`~stereo_lightning.data.occlusion.cross_check_visibility`: ``|d0(x) - d1(x - d0)| <= 1`` is visible)
+    done at the output resolution; without ``disp1.pfm`` it equals ``valid``. ``disp_right`` is ``disp1.pfm``.
 
     ``variant`` picks the right image: ``"default"`` (``im1.png``), ``"E"`` (``im1E.png``, other
     exposure), ``"L"`` (``im1L.png``, other lighting), ``"ambient:L<k>e<j>"``
@@ -401,7 +366,7 @@ class Middlebury2014Dataset(StereoDataset):
             if nonocc.shape != disp.shape:
                 raise InputError(f"{files['mask']}: mask shape {nonocc.shape} differs from the disparity {disp.shape}")
         elif disp_right is not None:
-            nonocc = left_right_consistency(disp, valid, disp_right, valid_right)
+            nonocc = cross_check_visibility(disp, valid, disp_right, valid_right)
         return gt_fields(disp, valid, nonocc, disp_right)
 
 
@@ -428,8 +393,8 @@ class MiddleburyLegacyDataset(StereoDataset):
       (scenes without ``disp1.png`` are skipped, as in the reference).
 
     ``nonocc`` is ``nonocc.png == 255`` when the scene has one, otherwise the left-right consistency
-    of the left and right GT (:func:`left_right_consistency`, when the right GT exists), otherwise
-    ``valid``. ``max_disp`` defaults to ``ceil(256 / scale)``, which bounds every 8-bit value.
+    of the left and right GT (:func:`~stereo_lightning.data.occlusion.cross_check_visibility`, when the right GT
+    exists), otherwise ``valid``. ``max_disp`` defaults to ``ceil(256 / scale)``, which bounds every 8-bit value.
     Copies of these scenes under other file names are read through a ``scenes.json`` manifest
     (:class:`~stereo_lightning.data.datasets.ManifestDataset`).
 
@@ -554,5 +519,5 @@ class MiddleburyLegacyDataset(StereoDataset):
         if "mask" in files:
             nonocc = read_nonocc_mask(files["mask"], disp.shape)
         elif disp_right is not None and self.lr_check:
-            nonocc = left_right_consistency(disp, valid, disp_right, valid_right)
+            nonocc = cross_check_visibility(disp, valid, disp_right, valid_right)
         return gt_fields(disp, valid, nonocc, disp_right)
