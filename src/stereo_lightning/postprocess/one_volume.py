@@ -25,13 +25,15 @@ Peak memory of the chain: the raw volume plus the work volume, ``2·B·D·H·W``
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import torch
 from torch import Tensor
 
-from stereo_lightning.checks import check_cost_volume, check_direction
+from stereo_lightning.checks import channel0, check_cost_volume, check_direction
 from stereo_lightning.errors import InputError
 from stereo_lightning.postprocess import native
-from stereo_lightning.postprocess.disparity import winner_takes_all
+from stereo_lightning.postprocess.disparity import WinnerTakesAll, winner_takes_all
 from stereo_lightning.postprocess.sgm import (
     Backend,
     SemiGlobalMatching,
@@ -39,8 +41,13 @@ from stereo_lightning.postprocess.sgm import (
     penalty_constants,
     semi_global_matching,
 )
+from stereo_lightning.postprocess.timing import StageCallback, StageClock
 
-__all__ = ["STORAGE_DTYPES", "select_view", "view_volume"]
+if TYPE_CHECKING:
+    from stereo_lightning.models.matching.base import MatchingNetwork
+    from stereo_lightning.postprocess.pipeline import StereoPipeline
+
+__all__ = ["STORAGE_DTYPES", "chain_one_volume", "select_view", "takes_one_volume", "view_volume"]
 
 #: Storage dtypes of the raw and work volumes.
 STORAGE_DTYPES: dict[str, torch.dtype] = {"float32": torch.float32, "float16": torch.float16}
@@ -145,3 +152,51 @@ def select_view(
                                   sgm.q2, sgm.alpha1, sgm.tau_so, normalize=raw.dtype == torch.float16,
                                   write_back=write_back)
     return disp, work if write_back else None
+
+
+def takes_one_volume(pipeline: StereoPipeline, network: MatchingNetwork) -> bool:
+    """Whether ``pipeline.run_network`` takes the one-volume chain for ``network``.
+
+    It does for a fast (dot-product) network and a chain of one SGM pass and winner-takes-all, without CBCA
+    (every fast preset): both views are then read from the one raw left volume, stored as
+    ``pipeline.volume_storage``. With ``volume_storage="float32"`` the chain gives the results of
+    ``pipeline.forward`` on the network's two volumes (the chain a learned selector takes).
+    """
+    sgm = pipeline.sgm
+    return (not network.has_decision and sgm is not None and sgm.iterations == 1
+            and pipeline.cbca_iterations_pre == 0 and pipeline.cbca_iterations_post == 0
+            and type(pipeline.selector) is WinnerTakesAll)
+
+
+def chain_one_volume(pipeline: StereoPipeline, volumes: list[Tensor], border: int, image_left: Tensor,
+                     image_right: Tensor, max_disp: int, timings: dict[str, float],
+                     stage_callback: StageCallback | None) -> dict[str, Any]:
+    """``pipeline``'s chain on the raw left volume: right view, then left view, SGM fused with winner-takes-all.
+
+    ``volumes = [raw]`` is emptied, so the raw volume is freed before the refinement steps
+    (``pipeline.refine``). Returns the dict of ``pipeline.forward``.
+    """
+    sgm = pipeline.sgm
+    assert sgm is not None
+    raw = volumes.pop()
+    fn = "StereoPipeline"
+    left0 = channel0(image_left, "image_left", fn).to(raw.device, torch.float32)
+    right0 = channel0(image_right, "image_right", fn).to(raw.device, torch.float32)
+    clock = StageClock(raw.device, stage_callback, timings)
+    work: Tensor | None = None
+    if raw.device.type == "cpu" and pipeline.backend != "torch":
+        work = torch.empty_like(raw)  # shared by both views: the vertical paths, then the left post-SGM volume
+    disp_right = None
+    if pipeline.needs_right_volume:
+        clock.begin("sgm")
+        disp_right, _ = select_view(raw, work, left0, right0, 1, sgm, border, backend=pipeline.backend)
+        clock.end()
+    clock.begin("sgm")
+    disp, post_left = select_view(raw, work, left0, right0, -1, sgm, border, write_back=True,
+                                  backend=pipeline.backend)
+    clock.end()
+    del raw, work
+    assert post_left is not None
+    disp, labels = pipeline.refine(disp, post_left, max_disp, disp_right, timings=timings,
+                                   stage_callback=stage_callback)
+    return {"disp": disp, "confidence": None, "labels": labels, "cost_left": post_left, "disp_right": disp_right}

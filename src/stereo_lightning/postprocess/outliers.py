@@ -336,12 +336,17 @@ class LeftRightCheck(nn.Module):
                                                                 "tau_comparison", "LeftRightCheck")
 
     def forward(self, disp_left: Tensor, disp_right: Tensor, max_disp: int, conf_left: Tensor | None = None,
-                conf_right: Tensor | None = None) -> Tensor:
-        """Return the ``(B, H, W)`` int8 labels of the left disparities."""
+                conf_right: Tensor | None = None, *, tau_confidence: float | None = None,
+                tau_margin: float | None = None) -> Tensor:
+        """Return the ``(B, H, W)`` int8 labels of the left disparities.
+
+        ``tau_confidence`` / ``tau_margin`` replace τ2 / τ3 for this call (e.g. a selector's calibrated values).
+        """
         return left_right_labels(disp_left, disp_right, conf_left, conf_right, max_disp=max_disp,
-                                 tau_consistency=self.tau_consistency, tau_confidence=self.tau_confidence,
-                                 tau_margin=self.tau_margin, tau_mismatch=self.tau_mismatch,
-                                 tau_comparison=self.tau_comparison)
+                                 tau_consistency=self.tau_consistency,
+                                 tau_confidence=self.tau_confidence if tau_confidence is None else tau_confidence,
+                                 tau_margin=self.tau_margin if tau_margin is None else tau_margin,
+                                 tau_mismatch=self.tau_mismatch, tau_comparison=self.tau_comparison)
 
     def extra_repr(self) -> str:
         """Hyperparameters shown by ``print(module)``."""

@@ -4,7 +4,8 @@ For each processed view (the left one, plus the right one when the left-right ch
 
     cost volume -> CBCA x cbca_iterations_pre -> SGM -> CBCA x cbca_iterations_post -> disparity selection
 
-then, on the left disparity::
+(the right view's selection follows ``right_selector``: the selector on the mirrored right volume, on the volume as
+it is, or winner-takes-all, :mod:`~stereo_lightning.postprocess.right_view`), then, on the left disparity::
 
     [left-right labels (with the selector's confidences) -> occlusion fill -> mismatch interpolation]
     -> sub-pixel enhancement (left post-SGM volume) -> 5x5 median -> gated Gaussian ("bilateral")
@@ -49,8 +50,16 @@ from stereo_lightning.postprocess.disparity import (
     subpixel_refinement,
 )
 from stereo_lightning.postprocess.memory import available_memory, check_memory_budget
-from stereo_lightning.postprocess.one_volume import STORAGE_DTYPES, select_view
+from stereo_lightning.postprocess.one_volume import STORAGE_DTYPES, chain_one_volume, takes_one_volume
 from stereo_lightning.postprocess.presets import PresetVariant, preset_parameters
+from stereo_lightning.postprocess.right_view import (
+    CONFIDENCE_REFINEMENTS,
+    RIGHT_SELECTORS,
+    ConfidenceRefinement,
+    RightSelector,
+    refinement_thresholds,
+    select_right,
+)
 from stereo_lightning.postprocess.runner import network_input, network_memory_estimate
 from stereo_lightning.postprocess.sgm import Backend, P2Convention, SemiGlobalMatching
 from stereo_lightning.postprocess.timing import StageCallback, StageClock
@@ -92,6 +101,16 @@ class StereoPipeline(nn.Module):
             consistent); ``False`` keeps the reference kernels' roles.
         selector: disparity selection, ``forward(cost) -> (disp, confidence | None)``; default
             :class:`~stereo_lightning.postprocess.disparity.WinnerTakesAll`.
+        right_selector: the right view's selection with a learned ``selector`` (trained on left volumes):
+            ``"gdn_mirrored"`` (default: the selector on the right volume flipped along x, which is a left volume of
+            the flipped pair, outputs flipped back), ``"gdn"`` (on the right volume as it is) or ``"wta"``
+            (winner-takes-all on the right view; the confidence clause then has no right confidence and is off).
+            Winner-takes-all gives the same disparities under all three. Numbers: ``docs/pipeline.md``.
+        confidence_refinement: the confidence clause of the left-right check (with a selector that gives
+            confidences): ``"auto"`` (default) uses the τ2 / τ3 the selector was calibrated with (its
+            ``refinement`` attribute: ``{"tau_confidence", "tau_margin", "enabled"}``; ``enabled: false`` turns the
+            clause off) and else ``tau_confidence`` / ``tau_margin``; ``"on"`` always uses ``tau_confidence`` /
+            ``tau_margin``; ``"off"`` never applies it (the plain left-right check).
         left_right_check: process the right volume too and label the left pixels correct / mismatch / occlusion.
         interpolate: fill occlusions, then interpolate mismatches (needs ``left_right_check``).
         tau_consistency: τ1 of the check: a pixel is correct when ``|d - D_R(x - d)| < τ1`` (code 1.1; the
@@ -143,6 +162,8 @@ class StereoPipeline(nn.Module):
         p2_convention: P2Convention = "kernel",
         swap_right_roles: bool = False,
         selector: DisparitySelector | None = None,
+        right_selector: RightSelector = "gdn_mirrored",
+        confidence_refinement: ConfidenceRefinement = "auto",
         left_right_check: bool = True,
         interpolate: bool = True,
         tau_consistency: float = 1.1,
@@ -182,6 +203,9 @@ class StereoPipeline(nn.Module):
             if sgm else None
         )
         self.selector: DisparitySelector = selector if selector is not None else WinnerTakesAll()
+        self.right_selector: RightSelector = check_choice(right_selector, RIGHT_SELECTORS, "right_selector", _FN)
+        self.confidence_refinement: ConfidenceRefinement = check_choice(
+            confidence_refinement, CONFIDENCE_REFINEMENTS, "confidence_refinement", _FN)
         self.left_right: LeftRightCheck | None = (
             LeftRightCheck(tau_consistency, tau_confidence, tau_margin, tau_mismatch, tau_comparison)
             if left_right_check else None
@@ -305,7 +329,10 @@ class StereoPipeline(nn.Module):
             cost = self._aggregate(cost, arms, self.cbca_iterations_post, direction)
             clock.end()
         clock.begin("selection")
-        disp, conf = self.selector(cost)
+        if direction > 0 and type(self.selector) is not WinnerTakesAll:
+            disp, conf = select_right(self.selector, cost, self.right_selector)
+        else:
+            disp, conf = self.selector(cost)
         clock.end()
         return cost, disp, conf
 
@@ -329,7 +356,8 @@ class StereoPipeline(nn.Module):
             max_disp: ``D``.
             disp_right: the right view's disparity (required when ``left_right_check``).
             confidence: the selector's left confidence, or ``None``.
-            confidence_right: its right confidence, or ``None``.
+            confidence_right: its right confidence, or ``None`` (the confidence clause needs both, and
+                ``confidence_refinement`` not ``"off"``).
             timings: optional dict receiving seconds per stage.
             stage_callback: optional progress callback.
 
@@ -342,9 +370,13 @@ class StereoPipeline(nn.Module):
             if disp_right is None:
                 raise ValueError("StereoPipeline.refine: disp_right is required when left_right_check=True")
             clock.begin("left_right")
-            use_conf = confidence is not None and confidence_right is not None
-            labels = self.left_right(disp, disp_right, max_disp, confidence if use_conf else None,
-                                     confidence_right if use_conf else None)
+            taus = refinement_thresholds(self.selector, self.confidence_refinement, self.left_right.tau_confidence,
+                                         self.left_right.tau_margin)
+            if taus is None or confidence is None or confidence_right is None:
+                labels = self.left_right(disp, disp_right, max_disp)
+            else:
+                labels = self.left_right(disp, disp_right, max_disp, confidence, confidence_right,
+                                         tau_confidence=taus[0], tau_margin=taus[1])
             clock.end()
             if self.interpolate:
                 clock.begin("interpolation")
@@ -461,45 +493,8 @@ class StereoPipeline(nn.Module):
                            timings if timings is not None else {}, stage_callback)
 
     def uses_one_volume(self, network: MatchingNetwork) -> bool:
-        """Whether :meth:`run_network` takes the one-volume chain for ``network``.
-
-        It does for a fast (dot-product) network and a chain of one SGM pass and winner-takes-all, without CBCA
-        (every fast preset): both views are then read from the one raw left volume, stored as
-        :attr:`volume_storage` (:mod:`~stereo_lightning.postprocess.one_volume`).
-        """
-        return (not network.has_decision and self.sgm is not None and self.sgm.iterations == 1
-                and self.cbca_iterations_pre == 0 and self.cbca_iterations_post == 0
-                and type(self.selector) is WinnerTakesAll)
-
-    def _chain_one_volume(self, volumes: list[Tensor], border: int, image_left: Tensor, image_right: Tensor,
-                          max_disp: int, timings: dict[str, float],
-                          stage_callback: StageCallback | None) -> dict[str, Any]:
-        """The chain on the raw left volume: right view, then left view, SGM fused with winner-takes-all.
-
-        ``volumes = [raw]`` is emptied, so the raw volume is freed before the refinement steps.
-        """
-        assert self.sgm is not None
-        raw = volumes.pop()
-        left0 = channel0(image_left, "image_left", _FN).to(raw.device, torch.float32)
-        right0 = channel0(image_right, "image_right", _FN).to(raw.device, torch.float32)
-        clock = StageClock(raw.device, stage_callback, timings)
-        work: Tensor | None = None
-        if raw.device.type == "cpu" and self.backend != "torch":
-            work = torch.empty_like(raw)  # shared by both views: the vertical paths, then the left post-SGM volume
-        disp_right = None
-        if self.needs_right_volume:
-            clock.begin("sgm")
-            disp_right, _ = select_view(raw, work, left0, right0, 1, self.sgm, border, backend=self.backend)
-            clock.end()
-        clock.begin("sgm")
-        disp, post_left = select_view(raw, work, left0, right0, -1, self.sgm, border, write_back=True,
-                                      backend=self.backend)
-        clock.end()
-        del raw, work
-        assert post_left is not None
-        disp, labels = self.refine(disp, post_left, max_disp, disp_right, timings=timings,
-                                   stage_callback=stage_callback)
-        return {"disp": disp, "confidence": None, "labels": labels, "cost_left": post_left, "disp_right": disp_right}
+        """Whether :meth:`run_network` reads both views from one raw left volume (:func:`takes_one_volume`)."""
+        return takes_one_volume(self, network)
 
     def symmetric_for(self, network: MatchingNetwork) -> bool:
         """Whether :meth:`run_network` scores ``network``'s decision head in both input orders."""
@@ -575,8 +570,8 @@ class StereoPipeline(nn.Module):
                                             storage=STORAGE_DTYPES[self.volume_storage])]
             clock.end()
             with torch.inference_mode():
-                out = self._chain_one_volume(raw, network.border_width, images[0], images[1], max_disp, timings,
-                                             stage_callback)
+                out = chain_one_volume(self, raw, network.border_width, images[0], images[1], max_disp, timings,
+                                       stage_callback)
         else:
             volumes: list[Tensor | None] = list(network.cost_volume(images[0], images[1], max_disp, chunk=chunk,
                                                                     dtype=dtype, symmetric=self.symmetric_for(network),
@@ -597,4 +592,5 @@ class StereoPipeline(nn.Module):
                 f"interpolate={self.interpolate}, subpixel={self.subpixel}, disparity_offset={self.disparity_offset}, "
                 f"swap_right_roles={self.swap_right_roles}, symmetric_decision={self.symmetric_decision!r}, "
                 f"decision_candidates={self.decision_candidates}, backend={self.backend!r}, "
-                f"volume_storage={self.volume_storage!r}")
+                f"volume_storage={self.volume_storage!r}, right_selector={self.right_selector!r}, "
+                f"confidence_refinement={self.confidence_refinement!r}")
