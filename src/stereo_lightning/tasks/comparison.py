@@ -1,10 +1,20 @@
 """The Middlebury fast pipeline with winner-takes-all, with a GDN and with GDN + confidence refinement, beside SGBM.
 
 On pairs with ground truth, one matching network's volumes go through :meth:`StereoPipeline.preset`
-(``middlebury_fast``) three times: with winner-takes-all, with the GDN's disparity (the confidence clause of the
-left-right check off) and with the GDN plus confidence refinement (the clause on, the paper's τ2 = 0.7 /
-τ3 = 0.1), next to OpenCV StereoSGBM (:func:`~stereo_lightning.baselines.sgbm_disparity`). Used by
-``stereo-lightning quickstart`` and ``experiments/eval_gdn.py``.
+(``middlebury_fast``) three times: with winner-takes-all, with the GDN's disparity (``confidence_refinement="off"``:
+the plain left-right check) and with the GDN plus confidence refinement (``"auto"``: the τ2 / τ3 calibrated in the
+GDN checkpoint where it has them, else the paper's 0.7 / 0.1), next to OpenCV StereoSGBM
+(:func:`~stereo_lightning.baselines.sgbm_disparity`). The GDN selects the right view on the mirrored right volume
+(``right_selector="gdn_mirrored"``, the pipeline's default).
+
+The three share one chain: the network's two float32 volumes (``cost_volume``) through
+:meth:`StereoPipeline.forward`. ``test`` / ``predict`` instead read a winner-takes-all pipeline's both views from
+one float16 left volume (:mod:`~stereo_lightning.postprocess.one_volume`), which moves bad-2 by a few hundredths of a
+point (``docs/pipeline.md``); ``volume_storage: float32`` there gives this chain's numbers.
+
+Every method is scored on ALL (every ground-truth pixel) and NOC (the non-occluded ones: the dataset's ``nonocc``,
+exact for the synthetic pairs, from the ground-truth cross-check for the Middlebury 2005/2006 scenes,
+:mod:`~stereo_lightning.data.occlusion`). Used by ``stereo-lightning quickstart`` and ``experiments/eval_gdn.py``.
 """
 
 from __future__ import annotations
@@ -18,11 +28,24 @@ import torch
 
 from stereo_lightning.baselines import sgbm_disparity
 
-__all__ = ["LABELS", "METHODS", "compare_pipelines", "format_table"]
+__all__ = ["LABELS", "MASKS", "METHODS", "compare_pipelines", "format_table", "mean_scores", "score_key"]
 
 #: The compared methods, in table order, and their column labels.
 METHODS: tuple[str, ...] = ("sgbm", "wta", "gdn", "gdn_cr")
 LABELS = {"sgbm": "OpenCV SGBM", "wta": "winner-takes-all", "gdn": "GDN", "gdn_cr": "GDN + conf. refinement"}
+#: The scored masks: ALL (every ground-truth pixel) and NOC (the non-occluded ones).
+MASKS: tuple[str, ...] = ("all", "noc")
+
+
+def score_key(method: str, mask: str) -> str:
+    """The row key of a method's bad-N on a mask: ``"wta"`` for ALL (the original key), ``"wta_noc"`` for NOC."""
+    return method if mask == "all" else f"{method}_{mask}"
+
+
+def mean_scores(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """The mean over ``rows`` of every method's ALL and NOC bad-N (keys of :func:`score_key`)."""
+    keys = [score_key(m, mask) for m in METHODS for mask in MASKS]
+    return {k: float(np.mean([r[k] for r in rows])) for k in keys if rows and all(k in r for r in rows)}
 
 
 def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
@@ -37,7 +60,8 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
         threshold: bad-pixel threshold in pixels.
 
     Returns:
-        One row per pair: ``id`` and the bad-N percentage of every method of :data:`METHODS`.
+        One row per pair: ``id``, ``seconds`` and the bad-N percentage of every method of :data:`METHODS` on ALL
+        (key ``"wta"``...) and on NOC (key ``"wta_noc"``..., :func:`score_key`).
     """
     from stereo_lightning.io import write_image
     from stereo_lightning.metrics.functional import bad_pixel_rate
@@ -49,11 +73,10 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
 
     network = load_matching_network(matching, owner="quickstart").eval()
     selector = GDNSelector.from_network(load_gdn(gdn))
-    pipelines = {
+    pipelines = {  # run through forward on the same two float32 volumes: one chain for all three
         "wta": StereoPipeline.preset("middlebury_fast"),
-        # tau_confidence above any sigmoid output: the confidence clause never fires (plain left-right check)
-        "gdn": StereoPipeline.preset("middlebury_fast", selector=selector, tau_confidence=2.0),
-        "gdn_cr": StereoPipeline.preset("middlebury_fast", selector=selector),
+        "gdn": StereoPipeline.preset("middlebury_fast", selector=selector, confidence_refinement="off"),
+        "gdn_cr": StereoPipeline.preset("middlebury_fast", selector=selector, confidence_refinement="auto"),
     }
     rows: list[dict[str, Any]] = []
     for index in range(len(pairs)):
@@ -61,7 +84,8 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
                    f"({matching}, {gdn}) and the {index} pictures in {output_dir} are complete; rerun the same "
                    "command to train and compare again")
         sample = pairs[index]
-        target, valid = sample["disp"][None], sample["valid"][None]
+        target = sample["disp"][None]
+        masks = {"all": sample["valid"][None], "noc": sample.get("nonocc", sample["valid"])[None]}
         max_disp = int(sample["max_disp"])
         start = time.perf_counter()
         disps = {"sgbm": torch.from_numpy(sgbm_disparity(sample["left"], sample["right"], max_disp))[None, None]}
@@ -73,10 +97,12 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
         del cost_left, cost_right
         row: dict[str, Any] = {"id": sample["id"], "seconds": time.perf_counter() - start}
         for name, disp in disps.items():
-            row[name] = 100.0 * float(bad_pixel_rate(disp, target, valid, threshold))
+            for mask, valid in masks.items():
+                row[score_key(name, mask)] = 100.0 * float(bad_pixel_rate(disp, target, valid, threshold))
         rows.append(row)
-        print(f"[{index + 1}/{len(pairs)}] {sample['id']}: " + ", ".join(
-            f"{LABELS[m]} {row[m]:.2f} %" for m in METHODS) + f" ({row['seconds']:.1f} s)")
+        print(f"[{index + 1}/{len(pairs)}] {sample['id']} (bad-{threshold:g} ALL / NOC): " + ", ".join(
+            f"{LABELS[m]} {row[m]:.2f} / {row[score_key(m, 'noc')]:.2f} %" for m in METHODS)
+            + f" ({row['seconds']:.1f} s)")
         write_image(Path(output_dir) / f"{sample['id']}.png", _picture(sample, disps, threshold))
     return rows
 
@@ -100,10 +126,16 @@ def _picture(sample: dict[str, Any], disps: dict[str, torch.Tensor], threshold: 
 
 
 def format_table(rows: list[dict[str, Any]], mean: dict[str, float], threshold: float, where: str) -> str:
-    """Markdown table: one row per pair, one column per method, the mean last."""
-    head = f"**bad-{threshold:g} (% of ground-truth pixels off by more than {threshold:g} px)** on {where}"
-    lines = [head, "", "| pair | " + " | ".join(LABELS[m] for m in METHODS) + " |",
-             "|---|" + "---:|" * len(METHODS)]
-    lines += ["| " + r["id"] + " | " + " | ".join(f"{r[m]:.2f}" for m in METHODS) + " |" for r in rows]
-    lines.append("| **mean** | " + " | ".join(f"**{mean[m]:.2f}**" for m in METHODS) + " |")
+    """Markdown table: one row per pair, an ALL and a NOC column per method side by side, the mean last.
+
+    ``mean`` holds the means by :func:`score_key` (:func:`mean_scores`); a mean it lacks is taken over ``rows``.
+    """
+    mean = {**mean_scores(rows), **mean}
+    keys = [score_key(m, mask) for m in METHODS for mask in MASKS]
+    head = (f"**bad-{threshold:g} (% of ground-truth pixels off by more than {threshold:g} px)** on {where}; "
+            "ALL: every ground-truth pixel, NOC: the non-occluded ones")
+    lines = [head, "", "| pair | " + " | ".join(f"{LABELS[m]} {mask.upper()}" for m in METHODS for mask in MASKS)
+             + " |", "|---|" + "---:|" * len(keys)]
+    lines += ["| " + r["id"] + " | " + " | ".join(f"{r[k]:.2f}" for k in keys) + " |" for r in rows]
+    lines.append("| **mean** | " + " | ".join(f"**{mean[k]:.2f}**" for k in keys) + " |")
     return "\n".join(lines)

@@ -10,9 +10,12 @@
 3. **Pipeline, side by side**: on pairs neither network trained on (the held-out Middlebury pairs, or synthetic
    test pairs drawn with another seed) the Middlebury fast post-processing runs three times: with
    winner-takes-all, with the GDN's disparity (the confidence clause of the left-right check off) and with the GDN
-   plus confidence refinement (the clause on, the paper's τ2 = 0.7 / τ3 = 0.1), next to OpenCV StereoSGBM. The
-   table of bad-2 rates is printed and written with one picture per pair (left | ground truth | SGBM | WTA | GDN +
-   CR, then the error maps) to ``output_dir`` (:mod:`stereo_lightning.tasks.comparison`).
+   plus confidence refinement (the clause with the τ2 / τ3 calibrated in the GDN checkpoint, else the paper's
+   0.7 / 0.1), all on the same volumes, next to OpenCV StereoSGBM. The table of bad-2 rates on ALL and NOC pixels
+   side by side (NOC: the synthetic generator's exact occlusion mask, or for the Middlebury pairs the ground-truth
+   cross-check of :mod:`stereo_lightning.data.occlusion`) is printed and written with one picture per pair (left |
+   ground truth | SGBM | WTA | GDN + CR, then the error maps) to ``output_dir``
+   (:mod:`stereo_lightning.tasks.comparison`).
 """
 
 from __future__ import annotations
@@ -21,9 +24,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from stereo_lightning.tasks.comparison import METHODS, compare_pipelines, format_table
+from stereo_lightning.tasks.comparison import compare_pipelines, format_table, mean_scores
 
 #: Synthetic test pairs: the same generator as the training pairs with another seed, so never trained on.
 SYNTHETIC_TEST = {"num_pairs": 4, "height": 128, "width": 224, "max_disp": 40, "seed": 9001}
@@ -66,7 +67,8 @@ def quickstart(
         threshold: the bad-pixel threshold of the table (2 px, Middlebury's bad-2).
 
     Returns:
-        ``{"pairs": per-pair rows, "mean": per-method means, "checkpoints": {...}}``.
+        ``{"pairs": per-pair rows, "mean": per-method means (ALL: ``"wta"``..., NOC: ``"wta_noc"``...),
+        "checkpoints": {...}}``.
     """
     from stereo_lightning.lightning_cli import main
 
@@ -91,7 +93,7 @@ def quickstart(
         pairs = SyntheticStereoDataset(**SYNTHETIC_TEST)  # type: ignore[arg-type]  # ints of the named options
         where = f"{len(pairs)} synthetic test pairs (seed {SYNTHETIC_TEST['seed']}, never trained on)"
     rows = compare_pipelines(matching, gdn, pairs, output_dir, threshold)
-    mean = {m: float(np.mean([r[m] for r in rows])) for m in METHODS}
+    mean = mean_scores(rows)
     print()
     print(format_table(rows, mean, threshold, where))
     minutes = (time.perf_counter() - started) / 60
