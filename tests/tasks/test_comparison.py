@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from stereo_lightning.baselines import sgbm_disparity
-
 from stereo_lightning.data.datasets import SyntheticStereoDataset
 from stereo_lightning.metrics.functional import bad_pixel_rate
 from stereo_lightning.tasks.comparison import LABELS, MASKS, METHODS, format_table, mean_scores, score_key
