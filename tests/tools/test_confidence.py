@@ -113,3 +113,24 @@ def test_evaluate_pair_scores_the_gdn_measures() -> None:
     # every measure of one map shares its error rate; the GDN's map is another one than WTA's
     assert row["measures"]["ref"]["error_rate"] == row["measures"]["prob"]["error_rate"]
     assert row["measures"]["msm"]["error_rate"] == row["measures"]["lrd"]["error_rate"]
+
+
+def test_evaluate_pair_scores_all_and_noc_side_by_side() -> None:
+    sample = SyntheticStereoDataset(num_pairs=1, height=32, width=48, max_disp=8, seed=1)[0]
+    assert not bool(sample["nonocc"].all())
+    torch.manual_seed(0)
+    network = MCCNNFast(in_channels=3, num_layers=2, num_features=8).eval()
+    pipeline = StereoPipeline.preset("middlebury_fast")
+    both = evaluate_pair(network, pipeline, sample, threshold=1.0, mask="both")
+    for mask, field in (("all", "measures"), ("noc", "measures_noc")):
+        alone = evaluate_pair(network, pipeline, sample, threshold=1.0, mask=mask)  # type: ignore[arg-type]
+        for name, scores in alone["measures"].items():
+            assert both[field][name]["roc_auc"] == pytest.approx(scores["roc_auc"])
+            assert both[field][name]["error_rate"] == pytest.approx(scores["error_rate"])
+    assert both["measures"]["msm"]["error_rate"] != both["measures_noc"]["msm"]["error_rate"]
+    rows = [both]
+    table = format_confidence_table(summarize(rows, CLASSIC_MEASURES), "t",
+                                    summarize(rows, CLASSIC_MEASURES, "measures_noc"))
+    lines = table.splitlines()
+    assert [line.split(" |")[0] for line in lines[4:6]] == ["| ROC-AUC ALL (↑)", "| ROC-AUC NOC (↑)"]
+    assert sum("NOC" in line for line in lines) == 4

@@ -12,7 +12,9 @@ when its error is at most ``threshold`` pixels. Per image and measure the tool r
   :math:`\varepsilon + (1 - \varepsilon)\ln(1 - \varepsilon)` for the map's error rate ε,
 
 then the means over the images in the shape of the paper's table, the mean sparsification curves as a PNG, and the
-same curves and tables in TensorBoard.
+same curves and tables in TensorBoard. By default (``mask="both"``) every score is given on ALL pixels (every
+ground-truth pixel) and on NOC pixels (the non-occluded ones, the dataset's ``nonocc``: the shipped mask, or the
+ground-truth cross-check of :mod:`~stereo_lightning.data.occlusion`) side by side; the curves are the ALL ones.
 """
 
 from __future__ import annotations
@@ -126,11 +128,15 @@ def _nanmean(values: Sequence[float]) -> float:
     return float(np.mean(finite)) if finite else float("nan")
 
 
-def summarize(rows: Sequence[Mapping[str, Any]], measures: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """Mean of every score over the images, per measure (NaN images are left out of each mean)."""
+def summarize(rows: Sequence[Mapping[str, Any]], measures: Sequence[str],
+              key: str = "measures") -> dict[str, dict[str, Any]]:
+    """Mean of every score over the images, per measure (NaN images are left out of each mean).
+
+    ``key``: the rows' field of the scores, ``"measures"`` or (NOC pixels, ``mask="both"``) ``"measures_noc"``.
+    """
     summary: dict[str, dict[str, Any]] = {}
     for name in measures:
-        scored = [row["measures"][name] for row in rows if name in row["measures"]]
+        scored = [row[key][name] for row in rows if name in row.get(key, {})]
         if not scored:
             continue
         entry: dict[str, Any] = {key: _nanmean([s[key] for s in scored])
@@ -142,18 +148,23 @@ def summarize(rows: Sequence[Mapping[str, Any]], measures: Sequence[str]) -> dic
     return summary
 
 
-def format_confidence_table(summary: Mapping[str, Mapping[str, Any]], title: str = "") -> str:
-    """Markdown tables: mean ROC-AUC per measure (the paper's layout), then every mean score per measure."""
+def format_confidence_table(summary: Mapping[str, Mapping[str, Any]], title: str = "",
+                            noc: Mapping[str, Mapping[str, Any]] | None = None) -> str:
+    """Markdown table: mean ROC-AUC per measure (the paper's layout), then every mean score per measure.
+
+    With ``noc`` (the summary on NOC pixels) every score has an ALL line and a NOC line, one under the other.
+    """
     names = list(summary)
     lines = [title, ""] if title else []
-    lines += ["| | " + " | ".join(LABELS.get(n, n) for n in names) + " |",
-              "|---|" + "---:|" * len(names),
-              "| ROC-AUC (↑) | " + " | ".join(f"{summary[n]['roc_auc']:.3f}" for n in names) + " |",
-              "| sparsification AUC (↓) | " + " | ".join(f"{summary[n]['sparsification_auc']:.4f}" for n in names)
-              + " |",
-              "| optimal AUC | " + " | ".join(f"{summary[n]['optimal_auc']:.4f}" for n in names) + " |",
-              "| error rate of the scored map | " + " | ".join(f"{100 * summary[n]['error_rate']:.2f} %" for n in names)
-              + " |"]
+    lines += ["| | " + " | ".join(LABELS.get(n, n) for n in names) + " |", "|---|" + "---:|" * len(names)]
+    scores = (("ROC-AUC", " (↑)", "roc_auc", "{:.3f}", 1.0), ("sparsification AUC", " (↓)", "sparsification_auc",
+              "{:.4f}", 1.0), ("optimal AUC", "", "optimal_auc", "{:.4f}", 1.0),
+              ("error rate of the scored map", "", "error_rate", "{:.2f} %", 100.0))
+    tables = [("", summary)] if noc is None else [(" ALL", summary), (" NOC", noc)]
+    for label, arrow, key, spec, scale in scores:
+        for mask, table in tables:
+            cells = [spec.format(scale * table[n][key]) if n in table else "–" for n in names]
+            lines.append(f"| {label}{mask}{arrow} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -192,7 +203,7 @@ def evaluate_pair(
     sample: Mapping[str, Any],
     gdn: Any | None = None,
     threshold: float = 3.0,
-    mask: Literal["all", "noc"] = "all",
+    mask: Literal["all", "noc", "both"] = "all",
     fractions: Tensor | None = None,
 ) -> dict[str, Any]:
     """Confidence scores of one pair with ground truth (see the module docstring).
@@ -204,11 +215,12 @@ def evaluate_pair(
         sample: a :class:`~stereo_lightning.types.StereoSample` with ``disp``, ``valid`` and ``nonocc``.
         gdn: optional GDN selector (:class:`~stereo_lightning.postprocess.gdn.GDNSelector`) for Ref and PROB.
         threshold: correctness threshold in pixels.
-        mask: evaluate all ground-truth pixels or the non-occluded ones.
+        mask: evaluate all ground-truth pixels (``"all"``), the non-occluded ones (``"noc"``) or both.
         fractions: retained fractions of the sparsification curves.
 
     Returns:
-        ``id``, ``seconds`` and ``measures``: ``{name: score_confidence(...)}``.
+        ``id``, ``seconds`` and ``measures``: ``{name: score_confidence(...)}`` (on ALL pixels for ``"both"``, which
+        adds ``measures_noc``).
     """
     if "disp" not in sample:
         raise ValueError(f"confidence: pair {sample.get('id', '?')!r} has no ground truth")
@@ -225,16 +237,20 @@ def evaluate_pair(
         del cost_left
         disp, maps = confidence_maps(post_left, post_right)
         target = sample["disp"].reshape(disp.shape).to(disp.device)
-        valid = sample["valid" if mask == "all" else "nonocc"].reshape(disp.shape).to(disp.device)
-        measures = {name: score_confidence(conf, disp, target, valid, threshold, fractions)
-                    for name, conf in maps.items()}
-        if gdn is not None:
-            outputs = gdn.forward_all(post_left)
-            for name, key in (("ref", "confidence"), ("prob", "prob")):
-                measures[name] = score_confidence(outputs[key].float(), outputs["disp"].float(), target, valid,
-                                                  threshold, fractions)
-    ordered = {name: measures[name] for name in (*GDN_MEASURES, *CLASSIC_MEASURES) if name in measures}
-    return {"id": str(sample["id"]), "seconds": time.perf_counter() - start, "measures": ordered}
+        outputs = gdn.forward_all(post_left) if gdn is not None else None
+        fields = {"measures": "valid", "measures_noc": "nonocc"} if mask == "both" else {
+            "measures": "valid" if mask == "all" else "nonocc"}
+        row: dict[str, Any] = {"id": str(sample["id"])}
+        for field, mask_key in fields.items():
+            valid = sample[mask_key].reshape(disp.shape).to(disp.device)
+            measures = {name: score_confidence(conf, disp, target, valid, threshold, fractions)
+                        for name, conf in maps.items()}
+            if outputs is not None:
+                for name, key in (("ref", "confidence"), ("prob", "prob")):
+                    measures[name] = score_confidence(outputs[key].float(), outputs["disp"].float(), target, valid,
+                                                      threshold, fractions)
+            row[field] = {name: measures[name] for name in (*GDN_MEASURES, *CLASSIC_MEASURES) if name in measures}
+    return {**row, "seconds": time.perf_counter() - start}
 
 
 def confidence(
@@ -246,7 +262,7 @@ def confidence(
     preset: str = "middlebury_fast",
     gdn_checkpoint: str | None = None,
     threshold: float = 3.0,
-    mask: Literal["all", "noc"] = "all",
+    mask: Literal["all", "noc", "both"] = "both",
     max_pairs: int | None = None,
     output_dir: str | None = "outputs/confidence",
     tensorboard: bool = True,
@@ -263,13 +279,15 @@ def confidence(
         gdn_checkpoint: a Global Disparity Network checkpoint; adds the Ref and PROB measures.
         threshold: a pixel is correct when its error is at most this many pixels (the paper's "correct" threshold
             is unstated, probably 3 px).
-        mask: evaluate all ground-truth pixels (``all``) or the non-occluded ones (``noc``).
+        mask: evaluate all ground-truth pixels (``all``), the non-occluded ones (``noc``) or both side by side
+            (``both``, the default).
         max_pairs: evaluate at most this many pairs (in manifest order).
         output_dir: where ``confidence.json``, ``confidence.md`` and ``sparsification.png`` go (``None``: nowhere).
         tensorboard: also log the curves and the table to TensorBoard under ``output_dir/tensorboard``.
 
     Returns:
-        ``{"pairs": per-pair rows, "summary": per-measure means}``.
+        ``{"pairs": per-pair rows, "summary": per-measure means}`` (on ALL pixels for ``both``, which adds
+        ``"summary_noc"``).
     """
     from tqdm import tqdm
 
@@ -306,17 +324,20 @@ def confidence(
         raise ValueError(f"confidence: no pair with ground truth in {manifest!r} (include={include!r})")
     names = [n for n in (*GDN_MEASURES, *CLASSIC_MEASURES) if any(n in r["measures"] for r in rows)]
     summary = summarize(rows, names)
+    noc = summarize(rows, names, "measures_noc") if mask == "both" else None
+    pixels = "ALL and NOC" if mask == "both" else mask.upper()
     title = (f"**Confidence measures**, mean over {len(rows)} pairs (correct: error ≤ {threshold:g} px, "
-             f"{mask.upper()} pixels)")
-    table = format_confidence_table(summary, title)
+             f"{pixels} pixels)")
+    table = format_confidence_table(summary, title, noc)
     print(table)
     if output_dir is not None:
         folder = Path(output_dir)
-        write_rows_json(folder / "confidence.json", {"pairs": rows, "summary": summary})
+        write_rows_json(folder / "confidence.json", {"pairs": rows, "summary": summary,
+                                                     **({} if noc is None else {"summary_noc": noc})})
         write_text(folder / "confidence.md", table + "\n")
         picture = curves_picture(summary, fractions, f"sparsification, {len(rows)} pairs")
         write_image(folder / "sparsification.png", picture)
         if tensorboard:
             _log_tensorboard(folder / "tensorboard", summary, fractions, table, picture)
         print(f"\nwrote {folder / 'confidence.json'}, {folder / 'confidence.md'}, {folder / 'sparsification.png'}")
-    return {"pairs": rows, "summary": summary}
+    return {"pairs": rows, "summary": summary, **({} if noc is None else {"summary_noc": noc})}
