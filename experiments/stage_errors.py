@@ -12,7 +12,10 @@ truth (positive = the prediction is too large)::
 
 ``--volume-option KEY=VALUE`` passes options to the network's ``cost_volume`` (e.g. ``symmetric=true``) and
 ``--pipeline-option KEY=VALUE`` overrides a preset value; both enter the cache key only where they change the
-volumes.
+volumes. ``--gdn CKPT`` adds the whole chain with that Global Disparity Network as the selector, with the confidence
+clause off (``GDN``) and on (``GDN + CR``, ``confidence_refinement="auto"``), on the same two float32 volumes as the
+winner-takes-all chain above it (one chain for both; NOC is the dataset's ``nonocc``, from the ground-truth
+cross-check for the Middlebury 2005/2006 scenes).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from stereo_lightning.data.datasets.manifest import ManifestDataset
 from stereo_lightning.models.pretrained import load_mccnn_pretrained
 from stereo_lightning.postprocess import StereoPipeline
 from stereo_lightning.postprocess.disparity import subpixel_refinement, winner_takes_all
+from stereo_lightning.postprocess.gdn import GDNSelector
 from stereo_lightning.postprocess.runner import network_input
 
 _DTYPES = {"bfloat16": torch.bfloat16, "float32": torch.float32}
@@ -83,8 +87,9 @@ def volumes(net: torch.nn.Module, left: Tensor, right: Tensor, max_disp: int, dt
 
 
 def run_stages(pipe: StereoPipeline, cost_l: Tensor, cost_r: Tensor, left: Tensor, right: Tensor, max_disp: int,
-               sample: dict[str, Any]) -> dict[str, dict[str, float]]:
-    """The scores of every stage of ``pipe`` on one pair's raw volumes."""
+               sample: dict[str, Any],
+               gdn_pipes: dict[str, StereoPipeline] | None = None) -> dict[str, dict[str, float]]:
+    """The scores of every stage of ``pipe`` on one pair's raw volumes (then of each chain of ``gdn_pipes``)."""
     target, valid, nonocc = sample["disp"], sample["valid"], sample["nonocc"]
     left0, right0 = channel0(left, "left", "stages").float(), channel0(right, "right", "stages").float()
     arms = pipe._arms(left0, right0)
@@ -113,8 +118,9 @@ def run_stages(pipe: StereoPipeline, cost_l: Tensor, cost_r: Tensor, left: Tenso
         disp = pipe.median((disp - pipe.disparity_offset).clamp_min(0))
         score("median", disp)
         score("bilateral (parity)", pipe.bilateral(disp))
-        out = pipe(cost_l, cost_r, left, right, max_disp)
-        score("left-right chain (ours)", out["disp"])
+        score("left-right chain (ours)", pipe(cost_l.clone(), cost_r.clone(), left, right, max_disp)["disp"])
+        for name, gdn_pipe in (gdn_pipes or {}).items():
+            score(f"left-right chain, {name}", gdn_pipe(cost_l.clone(), cost_r.clone(), left, right, max_disp)["disp"])
     return rows
 
 
@@ -128,6 +134,7 @@ def main() -> None:
     parser.add_argument("--cache", default="/tmp/stage_errors_cache")
     parser.add_argument("--volume-option", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--pipeline-option", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--gdn", default=None, help="GDNTask checkpoint: adds the chain with the GDN (and + CR)")
     parser.add_argument("--out", default=None, help="JSON file of the rows")
     args = parser.parse_args()
     vol_opts = _options(args.volume_option)
@@ -138,6 +145,12 @@ def main() -> None:
     for kind in args.nets.split(","):
         net = load_mccnn_pretrained(kind)  # type: ignore[arg-type]
         pipe = StereoPipeline.preset(_PRESETS[kind], **pipe_opts)
+        gdn_pipes = None
+        if args.gdn is not None:
+            selector = GDNSelector.from_checkpoint(args.gdn)
+            gdn_pipes = {name: StereoPipeline.preset(_PRESETS[kind], **{**pipe_opts, "selector": selector,
+                                                                          "confidence_refinement": mode})
+                         for name, mode in (("GDN", "off"), ("GDN + CR", "auto"))}
         for i in range(len(data)):
             sample = dict(data[i])
             max_disp = int(sample["max_disp"])
@@ -147,7 +160,7 @@ def main() -> None:
             key = f"{sample['id']}_{kind}_{args.dtype}_{tag}"
             cost_l, cost_r, seconds = volumes(net, left, right, max_disp, _DTYPES[args.dtype], Path(args.cache), key,
                                               vol_opts)
-            rows = run_stages(pipe, cost_l, cost_r, left, right, max_disp, sample)
+            rows = run_stages(pipe, cost_l, cost_r, left, right, max_disp, sample, gdn_pipes)
             for stage, row in rows.items():
                 results.append({"id": sample["id"], "net": kind, "stage": stage, **row})
                 print(f"{sample['id']:22s} {kind:8s} {stage:26s} " + " ".join(f"{k} {v:6.2f}" for k, v in row.items()),

@@ -53,7 +53,7 @@ def test_right_selector_wta_and_the_default() -> None:
     _, disp, conf = pipe.select(cost, 1, left, right)
     assert conf is None
     torch.testing.assert_close(disp, winner_takes_all(cost))
-    assert StereoPipeline().right_selector == "gdn_mirrored"
+    assert StereoPipeline().right_selector == "auto"
     # winner-takes-all is the same under every option
     wta = [StereoPipeline(sgm=False, right_selector=m).select(cost, 1, left, right)[1]  # type: ignore[arg-type]
            for m in ("wta", "gdn", "gdn_mirrored")]
@@ -108,3 +108,23 @@ def test_confidence_refinement_refuses_a_bad_calibration() -> None:
                               bilateral=False)
         with pytest.raises(InputError, match=match):
             _correct_share(pipe)
+
+
+@pytest.mark.parametrize(("refinement", "mode", "expected"), [
+    (None, "auto", "gdn_mirrored"),  # the clause applies: the right view needs the selector's confidence
+    ({"tau_confidence": 0.9, "tau_margin": 0.2, "enabled": True}, "auto", "gdn_mirrored"),
+    ({"tau_confidence": 0.9, "tau_margin": 0.2, "enabled": False}, "auto", "wta"),  # calibrated off
+    (None, "off", "wta"),
+])
+def test_right_selector_auto_follows_the_confidence_clause(refinement: object, mode: str, expected: str) -> None:
+    cost, left, right = _pair()
+    selector = _gdn()
+    selector.refinement = refinement  # type: ignore[assignment]
+    auto = StereoPipeline(selector=selector, sgm=False, confidence_refinement=mode)  # type: ignore[arg-type]
+    fixed = StereoPipeline(selector=selector, sgm=False, right_selector=expected)  # type: ignore[arg-type]
+    got, want = auto.select(cost, 1, left, right), fixed.select(cost, 1, left, right)
+    assert torch.equal(got[1], want[1])
+    assert (got[2] is None) == (expected == "wta")
+    # without the left-right check there is no clause either
+    no_check = StereoPipeline(selector=selector, sgm=False, left_right_check=False, interpolate=False)
+    assert no_check.select(cost, 1, left, right)[2] is None

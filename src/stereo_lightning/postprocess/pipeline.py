@@ -4,8 +4,7 @@ For each processed view (the left one, plus the right one when the left-right ch
 
     cost volume -> CBCA x cbca_iterations_pre -> SGM -> CBCA x cbca_iterations_post -> disparity selection
 
-(the right view's selection follows ``right_selector``: the selector on the mirrored right volume, on the volume as
-it is, or winner-takes-all, :mod:`~stereo_lightning.postprocess.right_view`), then, on the left disparity::
+(the right view's selection: ``right_selector``, :mod:`~stereo_lightning.postprocess.right_view`), then, on the left::
 
     [left-right labels (with the selector's confidences) -> occlusion fill -> mismatch interpolation]
     -> sub-pixel enhancement (left post-SGM volume) -> 5x5 median -> gated Gaussian ("bilateral")
@@ -58,6 +57,7 @@ from stereo_lightning.postprocess.right_view import (
     ConfidenceRefinement,
     RightSelector,
     refinement_thresholds,
+    right_mode,
     select_right,
 )
 from stereo_lightning.postprocess.runner import network_input, network_memory_estimate
@@ -102,15 +102,12 @@ class StereoPipeline(nn.Module):
         selector: disparity selection, ``forward(cost) -> (disp, confidence | None)``; default
             :class:`~stereo_lightning.postprocess.disparity.WinnerTakesAll`.
         right_selector: the right view's selection with a learned ``selector`` (trained on left volumes):
-            ``"gdn_mirrored"`` (default: the selector on the right volume flipped along x, which is a left volume of
-            the flipped pair, outputs flipped back), ``"gdn"`` (on the right volume as it is) or ``"wta"``
-            (winner-takes-all on the right view; the confidence clause then has no right confidence and is off).
-            Winner-takes-all gives the same disparities under all three. Numbers: ``docs/pipeline.md``.
-        confidence_refinement: the confidence clause of the left-right check (with a selector that gives
-            confidences): ``"auto"`` (default) uses the τ2 / τ3 the selector was calibrated with (its
-            ``refinement`` attribute: ``{"tau_confidence", "tau_margin", "enabled"}``; ``enabled: false`` turns the
-            clause off) and else ``tau_confidence`` / ``tau_margin``; ``"on"`` always uses ``tau_confidence`` /
-            ``tau_margin``; ``"off"`` never applies it (the plain left-right check).
+            ``"gdn_mirrored"`` (on the right volume flipped along x, a left volume), ``"gdn"`` (as it is), ``"wta"``
+            or ``"auto"`` (default: ``"gdn_mirrored"`` where the confidence clause applies, else ``"wta"``);
+            :mod:`~stereo_lightning.postprocess.right_view`, numbers in ``docs/pipeline.md``.
+        confidence_refinement: the confidence clause of the left-right check: ``"auto"`` (default: the selector's
+            calibrated τ2 / τ3, its ``refinement`` attribute, else ``tau_confidence`` / ``tau_margin``), ``"on"``
+            (always those two) or ``"off"``.
         left_right_check: process the right volume too and label the left pixels correct / mismatch / occlusion.
         interpolate: fill occlusions, then interpolate mismatches (needs ``left_right_check``).
         tau_consistency: τ1 of the check: a pixel is correct when ``|d - D_R(x - d)| < τ1`` (code 1.1; the
@@ -162,7 +159,7 @@ class StereoPipeline(nn.Module):
         p2_convention: P2Convention = "kernel",
         swap_right_roles: bool = False,
         selector: DisparitySelector | None = None,
-        right_selector: RightSelector = "gdn_mirrored",
+        right_selector: RightSelector = "auto",
         confidence_refinement: ConfidenceRefinement = "auto",
         left_right_check: bool = True,
         interpolate: bool = True,
@@ -330,11 +327,19 @@ class StereoPipeline(nn.Module):
             clock.end()
         clock.begin("selection")
         if direction > 0 and type(self.selector) is not WinnerTakesAll:
-            disp, conf = select_right(self.selector, cost, self.right_selector)
+            mode = right_mode(self.right_selector, self.clause_thresholds() is not None)
+            disp, conf = select_right(self.selector, cost, mode)
         else:
             disp, conf = self.selector(cost)
         clock.end()
         return cost, disp, conf
+
+    def clause_thresholds(self) -> tuple[float, float] | None:
+        """τ2 / τ3 of the confidence clause (``confidence_refinement``), or ``None`` where it is off."""
+        if self.left_right is None:
+            return None
+        return refinement_thresholds(self.selector, self.confidence_refinement, self.left_right.tau_confidence,
+                                     self.left_right.tau_margin)
 
     def refine(
         self,
@@ -370,8 +375,7 @@ class StereoPipeline(nn.Module):
             if disp_right is None:
                 raise ValueError("StereoPipeline.refine: disp_right is required when left_right_check=True")
             clock.begin("left_right")
-            taus = refinement_thresholds(self.selector, self.confidence_refinement, self.left_right.tau_confidence,
-                                         self.left_right.tau_margin)
+            taus = self.clause_thresholds()
             if taus is None or confidence is None or confidence_right is None:
                 labels = self.left_right(disp, disp_right, max_disp)
             else:

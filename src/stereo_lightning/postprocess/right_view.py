@@ -12,7 +12,8 @@ with :math:`R' / L'` the images flipped along x, i.e. :math:`C_R` flipped along 
 the flipped pair with the roles swapped (the flipped right image on the left). :func:`select_right` therefore runs
 the selector on ``cost_right.flip(-1)`` and flips its outputs back (``"gdn_mirrored"``), or on the volume as it is
 (``"gdn"``), or replaces it on the right view by winner-takes-all (``"wta"``, which also turns the confidence clause
-off: it needs a right confidence).
+off: it needs a right confidence). ``"auto"`` is ``"gdn_mirrored"`` where the confidence clause applies and
+``"wta"`` where it is off (:func:`right_mode`).
 
 :func:`refinement_thresholds` resolves ``confidence_refinement``: ``"auto"`` takes the τ2 / τ3 a selector was
 calibrated with (its ``refinement`` attribute, ``{"tau_confidence", "tau_margin", "enabled"}``, stored in a GDN
@@ -31,15 +32,22 @@ from stereo_lightning.errors import InputError
 from stereo_lightning.postprocess.disparity import winner_takes_all
 
 __all__ = ["CONFIDENCE_REFINEMENTS", "RIGHT_SELECTORS", "ConfidenceRefinement", "RightSelector",
-           "refinement_thresholds", "select_right"]
+           "refinement_thresholds", "right_mode", "select_right"]
 
 #: How the right view's disparity is selected (see the module docstring).
-RightSelector = Literal["wta", "gdn", "gdn_mirrored"]
-RIGHT_SELECTORS: tuple[str, ...] = ("wta", "gdn", "gdn_mirrored")
+RightSelector = Literal["auto", "wta", "gdn", "gdn_mirrored"]
+RIGHT_SELECTORS: tuple[str, ...] = ("auto", "wta", "gdn", "gdn_mirrored")
 
 #: When the confidence clause of the left-right check applies (see the module docstring).
 ConfidenceRefinement = Literal["auto", "on", "off"]
 CONFIDENCE_REFINEMENTS: tuple[str, ...] = ("auto", "on", "off")
+
+
+def right_mode(mode: RightSelector, clause: bool) -> RightSelector:
+    """``"auto"`` -> ``"gdn_mirrored"`` with the confidence ``clause``, else ``"wta"``; another ``mode`` as it is."""
+    if mode != "auto":
+        return mode
+    return "gdn_mirrored" if clause else "wta"
 
 
 def select_right(selector: nn.Module, cost_right: Tensor, mode: RightSelector) -> tuple[Tensor, Tensor | None]:
@@ -49,8 +57,11 @@ def select_right(selector: nn.Module, cost_right: Tensor, mode: RightSelector) -
         selector: the pipeline's selector (``forward(cost) -> (disp, conf)``, left-referenced volumes).
         cost_right: the right-referenced volume.
         mode: ``"gdn_mirrored"`` (the selector on the mirrored volume, outputs flipped back), ``"gdn"`` (the
-            selector on the volume as it is) or ``"wta"`` (winner-takes-all, no confidence).
+            selector on the volume as it is) or ``"wta"`` (winner-takes-all, no confidence); resolve ``"auto"``
+            with :func:`right_mode` first.
     """
+    if mode == "auto":
+        raise ValueError("select_right: resolve right_selector='auto' with right_mode first")
     if mode == "wta":
         return winner_takes_all(cost_right), None
     if mode == "gdn":

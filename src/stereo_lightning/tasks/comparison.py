@@ -4,8 +4,9 @@ On pairs with ground truth, one matching network's volumes go through :meth:`Ste
 (``middlebury_fast``) three times: with winner-takes-all, with the GDN's disparity (``confidence_refinement="off"``:
 the plain left-right check) and with the GDN plus confidence refinement (``"auto"``: the τ2 / τ3 calibrated in the
 GDN checkpoint where it has them, else the paper's 0.7 / 0.1), next to OpenCV StereoSGBM
-(:func:`~stereo_lightning.baselines.sgbm_disparity`). The GDN selects the right view on the mirrored right volume
-(``right_selector="gdn_mirrored"``, the pipeline's default).
+(:func:`~stereo_lightning.baselines.sgbm_disparity`). With the pipeline's ``right_selector="auto"`` the GDN row takes
+winner-takes-all on the right view and the GDN + CR row the GDN on the mirrored right volume (the clause needs its
+right confidence).
 
 The three share one chain: the network's two float32 volumes (``cost_volume``) through
 :meth:`StereoPipeline.forward`. ``test`` / ``predict`` instead read a winner-takes-all pipeline's both views from

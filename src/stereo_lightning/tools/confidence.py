@@ -163,7 +163,7 @@ def format_confidence_table(summary: Mapping[str, Mapping[str, Any]], title: str
     tables = [("", summary)] if noc is None else [(" ALL", summary), (" NOC", noc)]
     for label, arrow, key, spec, scale in scores:
         for mask, table in tables:
-            cells = [spec.format(scale * table[n][key]) if n in table else "–" for n in names]
+            cells = [spec.format(scale * table[n][key]) if n in table else "-" for n in names]
             lines.append(f"| {label}{mask}{arrow} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
