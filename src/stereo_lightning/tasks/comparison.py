@@ -10,8 +10,8 @@ right confidence).
 
 The three share one chain: the network's two float32 volumes (``cost_volume``) through
 :meth:`StereoPipeline.forward`. ``test`` / ``predict`` instead read a winner-takes-all pipeline's both views from
-one float16 left volume (:mod:`~stereo_lightning.postprocess.one_volume`), which moves bad-2 by a few hundredths of a
-point (``docs/pipeline.md``); ``volume_storage: float32`` there gives this chain's numbers.
+one float16 left volume (:mod:`~stereo_lightning.postprocess.one_volume`), which moved bad-2 by 0.01 pt on
+``mb2005h_laundry`` (``docs/pipeline.md``); ``volume_storage: float32`` there gives this chain's numbers.
 
 Every method is scored on ALL (every ground-truth pixel) and NOC (the non-occluded ones: the dataset's ``nonocc``,
 exact for the synthetic pairs, from the ground-truth cross-check for the Middlebury 2005/2006 scenes,

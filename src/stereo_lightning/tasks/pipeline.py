@@ -92,9 +92,11 @@ class PipelineTask(StereoTask):
             ``StereoPipeline.preset("middlebury_accurate")``. Default: ``StereoPipeline()`` (the Middlebury fast
             parameters with the left-right check).
         gdn_checkpoint: a ``GDNTask`` checkpoint (``.ckpt``): its Global Disparity Network
-            (:func:`~stereo_lightning.models.loading.load_gdn`) becomes the pipeline's selector on both views
+            (:func:`~stereo_lightning.models.loading.load_gdn`) becomes the pipeline's selector
             (:class:`~stereo_lightning.postprocess.gdn.GDNSelector`: disparity = argmax, confidence = the sigmoid
-            output, which enables the confidence clause of the left-right check). A pipeline whose ``selector`` is
+            output, which enables the confidence clause of the left-right check); the pipeline's
+            ``right_selector`` / ``confidence_refinement`` say how it serves the right view and whether the clause
+            applies (with τ2 / τ3 calibrated in the checkpoint when it has them). A pipeline whose ``selector`` is
             already a ``GDNSelector`` keeps its options (``border``, ``tile_rows``, ...) and gets the checkpoint's
             network; another non-default selector is an error. Every pair's ``max_disp`` must be at most the
             network's ``num_disp`` (checked for every pair before the first runs, :meth:`check_pairs`).
