@@ -1,0 +1,434 @@
+r"""A disparity-equivariant Global Disparity Network: 3-D convolutions over (d, y, x) of the cost window.
+
+The paper's GDN (:class:`~stereo_lightning.models.gdn.GlobalDisparityNetwork`) treats the ``D`` planes of its
+9×9×D window as ``D`` input channels: every disparity has weights of its own, the network is tied to one ``D`` and
+a disparity that is rare in the training data (e.g. ``d < 16`` on Middlebury at half size) trains its own weights
+on few samples. :class:`EquivariantGDN` shares the weights along ``d`` instead::
+
+    x (1, D, 9, 9) -> [input shift]
+       -> conv3d k=(kd, 3, 3) 1->c1, ReLU -> ... -> conv3d c3->c4, ReLU     (valid in y, x: 9 -> 7 -> 5 -> 3 -> 1;
+                                                                            zero-padded along d)
+       -> per disparity: 1x1x1 c4->h, ReLU -> 1x1x1 h->1                    = scores y (D)   [+ residual base]
+    log_prob   = log_softmax(y)
+    confidence = sigmoid(MLP(max_d f, mean_d f, max p, entropy, top-2 margin))        (f: the c4 trunk features)
+
+Shifting the window along ``d`` shifts the scores by the same amount, wherever a score's receptive field along
+``d`` (``4 (kd // 2)`` planes each way) stays inside the volume (near the ends the zero padding of every layer
+differs from planes of input 0), so every disparity trains the same weights and one network scores a volume of
+any ``D``. ``num_disp`` is only the ``D`` of the training data, checked by the training task.
+
+**Options.**
+
+* ``input_shift``: replace the per-pixel cost ``C`` by ``C - min_d C`` before the transform, i.e. the input
+  :math:`x = 1 - \tanh(C)` by :math:`x' = 1 - \tanh(C - C_{\min})`. After SGM the costs are large and ``1 - tanh``
+  saturates: ~8 of 128 planes stay above 0.01; the shift puts the best plane of every pixel at input 1. Computed
+  from ``x`` itself (``tanh`` subtraction identity, stable for small ``x``):
+  :math:`x' = x (2 - m) / (x + m - x m)` with :math:`m = \max_d x`; a pixel with ``m = 0`` (outside the image)
+  stays 0.
+* ``residual``: scores ``= base_scale · log(x(centre, d)) + net(window)``, the last score layer zero-initialised,
+  so the untrained network is winner-takes-all (``log x`` is decreasing in ``C``: ``log(1 - tanh C) ≈ log 2 - 2C``
+  for large ``C``, ``≈ -C`` near 0) and training moves from there. ``base_scale`` is learnt (initially 1).
+
+**Modes.** :meth:`EquivariantGDN.forward` scores the centre of ``(B, D, 9, 9)`` patches;
+:meth:`EquivariantGDN.forward_valid` scores every pixel of a tile whose 4-pixel border only gives context
+(``(B, D, h, w) -> (B, D, h - 8, w - 8)``, exactly the per-window forwards); :meth:`EquivariantGDN.forward_dense`
+and :meth:`EquivariantGDN.select` run over a whole ``(B, D, H, W)`` volume in bands of rows, with the two border
+modes of the paper's network (``"extend"``: zeros outside the image in the input only, the training patches' view;
+``"pad"``: every convolution zero-padded, as the reference test network).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from stereo_lightning.errors import InputError
+from stereo_lightning.models.gdn import (
+    DEFAULT_MEMORY_BUDGET,
+    BorderMode,
+    GlobalDisparityNetwork,
+    InputWriter,
+    Precision,
+)
+
+__all__ = ["EquivariantGDN", "shift_gdn_input"]
+
+_SPATIAL_LAYERS = 4  # four valid 3x3 layers: 9 -> 7 -> 5 -> 3 -> 1
+_HALO = _SPATIAL_LAYERS
+_CONFIDENCE_STATS = 3  # max probability, entropy, top-2 score margin
+#: Smallest network input the residual base takes the log of (``log`` of 0, a padded plane, would be ``-inf``).
+_LOG_FLOOR = 1e-30
+
+
+def shift_gdn_input(x: Tensor) -> Tensor:
+    r"""The input of ``C - min_d C`` from the input of ``C``: :math:`1 - \tanh(C - C_{\min})` from :math:`1 - \tanh C`.
+
+    With :math:`m = \max_d x` (the best plane) the ``tanh`` subtraction identity gives
+    :math:`x' = x (2 - m) / (x + m - x m)`, exact and stable for small ``x``; pixels with ``m = 0`` (no plane:
+    outside the image or every plane padded) stay 0.
+
+    Args:
+        x: ``(B, D, ...)`` network input ``1 - tanh(C)`` in ``[0, 1]``.
+
+    Returns:
+        A new tensor of ``x``'s shape and dtype; its per-pixel maximum is 1 wherever ``m > 0``.
+    """
+    xf = x.float()
+    m = xf.amax(dim=1, keepdim=True)
+    den = xf + m - xf * m
+    out = torch.where(den > 0, xf * (2.0 - m) / den.clamp(min=torch.finfo(torch.float32).tiny), torch.zeros_like(xf))
+    return out.to(x.dtype)
+
+
+def _positive(value: int, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise InputError(f"EquivariantGDN: {name} must be a positive int, got {value!r}")
+    return value
+
+
+def _zero_outside_5d(t: Tensor, top: int, bottom: int, side: int) -> Tensor:
+    """Zero ``top`` / ``bottom`` rows and ``side`` columns at both ends of a ``(B, C, D, h, w)`` tensor."""
+    if top <= 0 and bottom <= 0 and side <= 0:
+        return t
+    t = t.clone()
+    if top > 0:
+        t[..., :top, :] = 0
+    if bottom > 0:
+        t[..., t.shape[-2] - bottom:, :] = 0
+    if side > 0:
+        t[..., :side] = 0
+        t[..., t.shape[-1] - side:] = 0
+    return t
+
+
+def _outside_zeroer(r0: int, r1: int, height: int) -> Callable[[int, Tensor], Tensor]:
+    """After trunk layer ``i`` of the band of output rows ``r0 ... r1``: zero the features outside the image."""
+
+    def zero(i: int, h: Tensor) -> Tensor:
+        margin = _HALO - 1 - i  # the band now holds rows r0 - margin ... r1 + margin, columns -margin ... W + margin
+        return _zero_outside_5d(h, margin - r0, r1 + margin - height, margin)
+
+    return zero
+
+
+class EquivariantGDN(GlobalDisparityNetwork):
+    """Disparity-equivariant GDN: weights shared along ``d`` (module docstring).
+
+    A :class:`~stereo_lightning.models.gdn.GlobalDisparityNetwork` by interface (the training task and the
+    pipeline's :class:`~stereo_lightning.postprocess.gdn.GDNSelector` take either): :meth:`forward`,
+    :meth:`forward_valid`, :meth:`forward_dense`, :meth:`select`, ``num_disp``, ``patch_size``, ``precision``.
+    None of the paper network's layers are built.
+
+    Args:
+        num_disp: ``D`` of the training data (the task checks it against the data); any ``D`` is scored.
+        channels: output channels of the four spatial 3-D convolutions (default 8 each).
+        disparity_kernel: kernel size ``kd`` along ``d`` (odd; padded by ``kd // 2``).
+        score_hidden: hidden units of the per-disparity score layer.
+        confidence_hidden: hidden units of the confidence MLP.
+        input_shift: feed ``1 - tanh(C - min_d C)`` (see :func:`shift_gdn_input`).
+        residual: scores ``= base_scale · log x(centre) + net``, last score layer zero-initialised (the untrained
+            network is winner-takes-all).
+        precision: ``"auto"`` (bfloat16 where the device runs it natively), ``"bf16"`` or ``"fp32"``.
+        tile_rows: output rows per band of the dense mode (``None``: sized to ``memory_budget``).
+        memory_budget: activation bytes the automatic band height aims at.
+    """
+
+    def __init__(
+        self,
+        num_disp: int,
+        *,
+        channels: Sequence[int] = (8, 8, 8, 8),
+        disparity_kernel: int = 3,
+        score_hidden: int = 16,
+        confidence_hidden: int = 32,
+        input_shift: bool = False,
+        residual: bool = False,
+        precision: Precision = "auto",
+        tile_rows: int | None = None,
+        memory_budget: int = DEFAULT_MEMORY_BUDGET,
+    ) -> None:
+        nn.Module.__init__(self)  # none of the paper network's D-channel layers: only its interface
+        self.num_disp = _positive(num_disp, "num_disp")
+        chans = tuple(channels)
+        if len(chans) != _SPATIAL_LAYERS:
+            raise InputError(f"EquivariantGDN: channels must list {_SPATIAL_LAYERS} channel counts (one per 3x3 "
+                             f"layer, 9 -> 7 -> 5 -> 3 -> 1), got {list(chans)}")
+        self.channels = tuple(_positive(c, "channels[i]") for c in chans)
+        kd = _positive(disparity_kernel, "disparity_kernel")
+        if kd % 2 == 0:
+            raise InputError(f"EquivariantGDN: disparity_kernel must be odd (centred on d), got {kd}")
+        self.disparity_kernel = kd
+        if precision not in ("auto", "bf16", "fp32"):
+            raise InputError(f"EquivariantGDN: precision must be 'auto', 'bf16' or 'fp32', got {precision!r}")
+        self.precision: Precision = precision
+        self.relu_after_fc3 = False
+        self.channels_last = None
+        self.tile_rows = None if tile_rows is None else _positive(tile_rows, "tile_rows")
+        self.memory_budget = _positive(memory_budget, "memory_budget")
+        self.input_shift = bool(input_shift)
+        self.residual = bool(residual)
+        ins = (1, *self.channels[:-1])
+        self.convs: nn.ModuleList = nn.ModuleList(
+            nn.Conv3d(a, b, (kd, 3, 3), padding=(kd // 2, 0, 0)) for a, b in zip(ins, self.channels, strict=True))
+        c4 = self.channels[-1]
+        self.score_hidden = nn.Conv3d(c4, _positive(score_hidden, "score_hidden"), 1)
+        self.score_out = nn.Conv3d(score_hidden, 1, 1)
+        self.base_scale = nn.Parameter(torch.ones(()))
+        self.conf_hidden = nn.Linear(2 * c4 + _CONFIDENCE_STATS, _positive(confidence_hidden, "confidence_hidden"))
+        self.conf_out = nn.Linear(confidence_hidden, 1)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """He-normal convolutions, zero biases; the last score layer zero with ``residual``; Torch-7 MLP defaults."""
+        with torch.no_grad():
+            for conv in (*self.convs, self.score_hidden, self.score_out):
+                assert isinstance(conv, nn.Conv3d)
+                nn.init.kaiming_normal_(conv.weight, nonlinearity="relu")
+                assert conv.bias is not None
+                conv.bias.zero_()
+            if self.residual:
+                self.score_out.weight.zero_()
+            self.base_scale.fill_(1.0)
+            for lin in (self.conf_hidden, self.conf_out):
+                bound = 1.0 / math.sqrt(lin.in_features)
+                lin.weight.uniform_(-bound, bound)
+                lin.bias.zero_()
+
+    def extra_repr(self) -> str:
+        """Show the options."""
+        return (f"num_disp={self.num_disp}, channels={list(self.channels)}, disparity_kernel={self.disparity_kernel}, "
+                f"input_shift={self.input_shift}, residual={self.residual}, precision={self.precision!r}")
+
+    # ------------------------------------------------------------------ cost
+    def flops_per_pixel(self) -> int:
+        """Multiply-add FLOPs (2 per MAC) per output pixel of the dense forward at ``D = num_disp``."""
+        kd, d = self.disparity_kernel, self.num_disp
+        ins = (1, *self.channels[:-1])
+        trunk = sum(2 * kd * 9 * a * b for a, b in zip(ins, self.channels, strict=True))
+        head = 2 * (self.channels[-1] * self.score_hidden.out_channels + self.score_hidden.out_channels)
+        conf = 2 * (self.conf_hidden.in_features * self.conf_hidden.out_features + self.conf_out.in_features)
+        return d * (trunk + head) + conf
+
+    def flops_per_sample(self) -> int:
+        """Multiply-add FLOPs (2 per MAC) of one 9×9 training window at ``D = num_disp``, forward only."""
+        kd, d, size, trunk = self.disparity_kernel, self.num_disp, 2 * _HALO + 1, 0
+        for a, b in zip((1, *self.channels[:-1]), self.channels, strict=True):
+            size -= 2
+            trunk += 2 * kd * 9 * a * b * size * size * d
+        per_pixel_trunk = sum(2 * kd * 9 * a * b * d for a, b in zip((1, *self.channels[:-1]), self.channels,
+                                                                      strict=True))
+        return trunk + self.flops_per_pixel() - per_pixel_trunk
+
+    # ------------------------------------------------------------------ core
+    def _check(self, x: Tensor, fn: str, min_side: int) -> None:
+        if not isinstance(x, Tensor):
+            raise TypeError(f"EquivariantGDN.{fn}: x must be a torch.Tensor, got {type(x).__name__}")
+        if x.dim() != 4 or min(x.shape) == 0:
+            raise ValueError(f"EquivariantGDN.{fn}: x must be a non-empty (B, D, H, W) tensor, got shape "
+                             f"{tuple(x.shape)}")
+        if not x.is_floating_point():
+            raise TypeError(f"EquivariantGDN.{fn}: x must be a floating point tensor, got {x.dtype}")
+        if min(x.shape[-2:]) < min_side:
+            raise ValueError(f"EquivariantGDN.{fn}: x must be at least {min_side}x{min_side} in (H, W), got shape "
+                             f"{tuple(x.shape)}")
+
+    def _trunk(self, x: Tensor, after_layer: Callable[[int, Tensor], Tensor] | None = None) -> Tensor:
+        """``(B, D, h, w)`` input -> ``(B, c4, D, h - 8, w - 8)`` features (compute dtype), valid in y, x."""
+        dtype = self.compute_dtype(x.device)
+        if self.input_shift:
+            x = shift_gdn_input(x)
+        h = x.to(dtype).unsqueeze(1)
+        for i, conv in enumerate(self.convs):
+            assert isinstance(conv, nn.Conv3d)
+            bias = conv.bias.to(dtype) if conv.bias is not None else None
+            h = F.relu(F.conv3d(h, conv.weight.to(dtype), bias, padding=conv.padding))
+            if after_layer is not None:
+                h = after_layer(i, h)
+        return h
+
+    def _heads(self, x: Tensor, features: Tensor) -> tuple[Tensor, Tensor]:
+        """Scores ``(N, D)`` float32 and confidence logits ``(N,)`` of ``(B, c4, D, h, w)`` features.
+
+        ``x`` is the ``(B, D, h + 8, w + 8)`` input the features come from (the residual base reads its centres).
+        Pixels are in row-major order per batch element (``N = B h w``).
+        """
+        dtype = features.dtype
+        hidden = F.relu(F.conv3d(features, self.score_hidden.weight.to(dtype), self.score_hidden.bias.to(dtype)))
+        scores = F.conv3d(hidden, self.score_out.weight.to(dtype), self.score_out.bias.to(dtype))[:, 0].float()
+        if self.residual:
+            h, w = scores.shape[-2:]
+            centre = x[:, :, _HALO:_HALO + h, _HALO:_HALO + w].float()
+            scores = scores + self.base_scale * centre.clamp(min=_LOG_FLOOR).log()
+        scores = scores.permute(0, 2, 3, 1).reshape(-1, scores.shape[1])  # (N, D)
+        pooled = torch.cat([features.amax(dim=2), features.mean(dim=2)], dim=1)  # (B, 2 c4, h, w)
+        pooled = pooled.permute(0, 2, 3, 1).reshape(scores.shape[0], -1).float()
+        log_prob = F.log_softmax(scores, dim=1)
+        prob = log_prob.exp()
+        top2 = scores.topk(min(2, scores.shape[1]), dim=1).values
+        margin = top2[:, 0] - top2[:, -1]
+        entropy = -(prob * log_prob).sum(dim=1)
+        stats = torch.stack([prob.amax(dim=1), entropy, margin], dim=1)
+        conf_in = torch.cat([pooled, stats], dim=1)
+        logit = self.conf_out(F.relu(self.conf_hidden(conf_in))).squeeze(-1)
+        return scores, logit
+
+    # ------------------------------------------------------------------ training modes
+    def forward(self, x: Tensor) -> dict[str, Tensor]:
+        """Score the centre pixel of each 9×9 window.
+
+        Args:
+            x: ``(B, D, 9, 9)`` windows of ``1 - tanh(C)``, zero outside the image (any ``D``).
+
+        Returns:
+            float32 ``"log_prob"`` ``(B, D)``, ``"scores"`` ``(B, D)``, ``"confidence"`` ``(B,)`` and
+            ``"confidence_logit"`` ``(B,)``.
+        """
+        self._check(x, "forward", self.patch_size)
+        if x.shape[-2:] != (self.patch_size, self.patch_size):
+            raise ValueError(f"EquivariantGDN.forward: x must be (B, D, {self.patch_size}, {self.patch_size}) "
+                             f"windows, got shape {tuple(x.shape)}; use forward_valid for tiles")
+        scores, logit = self._heads(x, self._trunk(x))
+        return {"log_prob": F.log_softmax(scores, dim=1), "scores": scores, "confidence": torch.sigmoid(logit),
+                "confidence_logit": logit}
+
+    def forward_valid(self, x: Tensor) -> dict[str, Tensor]:
+        """Score every pixel of a tile that has 4 pixels of context on each side (valid convolutions).
+
+        Equal to :meth:`forward` on the ``(h - 8) (w - 8)`` windows of the tile, in one pass.
+
+        Args:
+            x: ``(B, D, h, w)`` with ``h, w >= 9``.
+
+        Returns:
+            float32 ``"log_prob"`` / ``"scores"`` ``(B, D, h - 8, w - 8)`` and ``"confidence"`` /
+            ``"confidence_logit"`` ``(B, h - 8, w - 8)``.
+        """
+        self._check(x, "forward_valid", self.patch_size)
+        batch, planes = x.shape[:2]
+        oh, ow = x.shape[2] - 2 * _HALO, x.shape[3] - 2 * _HALO
+        scores, logit = self._heads(x, self._trunk(x))
+        scores = scores.view(batch, oh, ow, planes).permute(0, 3, 1, 2)
+        logit = logit.view(batch, oh, ow)
+        return {"log_prob": F.log_softmax(scores, dim=1), "scores": scores, "confidence": torch.sigmoid(logit),
+                "confidence_logit": logit}
+
+    # ------------------------------------------------------------------ dense (whole volume) mode
+    def auto_tile_rows(self, batch: int, width: int, dtype: torch.dtype, planes: int | None = None) -> int:
+        """Band height whose activations (two of the widest trunk layer plus the float32 heads) fit the budget."""
+        item = torch.empty((), dtype=dtype).element_size()
+        d = planes or self.num_disp
+        widest = max(*self.channels, self.score_hidden.out_channels)
+        per_row = batch * (width + 2 * _HALO) * d * (3 * widest * item + 4 * 4)
+        return max(1, self.memory_budget // per_row - 2 * _HALO)
+
+    def _dense_bands(  # type: ignore[override]  # same role as the parent's, other layers
+        self,
+        x: Tensor,
+        consume: Callable[[int, int, Tensor, Tensor], None],
+        *,
+        tile_rows: int | None,
+        border: BorderMode,
+        input_writer: InputWriter | None,
+        fn: str,
+    ) -> None:
+        """Run band by band, calling ``consume(r0, r1, scores (N, D) float32, logit (N,))`` per band."""
+        if border not in ("pad", "extend"):
+            raise InputError(f"EquivariantGDN.{fn}: border must be 'pad' or 'extend', got {border!r}")
+        self._check(x, fn, 1)
+        batch, planes, height, width = x.shape
+        dtype = self.compute_dtype(x.device)
+        rows = tile_rows if tile_rows is not None else self.tile_rows
+        rows = _positive(rows if rows is not None else self.auto_tile_rows(batch, width, dtype, planes), "tile_rows")
+        for r0 in range(0, height, rows):
+            r1 = min(height, r0 + rows)
+            a, b = max(0, r0 - _HALO), min(height, r1 + _HALO)
+            band = x.new_zeros((batch, planes, r1 - r0 + 2 * _HALO, width + 2 * _HALO), dtype=torch.float32)
+            inside = band[:, :, _HALO - (r0 - a): _HALO - (r0 - a) + (b - a), _HALO: _HALO + width]
+            if input_writer is None:
+                inside.copy_(x[:, :, a:b])
+            else:
+                input_writer(x[:, :, a:b], inside)
+            after = _outside_zeroer(r0, r1, height) if border == "pad" else None
+            scores, logit = self._heads(band, self._trunk(band, after))
+            consume(r0, r1, scores, logit)
+
+    def forward_dense(
+        self,
+        x: Tensor,
+        *,
+        tile_rows: int | None = None,
+        border: BorderMode = "pad",
+        input_writer: InputWriter | None = None,
+    ) -> dict[str, Tensor]:
+        """Run over a whole ``(B, D, H, W)`` volume of ``1 - tanh(C)`` (any ``D``), band by band.
+
+        Args:
+            x: the volume (or what ``input_writer`` turns into one, e.g. raw costs with
+                :func:`~stereo_lightning.models.gdn.write_gdn_input`).
+            tile_rows: output rows per band; the result does not depend on it.
+            border: ``"pad"`` (every convolution zero-padded) or ``"extend"`` (zeros outside the image in the input
+                only: the training windows' view; equals :meth:`forward` on the zero-extended windows).
+            input_writer: ``writer(rows_of_x, out)`` fills the ``(B, D, rows, W)`` float32 band view ``out``.
+
+        Returns:
+            float32 ``"log_prob"`` ``(B, D, H, W)``, ``"confidence"`` and ``"confidence_logit"`` ``(B, 1, H, W)``.
+        """
+        self._check(x, "forward_dense", 1)
+        batch, planes, height, width = x.shape
+        log_prob = torch.empty(batch, planes, height, width, device=x.device)
+        logits = torch.empty(batch, 1, height, width, device=x.device)
+
+        def consume(r0: int, r1: int, scores: Tensor, logit: Tensor) -> None:
+            shape = (batch, r1 - r0, width)
+            log_prob[:, :, r0:r1] = F.log_softmax(scores, dim=-1).view(*shape, -1).permute(0, 3, 1, 2)
+            logits[:, 0, r0:r1] = logit.view(shape)
+
+        self._dense_bands(x, consume, tile_rows=tile_rows, border=border, input_writer=input_writer,
+                          fn="forward_dense")
+        return {"log_prob": log_prob, "confidence": torch.sigmoid(logits), "confidence_logit": logits}
+
+    def select(
+        self,
+        x: Tensor,
+        *,
+        tile_rows: int | None = None,
+        border: BorderMode = "pad",
+        input_writer: InputWriter | None = None,
+        max_disp: int | None = None,
+    ) -> dict[str, Tensor]:
+        """Dense forward reduced per pixel: ``"disp"``, ``"confidence"``, ``"confidence_logit"``, ``"prob"``.
+
+        Args:
+            x: as :meth:`forward_dense`.
+            tile_rows: as :meth:`forward_dense`.
+            border: as :meth:`forward_dense`.
+            input_writer: as :meth:`forward_dense`.
+            max_disp: only disparities ``< max_disp`` compete in the argmax (``None``: all ``D`` planes of ``x``).
+
+        Returns:
+            float32 ``(B, 1, H, W)`` tensors (argmax with the first maximum on ties, the sigmoid confidence, its
+            logit and the softmax probability of the selected disparity).
+        """
+        self._check(x, "select", 1)
+        batch, planes, height, width = x.shape
+        if max_disp is not None and (isinstance(max_disp, bool) or not isinstance(max_disp, int)
+                                     or not 1 <= max_disp <= planes):
+            raise InputError(f"EquivariantGDN.select: max_disp must be an int in [1, D={planes}], got {max_disp!r}")
+        limit = planes if max_disp is None else max_disp
+        out = {k: torch.empty(batch, 1, height, width, device=x.device) for k in ("disp", "confidence_logit", "prob")}
+
+        def consume(r0: int, r1: int, scores: Tensor, logit: Tensor) -> None:
+            shape = (batch, r1 - r0, width)
+            log_prob = F.log_softmax(scores, dim=-1)
+            best, index = log_prob[:, :limit].max(dim=-1)
+            out["disp"][:, 0, r0:r1] = index.view(shape).float()
+            out["prob"][:, 0, r0:r1] = best.exp().view(shape)
+            out["confidence_logit"][:, 0, r0:r1] = logit.view(shape)
+
+        self._dense_bands(x, consume, tile_rows=tile_rows, border=border, input_writer=input_writer, fn="select")
+        out["confidence"] = torch.sigmoid(out["confidence_logit"])
+        return out
