@@ -26,6 +26,7 @@ from torch import Tensor, nn
 from stereo_lightning.checks import check_choice
 from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.models.gdn import GlobalDisparityNetwork, Precision
+from stereo_lightning.models.gdn3d import EquivariantGDN
 from stereo_lightning.models.matching.base import MatchingNetwork
 
 __all__ = ["PRETRAINED_NAMES", "CheckpointKind", "MatchingSource", "PretrainedName", "build_network",
@@ -374,27 +375,37 @@ def load_gdn(path: str | Path, map_location: str = "cpu", *, precision: Precisio
     hparams = content.get("hyper_parameters")
     spec = hparams.get("network") if isinstance(hparams, dict) else None
     init_args: dict[str, Any] = {}
+    cls: type[GlobalDisparityNetwork] = GlobalDisparityNetwork
     if isinstance(spec, dict):
         class_path = str(spec.get("class_path", ""))
-        if class_path and class_path.rsplit(".", 1)[-1] != GlobalDisparityNetwork.__name__:
+        classes = {c.__name__: c for c in (GlobalDisparityNetwork, EquivariantGDN)}
+        if class_path and class_path.rsplit(".", 1)[-1] not in classes:
             raise InputError(f"{owner}: {path} is not a GDNTask checkpoint: its network is {class_path}, not a "
-                             "GlobalDisparityNetwork")
+                             "GlobalDisparityNetwork or an EquivariantGDN")
+        cls = classes.get(class_path.rsplit(".", 1)[-1], GlobalDisparityNetwork)
         init_args = dict(spec.get("init_args") or {})
     first = weights.get("convs.0.weight")
+    if cls is EquivariantGDN:
+        return _build_gdn(cls, init_args, weights, path, owner, precision)
     if first is None or first.dim() != 4 or first.shape[0] != first.shape[1]:
         raise InputError(f"{owner}: {path} is not a GDNTask checkpoint: its network.* weights ({sorted(weights)[:3]}"
                          " ...) are not those of a GlobalDisparityNetwork")
     init_args.setdefault("num_disp", int(first.shape[0]))
     init_args.setdefault("fc_bias", "fc.0.bias" in weights)
+    return _build_gdn(cls, init_args, weights, path, owner, precision)
+
+
+def _build_gdn(cls: type[GlobalDisparityNetwork], init_args: dict[str, Any], weights: dict[str, Tensor], path: Path,
+               owner: str, precision: Precision | None) -> GlobalDisparityNetwork:
+    """``cls(**init_args)`` (precision overridden unless ``None``) filled with ``weights``, in eval mode."""
     if precision is not None:
         init_args["precision"] = precision
-    known = set(inspect.signature(GlobalDisparityNetwork.__init__).parameters) - {"self"}
+    known = set(inspect.signature(cls.__init__).parameters) - {"self"}
     unknown = sorted(set(init_args) - known)
     if unknown:
-        raise InputError(f"{owner}: {path} records network options {unknown} that GlobalDisparityNetwork does not "
-                         "take")
+        raise InputError(f"{owner}: {path} records network options {unknown} that {cls.__name__} does not take")
     try:
-        network = GlobalDisparityNetwork(**init_args)
+        network = cls(**init_args)
     except (TypeError, ValueError) as err:
         raise InputError(f"{owner}: {path} records a network configuration that does not build ({err})") from err
     load_weights(network, weights, f"the weights of {path}", owner)

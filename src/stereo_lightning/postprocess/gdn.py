@@ -10,12 +10,21 @@ views go through the network. Sub-pixel enhancement stays on the post-SGM volume
 A volume with fewer disparity planes than the network's ``num_disp`` is extended with planes of the out-of-range
 cost ``pad_cost`` (default :data:`~stereo_lightning.models.gdn.OUT_OF_RANGE_COST`, an infinitely bad match: network
 input 0, as in the cost-patch files the network trains on); the transform and the padding
-happen per band, so no transformed copy of the whole volume is made. A volume with more planes is an error.
+happen per band, so no transformed copy of the whole volume is made. A volume with more planes is an error for
+the paper's network; an :class:`~stereo_lightning.models.gdn3d.EquivariantGDN` scores any ``D`` (its volumes are
+not padded).
+
+**Calibrated refinement.** A selector loaded from a checkpoint that holds a calibrated confidence refinement
+(:data:`~stereo_lightning.postprocess.refinement_calibration.REFINEMENT_KEY`, written by
+:class:`~stereo_lightning.callbacks.RefinementCalibration`) exposes it as :attr:`GDNSelector.refinement`
+(``{"tau_confidence", "tau_margin", "enabled", "firing_rate", "precision", ...}``); the pipeline's
+``confidence_refinement="auto"`` applies it. Older checkpoints give ``None``.
 """
 
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -31,9 +40,28 @@ from stereo_lightning.models.gdn import (
     Precision,
     write_gdn_input,
 )
+from stereo_lightning.models.gdn3d import EquivariantGDN
 from stereo_lightning.postprocess.disparity import DisparitySelector
+from stereo_lightning.postprocess.refinement_calibration import REFINEMENT_KEY, check_refinement
 
-__all__ = ["GDNSelector"]
+__all__ = ["GDNSelector", "read_refinement"]
+
+
+def read_refinement(path: str | Path, map_location: str = "cpu") -> dict[str, Any] | None:
+    """The calibrated confidence refinement a GDN checkpoint holds, ``None`` when it holds none.
+
+    Args:
+        path: the ``.ckpt`` file.
+        map_location: where the checkpoint's tensors are loaded.
+
+    Raises:
+        InputError: an entry without ``tau_confidence`` / ``tau_margin`` / ``enabled`` (naming the file).
+    """
+    from stereo_lightning.models.loading import read_torch_file
+
+    content = read_torch_file(Path(path), "GDNSelector", map_location, expected="a GDNTask checkpoint")
+    value = content.get(REFINEMENT_KEY) if isinstance(content, dict) else None
+    return check_refinement(value, f"GDNSelector: {path}")
 
 
 class GDNSelector(DisparitySelector):
@@ -47,8 +75,11 @@ class GDNSelector(DisparitySelector):
             the input only, as the training patches are cut); see :data:`~stereo_lightning.models.gdn.BorderMode`.
         restrict_to_volume: take the argmax over the volume's own planes only, so that ``disp < D_volume`` even
             where the network would favour a padded plane (``False``: over all ``num_disp``).
+        refinement: a calibrated confidence refinement (``tau_confidence``, ``tau_margin``, ``enabled``, ...), as
+            :meth:`from_checkpoint` reads it; ``None``: none.
 
     Attributes:
+        refinement: the calibrated refinement or ``None`` (read by the pipeline's ``confidence_refinement``).
         last_prob: after each call, the ``(B, 1, H, W)`` softmax probability of the selected disparity
             (the PROB confidence measure), or ``None`` before the first call.
     """
@@ -61,6 +92,7 @@ class GDNSelector(DisparitySelector):
         tile_rows: int | None = None,
         border: BorderMode = "pad",
         restrict_to_volume: bool = True,
+        refinement: Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__()
         if not isinstance(network, GlobalDisparityNetwork):
@@ -75,6 +107,7 @@ class GDNSelector(DisparitySelector):
         self.border: BorderMode = border
         self.restrict_to_volume = bool(restrict_to_volume)
         self.last_prob: Tensor | None = None
+        self.refinement = check_refinement(refinement, "GDNSelector: refinement")
 
     @classmethod
     def from_network(cls, network: GlobalDisparityNetwork, **options: Any) -> GDNSelector:
@@ -85,6 +118,9 @@ class GDNSelector(DisparitySelector):
     def from_checkpoint(cls, path: str | Path, map_location: str = "cpu", *, precision: Precision | None = "auto",
                         **options: Any) -> GDNSelector:
         """A selector around the network of a GDNTask checkpoint (:func:`~stereo_lightning.models.loading.load_gdn`).
+
+        Any GDN class the checkpoint records (``GlobalDisparityNetwork``, ``EquivariantGDN``) is rebuilt; the
+        checkpoint's calibrated refinement, if any, becomes :attr:`refinement` (unless ``refinement`` is given).
 
         Args:
             path: the ``.ckpt`` file.
@@ -99,7 +135,9 @@ class GDNSelector(DisparitySelector):
         """
         from stereo_lightning.models.loading import load_gdn
 
-        return cls(load_gdn(path, map_location, precision=precision, owner="GDNSelector"), **options)
+        network = load_gdn(path, map_location, precision=precision, owner="GDNSelector")
+        options.setdefault("refinement", read_refinement(path, map_location))
+        return cls(network, **options)
 
     @property
     def num_disp(self) -> int:
@@ -127,7 +165,7 @@ class GDNSelector(DisparitySelector):
             ValueError: if ``cost`` is not ``(B, D, H, W)`` or has more planes than ``num_disp``.
         """
         check_cost_volume(cost, "GDNSelector")
-        if cost.shape[1] > self.num_disp:
+        if cost.shape[1] > self.num_disp and not isinstance(self.network, EquivariantGDN):
             raise InputError(
                 f"GDNSelector: the cost volume has {cost.shape[1]} disparity planes but the network scores "
                 f"num_disp={self.num_disp}: use a network trained for at least {cost.shape[1]} disparities "
