@@ -49,10 +49,10 @@ from stereo_lightning.errors import InputError
 __all__ = [
     "CENTRED_KERNEL",
     "CODE_TARGET_WEIGHTS",
-    "ConfidencePixels",
-    "TargetWeights",
     "PAPER_RING_WEIGHTS",
+    "ConfidencePixels",
     "ReflectiveLoss",
+    "TargetWeights",
     "reflective_labels",
     "weighted_nll",
 ]
@@ -198,9 +198,9 @@ class ReflectiveLoss(nn.Module):
 
     ``forward(outputs, target, visible=None)`` takes the network's output dict (``"log_prob"`` ``(B, D)`` and
     ``"confidence_logit"`` ``(B,)``), the ``(B,)`` real-valued 0-indexed disparities and optionally the ``(B,)``
-    visibility mask (the NLL, the accuracies and ``"visible"`` BCE average over its true samples), and returns ``"loss"``
-    (with gradient) and the detached terms ``"nll"``, ``"bce"``, ``"label_rate"`` (fraction of positive reflective
-    labels), ``"accuracy_1px"`` and ``"accuracy_3px"`` (fraction with ``|argmax - y0| <= 1`` / ``<= 3``).
+    visibility mask (the NLL, the accuracies and the ``"visible"`` BCE average over its true samples), and returns
+    ``"loss"`` (with gradient) and the detached terms ``"nll"``, ``"bce"``, ``"label_rate"`` (fraction of
+    positive reflective labels), ``"accuracy_1px"`` and ``"accuracy_3px"`` (fraction with ``|argmax - y0| <= 1`` / ``<= 3``).
     """
 
     def __init__(

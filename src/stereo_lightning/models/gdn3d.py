@@ -105,6 +105,10 @@ def _zero_outside_5d(t: Tensor, top: int, bottom: int, side: int) -> Tensor:
     return t
 
 
+def _cast(bias: Tensor | None, dtype: torch.dtype) -> Tensor | None:
+    return None if bias is None else bias.to(dtype)
+
+
 def _outside_zeroer(r0: int, r1: int, height: int) -> Callable[[int, Tensor], Tensor]:
     """After trunk layer ``i`` of the band of output rows ``r0 ... r1``: zero the features outside the image."""
 
@@ -244,8 +248,7 @@ class EquivariantGDN(GlobalDisparityNetwork):
         h = x.to(dtype).unsqueeze(1)
         for i, conv in enumerate(self.convs):
             assert isinstance(conv, nn.Conv3d)
-            bias = conv.bias.to(dtype) if conv.bias is not None else None
-            h = F.relu(F.conv3d(h, conv.weight.to(dtype), bias, padding=conv.padding))
+            h = F.relu(F.conv3d(h, conv.weight.to(dtype), _cast(conv.bias, dtype), padding=conv.padding))
             if after_layer is not None:
                 h = after_layer(i, h)
         return h
@@ -257,8 +260,8 @@ class EquivariantGDN(GlobalDisparityNetwork):
         Pixels are in row-major order per batch element (``N = B h w``).
         """
         dtype = features.dtype
-        hidden = F.relu(F.conv3d(features, self.score_hidden.weight.to(dtype), self.score_hidden.bias.to(dtype)))
-        scores = F.conv3d(hidden, self.score_out.weight.to(dtype), self.score_out.bias.to(dtype))[:, 0].float()
+        hidden = F.relu(F.conv3d(features, self.score_hidden.weight.to(dtype), _cast(self.score_hidden.bias, dtype)))
+        scores = F.conv3d(hidden, self.score_out.weight.to(dtype), _cast(self.score_out.bias, dtype))[:, 0].float()
         if self.residual:
             h, w = scores.shape[-2:]
             centre = x[:, :, _HALO:_HALO + h, _HALO:_HALO + w].float()
@@ -325,7 +328,7 @@ class EquivariantGDN(GlobalDisparityNetwork):
         per_row = batch * (width + 2 * _HALO) * d * (3 * widest * item + 4 * 4)
         return max(1, self.memory_budget // per_row - 2 * _HALO)
 
-    def _dense_bands(  # type: ignore[override]  # same role as the parent's, other layers
+    def _dense_bands(
         self,
         x: Tensor,
         consume: Callable[[int, int, Tensor, Tensor], None],
