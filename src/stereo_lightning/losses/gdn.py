@@ -200,7 +200,8 @@ class ReflectiveLoss(nn.Module):
     ``"confidence_logit"`` ``(B,)``), the ``(B,)`` real-valued 0-indexed disparities and optionally the ``(B,)``
     visibility mask (the NLL, the accuracies and the ``"visible"`` BCE average over its true samples), and returns
     ``"loss"`` (with gradient) and the detached terms ``"nll"``, ``"bce"``, ``"label_rate"`` (fraction of
-    positive reflective labels), ``"accuracy_1px"`` and ``"accuracy_3px"`` (fraction with ``|argmax - y0| <= 1`` / ``<= 3``).
+    positive reflective labels), ``"accuracy_1px"`` and ``"accuracy_3px"`` (fraction with ``|argmax - y0| <= 1`` /
+    ``<= 3``).
     """
 
     def __init__(
