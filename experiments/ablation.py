@@ -334,6 +334,10 @@ def report(workdir: Path, out: Path) -> str:
         lines += [f"Wall time of the run that wrote this report: {total:.0f} job-minutes "
                   f"(train + score, summed over the jobs).", ""]
     text = "\n".join(lines)
+    if out.is_file():  # sections other reports append after KEPT_MARKER stay
+        previous = out.read_text()
+        if KEPT_MARKER in previous:
+            text += "\n" + previous[previous.index(KEPT_MARKER):]
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(out.suffix + ".tmp")
     tmp.write_text(text)
@@ -341,6 +345,9 @@ def report(workdir: Path, out: Path) -> str:
     (workdir / "summary.json").write_text(json.dumps(stats, indent=1))
     return text
 
+
+#: Text of docs/ablation.md from this line on is written by other experiments and kept by :func:`report`.
+KEPT_MARKER = "<!-- kept by experiments/ablation.py report -->"
 
 HEADER = """
 # Ablation at CPU scale

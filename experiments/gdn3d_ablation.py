@@ -1,4 +1,4 @@
-"""Short, equal-budget comparison of GDN options on the stored post-SGM volumes (docs/ablation.md, GDN section).
+r"""Short, equal-budget comparison of GDN options on the stored post-SGM volumes (docs/ablation.md, GDN section).
 
 Trains one network on random tiles of the training cost-patch file for a fixed wall-clock budget (the loss over the
 file's ground-truth samples inside each tile, :class:`~stereo_lightning.losses.ReflectiveLoss`; Adam with a cosine
@@ -8,8 +8,9 @@ argmax of the network on the post-SGM volume, no refinement) and the ROC-AUC of 
 <= 2 px). A tile is read with 4 pixels of context (zeros outside the image), so its scores equal the per-window
 forwards (``border="extend"``).
 
-    PYTHONPATH=src OMP_NUM_THREADS=1 python experiments/gdn3d_ablation.py --variant eq --budget 360 \\
-        --train data/cost_patches/manifest_<fp>.h5 --val data/cost_patches/manifest_val_<fp>.h5 --out eq.json
+    PYTHONPATH=src OMP_NUM_THREADS=1 python experiments/gdn3d_ablation.py run --variant eq --budget 360 \
+        --train data/cost_patches/manifest_<fp>.h5 --val data/cost_patches/manifest_val_<fp>.h5 --out runs/eq.json
+    python experiments/gdn3d_ablation.py report runs/*.json     # the Markdown table of docs/ablation.md
 
 Variants: ``gdn`` (the paper's network), ``eq`` (EquivariantGDN), ``eq_centred`` (+ the GT-centred target),
 ``eq_shift`` (+ the input shift), ``eq_residual`` (+ the residual-to-WTA start), ``eq_conf2`` (+ the confidence
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from typing import Any
 
@@ -79,6 +81,7 @@ class Volumes:
         return torch.from_numpy(out).permute(2, 0, 1).contiguous(), torch.from_numpy(gt)
 
     def random_tile(self, rng: np.random.Generator, size: int) -> tuple[int, torch.Tensor, torch.Tensor]:
+        """A tile of a random image (drawn by its number of samples) at a random place."""
         k = int(rng.choice(len(self.ids), p=self.counts / self.counts.sum()))
         h, w = self.sizes[k]
         r0, c0 = int(rng.integers(0, max(1, h - size + 1))), int(rng.integers(0, max(1, w - size + 1)))
@@ -104,6 +107,7 @@ def valid_forward(net: GlobalDisparityNetwork, x: torch.Tensor) -> dict[str, tor
 
 
 def build(variant: str, num_disp: int) -> tuple[GlobalDisparityNetwork, ReflectiveLoss]:
+    """The network and the loss of a variant."""
     opts = VARIANTS[variant]
     loss_opts = {k: v for k, v in opts.items() if k not in _NET_OPTIONS}
     net: GlobalDisparityNetwork
@@ -116,6 +120,7 @@ def build(variant: str, num_disp: int) -> tuple[GlobalDisparityNetwork, Reflecti
 
 def train(net: GlobalDisparityNetwork, loss_fn: ReflectiveLoss, data: Volumes, budget: float, tile: int,
           batch: int, lr: float, seed: int) -> dict[str, float]:
+    """Adam with a cosine decay over ``budget`` seconds on random tiles; the loss over their GT samples."""
     rng = np.random.default_rng(seed)
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     start, steps, samples = time.time(), 0, 0
@@ -142,6 +147,7 @@ def train(net: GlobalDisparityNetwork, loss_fn: ReflectiveLoss, data: Volumes, b
 
 
 def evaluate(net: GlobalDisparityNetwork, data: Volumes, tiles: int, tile: int) -> dict[str, Any]:
+    """Raw bad-1 / bad-2 of the network and of WTA and the confidence ROC-AUC on fixed tiles of every scene."""
     rng = np.random.default_rng(0)
     net.eval()
     per_scene: dict[str, dict[str, float]] = {}
@@ -167,12 +173,59 @@ def evaluate(net: GlobalDisparityNetwork, data: Volumes, tiles: int, tile: int) 
                             "wta_bad1": 100 * float((wta > 1).float().mean()),
                             "conf_auc": float(roc_auc(conf, gdn <= 2, torch.ones_like(conf, dtype=torch.bool))),
                             "pixels": int(gdn.numel())}
-    mean = {key: float(np.mean([s[key] for s in per_scene.values()]))
+    mean = {key: float(np.nanmean([s[key] for s in per_scene.values()]))  # AUC: NaN where a scene has no error
             for key in ("gdn_bad2", "wta_bad2", "gdn_bad1", "wta_bad1", "conf_auc")}
     return {"mean": mean, "scenes": per_scene}
 
 
+LABELS = {
+    "gdn": "paper GDN (D input channels), code target",
+    "eq": "EquivariantGDN, code target",
+    "eq_centred": "EquivariantGDN + centred target",
+    "eq_shift": "EquivariantGDN + input shift",
+    "eq_residual": "EquivariantGDN + residual-to-WTA start",
+    "eq_conf2": "EquivariantGDN + confidence label at 2 px",
+    "eq_all": "EquivariantGDN + shift + residual + centred + 2 px label",
+}
+
+
+def report(paths: list[str]) -> str:
+    """The Markdown table of the runs in ``paths`` (one row per variant, seeds averaged) and the per-scene table."""
+    runs: dict[str, list[dict[str, Any]]] = {}
+    for path in paths:
+        with open(path, encoding="utf-8") as fh:
+            run = json.load(fh)
+        runs.setdefault(run["variant"], []).append(run)
+    order = [v for v in VARIANTS if v in runs]
+    lines = ["| variant | seeds | steps | GT samples trained | bad-2 (%) | WTA bad-2 (%) | bad-1 (%) | WTA bad-1 (%) "
+             "| conf ROC-AUC |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for v in order:
+        rs = runs[v]
+
+        def mean(key: str, rs: list[dict[str, Any]] = rs) -> float:
+            return float(np.mean([np.nanmean([sc[key] for sc in r["scenes"].values()]) for r in rs]))
+
+        lines.append(f"| {LABELS[v]} | {len(rs)} | {np.mean([r['train']['steps'] for r in rs]):.0f} | "
+                     f"{np.mean([r['train']['samples'] for r in rs]) / 1e6:.2f} M | {mean('gdn_bad2'):.2f} | "
+                     f"{mean('wta_bad2'):.2f} | {mean('gdn_bad1'):.2f} | {mean('wta_bad1'):.2f} | "
+                     f"{mean('conf_auc'):.3f} |")
+    scenes = list(runs[order[0]][0]["scenes"]) if order else []
+    lines += ["", "| variant (bad-2 %) | " + " | ".join(scenes) + " |", "|---|" + "---:|" * len(scenes)]
+    first = runs[order[0]][0]["scenes"] if order else {}
+    lines.append("| winner-takes-all | " + " | ".join(f"{first[s]['wta_bad2']:.2f}" for s in scenes) + " |")
+    for v in order:
+        cells = [float(np.mean([r["scenes"][s]["gdn_bad2"] for r in runs[v]])) for s in scenes]
+        lines.append(f"| {LABELS[v]} | " + " | ".join(f"{c:.2f}" for c in cells) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
+    """``run`` one variant or ``report`` the results."""
+    if len(sys.argv) > 1 and sys.argv[1] == "report":
+        print(report(sys.argv[2:]))
+        return
+    if len(sys.argv) > 1 and sys.argv[1] == "run":
+        del sys.argv[1]
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variant", choices=sorted(VARIANTS), required=True)
     parser.add_argument("--train", required=True)
