@@ -39,8 +39,9 @@ modes of the paper's network (``"extend"``: zeros outside the image in the input
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -322,10 +323,10 @@ class EquivariantGDN(GlobalDisparityNetwork):
                 "confidence_logit": logit}
 
     # ------------------------------------------------------------------ dense (whole volume) mode
-    def auto_tile_rows(self, batch: int, width: int, dtype: torch.dtype, planes: int | None = None) -> int:
-        """Band height whose activations (two of the widest trunk layer plus the float32 heads) fit the budget."""
+    def auto_tile_rows(self, batch: int, width: int, dtype: torch.dtype) -> int:
+        """Band height whose activations (three of the widest layer plus the float32 heads, ``D = num_disp``) fit."""
         item = torch.empty((), dtype=dtype).element_size()
-        d = planes or self.num_disp
+        d = self.num_disp
         widest = max(*self.channels, self.score_hidden.out_channels)
         per_row = batch * (width + 2 * _HALO) * d * (3 * widest * item + 4 * 4)
         return max(1, self.memory_budget // per_row - 2 * _HALO)
@@ -347,7 +348,7 @@ class EquivariantGDN(GlobalDisparityNetwork):
         batch, planes, height, width = x.shape
         dtype = self.compute_dtype(x.device)
         rows = tile_rows if tile_rows is not None else self.tile_rows
-        rows = _positive(rows if rows is not None else self.auto_tile_rows(batch, width, dtype, planes), "tile_rows")
+        rows = _positive(rows if rows is not None else self.auto_tile_rows(batch, width, dtype), "tile_rows")
         for r0 in range(0, height, rows):
             r1 = min(height, r0 + rows)
             a, b = max(0, r0 - _HALO), min(height, r1 + _HALO)
@@ -361,6 +362,16 @@ class EquivariantGDN(GlobalDisparityNetwork):
             scores, logit = self._heads(band, self._trunk(band, after))
             consume(r0, r1, scores, logit)
 
+    @contextlib.contextmanager
+    def _scoring_planes(self, x: Tensor, fn: str) -> Iterator[None]:
+        """Within the block ``num_disp`` is ``x``'s ``D``: the paper network's dense code reads ``D`` from it."""
+        self._check(x, fn, 1)
+        saved, self.num_disp = self.num_disp, int(x.shape[1])
+        try:
+            yield
+        finally:
+            self.num_disp = saved
+
     def forward_dense(
         self,
         x: Tensor,
@@ -369,32 +380,14 @@ class EquivariantGDN(GlobalDisparityNetwork):
         border: BorderMode = "pad",
         input_writer: InputWriter | None = None,
     ) -> dict[str, Tensor]:
-        """Run over a whole ``(B, D, H, W)`` volume of ``1 - tanh(C)`` (any ``D``), band by band.
+        """The paper network's dense forward over the ``D`` planes of ``x`` (any ``D``).
 
-        Args:
-            x: the volume (or what ``input_writer`` turns into one, e.g. raw costs with
-                :func:`~stereo_lightning.models.gdn.write_gdn_input`).
-            tile_rows: output rows per band; the result does not depend on it.
-            border: ``"pad"`` (every convolution zero-padded) or ``"extend"`` (zeros outside the image in the input
-                only: the training windows' view; equals :meth:`forward` on the zero-extended windows).
-            input_writer: ``writer(rows_of_x, out)`` fills the ``(B, D, rows, W)`` float32 band view ``out``.
-
-        Returns:
-            float32 ``"log_prob"`` ``(B, D, H, W)``, ``"confidence"`` and ``"confidence_logit"`` ``(B, 1, H, W)``.
+        ``input_writer`` fills a float32 band of ``D`` planes. ``border="extend"`` equals :meth:`forward` on the zero-extended windows; ``"pad"`` zero-pads every 3-D
+        convolution in y and x. Returns float32 ``"log_prob"`` ``(B, D, H, W)``, ``"confidence"`` and
+        ``"confidence_logit"`` ``(B, 1, H, W)``.
         """
-        self._check(x, "forward_dense", 1)
-        batch, planes, height, width = x.shape
-        log_prob = torch.empty(batch, planes, height, width, device=x.device)
-        logits = torch.empty(batch, 1, height, width, device=x.device)
-
-        def consume(r0: int, r1: int, scores: Tensor, logit: Tensor) -> None:
-            shape = (batch, r1 - r0, width)
-            log_prob[:, :, r0:r1] = F.log_softmax(scores, dim=-1).view(*shape, -1).permute(0, 3, 1, 2)
-            logits[:, 0, r0:r1] = logit.view(shape)
-
-        self._dense_bands(x, consume, tile_rows=tile_rows, border=border, input_writer=input_writer,
-                          fn="forward_dense")
-        return {"log_prob": log_prob, "confidence": torch.sigmoid(logits), "confidence_logit": logits}
+        with self._scoring_planes(x, "forward_dense"):
+            return super().forward_dense(x, tile_rows=tile_rows, border=border, input_writer=input_writer)
 
     def select(
         self,
@@ -405,35 +398,11 @@ class EquivariantGDN(GlobalDisparityNetwork):
         input_writer: InputWriter | None = None,
         max_disp: int | None = None,
     ) -> dict[str, Tensor]:
-        """Dense forward reduced per pixel: ``"disp"``, ``"confidence"``, ``"confidence_logit"``, ``"prob"``.
+        """The paper network's :meth:`select` over the ``D`` planes of ``x`` (any ``D``).
 
-        Args:
-            x: as :meth:`forward_dense`.
-            tile_rows: as :meth:`forward_dense`.
-            border: as :meth:`forward_dense`.
-            input_writer: as :meth:`forward_dense`.
-            max_disp: only disparities ``< max_disp`` compete in the argmax (``None``: all ``D`` planes of ``x``).
-
-        Returns:
-            float32 ``(B, 1, H, W)`` tensors (argmax with the first maximum on ties, the sigmoid confidence, its
-            logit and the softmax probability of the selected disparity).
+        Returns float32 ``(B, 1, H, W)`` ``"disp"`` (argmax over ``d < max_disp``, default all ``D``),
+        ``"confidence"``, ``"confidence_logit"`` and ``"prob"``.
         """
-        self._check(x, "select", 1)
-        batch, planes, height, width = x.shape
-        if max_disp is not None and (isinstance(max_disp, bool) or not isinstance(max_disp, int)
-                                     or not 1 <= max_disp <= planes):
-            raise InputError(f"EquivariantGDN.select: max_disp must be an int in [1, D={planes}], got {max_disp!r}")
-        limit = planes if max_disp is None else max_disp
-        out = {k: torch.empty(batch, 1, height, width, device=x.device) for k in ("disp", "confidence_logit", "prob")}
-
-        def consume(r0: int, r1: int, scores: Tensor, logit: Tensor) -> None:
-            shape = (batch, r1 - r0, width)
-            log_prob = F.log_softmax(scores, dim=-1)
-            best, index = log_prob[:, :limit].max(dim=-1)
-            out["disp"][:, 0, r0:r1] = index.view(shape).float()
-            out["prob"][:, 0, r0:r1] = best.exp().view(shape)
-            out["confidence_logit"][:, 0, r0:r1] = logit.view(shape)
-
-        self._dense_bands(x, consume, tile_rows=tile_rows, border=border, input_writer=input_writer, fn="select")
-        out["confidence"] = torch.sigmoid(out["confidence_logit"])
-        return out
+        with self._scoring_planes(x, "select"):
+            return super().select(x, tile_rows=tile_rows, border=border, input_writer=input_writer,
+                                  max_disp=max_disp)
