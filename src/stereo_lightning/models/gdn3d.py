@@ -383,8 +383,8 @@ class EquivariantGDN(GlobalDisparityNetwork):
         """The paper network's dense forward over the ``D`` planes of ``x`` (any ``D``).
 
         ``input_writer`` fills a float32 band of ``D`` planes. ``border="extend"`` equals :meth:`forward` on the
-        zero-extended windows; ``"pad"`` zero-pads every 3-D convolution in y and x. Returns float32 ``"log_prob"`` ``(B, D, H, W)``, ``"confidence"`` and
-        ``"confidence_logit"`` ``(B, 1, H, W)``.
+        zero-extended windows; ``"pad"`` zero-pads every 3-D convolution in y and x. Returns float32
+        ``"log_prob"`` ``(B, D, H, W)``, ``"confidence"`` and ``"confidence_logit"`` ``(B, 1, H, W)``.
         """
         with self._scoring_planes(x, "forward_dense"):
             return super().forward_dense(x, tile_rows=tile_rows, border=border, input_writer=input_writer)
