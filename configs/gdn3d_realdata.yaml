@@ -2,12 +2,14 @@
 # along d, any D) with the reflective confidence, on the real pairs of ../shared/realdata/scenes.json whose
 # disparities fit D = 128, from the volumes of the CNES MC-CNN fast Middlebury weights
 # (`pip install --no-deps mccnn==1.4.1`) after the Middlebury fast SGM. Our options beyond the paper
-# (docs/ablation.md, GDN section): the input shift C - min_d C, the residual-to-WTA start, the target centred on the
-# ground truth and the confidence label at the evaluation threshold (2 px).
+# (docs/ablation.md, GDN section): the input shift C - min_d C (the option that helped there), the residual-to-WTA
+# start (the untrained network is winner-takes-all) and the confidence label at the evaluation threshold (2 px);
+# `target_weights: centred` (the target centred on the ground truth) is the other option measured there.
 # Split by family (siblings stay together): the eleven val_ids never train; train = every other scene with
 # max_disp <= 128. After every validation RefinementCalibration sweeps tau2 / tau3 of the confidence refinement on
 # the validation volumes and stores the best (or enabled: false) in the checkpoints, where GDNSelector.refinement
-# reads it. A bounded CPU budget: 30 minutes (max_time) on 2 cores; the last and the best checkpoints are in
+# reads it (the right view: the batch's `cost_right` volume, else the left volume re-indexed to the right view, an
+# approximation after SGM). A bounded CPU budget: 30 minutes (max_time) on 2 cores; the last and the best checkpoints are in
 # logs/gdn3d_realdata/.
 #   stereo-lightning fit --config configs/gdn3d_realdata.yaml
 seed_everything: 6
@@ -40,7 +42,7 @@ model:
       init_args: {num_disp: 128, channels: [8, 8, 8, 8], disparity_kernel: 3, input_shift: true, residual: true}
     loss:
       class_path: stereo_lightning.losses.ReflectiveLoss
-      init_args: {nll_weight: 0.85, confidence_weight: 0.15, target_weights: centred, label_threshold: 2.0,
+      init_args: {nll_weight: 0.85, confidence_weight: 0.15, target_weights: code, label_threshold: 2.0,
                   confidence_pixels: visible}
     optimizer:
       class_path: torch.optim.Adam
