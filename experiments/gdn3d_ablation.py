@@ -11,6 +11,12 @@ forwards (``border="extend"``).
     PYTHONPATH=src OMP_NUM_THREADS=1 python experiments/gdn3d_ablation.py run --variant eq --budget 360 \
         --train data/cost_patches/manifest_<fp>.h5 --val data/cost_patches/manifest_val_<fp>.h5 --out runs/eq.json
     python experiments/gdn3d_ablation.py report runs/*.json     # the Markdown table of docs/ablation.md
+    python experiments/gdn3d_ablation.py calibrate --weights runs/eq.pt --variant eq --val <file> \
+        --scenes mb2006t3_cloth1 mb2006t3_wood1                    # the confidence refinement sweep
+
+``calibrate`` runs :class:`~stereo_lightning.callbacks.RefinementCalibration` on whole validation volumes, with
+the left volume re-indexed to the right view (the callback's ``right_from_left`` proxy: the files hold left volumes
+only), on the file's ground-truth samples.
 
 Variants: ``gdn`` (the paper's network), ``eq`` (EquivariantGDN), ``eq_centred`` (+ the GT-centred target),
 ``eq_shift`` (+ the input shift), ``eq_residual`` (+ the residual-to-WTA start), ``eq_conf2`` (+ the confidence
@@ -219,10 +225,44 @@ def report(paths: list[str]) -> str:
     return "\n".join(lines)
 
 
+def calibrate_main(argv: list[str]) -> None:
+    """Sweep the confidence refinement of saved weights on whole validation volumes (right view: the proxy)."""
+    from stereo_lightning.callbacks import RefinementCalibration
+    from stereo_lightning.postprocess.refinement_calibration import format_refinement
+
+    parser = argparse.ArgumentParser(description=calibrate_main.__doc__)
+    parser.add_argument("--variant", choices=sorted(VARIANTS), required=True)
+    parser.add_argument("--weights", required=True)
+    parser.add_argument("--val", required=True)
+    parser.add_argument("--scenes", nargs="+", required=True)
+    parser.add_argument("--num_disp", type=int, default=128)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    net, _ = build(args.variant, args.num_disp)
+    net.load_state_dict(torch.load(args.weights, weights_only=True))
+    data = Volumes(args.val, args.num_disp)
+    batches = []
+    for scene in args.scenes:
+        k = data.ids.index(scene)
+        h, w = (int(v) for v in data.sizes[k])
+        x, gt = data.tile(k, 0, 0, max(h, w))
+        cost = x[:, HALO:HALO + h, HALO:HALO + w][None]
+        batches.append({"cost": cost, "max_disp": torch.tensor([int(data.max_disp[k])]),
+                        "disp": torch.nan_to_num(gt[:h, :w], nan=0.0)[None, None]})
+    t0 = time.time()
+    result = RefinementCalibration(right_from_left=True).calibrate(net, batches)
+    print(json.dumps({"scenes": args.scenes, "seconds": time.time() - t0, **(result or {})}))
+    if result is not None:
+        print(format_refinement(result))
+
+
 def main() -> None:
     """``run`` one variant or ``report`` the results."""
     if len(sys.argv) > 1 and sys.argv[1] == "report":
         print(report(sys.argv[2:]))
+        return
+    if len(sys.argv) > 1 and sys.argv[1] == "calibrate":
+        calibrate_main(sys.argv[2:])
         return
     if len(sys.argv) > 1 and sys.argv[1] == "run":
         del sys.argv[1]
@@ -238,12 +278,15 @@ def main() -> None:
     parser.add_argument("--val_tiles", type=int, default=6)
     parser.add_argument("--num_disp", type=int, default=128)
     parser.add_argument("--out", required=True)
+    parser.add_argument("--save", help="also save the trained weights (state dict) here")
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     net, loss_fn = build(args.variant, args.num_disp)
     trained = train(net, loss_fn, Volumes(args.train, args.num_disp), args.budget, args.tile, args.batch, args.lr,
                     args.seed)
+    if args.save:
+        torch.save(net.state_dict(), args.save)
     t0 = time.time()
     scores = evaluate(net, Volumes(args.val, args.num_disp), args.val_tiles, args.tile)
     result = {"variant": args.variant, "options": VARIANTS[args.variant], "args": vars(args), "train": trained,
