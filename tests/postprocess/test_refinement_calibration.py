@@ -167,3 +167,20 @@ def test_a_clause_that_never_fires_has_no_precision() -> None:
     gt, right = _scene(2)
     result = calibrate_refinement([_view(gt, right, torch.zeros_like(gt), torch.ones_like(gt), gt)])
     assert result["firing_rate"] == 0.0 and math.isnan(result["precision"]) and not result["enabled"]
+
+
+def test_pipeline_task_s_gdn_checkpoint_brings_its_refinement(tmp_path: Path) -> None:
+    from stereo_lightning.postprocess import StereoPipeline
+    from stereo_lightning.tasks import PipelineTask
+    from tests.tasks.test_pipeline_task import tiny_network
+
+    path = save_gdn_checkpoint(tmp_path / "cal.ckpt", num_disp=8)
+    assert PipelineTask(network=tiny_network(), gdn_checkpoint=str(path)).pipeline.selector.refinement is None
+    content = torch.load(path, weights_only=False)
+    content[REFINEMENT_KEY] = {"tau_confidence": 0.85, "tau_margin": 0.4, "enabled": True}
+    torch.save(content, path)
+    for pipeline in (None, StereoPipeline(selector=GDNSelector(EquivariantGDN(8), border="extend"))):
+        options = {} if pipeline is None else {"pipeline": pipeline}
+        selector = PipelineTask(network=tiny_network(), gdn_checkpoint=str(path), **options).pipeline.selector
+        assert isinstance(selector, GDNSelector)
+        assert selector.refinement == {"tau_confidence": 0.85, "tau_margin": 0.4, "enabled": True}

@@ -33,7 +33,7 @@ from stereo_lightning.models.gdn import Precision, native_bf16
 from stereo_lightning.models.loading import PretrainedName, build_network, load_gdn
 from stereo_lightning.models.matching.base import MatchingNetwork
 from stereo_lightning.postprocess.disparity import WinnerTakesAll
-from stereo_lightning.postprocess.gdn import GDNSelector
+from stereo_lightning.postprocess.gdn import GDNSelector, read_refinement
 from stereo_lightning.postprocess.limits import disparity_limit, minimum_image_size
 from stereo_lightning.postprocess.pipeline import StereoPipeline
 from stereo_lightning.postprocess.resize import batch_geometry, restore_original_size
@@ -67,10 +67,11 @@ def _gdn_selector(pipeline: StereoPipeline, checkpoint: str, precision: Precisio
         network = load_gdn(checkpoint, "cpu", precision=precision, owner=_FN)
     except FileNotFoundError as err:
         raise MissingFileError(f"{err}: pass a GDNTask checkpoint (--model.gdn_checkpoint <ckpt>)") from None
+    refinement = read_refinement(checkpoint)  # the calibrated confidence refinement, None for older checkpoints
     if isinstance(current, GDNSelector):
         return GDNSelector(network, pad_cost=current.pad_cost, tile_rows=current.tile_rows, border=current.border,
-                           restrict_to_volume=current.restrict_to_volume)
-    return GDNSelector.from_network(network)
+                           restrict_to_volume=current.restrict_to_volume, refinement=refinement)
+    return GDNSelector.from_network(network, refinement=refinement)
 
 
 class PipelineTask(StereoTask):
