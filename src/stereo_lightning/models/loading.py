@@ -375,39 +375,46 @@ def load_gdn(path: str | Path, map_location: str = "cpu", *, precision: Precisio
     hparams = content.get("hyper_parameters")
     spec = hparams.get("network") if isinstance(hparams, dict) else None
     init_args: dict[str, Any] = {}
-    cls: type[GlobalDisparityNetwork] = GlobalDisparityNetwork
     if isinstance(spec, dict):
         class_path = str(spec.get("class_path", ""))
-        classes = {c.__name__: c for c in (GlobalDisparityNetwork, EquivariantGDN)}
-        if class_path and class_path.rsplit(".", 1)[-1] not in classes:
+        name = class_path.rsplit(".", 1)[-1]
+        if class_path and name not in (GlobalDisparityNetwork.__name__, EquivariantGDN.__name__):
             raise InputError(f"{owner}: {path} is not a GDNTask checkpoint: its network is {class_path}, not a "
                              "GlobalDisparityNetwork or an EquivariantGDN")
-        cls = classes.get(class_path.rsplit(".", 1)[-1], GlobalDisparityNetwork)
         init_args = dict(spec.get("init_args") or {})
+        if name == EquivariantGDN.__name__:
+            return _load_equivariant(init_args, weights, path, owner, precision)
     first = weights.get("convs.0.weight")
-    if cls is EquivariantGDN:
-        return _build_gdn(cls, init_args, weights, path, owner, precision)
     if first is None or first.dim() != 4 or first.shape[0] != first.shape[1]:
         raise InputError(f"{owner}: {path} is not a GDNTask checkpoint: its network.* weights ({sorted(weights)[:3]}"
                          " ...) are not those of a GlobalDisparityNetwork")
     init_args.setdefault("num_disp", int(first.shape[0]))
     init_args.setdefault("fc_bias", "fc.0.bias" in weights)
-    return _build_gdn(cls, init_args, weights, path, owner, precision)
-
-
-def _build_gdn(cls: type[GlobalDisparityNetwork], init_args: dict[str, Any], weights: dict[str, Tensor], path: Path,
-               owner: str, precision: Precision | None) -> GlobalDisparityNetwork:
-    """``cls(**init_args)`` (precision overridden unless ``None``) filled with ``weights``, in eval mode."""
     if precision is not None:
         init_args["precision"] = precision
-    known = set(inspect.signature(cls.__init__).parameters) - {"self"}
+    known = set(inspect.signature(GlobalDisparityNetwork.__init__).parameters) - {"self"}
     unknown = sorted(set(init_args) - known)
     if unknown:
-        raise InputError(f"{owner}: {path} records network options {unknown} that {cls.__name__} does not take")
+        raise InputError(f"{owner}: {path} records network options {unknown} that GlobalDisparityNetwork does not "
+                         "take")
     try:
-        network = cls(**init_args)
+        network = GlobalDisparityNetwork(**init_args)
     except (TypeError, ValueError) as err:
         raise InputError(f"{owner}: {path} records a network configuration that does not build ({err})") from err
+    load_weights(network, weights, f"the weights of {path}", owner)
+    return network.eval()
+
+
+def _load_equivariant(init_args: dict[str, Any], weights: dict[str, Tensor], path: Path, owner: str,
+                      precision: Precision | None) -> EquivariantGDN:
+    """The recorded :class:`~stereo_lightning.models.gdn3d.EquivariantGDN` filled with ``weights``, in eval mode."""
+    if precision is not None:
+        init_args["precision"] = precision
+    try:
+        network = EquivariantGDN(**init_args)
+    except (TypeError, ValueError) as err:  # an unknown option is a TypeError
+        raise InputError(f"{owner}: {path} records an EquivariantGDN configuration that does not build "
+                         f"({err})") from err
     load_weights(network, weights, f"the weights of {path}", owner)
     return network.eval()
 
