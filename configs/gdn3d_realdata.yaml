@@ -39,7 +39,7 @@ model:
   init_args:
     network:
       class_path: stereo_lightning.models.EquivariantGDN
-      init_args: {num_disp: 128, channels: [8, 8, 8, 8], disparity_kernel: 3, input_shift: true, residual: true}
+      init_args: {num_disp: 128, channels: [8, 8, 8, 8], disparity_kernel: 3, input_shift: true, residual_scale: 1.0}
     loss:
       class_path: stereo_lightning.losses.ReflectiveLoss
       init_args: {nll_weight: 0.85, confidence_weight: 0.15, target_weights: code, label_threshold: 2.0,

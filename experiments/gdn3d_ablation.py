@@ -47,11 +47,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "eq": {},
     "eq_centred": {"target_weights": "centred"},
     "eq_shift": {"input_shift": True},
-    "eq_residual": {"residual": True},
+    "eq_residual": {"residual_scale": 1.0},
     "eq_conf2": {"label_threshold": 2.0},
-    "eq_all": {"input_shift": True, "residual": True, "target_weights": "centred", "label_threshold": 2.0},
+    "eq_all": {"input_shift": True, "residual_scale": 1.0, "target_weights": "centred", "label_threshold": 2.0},
 }
-_NET_OPTIONS = ("input_shift", "residual")
+_NET_OPTIONS = ("input_shift", "residual_scale")
 
 
 class Volumes:

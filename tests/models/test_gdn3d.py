@@ -39,7 +39,7 @@ def test_is_a_gdn_by_interface() -> None:
     assert torch.allclose(out["confidence"], torch.sigmoid(out["confidence_logit"]))
 
 
-@pytest.mark.parametrize("options", [{}, {"input_shift": True}, {"residual": True}])
+@pytest.mark.parametrize("options", [{}, {"input_shift": True}, {"residual_scale": 1.0}])
 def test_shifting_the_cost_along_d_shifts_the_scores(options: dict[str, bool]) -> None:
     net = _net(**options)
     torch.manual_seed(1)
@@ -65,7 +65,7 @@ def test_one_network_scores_any_d() -> None:
         assert net.select(torch.rand(1, planes, 6, 7))["disp"].max() < planes
 
 
-@pytest.mark.parametrize("options", [{}, {"input_shift": True, "residual": True}])
+@pytest.mark.parametrize("options", [{}, {"input_shift": True, "residual_scale": 1.0}])
 def test_forward_valid_equals_the_per_window_forwards(options: dict[str, bool]) -> None:
     net = _net(**options)
     torch.manual_seed(2)
@@ -113,9 +113,24 @@ def test_pad_border_zero_pads_every_convolution() -> None:
     assert not torch.allclose(net.forward_dense(volume, border="extend")["log_prob"], ref, atol=1e-3)
 
 
+def test_forward_tiles_returns_the_selected_pixels() -> None:
+    net = _net()
+    tile = torch.rand(2, 24, 12, 13)
+    pixels = torch.rand(2, 4, 5) > 0.5
+    with torch.no_grad():
+        valid = net.forward_valid(tile)
+        picked = net.forward_tiles(tile, pixels)
+        every = net.forward_tiles(tile)
+    assert torch.allclose(picked["log_prob"], valid["log_prob"].permute(0, 2, 3, 1)[pixels], atol=1e-6)
+    assert torch.equal(picked["confidence_logit"], valid["confidence_logit"][pixels])
+    assert every["log_prob"].shape == (2 * 4 * 5, 24)
+    with pytest.raises(ValueError, match="pixels"):
+        net.forward_tiles(tile, pixels[:, :3])
+
+
 def test_residual_start_is_winner_takes_all() -> None:
     torch.manual_seed(5)
-    net = EquivariantGDN(24, residual=True, precision="fp32").eval()
+    net = EquivariantGDN(24, residual_scale=1.0, precision="fp32").eval()
     volume = torch.rand(2, 24, 6, 9)
     volume[:, 20:] = 0.0  # padded planes (input 0) never win
     out = net.select(volume, border="extend")
@@ -123,7 +138,7 @@ def test_residual_start_is_winner_takes_all() -> None:
 
 
 def test_gradients_reach_every_parameter() -> None:
-    net = _net(residual=True).train()
+    net = _net(residual_scale=1.0).train()
     x = torch.rand(6, 24, 9, 9, requires_grad=True)
     out = net(x)
     (out["log_prob"][:, 3].sum() + out["confidence_logit"].sum()).backward()
@@ -165,5 +180,7 @@ def test_bad_options_are_input_errors() -> None:
         EquivariantGDN(8, disparity_kernel=2)
     with pytest.raises(InputError, match="num_disp"):
         EquivariantGDN(0)
+    with pytest.raises(InputError, match="residual_scale"):
+        EquivariantGDN(8, residual_scale=0.0)
     with pytest.raises(ValueError, match="windows"):
         _net()(torch.rand(1, 24, 11, 11))

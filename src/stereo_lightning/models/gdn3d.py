@@ -25,9 +25,11 @@ any ``D``. ``num_disp`` is only the ``D`` of the training data, checked by the t
   from ``x`` itself (``tanh`` subtraction identity, stable for small ``x``):
   :math:`x' = x (2 - m) / (x + m - x m)` with :math:`m = \max_d x`; a pixel with ``m = 0`` (outside the image)
   stays 0.
-* ``residual``: scores ``= base_scale · log(x(centre, d)) + net(window)``, the last score layer zero-initialised,
-  so the untrained network is winner-takes-all (``log x`` is decreasing in ``C``: ``log(1 - tanh C) ≈ log 2 - 2C``
-  for large ``C``, ``≈ -C`` near 0) and training moves from there. ``base_scale`` is learnt (initially 1).
+* ``residual_scale`` (the paper network's option name): scores ``= base_scale · log(x(centre, d)) + net(window)``
+  with ``base_scale`` learnt from ``residual_scale`` and the last score layer zero-initialised, so the untrained
+  network is winner-takes-all (``log x`` is decreasing in ``C``: ``log(1 - tanh C) ≈ log 2 - 2C``
+  for large ``C``, ``≈ -C`` near 0; the paper network's residual adds ``x`` itself, which saturates after SGM) and
+  training moves from there.
 
 **Modes.** :meth:`EquivariantGDN.forward` scores the centre of ``(B, D, 9, 9)`` patches;
 :meth:`EquivariantGDN.forward_valid` scores every pixel of a tile whose 4-pixel border only gives context
@@ -135,8 +137,9 @@ class EquivariantGDN(GlobalDisparityNetwork):
         score_hidden: hidden units of the per-disparity score layer.
         confidence_hidden: hidden units of the confidence MLP.
         input_shift: feed ``1 - tanh(C - min_d C)`` (see :func:`shift_gdn_input`).
-        residual: scores ``= base_scale · log x(centre) + net``, last score layer zero-initialised (the untrained
-            network is winner-takes-all).
+        residual_scale: ``None`` (default): no residual. A positive ``s``: scores ``= base_scale · log x(centre) +
+            net`` with ``base_scale`` learnt from ``s``, the last score layer zero-initialised (the untrained network
+            is winner-takes-all).
         precision: ``"auto"`` (bfloat16 where the device runs it natively), ``"bf16"`` or ``"fp32"``.
         tile_rows: output rows per band of the dense mode (``None``: sized to ``memory_budget``).
         memory_budget: activation bytes the automatic band height aims at.
@@ -151,7 +154,7 @@ class EquivariantGDN(GlobalDisparityNetwork):
         score_hidden: int = 16,
         confidence_hidden: int = 32,
         input_shift: bool = False,
-        residual: bool = False,
+        residual_scale: float | None = None,
         precision: Precision = "auto",
         tile_rows: int | None = None,
         memory_budget: int = DEFAULT_MEMORY_BUDGET,
@@ -175,7 +178,14 @@ class EquivariantGDN(GlobalDisparityNetwork):
         self.tile_rows = None if tile_rows is None else _positive(tile_rows, "tile_rows")
         self.memory_budget = _positive(memory_budget, "memory_budget")
         self.input_shift = bool(input_shift)
-        self.residual = bool(residual)
+        bad_scale = residual_scale is not None and (
+            isinstance(residual_scale, bool) or not isinstance(residual_scale, int | float)
+            or not math.isfinite(residual_scale) or residual_scale <= 0)
+        if bad_scale:
+            raise InputError(f"EquivariantGDN: residual_scale must be None or a positive number, "
+                             f"got {residual_scale!r}")
+        self.residual = residual_scale is not None
+        self.residual_init = 1.0 if residual_scale is None else float(residual_scale)
         ins = (1, *self.channels[:-1])
         self.convs: nn.ModuleList = nn.ModuleList(
             nn.Conv3d(a, b, (kd, 3, 3), padding=(kd // 2, 0, 0)) for a, b in zip(ins, self.channels, strict=True))
@@ -188,7 +198,7 @@ class EquivariantGDN(GlobalDisparityNetwork):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        """He-normal convolutions, zero biases; the last score layer zero with ``residual``; Torch-7 MLP defaults."""
+        """He-normal convolutions, zero biases; the last score layer zero with a residual; Torch-7 MLP defaults."""
         with torch.no_grad():
             for conv in (*self.convs, self.score_hidden, self.score_out):
                 assert isinstance(conv, nn.Conv3d)
@@ -197,7 +207,7 @@ class EquivariantGDN(GlobalDisparityNetwork):
                 conv.bias.zero_()
             if self.residual:
                 self.score_out.weight.zero_()
-            self.base_scale.fill_(1.0)
+            self.base_scale.fill_(self.residual_init)
             for lin in (self.conf_hidden, self.conf_out):
                 bound = 1.0 / math.sqrt(lin.in_features)
                 lin.weight.uniform_(-bound, bound)
@@ -206,7 +216,8 @@ class EquivariantGDN(GlobalDisparityNetwork):
     def extra_repr(self) -> str:
         """Show the options."""
         return (f"num_disp={self.num_disp}, channels={list(self.channels)}, disparity_kernel={self.disparity_kernel}, "
-                f"input_shift={self.input_shift}, residual={self.residual}, precision={self.precision!r}")
+                f"input_shift={self.input_shift}, residual_scale={self.residual_init if self.residual else None}, "
+                f"precision={self.precision!r}")
 
     # ------------------------------------------------------------------ cost
     def flops_per_pixel(self) -> int:
@@ -321,6 +332,29 @@ class EquivariantGDN(GlobalDisparityNetwork):
         logit = logit.view(batch, oh, ow)
         return {"log_prob": F.log_softmax(scores, dim=1), "scores": scores, "confidence": torch.sigmoid(logit),
                 "confidence_logit": logit}
+
+    def forward_tiles(self, x: Tensor, pixels: Tensor | None = None) -> dict[str, Tensor]:
+        """:meth:`forward_valid` flattened to pixels, the dense-training call of the training task.
+
+        Args:
+            x: ``(B, D, h + 8, w + 8)`` tiles, zero outside the image.
+            pixels: optional bool ``(B, h, w)`` output pixels to return (``None``: every pixel).
+
+        Returns:
+            float32 ``"log_prob"`` / ``"scores"`` ``(N, D)`` and ``"confidence"`` / ``"confidence_logit"`` ``(N,)``
+            over the selected pixels in ``(tile, row, col)`` order.
+        """
+        out = self.forward_valid(x)
+        scores, logit = out["scores"].permute(0, 2, 3, 1), out["confidence_logit"]
+        if pixels is None:
+            flat, flat_logit = scores.reshape(-1, scores.shape[-1]), logit.reshape(-1)
+        else:
+            if tuple(pixels.shape) != tuple(logit.shape) or pixels.dtype != torch.bool:
+                raise ValueError(f"EquivariantGDN.forward_tiles: pixels must be a bool {tuple(logit.shape)} mask, "
+                                 f"got {pixels.dtype} {tuple(pixels.shape)}")
+            flat, flat_logit = scores[pixels], logit[pixels]
+        return {"log_prob": F.log_softmax(flat, dim=1), "scores": flat, "confidence": torch.sigmoid(flat_logit),
+                "confidence_logit": flat_logit}
 
     # ------------------------------------------------------------------ dense (whole volume) mode
     def auto_tile_rows(self, batch: int, width: int, dtype: torch.dtype) -> int:
