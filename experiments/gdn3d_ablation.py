@@ -251,7 +251,7 @@ def calibrate_main(argv: list[str]) -> None:
                         "disp": torch.nan_to_num(gt[:h, :w], nan=0.0)[None, None]})
     t0 = time.time()
     result = RefinementCalibration(right_from_left=True).calibrate(net, batches)
-    print(json.dumps({"scenes": args.scenes, "seconds": time.time() - t0, **(result or {})}))
+    print(json.dumps({"scene_ids": args.scenes, "seconds": time.time() - t0, **(result or {})}))
     if result is not None:
         print(format_refinement(result))
 
