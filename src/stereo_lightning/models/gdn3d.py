@@ -185,6 +185,8 @@ class EquivariantGDN(GlobalDisparityNetwork):
             raise InputError(f"EquivariantGDN: residual_scale must be None or a positive number, "
                              f"got {residual_scale!r}")
         self.residual = residual_scale is not None
+        # The paper network's own residual (read by its code paths) stays off: ours is base_scale.
+        self.residual_scale = None
         self.residual_init = 1.0 if residual_scale is None else float(residual_scale)
         ins = (1, *self.channels[:-1])
         self.convs: nn.ModuleList = nn.ModuleList(
@@ -267,7 +269,7 @@ class EquivariantGDN(GlobalDisparityNetwork):
                 h = after_layer(i, h)
         return h
 
-    def _heads(self, x: Tensor, features: Tensor) -> tuple[Tensor, Tensor]:
+    def _score_heads(self, x: Tensor, features: Tensor) -> tuple[Tensor, Tensor]:
         """Scores ``(N, D)`` float32 and confidence logits ``(N,)`` of ``(B, c4, D, h, w)`` features.
 
         ``x`` is the ``(B, D, h + 8, w + 8)`` input the features come from (the residual base reads its centres).
@@ -308,7 +310,7 @@ class EquivariantGDN(GlobalDisparityNetwork):
         if x.shape[-2:] != (self.patch_size, self.patch_size):
             raise ValueError(f"EquivariantGDN.forward: x must be (B, D, {self.patch_size}, {self.patch_size}) "
                              f"windows, got shape {tuple(x.shape)}; use forward_valid for tiles")
-        scores, logit = self._heads(x, self._trunk(x))
+        scores, logit = self._score_heads(x, self._trunk(x))
         return {"log_prob": F.log_softmax(scores, dim=1), "scores": scores, "confidence": torch.sigmoid(logit),
                 "confidence_logit": logit}
 
@@ -327,7 +329,7 @@ class EquivariantGDN(GlobalDisparityNetwork):
         self._check(x, "forward_valid", self.patch_size)
         batch, planes = x.shape[:2]
         oh, ow = x.shape[2] - 2 * _HALO, x.shape[3] - 2 * _HALO
-        scores, logit = self._heads(x, self._trunk(x))
+        scores, logit = self._score_heads(x, self._trunk(x))
         scores = scores.view(batch, oh, ow, planes).permute(0, 3, 1, 2)
         logit = logit.view(batch, oh, ow)
         return {"log_prob": F.log_softmax(scores, dim=1), "scores": scores, "confidence": torch.sigmoid(logit),
@@ -393,7 +395,7 @@ class EquivariantGDN(GlobalDisparityNetwork):
             else:
                 input_writer(x[:, :, a:b], inside)
             after = _outside_zeroer(r0, r1, height) if border == "pad" else None
-            scores, logit = self._heads(band, self._trunk(band, after))
+            scores, logit = self._score_heads(band, self._trunk(band, after))
             consume(r0, r1, scores, logit)
 
     @contextlib.contextmanager
