@@ -17,14 +17,15 @@ trainer:
   max_epochs: 15
   log_every_n_steps: 50
   max_time: "00:00:30:00"          # the CPU budget; the checkpoints are kept
-  val_check_interval: 500           # validate (and calibrate, and checkpoint) every 500 batches
-  limit_val_batches: 4              # 4 of the 11 validation volumes per validation (the dense pass dominates)
+  val_check_interval: 50            # validate (and calibrate, and checkpoint) every 50 batches
+  limit_val_batches: 3              # 3 of the 11 validation volumes per validation: the 3-D convolutions of a whole
+                                    # volume take minutes on a shared CPU core (~10 GFLOP/s measured)
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args: {save_dir: logs, name: gdn3d_realdata}
   callbacks:
     - class_path: stereo_lightning.callbacks.RefinementCalibration  # before the checkpoints are written
-      init_args: {threshold: 2.0, mask: all, right_key: cost_right, right_from_left: true}
+      init_args: {threshold: 2.0, mask: all, right_key: cost_right, right_from_left: true, max_pairs: 2}
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # the best on validation
       init_args: {monitor: val/bad, mode: min, auto_insert_metric_name: false,
                   filename: "epoch{epoch:02d}-bad{val/bad:.2f}"}
@@ -77,5 +78,5 @@ data:
         sgm_q2: 2.0
         sgm_alpha1: 1.5
         sgm_tau_so: 0.08
-    batch_size: 128
+    batch_size: 4                  # tiles per batch with the dense tile training; 128 for 9x9 patches
     num_workers: 1
