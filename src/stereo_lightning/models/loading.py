@@ -26,6 +26,7 @@ from torch import Tensor, nn
 from stereo_lightning.checks import check_choice
 from stereo_lightning.errors import InputError, MissingFileError
 from stereo_lightning.models.gdn import GlobalDisparityNetwork, Precision
+from stereo_lightning.models.gdn3d import EquivariantGDN
 from stereo_lightning.models.matching.base import MatchingNetwork
 
 __all__ = ["PRETRAINED_NAMES", "CheckpointKind", "MatchingSource", "PretrainedName", "build_network",
@@ -376,10 +377,13 @@ def load_gdn(path: str | Path, map_location: str = "cpu", *, precision: Precisio
     init_args: dict[str, Any] = {}
     if isinstance(spec, dict):
         class_path = str(spec.get("class_path", ""))
-        if class_path and class_path.rsplit(".", 1)[-1] != GlobalDisparityNetwork.__name__:
+        name = class_path.rsplit(".", 1)[-1]
+        if class_path and name not in (GlobalDisparityNetwork.__name__, EquivariantGDN.__name__):
             raise InputError(f"{owner}: {path} is not a GDNTask checkpoint: its network is {class_path}, not a "
-                             "GlobalDisparityNetwork")
+                             "GlobalDisparityNetwork or an EquivariantGDN")
         init_args = dict(spec.get("init_args") or {})
+        if name == EquivariantGDN.__name__:
+            return _load_equivariant(init_args, weights, path, owner, precision)
     first = weights.get("convs.0.weight")
     if first is None or first.dim() != 4 or first.shape[0] != first.shape[1]:
         raise InputError(f"{owner}: {path} is not a GDNTask checkpoint: its network.* weights ({sorted(weights)[:3]}"
@@ -397,6 +401,20 @@ def load_gdn(path: str | Path, map_location: str = "cpu", *, precision: Precisio
         network = GlobalDisparityNetwork(**init_args)
     except (TypeError, ValueError) as err:
         raise InputError(f"{owner}: {path} records a network configuration that does not build ({err})") from err
+    load_weights(network, weights, f"the weights of {path}", owner)
+    return network.eval()
+
+
+def _load_equivariant(init_args: dict[str, Any], weights: dict[str, Tensor], path: Path, owner: str,
+                      precision: Precision | None) -> EquivariantGDN:
+    """The recorded :class:`~stereo_lightning.models.gdn3d.EquivariantGDN` filled with ``weights``, in eval mode."""
+    if precision is not None:
+        init_args["precision"] = precision
+    try:
+        network = EquivariantGDN(**init_args)
+    except (TypeError, ValueError) as err:  # an unknown option is a TypeError
+        raise InputError(f"{owner}: {path} records an EquivariantGDN configuration that does not build "
+                         f"({err})") from err
     load_weights(network, weights, f"the weights of {path}", owner)
     return network.eval()
 
