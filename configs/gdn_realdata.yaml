@@ -1,16 +1,18 @@
-# Global Disparity Network (reflective confidence), D = 128, on the real pairs of ../shared/realdata/scenes.json
-# whose disparities fit (Middlebury 2001-2014 and ETH3D; KITTI and SceneFlow need D > 128), from the volumes of the
-# CNES MC-CNN fast Middlebury weights (`pip install --no-deps mccnn==1.4.1`) after the Middlebury fast SGM.
-# Fixed split: the five Middlebury 2005/2006 pairs listed under val_ids are never trained on (they validate and are
-# the held-out pairs of docs/gdn.md); the other eleven pairs train. A bounded CPU budget: 25 minutes of training
-# (max_time) on 2 cores, then the last and the best checkpoints are in logs/gdn_realdata/.
+# Global Disparity Network (reflective confidence), D = 128, on the real pairs of ../shared/realdata/scenes.json,
+# from the volumes of the CNES MC-CNN fast Middlebury weights (`pip install --no-deps mccnn==1.4.1`) after the
+# Middlebury fast SGM.
+# Split by family (stereo_lightning.data.splits.REALDATA_VAL_IDS): the eleven scenes of val_ids validate and are
+# never trained on (their siblings neither); every other scene whose disparities fit D = 128 trains
+# (train_ids: null = "the rest that fits": all other Middlebury scenes and ETH3D; KITTI and SceneFlow need D > 128).
+# Dense training on 64 x 64 tiles, the residual-to-WTA start (the untrained network is winner-takes-all), Adam with
+# a cosine learning rate over the 20-minute budget (max_time); validation on the whole val volumes (bad-2, all
+# ground-truth pixels) after every epoch; the best (val/bad) and the last checkpoints are in logs/gdn_realdata/.
 #   stereo-lightning fit --config configs/gdn_realdata.yaml
 seed_everything: 6
 trainer:
-  max_epochs: 15
-  log_every_n_steps: 100
-  max_time: "00:00:25:00"          # the CPU budget; the checkpoints are kept
-  val_check_interval: 1000          # validate (and checkpoint) every 1000 batches: max_time may stop an epoch
+  max_epochs: 1000                 # the budget is max_time
+  max_time: "00:00:20:00"          # the CPU budget (with the build of the volumes: <= 30 minutes on 2 cores)
+  log_every_n_steps: 20
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args: {save_dir: logs, name: gdn_realdata}
@@ -20,7 +22,7 @@ trainer:
                   filename: "epoch{epoch:02d}-bad{val/bad:.2f}"}
     - class_path: stereo_lightning.callbacks.LastCheckpoint     # last.ckpt: always the latest step
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-      init_args: {logging_interval: epoch}
+      init_args: {logging_interval: step}
     - class_path: stereo_lightning.callbacks.LogDisparityImages
       init_args: {threshold: 2.0}
     - class_path: stereo_lightning.callbacks.LogConfidence
@@ -29,17 +31,16 @@ model:
   init_args:
     network:
       class_path: stereo_lightning.models.GlobalDisparityNetwork
-      init_args: {num_disp: 128}      # = data.num_disp
+      init_args: {num_disp: 128, residual_scale: 10.0}   # num_disp = data.num_disp; residual_scale: null = paper
     loss:
       class_path: stereo_lightning.losses.ReflectiveLoss
       init_args: {nll_weight: 0.85, confidence_weight: 0.15, target_weights: code, label_threshold: 1.0}
     optimizer:
-      class_path: torch.optim.SGD
-      # lr 3x the code's 0.002 (paper 0.003): a bounded CPU budget sees ~1 % of the paper's training
-      init_args: {lr: 0.006, momentum: 0.9, nesterov: true, weight_decay: 0.0001}
-    lr_scheduler:
-      class_path: torch.optim.lr_scheduler.MultiStepLR
-      init_args: {milestones: [4], gamma: 0.1}
+      class_path: torch.optim.Adam
+      init_args: {lr: 0.0003}
+    lr_scheduler:                  # cosine over the budget (max_time here), to 1 % of the lr
+      class_path: stereo_lightning.tasks.schedules.BudgetSchedule
+      init_args: {kind: cosine, final_factor: 0.01}
     val_threshold: 2.0
     val_mask: all
 data:
@@ -47,10 +48,13 @@ data:
   init_args:
     root: ../shared/realdata/scenes.json
     matching: mccnn_fast_mb
-    train_ids: [mb2001_sawtooth, mb2001_barn1, mb2001_barn2, mb2001_bull, mb2001_poster, mb2003_teddy,
-                mb2014q_motorcycle, eth3d_terrace_2s, mb2005h_art, mb2005h_books, mb2005h_dolls]
-    val_ids: [mb2005h_laundry, mb2005h_moebius, mb2005h_reindeer, mb2006h_cloth3, mb2006h_wood2]
+    train_ids: null                # the rest that fits num_disp
+    val_ids: [mb2005h_laundry, mb2005h_moebius, mb2005h_reindeer, mb2006h_cloth3, mb2006t3_cloth1, mb2006t3_cloth2,
+              mb2006t3_cloth4, mb2006h_wood2, mb2006t3_wood1, mbe3q_playroom, mbe3q_recycle]
     num_disp: 128
+    sampling: tiles                # dense training; `patches`: the paper's 9x9 windows (batch_size 128)
+    tile_size: 64
+    batch_size: 4                  # tiles per batch
     pipeline:                      # the CBCA / SGM values of StereoPipeline.preset('middlebury_fast')
       class_path: stereo_lightning.postprocess.StereoPipeline
       init_args:
@@ -64,5 +68,4 @@ data:
         sgm_q2: 2.0
         sgm_alpha1: 1.5
         sgm_tau_so: 0.08
-    batch_size: 128
     num_workers: 1

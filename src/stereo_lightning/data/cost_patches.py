@@ -77,14 +77,17 @@ __all__ = [
     "COMPRESSIONS",
     "COST_PATCH_HINT",
     "FORMAT_VERSION",
+    "NO_SAMPLE",
     "PAD_VALUE",
     "CostPatchBuilder",
     "CostPatchDataset",
+    "CostTileDataset",
     "CostVolumeDataset",
     "check_num_disp",
     "cost_patch_file_status",
     "cost_patch_file_summary",
     "cost_patch_fingerprint",
+    "cut_region",
     "cut_window",
     "damaged_shards",
     "default_cost_patch_path",
@@ -354,6 +357,34 @@ _CACHE_SLOTS = 100_003
 _INHERITED: list[h5py.File] = []
 
 
+def cut_region(volume: Any, row: int, col: int, height: int, width: int, num_disp: int) -> np.ndarray:
+    """The ``(num_disp, height, width)`` region of an ``(H, W, D)`` volume whose top-left is ``(row, col)``.
+
+    Positions outside the image are zero and planes ``d >= D`` are :data:`PAD_VALUE`; only the in-image part is
+    read (``row`` / ``col`` may be negative).
+
+    Args:
+        volume: ``(H, W, D)`` array or h5py dataset.
+        row: top row (may be negative).
+        col: left column (may be negative).
+        height: rows of the region.
+        width: columns of the region.
+        num_disp: output disparities (``>= D``).
+
+    Returns:
+        float32 array.
+    """
+    full_h, full_w, depth = volume.shape
+    if depth > num_disp:
+        raise ValueError(f"cut_region: the volume has {depth} disparities, more than num_disp={num_disp}")
+    out = np.full((height, width, num_disp), PAD_VALUE, dtype=np.float32)
+    r0, r1 = max(row, 0), min(row + height, full_h)
+    c0, c1 = max(col, 0), min(col + width, full_w)
+    if r0 < r1 and c0 < c1:
+        out[r0 - row:r1 - row, c0 - col:c1 - col, :depth] = volume[r0:r1, c0:c1]
+    return np.ascontiguousarray(out.transpose(2, 0, 1))
+
+
 def cut_window(volume: Any, row: int, col: int, patch_size: int, num_disp: int) -> np.ndarray:
     """The ``(num_disp, p, p)`` window of an ``(H, W, D)`` volume centred on ``(row, col)``, zero outside.
 
@@ -368,45 +399,22 @@ def cut_window(volume: Any, row: int, col: int, patch_size: int, num_disp: int) 
     Returns:
         float32 array.
     """
-    height, width, depth = volume.shape
-    if depth > num_disp:
-        raise ValueError(f"cut_window: the volume has {depth} disparities, more than num_disp={num_disp}")
     half = patch_size // 2
-    out = np.full((patch_size, patch_size, num_disp), PAD_VALUE, dtype=np.float32)
-    r0, r1 = max(row - half, 0), min(row + half + 1, height)
-    c0, c1 = max(col - half, 0), min(col + half + 1, width)
-    if r0 < r1 and c0 < c1:
-        out[r0 - row + half:r1 - row + half, c0 - col + half:c1 - col + half, :depth] = volume[r0:r1, c0:c1]
-    return np.ascontiguousarray(out.transpose(2, 0, 1))
+    return cut_region(volume, row - half, col - half, patch_size, patch_size, num_disp)
 
 
-class CostPatchDataset(Dataset[Any]):
-    """Training samples of a cost-patch file as 9×9×D windows (see the module docstring).
+class _CostFileReader(Dataset[Any]):
+    """The training file's metadata, its sample table and per-process HDF5 handles (never pickled)."""
 
-    Args:
-        path: a complete cost-patch file.
-        num_disp: ``D`` of the network; images with fewer disparities are padded.
-        patch_size: odd window size (9 in the paper).
-        return_position: add ``"image"`` and ``"pos"`` (row, col) to every item.
-
-    Raises:
-        InputError: an image has more disparities than ``num_disp`` (the message names the scene), or bad
-            arguments.
-    """
-
-    def __init__(self, path: str | os.PathLike[str], num_disp: int, patch_size: int = 9,
-                 return_position: bool = False) -> None:
+    def __init__(self, path: str | os.PathLike[str], num_disp: int) -> None:
         if isinstance(num_disp, bool) or int(num_disp) != num_disp or num_disp < 1:
             raise InputError(f"num_disp: expected a positive integer, got {num_disp!r}")
-        if int(patch_size) != patch_size or patch_size < 1 or patch_size % 2 == 0:
-            raise InputError(f"patch_size: expected a positive odd integer, got {patch_size!r}")
         self.path = str(Path(path))
         info = read_cost_patch_info(self.path)
         self.num_disp = int(num_disp)
-        self.patch_size = int(patch_size)
-        self.return_position = bool(return_position)
         self.ids: list[str] = info["ids"]
         self.max_disp: np.ndarray = info["max_disp"]
+        self.sizes: np.ndarray = info["sizes"]
         self.fingerprint: str = info["fingerprint"]
         check_num_disp(self.path, self.ids, self.max_disp, self.num_disp)
         self._num_samples: int = info["num_samples"]
@@ -420,10 +428,6 @@ class CostPatchDataset(Dataset[Any]):
         state = self.__dict__.copy()
         state.update(_samples=None, _file=None, _pid=None, _volumes={})
         return state
-
-    def __len__(self) -> int:
-        """Number of samples."""
-        return self._num_samples
 
     @property
     def samples(self) -> np.ndarray:
@@ -446,9 +450,43 @@ class CostPatchDataset(Dataset[Any]):
             ds = self._volumes[k] = self._file[f"volumes/{k}"]
         return ds
 
+
+def _item_index(index: int | tuple[int, int]) -> tuple[int, int]:
+    """``(epoch, i)`` of an index from :class:`EpochShuffleSampler` (or a plain ``i``: epoch 0)."""
+    if isinstance(index, (tuple, list)):
+        return operator.index(index[0]), operator.index(index[1])
+    return 0, operator.index(index)
+
+
+class CostPatchDataset(_CostFileReader):
+    """Training samples of a cost-patch file as 9×9×D windows (see the module docstring).
+
+    Args:
+        path: a complete cost-patch file.
+        num_disp: ``D`` of the network; images with fewer disparities are padded.
+        patch_size: odd window size (9 in the paper).
+        return_position: add ``"image"`` and ``"pos"`` (row, col) to every item.
+
+    Raises:
+        InputError: an image has more disparities than ``num_disp`` (the message names the scene), or bad
+            arguments.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], num_disp: int, patch_size: int = 9,
+                 return_position: bool = False) -> None:
+        if int(patch_size) != patch_size or patch_size < 1 or patch_size % 2 == 0:
+            raise InputError(f"patch_size: expected a positive odd integer, got {patch_size!r}")
+        super().__init__(path, num_disp)
+        self.patch_size = int(patch_size)
+        self.return_position = bool(return_position)
+
+    def __len__(self) -> int:
+        """Number of samples."""
+        return self._num_samples
+
     def __getitem__(self, index: int | tuple[int, int]) -> dict[str, torch.Tensor]:
         """The window of sample ``i``; ``(epoch, i)`` from :class:`EpochShuffleSampler` is accepted too."""
-        i = operator.index(index[1] if isinstance(index, (tuple, list)) else index)
+        i = _item_index(index)[1]
         n = self._num_samples
         if i < 0:
             i += n
@@ -462,6 +500,89 @@ class CostPatchDataset(Dataset[Any]):
             item["image"] = torch.tensor(k, dtype=torch.int64)
             item["pos"] = torch.tensor([row, col], dtype=torch.int64)
         return item
+
+
+#: Ground-truth value of a tile pixel that is not a training sample (:class:`CostTileDataset`).
+NO_SAMPLE = -1.0
+
+
+class CostTileDataset(_CostFileReader):
+    """Dense training data: random ``tile × tile`` output tiles of the stored volumes with their sample pixels.
+
+    Item ``i`` of epoch ``e`` (the ``(epoch, i)`` indices of :class:`EpochShuffleSampler`) draws, from a generator
+    seeded by ``(seed, e, i)``, one stored sample and a tile of ``tile_size × tile_size`` output pixels that holds
+    it at a random offset (moved inside the image where the image is large enough), so every tile has at least one
+    sample and images are drawn in proportion to their samples. The item is ``{"cost": (num_disp, tile + 8,
+    tile + 8)`` float32 (the tile with the 4-pixel margin the four 3×3 convolutions consume, zero outside the image,
+    padded planes :data:`PAD_VALUE`), ``"disp": (tile, tile)`` float32}``: the real-valued disparity of every
+    stored sample in the tile and :data:`NO_SAMPLE` elsewhere. The loss is taken over exactly the pixels of the
+    stored samples (the sample set of the patch mode). An epoch is ``ceil(N / tile²)`` tiles for ``N`` samples.
+
+    Args:
+        path: a complete cost-patch file.
+        num_disp: ``D`` of the network.
+        tile_size: output pixels per tile side (64: a 72 × 72 × D read, 3 × 3 of the file's (8, 8, D) chunks
+            per 24 pixels).
+        margin: input pixels read around the tile on every side (4 for the GDN's four 3×3 convolutions).
+        seed: the tile generator's seed.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], num_disp: int, tile_size: int = 64, margin: int = 4,
+                 seed: int = 0) -> None:
+        if isinstance(tile_size, bool) or int(tile_size) != tile_size or tile_size < 1:
+            raise InputError(f"tile_size: expected a positive integer, got {tile_size!r}")
+        if isinstance(margin, bool) or int(margin) != margin or margin < 0:
+            raise InputError(f"margin: expected a non-negative integer, got {margin!r}")
+        super().__init__(path, num_disp)
+        self.tile_size, self.margin, self.seed = int(tile_size), int(margin), int(seed)
+        self._targets: list[np.ndarray] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Drop handles, samples and target maps; each receiving process rebuilds them."""
+        state = super().__getstate__()
+        state["_targets"] = None
+        return state
+
+    def __len__(self) -> int:
+        """Tiles per epoch: ``ceil(N / tile²)``."""
+        return -(-self._num_samples // (self.tile_size * self.tile_size))
+
+    @property
+    def targets(self) -> list[np.ndarray]:
+        """Per image, the ``(H, W)`` float32 map of its samples' disparities (:data:`NO_SAMPLE` elsewhere)."""
+        if self._targets is None:
+            samples = self.samples
+            maps = [np.full((int(h), int(w)), NO_SAMPLE, dtype=np.float32) for h, w in self.sizes]
+            image = samples[:, 0].astype(np.int64)
+            for k, target in enumerate(maps):
+                rows = samples[image == k]
+                target[rows[:, 1].astype(np.int64), rows[:, 2].astype(np.int64)] = rows[:, 3]
+            self._targets = maps
+        return self._targets
+
+    def tile_origin(self, epoch: int, i: int) -> tuple[int, int, int]:
+        """``(image, top, left)`` of the output tile of item ``i`` in ``epoch``."""
+        rng = np.random.default_rng([self.seed, epoch, i])
+        k_f, row_f, col_f, _ = self.samples[int(rng.integers(self._num_samples))]
+        k, t = int(k_f), self.tile_size
+        height, width = (int(v) for v in self.sizes[k])
+        top = min(max(int(row_f) - int(rng.integers(t)), 0), max(height - t, 0))
+        left = min(max(int(col_f) - int(rng.integers(t)), 0), max(width - t, 0))
+        return k, top, left
+
+    def __getitem__(self, index: int | tuple[int, int]) -> dict[str, torch.Tensor]:
+        """The tile of item ``i`` (``(epoch, i)`` from :class:`EpochShuffleSampler`; a plain ``i``: epoch 0)."""
+        epoch, i = _item_index(index)
+        if not 0 <= i < len(self):
+            raise IndexError(f"CostTileDataset: index {i} out of range for {len(self)} tiles")
+        k, top, left = self.tile_origin(epoch, i)
+        t, m = self.tile_size, self.margin
+        cost = cut_region(self._volume(k), top - m, left - m, t + 2 * m, t + 2 * m, self.num_disp)
+        target = self.targets[k]
+        disp = np.full((t, t), NO_SAMPLE, dtype=np.float32)
+        rows, cols = min(t, target.shape[0] - top), min(t, target.shape[1] - left)
+        disp[:rows, :cols] = target[top:top + rows, left:left + cols]
+        return {"cost": torch.from_numpy(cost), "disp": torch.from_numpy(disp)}
 
 
 def check_num_disp(path: str, ids: list[str], max_disp: np.ndarray, num_disp: int) -> None:

@@ -17,9 +17,18 @@ from typing import Literal
 
 import torch
 
-__all__ = ["Split", "num_val_items", "select_split", "split_indices"]
+__all__ = ["REALDATA_VAL_IDS", "Split", "num_val_items", "select_split", "split_indices"]
 
 Split = Literal["all", "train", "val"]
+
+#: The validation scenes of every configuration on ``../shared/realdata/scenes.json``, split by family so that no
+#: sibling of a validation scene trains (Cloth1-4, Wood1-2, the 2005 scenes against their MiddEval3 versions):
+#: three Middlebury 2005 half-size scenes, the 2006 Cloth and Wood families (half and third size), two Middlebury
+#: 2014 quarter-size scenes. The configurations train on the rest that fits their D (``train_ids: null``).
+REALDATA_VAL_IDS: tuple[str, ...] = (
+    "mb2005h_laundry", "mb2005h_moebius", "mb2005h_reindeer", "mb2006h_cloth3", "mb2006t3_cloth1",
+    "mb2006t3_cloth2", "mb2006t3_cloth4", "mb2006h_wood2", "mb2006t3_wood1", "mbe3q_playroom", "mbe3q_recycle",
+)
 
 
 def num_val_items(n: int, val_fraction: float = 0.2, num_val: int | None = None) -> int:

@@ -279,6 +279,12 @@ class GlobalDisparityNetwork(nn.Module):
             faster on an AMX CPU).
         tile_rows: output rows per band of the dense mode (``None``: sized to ``memory_budget``).
         memory_budget: activation bytes the automatic band height aims at.
+        residual_scale: ``None`` (default): the paper's network. A positive number ``s``: the residual-to-WTA
+            start (our addition): the scores are ``scale * x(centre pixel, d) + FC3(...)`` with a learnable
+            ``scale`` initialised to ``s`` and FC3 zero-initialised, so the untrained network *is*
+            winner-takes-all (the input is ``1 - tanh(C)``: the largest input is the lowest cost) and training
+            moves from there. The residual is added in float32 from the float32 input, so the start reproduces
+            WTA exactly (ties: the first maximum, as WTA).
 
     Attributes:
         patch_size: 9, the training window (receptive field).
@@ -297,6 +303,7 @@ class GlobalDisparityNetwork(nn.Module):
         channels_last: bool | None = None,
         tile_rows: int | None = None,
         memory_budget: int = DEFAULT_MEMORY_BUDGET,
+        residual_scale: float | None = None,
     ) -> None:
         super().__init__()
         self.num_disp = _check_positive(num_disp, "num_disp")
@@ -312,6 +319,14 @@ class GlobalDisparityNetwork(nn.Module):
         self.fc: nn.ModuleList = nn.ModuleList(nn.Conv2d(d, d, 1, bias=fc_bias) for _ in range(3))
         self.conf_hidden = nn.Linear(d, d)  # FC4
         self.conf_out = nn.Linear(d, 1)  # FC5
+        self.residual_scale: nn.Parameter | None = None
+        if residual_scale is not None:
+            if isinstance(residual_scale, bool) or not isinstance(residual_scale, (int, float)) or \
+                    not math.isfinite(residual_scale) or residual_scale <= 0:
+                raise InputError(f"GlobalDisparityNetwork: residual_scale must be None or a positive number, got "
+                                 f"{residual_scale!r}")
+            self.residual_init = float(residual_scale)
+            self.residual_scale = nn.Parameter(torch.tensor(self.residual_init))
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -325,11 +340,15 @@ class GlobalDisparityNetwork(nn.Module):
             for lin in (self.conf_hidden, self.conf_out):
                 torch7_init_(lin)
                 lin.bias.zero_()
+            if self.residual_scale is not None:  # the residual start: the untrained network is WTA
+                self.residual_scale.fill_(self.residual_init)
+                self._layers(self.fc)[2].weight.zero_()
 
     def extra_repr(self) -> str:
         """Show the options."""
+        residual = "" if self.residual_scale is None else f", residual_scale={float(self.residual_scale.detach()):.4g}"
         return (f"num_disp={self.num_disp}, relu_after_fc3={self.relu_after_fc3}, precision={self.precision!r}, "
-                f"tile_rows={self.tile_rows}")
+                f"tile_rows={self.tile_rows}{residual}")
 
     # ------------------------------------------------------------------ helpers
     def compute_dtype(self, device: torch.device | str) -> torch.dtype:
@@ -396,7 +415,24 @@ class GlobalDisparityNetwork(nn.Module):
         if min(x.shape) == 0:
             raise ValueError(f"GlobalDisparityNetwork.{fn}: x must not be empty, got shape {tuple(x.shape)}")
 
-    # ------------------------------------------------------------------ training (patch) mode
+    # ------------------------------------------------------------------ training (patch and tile) modes
+    def _valid_scores(self, x: Tensor) -> Tensor:
+        """Unpadded trunk + FC1-FC3 (+ the float32 residual) on ``(B, D, h + 8, w + 8)`` -> float32 ``(B, D, h, w)``."""
+        h = x.to(self.compute_dtype(x.device))
+        for conv in self._layers(self.convs):
+            h = conv2d(conv, h, 0, relu=True)
+        scores = self._scores(h, False).float()
+        if self.residual_scale is not None:
+            centre = x[:, :, _HALO:x.shape[2] - _HALO, _HALO:x.shape[3] - _HALO].float()
+            scores = scores + self.residual_scale * centre
+        return scores
+
+    def _heads(self, scores: Tensor) -> dict[str, Tensor]:
+        """The output dict of float32 ``(N, D)`` scores: log-probabilities and the confidence head."""
+        logit = self._confidence_logit(scores.to(self.compute_dtype(scores.device)))
+        return {"log_prob": F.log_softmax(scores, dim=1), "scores": scores,
+                "confidence": torch.sigmoid(logit), "confidence_logit": logit}
+
     def forward(self, x: Tensor) -> dict[str, Tensor]:
         """Score the centre pixel of each 9×9 patch (unpadded convolutions, 9×9 -> 1×1).
 
@@ -411,15 +447,40 @@ class GlobalDisparityNetwork(nn.Module):
         self._check_input(x, "forward")
         if x.shape[-2:] != (self.patch_size, self.patch_size):
             raise ValueError(f"GlobalDisparityNetwork.forward: x must be (B, D, {self.patch_size}, "
-                             f"{self.patch_size}) patches, got shape {tuple(x.shape)}; use forward_dense for volumes")
-        h = x.to(self.compute_dtype(x.device))
-        for conv in self._layers(self.convs):
-            h = conv2d(conv, h, 0, relu=True)
-        scores = self._scores(h, False).flatten(1)
-        logit = self._confidence_logit(scores)
-        scores = scores.float()
-        return {"log_prob": F.log_softmax(scores, dim=1), "scores": scores,
-                "confidence": torch.sigmoid(logit), "confidence_logit": logit}
+                             f"{self.patch_size}) patches, got shape {tuple(x.shape)}; use forward_tiles for tiles "
+                             "and forward_dense for volumes")
+        return self._heads(self._valid_scores(x).flatten(1))
+
+    def forward_tiles(self, x: Tensor, pixels: Tensor | None = None) -> dict[str, Tensor]:
+        """Dense training forward: score every output pixel of tiles read with a 4-pixel margin (valid convolutions).
+
+        A valid convolution of a ``(h + 8) × (w + 8)`` tile computes, at each of its ``h × w`` output pixels, exactly
+        what :meth:`forward` computes on the 9×9 patch around it (the same weights, the same zeros outside the
+        image), at about 1/15 of the FLOPs per pixel of the patch mode for a 64×64 tile (the 9×9 windows of
+        neighbouring pixels share their intermediate features).
+
+        Args:
+            x: ``(B, D, h + 8, w + 8)`` tiles of ``1 - tanh(C)``, zero outside the image.
+            pixels: optional bool ``(B, h, w)``: the output pixels to return (e.g. those with ground truth); the
+                confidence head runs on those only. ``None``: every pixel.
+
+        Returns:
+            The dict of :meth:`forward` over the selected pixels in ``(tile, row, col)`` order: ``"log_prob"`` and
+            ``"scores"`` ``(N, D)``, ``"confidence"`` and ``"confidence_logit"`` ``(N,)``.
+        """
+        self._check_input(x, "forward_tiles")
+        if x.shape[2] <= 2 * _HALO or x.shape[3] <= 2 * _HALO:
+            raise ValueError(f"GlobalDisparityNetwork.forward_tiles: tiles must be larger than {2 * _HALO} pixels "
+                             f"(a {2 * _HALO}-pixel margin around the output), got shape {tuple(x.shape)}")
+        scores = self._valid_scores(x).permute(0, 2, 3, 1)  # (B, h, w, D)
+        if pixels is None:
+            flat = scores.reshape(-1, self.num_disp)
+        else:
+            if tuple(pixels.shape) != tuple(scores.shape[:3]) or pixels.dtype != torch.bool:
+                raise ValueError(f"GlobalDisparityNetwork.forward_tiles: pixels must be a bool {tuple(scores.shape[:3])}"
+                                 f" mask, got {pixels.dtype} {tuple(pixels.shape)}")
+            flat = scores[pixels]
+        return self._heads(flat)
 
     # ------------------------------------------------------------------ dense (fully convolutional) mode
     def auto_tile_rows(self, batch: int, width: int, dtype: torch.dtype) -> int:
@@ -488,9 +549,20 @@ class GlobalDisparityNetwork(nn.Module):
             for layer in fcs[:2]:
                 band = _apply_layer(band, layer, cl)
             scores = _pixel_linear(band, fcs[2])  # FC3 as a GEMM on the (pixels, D) view
-            hidden = _apply_layer(scores.view(batch, r1 - r0, width, d).permute(0, 3, 1, 2), head[0], cl)  # FC4
+            if self.residual_scale is not None:
+                scores = scores.float().add_(self._residual(x, r0, r1, input_writer), alpha=float(self.residual_scale.detach()))
+            hidden = _apply_layer(scores.to(dtype).view(batch, r1 - r0, width, d).permute(0, 3, 1, 2), head[0], cl)
             logit = _pixel_linear(hidden, head[1])  # FC5, a matrix-vector product
             consume(r0, r1, scores, logit.reshape(-1).float())
+
+    def _residual(self, x: Tensor, r0: int, r1: int, input_writer: InputWriter | None) -> Tensor:
+        """The float32 network input of rows ``r0:r1`` as ``(pixels, D)`` (row-major), for the residual start."""
+        if input_writer is None:
+            rows = x[:, :, r0:r1].float()
+        else:
+            rows = torch.empty((x.shape[0], self.num_disp, r1 - r0, x.shape[3]), device=x.device)
+            input_writer(x[:, :, r0:r1], rows)
+        return rows.permute(0, 2, 3, 1).reshape(-1, self.num_disp)
 
     def forward_dense(
         self,

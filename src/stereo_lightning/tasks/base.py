@@ -14,7 +14,9 @@ A task derived from :class:`StereoTask`
 * may append one dict per scored pair to :attr:`StereoTask.pair_rows` (reset at every epoch start);
 * trains, when it does, with its injected factories :attr:`StereoTask.optimizer_factory` and
   :attr:`StereoTask.scheduler_factory` (:meth:`StereoTask.configure_optimizers`: the scheduler steps once per
-  epoch); :meth:`StereoTask.optimizer_parameters` says which parameters, in which groups.
+  epoch, or once per optimizer step when it says ``interval = "step"``, as
+  :class:`~stereo_lightning.tasks.schedules.BudgetSchedule`, which is also bound to the trainer to follow its
+  ``max_steps`` / ``max_time``); :meth:`StereoTask.optimizer_parameters` says which parameters, in which groups.
 """
 
 from __future__ import annotations
@@ -231,11 +233,19 @@ class StereoTask(LightningModule):
 
     @override
     def configure_optimizers(self) -> Any:
-        """The injected optimizer over :meth:`optimizer_parameters` and its per-epoch scheduler (none: no training)."""
+        """The injected optimizer over :meth:`optimizer_parameters` and its scheduler (none: no training).
+
+        The scheduler steps per epoch, or per optimizer step when it has ``interval = "step"``; one with a ``bind``
+        method (:class:`~stereo_lightning.tasks.schedules.BudgetSchedule`) is bound to the trainer first.
+        """
         if self.optimizer_factory is None:
             return None
         optimizer = self.optimizer_factory(self.optimizer_parameters())
         if self.scheduler_factory is None:
             return optimizer
         scheduler = self.scheduler_factory(optimizer)
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+        bind = getattr(scheduler, "bind", None)
+        if callable(bind) and self._trainer is not None:  # a budget schedule reads the trainer's progress
+            bind(self.trainer)
+        interval = getattr(scheduler, "interval", "epoch")
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": interval}}

@@ -1,9 +1,12 @@
 """Training the Global Disparity Network with the reflective confidence loss (Shaked & Wolf, CVPR 2017, §4).
 
-Training batches are 9×9×D cost patches ``{"cost": (B, D, 9, 9), "disp": (B,)}``
-(:class:`~stereo_lightning.data.cost_patches.CostPatchDataset`): the network scores the centre pixel and
-:class:`~stereo_lightning.losses.gdn.ReflectiveLoss` combines the weighted NLL of the disparity classes with the
-BCE of the confidence head against the reflective label ``|argmax - d| <= 1``.
+Training batches are either dense tiles ``{"cost": (B, D, t + 8, t + 8), "disp": (B, t, t)}``
+(:class:`~stereo_lightning.data.cost_patches.CostTileDataset`: the network runs its valid convolutions over the
+tile and the loss is taken over the tile's sample pixels, ``disp >= 0``) or 9×9×D cost patches
+``{"cost": (B, D, 9, 9), "disp": (B,)}`` (:class:`~stereo_lightning.data.cost_patches.CostPatchDataset`: the
+network scores the centre pixel); both give the same outputs at the same pixels. The batch's ``disp`` tells them
+apart. :class:`~stereo_lightning.losses.gdn.ReflectiveLoss` combines the weighted NLL of the disparity classes with
+the BCE of the confidence head against the reflective label ``|argmax - d| <= 1``.
 
 Validation batches are whole volumes of validation images with their ground truth
 (:class:`~stereo_lightning.data.cost_patches.CostVolumeDataset`): the network runs fully convolutionally
@@ -129,13 +132,22 @@ class GDNTask(StereoTask):
     # ------------------------------------------------------------------ training
     @override
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
-        """Loss of one batch of cost patches; logs both loss terms, the label rate and the accuracies."""
-        out = self.network(batch["cost"])
-        terms = self.loss(out, batch["disp"])
+        """Loss of one batch of tiles or patches; logs both loss terms, the label rate and the accuracies."""
+        disp = batch["disp"]
+        if disp.dim() == 3:  # dense tiles: every sample pixel of the tile
+            pixels = disp >= 0
+            if not bool(pixels.any()):
+                raise InputError("GDNTask: a training batch of tiles holds no sample pixel (disp >= 0)")
+            out = self.network.forward_tiles(batch["cost"], pixels)
+            target = disp[pixels]
+        else:
+            out = self.network(batch["cost"])
+            target = disp
+        terms = self.loss(out, target)
         loss = terms["loss"]
         if not torch.isfinite(loss):
             raise FloatingPointError(f"GDNTask: non-finite loss {float(loss)} at step {self.global_step}")
-        batch_size = int(batch["disp"].shape[0])
+        batch_size = int(target.shape[0])
         self.log("train/loss", loss, prog_bar=True, batch_size=batch_size)
         for key, name in (("nll", "nll"), ("bce", "bce"), ("label_rate", "label_rate"), ("accuracy_1px", "acc1"),
                           ("accuracy_3px", "acc3")):

@@ -4,8 +4,10 @@
 selects :class:`~stereo_lightning.data.Kitti2015CostPatchDataModule`, a few lines that pass
 :class:`~stereo_lightning.data.datasets.Kitti2015Dataset` here. The module splits the dataset as the matching-cost
 modules do (the seeded 80/20 split, KITTI: 40 validation frames), has the training images' cost-patch file and the
-validation images' volumes built on first use (``prepare_data``), and serves 9×9×D training windows
-(:class:`~stereo_lightning.data.cost_patches.CostPatchDataset`) and whole validation volumes
+validation images' volumes built on first use (``prepare_data``), and serves dense training tiles
+(``sampling="tiles"``, the default: :class:`~stereo_lightning.data.cost_patches.CostTileDataset`) or 9×9×D training
+windows (``sampling="patches"``: :class:`~stereo_lightning.data.cost_patches.CostPatchDataset`) and whole validation
+volumes
 (:class:`~stereo_lightning.data.cost_patches.CostVolumeDataset`). It shuffles every sample once per epoch with
 :class:`~stereo_lightning.data.samplers.EpochShuffleSampler` (seeded with ``seed + epoch``, split across DDP ranks).
 
@@ -32,6 +34,7 @@ from stereo_lightning.data.cost_patches import (
     COMPRESSIONS,
     CostPatchBuilder,
     CostPatchDataset,
+    CostTileDataset,
     CostVolumeDataset,
     default_cost_patch_path,
 )
@@ -72,15 +75,19 @@ class CostPatchDataModule(LightningDataModule):
         num_disp: ``D`` of the GDN (KITTI 228, Middlebury half size 128); volumes with fewer disparities are padded,
             more is an error.
         channels: image channels read (the matching network converts to its own).
-        train_ids: training scene ids (default: the seeded split's training part, or every scene not in
-            ``val_ids``).
+        train_ids: training scene ids (default: the seeded split's training part, or, with ``val_ids``, every scene
+            not in ``val_ids`` whose ``max_disp`` (when the scan knows it) fits ``num_disp``: "the rest that
+            fits"; the scenes left out are logged).
         val_ids: validation scene ids (default: the seeded split's validation part).
         val_fraction: validation fraction of the seeded split.
         split_seed: seed of the split.
         max_val_pairs: validate on at most this many validation pairs (the first ones), to bound the time.
         crop_bottom: bottom rows kept (KITTI: 350, the reference preprocessing; ``None``: whole images); -1: the
             dataset's ``bottom_crop``.
-        batch_size: samples per batch (128 in the paper).
+        sampling: ``"tiles"`` (dense training: random ``tile_size``² output tiles, the loss over their stored
+            samples; the default) or ``"patches"`` (one 9×9×D window per sample, the paper's).
+        tile_size: output pixels per tile side (``sampling="tiles"``).
+        batch_size: items per batch: tiles (default 4) or patches (default 128, the paper's).
         num_workers: data-loader workers (each opens its own HDF5 handle).
         cost_patches: the cost-patch file; default ``<cache_dir>/<dataset>_<fingerprint8>.h5``. A default-named
             file is rebuilt whenever it is stale; a file given here that holds another build (or is not a
@@ -118,7 +125,9 @@ class CostPatchDataModule(LightningDataModule):
         split_seed: int = 42,
         max_val_pairs: NonNegativeInt | None = None,
         crop_bottom: int | None = -1,
-        batch_size: PositiveInt = 128,
+        sampling: Literal["tiles", "patches"] = "tiles",
+        tile_size: PositiveInt = 64,
+        batch_size: PositiveInt | None = None,
         num_workers: NonNegativeInt = 0,
         cost_patches: str | None = None,
         cache_dir: str = "data/cost_patches",
@@ -137,7 +146,11 @@ class CostPatchDataModule(LightningDataModule):
         if (dataset is None) == (train_dataset is None):
             raise InputError(f"{fn}: give dataset (a StereoDataset class or name, with root) or train_dataset")
         self.num_disp = check_positive_int(num_disp, "num_disp", fn, 1)
-        self.batch_size = check_positive_int(batch_size, "batch_size", fn, 1)
+        check_choice(sampling, ("tiles", "patches"), "sampling", fn)
+        self.sampling = sampling
+        self.tile_size = check_positive_int(tile_size, "tile_size", fn, 1)
+        default_batch = 4 if sampling == "tiles" else 128
+        self.batch_size = check_positive_int(default_batch if batch_size is None else batch_size, "batch_size", fn, 1)
         self.num_workers = check_positive_int(num_workers, "num_workers", fn)
         self.patch_size = check_positive_int(patch_size, "patch_size", fn, 1)
         check_optional_int(max_val_pairs, "max_val_pairs", fn)
@@ -169,7 +182,7 @@ class CostPatchDataModule(LightningDataModule):
         self.pin_memory = bool(pin_memory)
         self.progress = bool(progress)
         self._fingerprint: str | None = None
-        self.train_set: CostPatchDataset | None = None
+        self.train_set: CostPatchDataset | CostTileDataset | None = None
         self.val_set: CostVolumeDataset | None = None
 
     # -- datasets ----------------------------------------------------------------------------------------------
@@ -189,7 +202,7 @@ class CostPatchDataModule(LightningDataModule):
         else:
             every = list(self.make_dataset("all").ids)
             chosen_val = list(val_ids) if val_ids is not None else [i for i in every if i not in set(train_ids or [])]
-            chosen_train = list(train_ids) if train_ids is not None else [i for i in every if i not in set(chosen_val)]
+            chosen_train = list(train_ids) if train_ids is not None else self._rest_that_fits(chosen_val)
             overlap = sorted(set(chosen_train) & set(chosen_val))
             if overlap:
                 raise InputError(f"{type(self).__name__}: scenes in both train_ids and val_ids: {overlap}")
@@ -203,6 +216,15 @@ class CostPatchDataModule(LightningDataModule):
         if val is not None and len(val) == 0:
             val = None
         return train, val
+
+    def _rest_that_fits(self, val_ids: list[str]) -> list[str]:
+        """Every scene outside ``val_ids`` whose known ``max_disp`` fits ``num_disp`` (the others are logged)."""
+        records = [r for r in self.make_dataset("all").records if r.id not in set(val_ids)]
+        too_wide = [r.id for r in records if r.max_disp is not None and int(r.max_disp) > self.num_disp]
+        if too_wide:
+            log.info("%s: %d scene(s) outside val_ids need more than num_disp=%d disparities and do not train: %s",
+                     type(self).__name__, len(too_wide), self.num_disp, ", ".join(too_wide))
+        return [r.id for r in records if r.id not in set(too_wide)]
 
     def _with_ground_truth(self, dataset: StereoDataset, what: str) -> StereoDataset:
         """``dataset`` without the scenes that have no ground-truth file (they give no GDN sample), with a warning."""
@@ -284,8 +306,12 @@ class CostPatchDataModule(LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         """Open the training file (``fit``) and the validation volumes (``fit`` and ``validate``)."""
         if stage in (None, "fit") and self.train_set is None:
-            self.train_set = CostPatchDataset(self.cost_patch_path, self.num_disp, self.patch_size,
-                                              self.return_position)
+            if self.sampling == "tiles":
+                self.train_set = CostTileDataset(self.cost_patch_path, self.num_disp, self.tile_size,
+                                                 self.patch_size // 2, self.seed)
+            else:
+                self.train_set = CostPatchDataset(self.cost_patch_path, self.num_disp, self.patch_size,
+                                                  self.return_position)
         path = self.val_volume_path
         if stage in (None, "fit", "validate") and self.val_set is None and path is not None:
             assert self.val_images is not None
@@ -293,7 +319,7 @@ class CostPatchDataModule(LightningDataModule):
 
     @override
     def train_dataloader(self) -> DataLoader[Any]:
-        """Seeded shuffle of every sample once per epoch (per rank: its share)."""
+        """Seeded shuffle of every sample (tile) once per epoch (per rank: its share)."""
         if self.train_set is None:
             self.setup("fit")
         assert self.train_set is not None
