@@ -7,6 +7,9 @@ Prints markdown tables:
   counted as ``2·k²·c_in·c_out·out_h·out_w`` per convolution (and ``2·c_in·c_out`` per FC layer), times 3 for
   forward + backward (the backward of the first convolution needs no input gradient, so this slightly
   over-counts: the convention of the usual "3 × forward" estimate);
+* **dense training**: the same for the tile mode (``forward_tiles``: valid convolutions over ``--tiles`` tiles of
+  ``--tile``² output pixels, the loss over every pixel, i.e. a sample density of 1; the real files' tiles hold
+  fewer samples, so divide by the density) next to the patch mode, and the speed-up;
 * **inference**: seconds for both views (two :class:`~stereo_lightning.postprocess.gdn.GDNSelector` calls on
   random post-aggregation volumes, including the ``1 - tanh`` transform and the per-pixel reductions) at
   Middlebury half size and KITTI size, with the achieved GFLOP/s beside the bf16 (or fp32) rate of a single
@@ -53,25 +56,44 @@ def _best(fn: Callable[[], object], repeats: int, warmup: Callable[[], object] |
     return best
 
 
-def train_row(num_disp: int, precision: str, batch: int, steps: int, repeats: int) -> dict[str, float]:
-    """Samples/s and GFLOP/s of ``steps`` training steps (best of ``repeats``)."""
+def train_row(num_disp: int, precision: str, batch: int, steps: int, repeats: int,
+              tile: int | None = None) -> dict[str, float]:
+    """Samples/s and GFLOP/s of ``steps`` training steps (best of ``repeats``).
+
+    ``tile``: dense mode, ``batch`` tiles of ``tile``² output pixels (every pixel a sample); ``None``: 9×9 patches.
+    """
     torch.manual_seed(0)
     net = GlobalDisparityNetwork(num_disp, precision=precision).train()  # type: ignore[arg-type]
     loss_fn = ReflectiveLoss()
     opt = torch.optim.SGD(net.parameters(), lr=2e-3, momentum=0.9, nesterov=True, weight_decay=1e-4)
-    x = torch.rand(batch, num_disp, 9, 9)
-    y = torch.rand(batch) * (num_disp - 1)
+    side = 9 if tile is None else tile + 8
+    x = torch.rand(batch, num_disp, side, side)
+    samples = batch if tile is None else batch * tile * tile
+    y = torch.rand(samples) * (num_disp - 1)
+
+    def forward() -> dict[str, torch.Tensor]:
+        return net(x) if tile is None else net.forward_tiles(x)
 
     def run() -> None:
         for _ in range(steps):
-            loss = loss_fn(net(x), y)["loss"]
+            loss = loss_fn(forward(), y)["loss"]
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
 
     wall, cpu = _best(run, repeats)
-    rate = batch * steps / wall
-    return {"samples_s": rate, "gflops": 3 * net.flops_per_sample() * rate / 1e9, "cpu_ratio": cpu / wall}
+    rate = samples * steps / wall
+    flops = net.flops_per_sample() if tile is None else _tile_flops_per_pixel(net, tile)
+    return {"samples_s": rate, "gflops": 3 * flops * rate / 1e9, "cpu_ratio": cpu / wall}
+
+
+def _tile_flops_per_pixel(net: GlobalDisparityNetwork, tile: int) -> float:
+    """Forward FLOPs per output pixel of a ``tile``² tile: the four valid 3×3 convolutions (outputs ``tile + 6`` ...
+    ``tile``) over ``tile``² pixels plus the per-pixel FC layers and heads."""
+    d = net.num_disp
+    convs = sum(2 * 9 * a * b * d * d * (tile + 2 * (3 - i)) ** 2
+                for i, (a, b) in enumerate(((1, 1), (1, 2), (2, 2), (2, 1))))
+    return convs / tile**2 + (net.flops_per_pixel() - sum(2 * 9 * m * d * d for m in (1, 2, 4, 2)))
 
 
 def conv_rate(channels: int, width: int, dtype: torch.dtype, rows: int = 64, repeats: int = 3) -> float:
@@ -112,6 +134,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"], choices=sorted(PRECISIONS))
     parser.add_argument("--batch", type=int, default=128)
     parser.add_argument("--steps", type=int, default=5, help="training steps per timed run")
+    parser.add_argument("--tile", type=int, default=64, help="output side of the dense-training tiles")
+    parser.add_argument("--tiles", type=int, default=2, help="tiles per dense-training batch")
+    parser.add_argument("--train-only", action="store_true", help="skip the inference table")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument(
         "--mb", type=int, nargs=3, default=[375, 450, 128], metavar=("H", "W", "D"), help="Middlebury half-size volume"
@@ -121,7 +146,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     args = parser.parse_args(argv)
     if args.quick:
-        args.disps, args.batch, args.steps, args.repeats = [16], 16, 1, 1
+        args.disps, args.batch, args.steps, args.repeats, args.tile, args.tiles = [16], 16, 1, 1, 8, 1
         args.mb, args.kitti = [24, 30, 16], [20, 40, 24]
 
     print(
@@ -141,6 +166,20 @@ def main(argv: list[str] | None = None) -> None:
                 f"{row['cpu_ratio']:.2f} |",
                 flush=True,
             )
+
+    print(f"\n## Dense training ({args.tiles} tiles of {args.tile}x{args.tile} output pixels, every pixel a sample) "
+          "vs patches\n")
+    print("| D | precision | patch samples/s | dense samples/s | speed-up | dense GFLOP/s | CPU/wall |")
+    print("|---|---|---|---|---|---|---|")
+    for d in args.disps:
+        for prec in args.precisions:
+            patch = train_row(d, prec, args.batch, args.steps, args.repeats)
+            dense = train_row(d, prec, args.tiles, max(1, args.steps // 2), args.repeats, tile=args.tile)
+            print(f"| {d} | {prec} | {patch['samples_s']:.0f} | {dense['samples_s']:.0f} | "
+                  f"{dense['samples_s'] / patch['samples_s']:.1f}x | {dense['gflops']:.0f} | {dense['cpu_ratio']:.2f} |",
+                  flush=True)
+    if args.train_only:
+        return
 
     print("\n## Inference, both views (fully convolutional, tiled over rows)\n")
     print(

@@ -12,6 +12,7 @@ seed_everything: 6
 trainer:
   max_epochs: 1000                 # the budget is max_time
   max_time: "00:00:20:00"          # the CPU budget (with the build of the volumes: <= 30 minutes on 2 cores)
+  val_check_interval: 75           # validate (and checkpoint) every 75 batches of 4 tiles
   log_every_n_steps: 20
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
@@ -31,13 +32,13 @@ model:
   init_args:
     network:
       class_path: stereo_lightning.models.GlobalDisparityNetwork
-      init_args: {num_disp: 128, residual_scale: 10.0}   # num_disp = data.num_disp; residual_scale: null = paper
+      init_args: {num_disp: 128, residual_scale: 5.0}   # num_disp = data.num_disp; residual_scale: null = paper
     loss:
       class_path: stereo_lightning.losses.ReflectiveLoss
       init_args: {nll_weight: 0.85, confidence_weight: 0.15, target_weights: code, label_threshold: 1.0}
     optimizer:
       class_path: torch.optim.Adam
-      init_args: {lr: 0.0003}
+      init_args: {lr: 0.0003, weight_decay: 0.0}
     lr_scheduler:                  # cosine over the budget (max_time here), to 1 % of the lr
       class_path: stereo_lightning.tasks.schedules.BudgetSchedule
       init_args: {kind: cosine, final_factor: 0.01}

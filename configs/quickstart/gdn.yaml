@@ -4,9 +4,9 @@
 # trained (it passes --data.matching <checkpoint>):
 #   stereo-lightning fit --config configs/gdn/base.yaml --config configs/quickstart/gdn.yaml --data.matching <ckpt>
 trainer:
-  max_epochs: 3
+  max_epochs: 1000                 # the budget is max_time
   max_time: "00:00:04:30"          # the quickstart budget; the checkpoints are kept
-  val_check_interval: 300          # validate (and checkpoint) every 300 batches: max_time may stop an epoch
+  val_check_interval: 50           # validate (and checkpoint) every 50 batches of 4 tiles
   logger:
     init_args: {name: quickstart_gdn}
   callbacks+:
@@ -17,12 +17,13 @@ model:
   init_args:
     network:
       class_path: stereo_lightning.models.GlobalDisparityNetwork
-      init_args: {num_disp: 128}      # = data.num_disp
-    optimizer:
-      # lr 3x the code's 0.002 (paper 0.003): a bounded CPU budget sees ~1 % of the paper's training
-      init_args: {lr: 0.006}
+      init_args: {num_disp: 128, residual_scale: 5.0}   # = data.num_disp; the residual-to-WTA start
+    optimizer:                     # Adam, a cosine learning rate over the max_time budget (docs/gdn.md)
+      class_path: torch.optim.Adam
+      init_args: {lr: 0.0003, weight_decay: 0.0}
     lr_scheduler:
-      init_args: {milestones: [2]}
+      class_path: stereo_lightning.tasks.schedules.BudgetSchedule
+      init_args: {kind: cosine, final_factor: 0.01}
     val_threshold: 2.0
     val_mask: all
 data:
@@ -47,5 +48,7 @@ data:
         sgm_q2: 2.0
         sgm_alpha1: 1.5
         sgm_tau_so: 0.08
-    batch_size: 128
+    sampling: tiles                # dense training on 64 x 64 tiles, 4 per batch
+    tile_size: 64
+    batch_size: 4
     num_workers: 1

@@ -376,7 +376,8 @@ def _datamodule(tmp_path: Path, **kwargs: Any) -> CostPatchDataModule:
     builder = CostVolumeBuilder(kwargs.pop("matching", None) or _net(), _pipe(), accelerator="cpu")
     defaults: dict[str, Any] = {"builder": builder, "train_dataset": _data(),
                                 "val_dataset": _data(num_pairs=1, seed=9), "num_disp": 16, "batch_size": 64,
-                                "cache_dir": str(tmp_path / "cache"), "return_position": True, "progress": False}
+                                "cache_dir": str(tmp_path / "cache"), "return_position": True, "progress": False,
+                                "sampling": "patches"}
     defaults.update(kwargs)
     return CostPatchDataModule(**defaults)
 
