@@ -176,7 +176,8 @@ def main(argv: list[str] | None = None) -> None:
             patch = train_row(d, prec, args.batch, args.steps, args.repeats)
             dense = train_row(d, prec, args.tiles, max(1, args.steps // 2), args.repeats, tile=args.tile)
             print(f"| {d} | {prec} | {patch['samples_s']:.0f} | {dense['samples_s']:.0f} | "
-                  f"{dense['samples_s'] / patch['samples_s']:.1f}x | {dense['gflops']:.0f} | {dense['cpu_ratio']:.2f} |",
+                  f"{dense['samples_s'] / patch['samples_s']:.1f}x | {dense['gflops']:.0f} | "
+                  f"{dense['cpu_ratio']:.2f} |",
                   flush=True)
     if args.train_only:
         return

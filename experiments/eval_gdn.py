@@ -9,6 +9,13 @@ Middlebury 2005/2006 pairs of ``../shared/realdata``) this prints
    GDN's reflective confidence), PROB and the classic measures, averaged.
 
     python experiments/eval_gdn.py --gdn logs/gdn_realdata/version_0/checkpoints/last.ckpt
+
+``--raw <validation volume file>`` instead scores the selection alone on the stored post-SGM volumes (the
+``manifest_val_*.h5`` file that ``configs/gdn_realdata.yaml`` builds next to its training file): winner-takes-all
+and every ``--gdn`` checkpoint, bad-2 on all ground-truth pixels and on the non-occluded ones, per scene and mean
+(no refinement, no right view; seconds per checkpoint instead of minutes):
+
+    python experiments/eval_gdn.py --raw data/cost_patches/manifest_val_<fp>.h5 --gdn a.ckpt b.ckpt
 """
 
 from __future__ import annotations
@@ -18,19 +25,60 @@ import json
 from pathlib import Path
 
 import numpy as np
+import torch
 import yaml
 
+from stereo_lightning.data.cost_patches import CostVolumeDataset
 from stereo_lightning.data.datasets import ManifestDataset
+from stereo_lightning.models.loading import load_gdn
 from stereo_lightning.tasks.comparison import METHODS, compare_pipelines, format_table
 from stereo_lightning.tools.confidence import confidence
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def raw_scores(volumes: str, checkpoints: list[str], manifest: str, ids: list[str], threshold: float = 2.0,
+               num_disp: int = 128) -> dict[str, dict[str, dict[str, float]]]:
+    """Bad-``threshold`` % of WTA and of each GDN on the stored volumes: ``{method: {scene: {"all", "noc"}}}``."""
+    data = CostVolumeDataset(volumes, ManifestDataset(manifest, ids=ids, channels=3), num_disp)
+    networks = {Path(c).name if len(checkpoints) == 1 else c: load_gdn(c) for c in checkpoints}
+    out: dict[str, dict[str, dict[str, float]]] = {"WTA": {}, **{name: {} for name in networks}}
+    for k in range(len(data)):
+        item = data[k]
+        cost, max_disp = item["cost"][None], int(item["max_disp"])
+        target = item["disp"][0].float()
+        masks = {"all": item["valid"].bool() & (target > 0)}
+        masks["noc"] = masks["all"] & item["nonocc"].bool() if "nonocc" in item else masks["all"]
+        preds = {"WTA": cost[0, :max_disp].argmax(dim=0).float()}
+        with torch.no_grad():
+            for name, net in networks.items():
+                preds[name] = net.select(cost, max_disp=max_disp)["disp"][0, 0]
+        for name, pred in preds.items():
+            wrong = (pred - target).abs() > threshold
+            out[name][item["id"]] = {m: 100.0 * float(wrong[mask].float().mean()) for m, mask in masks.items()}
+        print(item["id"], {n: round(v[item["id"]]["all"], 2) for n, v in out.items()}, flush=True)
+    return out
+
+
+def format_raw(scores: dict[str, dict[str, dict[str, float]]], threshold: float) -> str:
+    """Markdown table: one row per method, ALL / NOC per scene and the means."""
+    scenes = list(next(iter(scores.values())))
+    head = " | ".join(f"{s} ALL / NOC" for s in scenes)
+    lines = [f"| raw post-SGM selection, bad-{threshold:g} % | {head} | **mean ALL** | **mean NOC** |",
+             "|---" * (len(scenes) + 3) + "|"]
+    for name, per in scores.items():
+        cells = " | ".join(f"{per[s]['all']:.2f} / {per[s]['noc']:.2f}" for s in scenes)
+        mean_all = float(np.mean([per[s]["all"] for s in scenes]))
+        mean_noc = float(np.mean([per[s]["noc"] for s in scenes]))
+        lines.append(f"| {name} | {cells} | **{mean_all:.2f}** | **{mean_noc:.2f}** |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     """Parse the arguments, run both evaluations, print the tables (and write them as JSON)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--gdn", required=True, help="GDNTask checkpoint")
+    parser.add_argument("--gdn", required=True, nargs="+", help="GDNTask checkpoint(s) (several with --raw only)")
+    parser.add_argument("--raw", default=None, help="score the selection on this validation volume file instead")
     parser.add_argument("--matching", default="mccnn_fast_mb", help="matching checkpoint or pretrained name")
     parser.add_argument("--manifest", default=str(ROOT.parent / "shared" / "realdata" / "scenes.json"))
     parser.add_argument("--ids", nargs="*", default=None, help="held-out scene ids (default: gdn_realdata's val_ids)")
@@ -42,15 +90,24 @@ def main() -> None:
     if ids is None:
         spec = yaml.safe_load((ROOT / "configs" / "gdn_realdata.yaml").read_text())
         ids = list(spec["data"]["init_args"]["val_ids"])
+    if args.raw is not None:
+        scores = raw_scores(args.raw, args.gdn, args.manifest, ids, args.threshold)
+        print(format_raw(scores, args.threshold))
+        Path(args.output_dir).mkdir(parents=True, exist_ok=True)
+        (Path(args.output_dir) / "eval_gdn_raw.json").write_text(json.dumps(scores, indent=1))
+        return
+    if len(args.gdn) != 1:
+        parser.error("--gdn takes one checkpoint without --raw")
+    gdn = args.gdn[0]
     pairs = ManifestDataset(args.manifest, ids=ids, channels=3)
-    rows = compare_pipelines(args.matching, args.gdn, pairs, args.output_dir, args.threshold)
+    rows = compare_pipelines(args.matching, gdn, pairs, args.output_dir, args.threshold)
     mean = {m: float(np.mean([r[m] for r in rows])) for m in METHODS}
     print(format_table(rows, mean, args.threshold, f"{len(rows)} held-out pairs ({', '.join(ids)})"))
     print()
     include = "^(" + "|".join(ids) + ")$"
     pretrained = args.matching if not Path(args.matching).is_file() else None
     result = confidence(manifest=args.manifest, include=include, pretrained=pretrained,  # type: ignore[arg-type]
-                        checkpoint=None if pretrained else args.matching, gdn_checkpoint=args.gdn,
+                        checkpoint=None if pretrained else args.matching, gdn_checkpoint=gdn,
                         threshold=args.conf_threshold, output_dir=str(Path(args.output_dir) / "confidence"))
     out = Path(args.output_dir) / "eval_gdn.json"
     out.write_text(json.dumps({"pipeline": {"pairs": rows, "mean": mean},

@@ -53,7 +53,7 @@ def test_tiles_hold_the_stored_samples_and_the_volume_around_them(built: Path) -
 def test_a_tile_larger_than_the_image_is_zero_outside_and_has_no_sample_there(built: Path) -> None:  # noqa: F811
     tiles = CostTileDataset(built, num_disp=20, tile_size=40)  # images are 32 x 48, D = 16 < 20
     item = tiles[0]
-    k, top, left = tiles.tile_origin(0, 0)
+    _, top, _ = tiles.tile_origin(0, 0)
     assert top == 0
     assert float(item["cost"][:, 4 + 32:].abs().sum()) == 0.0  # below the image
     assert float(item["cost"][16:].abs().sum()) == 0.0  # the padded planes

@@ -477,8 +477,8 @@ class GlobalDisparityNetwork(nn.Module):
             flat = scores.reshape(-1, self.num_disp)
         else:
             if tuple(pixels.shape) != tuple(scores.shape[:3]) or pixels.dtype != torch.bool:
-                raise ValueError(f"GlobalDisparityNetwork.forward_tiles: pixels must be a bool {tuple(scores.shape[:3])}"
-                                 f" mask, got {pixels.dtype} {tuple(pixels.shape)}")
+                raise ValueError(f"GlobalDisparityNetwork.forward_tiles: pixels must be a bool "
+                                 f"{tuple(scores.shape[:3])} mask, got {pixels.dtype} {tuple(pixels.shape)}")
             flat = scores[pixels]
         return self._heads(flat)
 
@@ -550,7 +550,8 @@ class GlobalDisparityNetwork(nn.Module):
                 band = _apply_layer(band, layer, cl)
             scores = _pixel_linear(band, fcs[2])  # FC3 as a GEMM on the (pixels, D) view
             if self.residual_scale is not None:
-                scores = scores.float().add_(self._residual(x, r0, r1, input_writer), alpha=float(self.residual_scale.detach()))
+                scale = float(self.residual_scale.detach())
+                scores = scores.float().add_(self._residual(x, r0, r1, input_writer), alpha=scale)
             hidden = _apply_layer(scores.to(dtype).view(batch, r1 - r0, width, d).permute(0, 3, 1, 2), head[0], cl)
             logit = _pixel_linear(hidden, head[1])  # FC5, a matrix-vector product
             consume(r0, r1, scores, logit.reshape(-1).float())

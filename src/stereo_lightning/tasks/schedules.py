@@ -142,7 +142,7 @@ class BudgetSchedule(LRScheduler):
         """``base_lr × factor(progress)`` for every parameter group."""
         self.progress = self._current_progress()
         scale = self.factor(self.progress)
-        return [base * scale for base in self.base_lrs]
+        return [float(base) * scale for base in self.base_lrs]
 
     @override
     def state_dict(self) -> dict[str, Any]:
