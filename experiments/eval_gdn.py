@@ -61,16 +61,18 @@ def raw_scores(volumes: str, checkpoints: list[str], manifest: str, ids: list[st
 
 
 def format_raw(scores: dict[str, dict[str, dict[str, float]]], threshold: float) -> str:
-    """Markdown table: one row per method, ALL / NOC per scene and the means."""
-    scenes = list(next(iter(scores.values())))
-    head = " | ".join(f"{s} ALL / NOC" for s in scenes)
-    lines = [f"| raw post-SGM selection, bad-{threshold:g} % | {head} | **mean ALL** | **mean NOC** |",
-             "|---" * (len(scenes) + 3) + "|"]
-    for name, per in scores.items():
-        cells = " | ".join(f"{per[s]['all']:.2f} / {per[s]['noc']:.2f}" for s in scenes)
-        mean_all = float(np.mean([per[s]["all"] for s in scenes]))
-        mean_noc = float(np.mean([per[s]["noc"] for s in scenes]))
-        lines.append(f"| {name} | {cells} | **{mean_all:.2f}** | **{mean_noc:.2f}** |")
+    """Markdown table: one row per scene (and the mean), ALL / NOC bad-``threshold`` % per method."""
+    methods = list(scores)
+    scenes = list(scores[methods[0]])
+    lines = [f"| scene (bad-{threshold:g} %, ALL / NOC) | " + " | ".join(methods) + " |",
+             "|---" + "|---:" * len(methods) + "|"]
+    for scene in scenes:
+        lines.append(f"| {scene} | " + " | ".join(f"{scores[m][scene]['all']:.2f} / {scores[m][scene]['noc']:.2f}"
+                                                  for m in methods) + " |")
+    means = [(float(np.mean([scores[m][s]["all"] for s in scenes])), float(np.mean([scores[m][s]["noc"]
+                                                                                      for s in scenes])))
+             for m in methods]
+    lines.append("| **mean** | " + " | ".join(f"**{a:.2f} / {n:.2f}**" for a, n in means) + " |")
     return "\n".join(lines)
 
 

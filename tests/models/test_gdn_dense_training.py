@@ -109,3 +109,18 @@ def test_residual_dense_mode_equals_the_patch_mode_with_extend_border_and_in_bf1
 def test_residual_scale_must_be_a_positive_number(bad: object) -> None:
     with pytest.raises(InputError, match="residual_scale"):
         GlobalDisparityNetwork(D, residual_scale=bad)  # type: ignore[arg-type]
+
+
+def test_a_bare_state_dict_of_a_residual_network_loads_with_its_learned_scale(tmp_path: object) -> None:
+    from pathlib import Path
+
+    from stereo_lightning.models.loading import load_gdn
+
+    net = _net(residual_scale=5.0)
+    with torch.no_grad():
+        net.residual_scale.fill_(7.5)  # type: ignore[union-attr]
+    path = Path(str(tmp_path)) / "gdn.pt"
+    torch.save({f"network.{k}": v for k, v in net.state_dict().items()}, path)
+    loaded = load_gdn(path)
+    assert loaded.residual_scale is not None and float(loaded.residual_scale.detach()) == 7.5
+    torch.testing.assert_close(loaded.fc[2].weight, net.fc[2].weight)

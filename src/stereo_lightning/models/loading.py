@@ -343,9 +343,9 @@ def load_gdn(path: str | Path, map_location: str = "cpu", *, precision: Precisio
     """The Global Disparity Network of a ``GDNTask`` checkpoint, in eval mode.
 
     The architecture comes from the checkpoint's ``hyper_parameters["network"]`` (``class_path`` / ``init_args``,
-    what ``stereo-lightning fit`` records); a checkpoint without it (a task built from Python) gives ``num_disp`` and
-    ``fc_bias`` through its weights, the other options keep their defaults. The weights (``network.*`` of the
-    ``state_dict``) must fit exactly.
+    what ``stereo-lightning fit`` records); a checkpoint without it (a task built from Python) gives ``num_disp``,
+    ``fc_bias`` and the residual start through its weights, the other options keep their defaults. The weights
+    (``network.*`` of the ``state_dict``) must fit exactly.
 
     Args:
         path: the ``.ckpt`` file.
@@ -386,6 +386,8 @@ def load_gdn(path: str | Path, map_location: str = "cpu", *, precision: Precisio
                          " ...) are not those of a GlobalDisparityNetwork")
     init_args.setdefault("num_disp", int(first.shape[0]))
     init_args.setdefault("fc_bias", "fc.0.bias" in weights)
+    if "residual_scale" in weights:  # the residual-to-WTA start; its learned value comes with the weights
+        init_args.setdefault("residual_scale", 1.0)
     if precision is not None:
         init_args["precision"] = precision
     known = set(inspect.signature(GlobalDisparityNetwork.__init__).parameters) - {"self"}
