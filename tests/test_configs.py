@@ -28,9 +28,14 @@ COMPLETE = {"ablation/gdn.yaml", "ablation/test_fast.yaml", "ablation/test_acrt.
 REPEATS_BASE = {
     "kitti15_mcnn.yaml": ("matching/base.yaml", set()),
     "gdn.yaml": ("gdn/base.yaml", set()),
-    "gdn_realdata.yaml": ("gdn/base.yaml", {"model.init_args.optimizer.init_args.lr",
-                                            "model.init_args.lr_scheduler.init_args.milestones",
-                                            "model.init_args.val_threshold", "model.init_args.val_mask"}),
+    # dense training with Adam and a budget schedule (docs/gdn.md), logged per step, all pixels at 2 px
+    "gdn_realdata.yaml": ("gdn/base.yaml", {
+        "model.init_args.optimizer.class_path", "model.init_args.optimizer.init_args.lr",
+        "model.init_args.optimizer.init_args.momentum", "model.init_args.optimizer.init_args.nesterov",
+        "model.init_args.optimizer.init_args.weight_decay", "model.init_args.lr_scheduler.class_path",
+        "model.init_args.lr_scheduler.init_args.gamma", "model.init_args.lr_scheduler.init_args.milestones",
+        "model.init_args.val_threshold", "model.init_args.val_mask", "trainer.callbacks", "trainer.log_every_n_steps",
+        "trainer.max_epochs"}),
 }
 FRAGMENTS = sorted(CONFIG_DIR.rglob("base.yaml"))
 ALL_CONFIGS = sorted(set(CONFIG_DIR.rglob("*.yaml")) - set(FRAGMENTS))
