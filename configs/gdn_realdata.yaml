@@ -12,7 +12,7 @@ seed_everything: 6
 trainer:
   max_epochs: 1000                 # the budget is max_time
   max_time: "00:00:20:00"          # the CPU budget (with the build of the volumes: <= 30 minutes on 2 cores)
-  val_check_interval: 75           # validate (and checkpoint) every 75 batches of 4 tiles
+  val_check_interval: 300          # validate (and checkpoint) every 300 batches of 4 tiles (~1 min per validation)
   log_every_n_steps: 20
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
