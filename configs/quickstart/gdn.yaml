@@ -10,6 +10,10 @@ trainer:
   logger:
     init_args: {name: quickstart_gdn}
   callbacks+:
+    # after each validation: tau2 / tau3 of the confidence refinement swept on the validation volumes, the best
+    # (or enabled: false when none beats the refinement off) stored in the checkpoints for GDNSelector.refinement
+    - class_path: stereo_lightning.callbacks.RefinementCalibration
+      init_args: {threshold: 2.0, mask: all, right_key: cost_right, right_from_left: true, max_pairs: 2}
     - class_path: stereo_lightning.callbacks.LogDisparityImages
       init_args: {threshold: 2.0}
     - class_path: stereo_lightning.callbacks.LogConfidence
