@@ -1,7 +1,8 @@
 """Where a network's weights come from: a training checkpoint or the pretrained CNES weights.
 
 Matching-cost weights are named one way everywhere: a **source**, a checkpoint path or a pretrained name
-(:data:`PRETRAINED_NAMES`: ``mccnn_fast_mb``, ``mccnn_acrt_mb``, the CNES MC-CNN Middlebury weights).
+(:data:`PRETRAINED_NAMES`: ``sl_fast_mb``, shipped in this package; ``mccnn_fast_mb``, ``mccnn_acrt_mb``, the CNES
+MC-CNN Middlebury weights of the ``mccnn`` package).
 :func:`load_matching_network` is the one loader of such a source, whatever option names it
 (``MatchingCostTask(init_weights=...)``, ``PipelineTask(checkpoint=..., pretrained=...)``, the GDN data modules'
 ``matching``, ``build-cost-patches --matching``, the tools). A checkpoint path is a Lightning checkpoint of a
@@ -32,10 +33,12 @@ __all__ = ["PRETRAINED_NAMES", "CheckpointKind", "MatchingSource", "PretrainedNa
            "describe_checkpoint", "load_gdn", "load_matching_network", "load_weights", "network_from_checkpoint",
            "read_torch_file"]
 
-PretrainedName = Literal["mccnn_fast_mb", "mccnn_acrt_mb"]
+PretrainedName = Literal["sl_fast_mb", "mccnn_fast_mb", "mccnn_acrt_mb"]
+#: The CNES MC-CNN weights of the ``mccnn`` package, by name.
 _PRETRAINED_VARIANT = {"mccnn_fast_mb": "fast", "mccnn_acrt_mb": "accurate"}
-#: Accepted values of ``pretrained``.
-PRETRAINED_NAMES: tuple[str, ...] = tuple(_PRETRAINED_VARIANT)
+#: Accepted values of ``pretrained``: the weights shipped in this package (``sl_fast_mb``, the MC-CNN fast
+#: fine-tuned here on real Middlebury pairs; docs/pretrained.md), then the CNES weights.
+PRETRAINED_NAMES: tuple[str, ...] = ("sl_fast_mb", *_PRETRAINED_VARIANT)
 
 
 def load_weights(network: nn.Module, state: dict[str, Tensor], what: str, owner: str = "PipelineTask") -> None:
@@ -72,8 +75,8 @@ def load_matching_network(source: MatchingSource | MatchingNetwork, *, network: 
                           owner: str = "load_matching_network") -> MatchingNetwork:
     """The matching-cost network of a checkpoint path or a pretrained name: the one loader of matching weights.
 
-    ``source`` is, in this order: a pretrained name (:data:`PRETRAINED_NAMES`, a ``str``), the CNES weights built
-    as their ``MCCNNFast`` / ``MCCNNAccurate``; or a checkpoint file: a Lightning checkpoint of a
+    ``source`` is, in this order: a pretrained name (:data:`PRETRAINED_NAMES`, a ``str``): the weights shipped in
+    this package (``sl_fast_mb``) or the CNES weights, built as their ``MCCNNFast`` / ``MCCNNAccurate``; or a checkpoint file: a Lightning checkpoint of a
     ``MatchingCostTask`` (its ``network.*`` weights; without ``network`` the architecture is rebuilt from the
     ``class_path`` the checkpoint records) or a plain state dict (``torch.save(net.state_dict())``, with or
     without the ``network.`` prefix), which needs ``network``. A network instance is returned as it is. The
@@ -83,7 +86,9 @@ def load_matching_network(source: MatchingSource | MatchingNetwork, *, network: 
         source: the checkpoint path or pretrained name (or a network).
         network: the architecture to fill (the weights must fit it exactly); ``None``: built from the source.
         map_location: where the checkpoint's tensors are loaded (a network built here is moved there).
-        pretrained_path: a weight file in the ``mccnn`` format for a pretrained name (default: the package's).
+        pretrained_path: another weight file for a pretrained name, in the name's format: the ``mccnn`` package's
+            for ``mccnn_*``, :func:`~stereo_lightning.models.pretrained.save_matching_weights`'s for ``sl_*``
+            (default: the file shipped with the package).
         owner: the caller named in error messages (e.g. ``MatchingCostTask.init_weights``).
 
     Returns:
@@ -129,9 +134,18 @@ def network_from_checkpoint(network: MatchingNetwork | None, checkpoint: str | o
 
 def _pretrained_network(name: str, network: MatchingNetwork | None, pretrained_path: str | None,
                         owner: str) -> MatchingNetwork:
-    from stereo_lightning.models.pretrained import load_mccnn_pretrained
+    from stereo_lightning.models.pretrained import (
+        SHIPPED_WEIGHTS,
+        load_matching_weights,
+        load_mccnn_pretrained,
+        shipped_weights_path,
+    )
 
-    loaded = load_mccnn_pretrained(_PRETRAINED_VARIANT[name], path=pretrained_path)  # type: ignore[arg-type]
+    loaded: MatchingNetwork
+    if name in SHIPPED_WEIGHTS:
+        loaded = load_matching_weights(shipped_weights_path(name) if pretrained_path is None else pretrained_path)
+    else:
+        loaded = load_mccnn_pretrained(_PRETRAINED_VARIANT[name], path=pretrained_path)  # type: ignore[arg-type]
     if network is None:
         return loaded
     load_weights(network, loaded.state_dict(), f"pretrained weights {name!r}", owner)
@@ -414,8 +428,8 @@ def build_network(network: MatchingNetwork | None = None, checkpoint: str | None
     Args:
         network: a :class:`~stereo_lightning.models.matching.base.MatchingNetwork`.
         checkpoint: a ``MatchingCostTask`` checkpoint (``.ckpt``).
-        pretrained: ``"mccnn_fast_mb"`` or ``"mccnn_acrt_mb"``.
-        pretrained_path: a weight file in the ``mccnn`` format (default: the one shipped with the package).
+        pretrained: a pretrained name (:data:`PRETRAINED_NAMES`).
+        pretrained_path: another weight file of that name's format (default: the one shipped with the package).
         owner: the caller named in error messages.
 
     Returns:
@@ -430,7 +444,7 @@ def build_network(network: MatchingNetwork | None = None, checkpoint: str | None
     if pretrained is not None and checkpoint is not None:
         raise InputError(f"{owner}: give pretrained or checkpoint, not both")
     if pretrained_path is not None and pretrained is None:
-        raise InputError(f"{owner}: pretrained_path needs pretrained='mccnn_fast_mb' or 'mccnn_acrt_mb'")
+        raise InputError(f"{owner}: pretrained_path needs a pretrained name ({', '.join(PRETRAINED_NAMES)})")
     if pretrained is not None:
         check_choice(pretrained, PRETRAINED_NAMES, "pretrained", owner)
         return load_matching_network(pretrained, network=network, pretrained_path=pretrained_path, owner=owner)

@@ -1,4 +1,8 @@
-"""Pretrained MC-CNN weights from the CNES ``mccnn`` package, loaded into :class:`MCCNNFast` / :class:`MCCNNAccurate`.
+"""Pretrained MC-CNN weights: the CNES ``mccnn`` package's, and those trained here and shipped in this package.
+
+The weights this project trained (:data:`SHIPPED_WEIGHTS`: ``sl_fast_mb``, provenance in docs/pretrained.md) lie in
+``stereo_lightning/models/weights/`` as small self-describing files (:func:`save_matching_weights`,
+:func:`load_matching_weights`: the architecture, the state dict and the provenance); they need no other package.
 
 The ``mccnn`` 1.4.1 wheel (Apache-2.0, Centre National d'Études Spatiales) ships MC-CNN networks trained on
 Middlebury (``mb``) and on the IEEE GRSS Data Fusion Contest satellite pairs (``dfc``). Its heavy dependencies
@@ -53,14 +57,21 @@ import torch
 from torch import Tensor
 
 from stereo_lightning.errors import InputError, MissingFileError
+from stereo_lightning.models.loading import load_weights
 from stereo_lightning.models.matching.mccnn import MCCNNAccurate, MCCNNFast
 
 __all__ = [
     "MCCNN_PACKAGE",
     "MCCNN_PIP_HINT",
+    "SHIPPED_FORMAT",
+    "SHIPPED_WEIGHTS",
     "convert_mccnn_state_dict",
+    "load_matching_weights",
     "load_mccnn_pretrained",
+    "matching_weights_provenance",
     "mccnn_weights_path",
+    "save_matching_weights",
+    "shipped_weights_path",
 ]
 
 MCCNN_PACKAGE = "mc_cnn"
@@ -297,3 +308,141 @@ def load_mccnn_pretrained(
     net.load_state_dict(state, strict=True)
     net.one_sided_decision = kind == "accurate"  # the package draws its negatives at x - d + U(neg_low, neg_high)
     return net.to(map_location).eval()
+
+
+# ------------------------------------------------------------------------------------------- weights shipped here
+SHIPPED_FORMAT = "stereo_lightning.matching_weights/1"
+"""The ``format`` entry of a weight file of :func:`save_matching_weights` (a ``torch.save`` dict)."""
+
+#: The pretrained names whose weights ship inside this package (``stereo_lightning/models/weights/<name>.pt``):
+#: trained by this project's ``fit`` (docs/pretrained.md), read without the ``mccnn`` package.
+SHIPPED_WEIGHTS: dict[str, str] = {"sl_fast_mb": "sl_fast_mb.pt"}
+
+_ARCHITECTURES: dict[str, type[MCCNNFast] | type[MCCNNAccurate]] = {"MCCNNFast": MCCNNFast,
+                                                                      "MCCNNAccurate": MCCNNAccurate}
+_ARCHITECTURE_ARGS = {"MCCNNFast": ("in_channels", "num_layers", "num_features"),
+                      "MCCNNAccurate": ("in_channels", "num_layers", "num_features", "fc_layers", "fc_units")}
+
+
+def shipped_weights_path(name: str) -> Path:
+    """Path of the weight file of a pretrained name shipped in this package (:data:`SHIPPED_WEIGHTS`).
+
+    Raises:
+        InputError: ``name`` is not a shipped name.
+        MissingFileError: the package was installed without the file (its package data).
+    """
+    if name not in SHIPPED_WEIGHTS:
+        raise InputError(f"shipped_weights_path: {name!r} is not a pretrained name shipped in stereo_lightning "
+                         f"(shipped: {', '.join(SHIPPED_WEIGHTS)})")
+    resource = importlib.resources.files("stereo_lightning.models").joinpath("weights").joinpath(SHIPPED_WEIGHTS[name])
+    path = Path(str(resource))
+    if not isinstance(resource, Path) or not path.is_file():
+        raise MissingFileError(f"shipped_weights_path: the weight file of {name!r} is missing from the installed "
+                               f"package (looked at {path}); reinstall stereo-lightning with its package data")
+    return path
+
+
+def save_matching_weights(network: MCCNNFast | MCCNNAccurate, path: str | Path,
+                          provenance: Mapping[str, str | int | float]) -> Path:
+    """Write ``network``'s weights as a small self-describing file that :func:`load_matching_weights` reads.
+
+    The file is a ``torch.save`` dict of plain entries only (readable with ``weights_only=True``): ``format``
+    (:data:`SHIPPED_FORMAT`), ``architecture`` (the class name), ``init_args`` (its constructor arguments),
+    ``one_sided_decision``, ``state_dict`` (float32 tensors on the CPU) and ``provenance`` (where the weights come
+    from: base weights, data, command, commit, validation numbers). Written atomically.
+
+    Args:
+        network: an :class:`MCCNNFast` or :class:`MCCNNAccurate`.
+        path: the file to write.
+        provenance: plain facts about the weights, kept in the file.
+
+    Returns:
+        ``path`` as a :class:`Path`.
+    """
+    from stereo_lightning.files import atomic_path
+
+    kind = type(network).__name__
+    if kind not in _ARCHITECTURES:
+        raise InputError(f"save_matching_weights: only {', '.join(_ARCHITECTURES)} networks are supported, "
+                         f"got {kind}")
+    init_args = {key: int(_architecture_value(network, key)) for key in _ARCHITECTURE_ARGS[kind]}
+    bad = {k: type(v).__name__ for k, v in provenance.items() if not isinstance(v, (str, int, float))}
+    if bad:
+        raise InputError(f"save_matching_weights: provenance values must be str, int or float, got {bad}")
+    content = {
+        "format": SHIPPED_FORMAT,
+        "architecture": kind,
+        "init_args": init_args,
+        "one_sided_decision": bool(getattr(network, "one_sided_decision", False)),
+        "state_dict": {k: v.detach().to("cpu", torch.float32).clone() for k, v in network.state_dict().items()},
+        "provenance": dict(provenance),
+    }
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        torch.save(content, tmp)
+    return target
+
+
+def _architecture_value(network: MCCNNFast | MCCNNAccurate, key: str) -> int:
+    """One constructor argument of an MC-CNN network, read off its layers."""
+    first = network.convs[0]
+    assert isinstance(first, torch.nn.Conv2d)
+    if key == "in_channels":
+        return int(first.in_channels)
+    if key == "num_features":
+        return int(first.out_channels)
+    if key == "num_layers":
+        return len(network.convs)
+    layers = network.decision.layers  # type: ignore[union-attr]
+    if key == "fc_layers":
+        return len(layers) - 1
+    return int(layers[0].out_features)  # fc_units
+
+
+def load_matching_weights(path: str | Path, map_location: str | torch.device = "cpu") -> MCCNNFast | MCCNNAccurate:
+    """The network of a weight file written by :func:`save_matching_weights`, in eval mode.
+
+    Raises:
+        MissingFileError: no such file.
+        InputError: not a readable ``torch.save`` file, or not one of this format (a training checkpoint, an
+            ``mccnn`` file, other keys or shapes); the message names the file.
+    """
+    fn = "load_matching_weights"
+    file = Path(path)
+    content = _read_weight_file(file, fn)
+    kind = content.get("architecture")
+    if kind not in _ARCHITECTURES:
+        raise InputError(f"{fn}: {file} holds an unknown architecture {kind!r} (known: {', '.join(_ARCHITECTURES)})")
+    init_args = content.get("init_args")
+    if not isinstance(init_args, dict) or sorted(init_args) != sorted(_ARCHITECTURE_ARGS[kind]):
+        raise InputError(f"{fn}: {file}: init_args {init_args!r} are not those of {kind} "
+                         f"({', '.join(_ARCHITECTURE_ARGS[kind])})")
+    net: MCCNNFast | MCCNNAccurate = _ARCHITECTURES[kind](**init_args)
+    state = content.get("state_dict")
+    if not isinstance(state, dict):
+        raise InputError(f"{fn}: {file} has no state_dict")
+    load_weights(net, state, f"the weights of {file} ({kind}({init_args}))", fn)
+    net.one_sided_decision = bool(content.get("one_sided_decision", False))
+    return net.to(map_location).eval()
+
+
+def _read_weight_file(file: Path, fn: str) -> dict[str, Any]:
+    """The dict of a weight file of :func:`save_matching_weights`, or one :class:`InputError` line naming it."""
+    if not file.is_file():
+        raise MissingFileError(f"{fn}: weight file {file} not found")
+    try:
+        content = torch.load(file, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises pickle, zip and runtime errors for foreign files
+        first = str(err).strip().splitlines()
+        raise InputError(f"{fn}: {file} is not a readable PyTorch weight file ({type(err).__name__}: "
+                         f"{first[0] if first else ''})") from err
+    if not isinstance(content, dict) or content.get("format") != SHIPPED_FORMAT:
+        found = content.get("format") if isinstance(content, dict) else type(content).__name__
+        raise InputError(f"{fn}: {file} is not a stereo_lightning weight file (format {found!r}, expected "
+                         f"{SHIPPED_FORMAT!r}; a training checkpoint goes to --model.checkpoint)")
+    return content
+
+
+def matching_weights_provenance(path: str | Path) -> dict[str, str | int | float]:
+    """The ``provenance`` entry of a weight file of :func:`save_matching_weights`."""
+    return dict(_read_weight_file(Path(path), "matching_weights_provenance").get("provenance") or {})

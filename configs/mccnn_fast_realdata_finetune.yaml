@@ -1,0 +1,81 @@
+# Fine-tuning the CNES MC-CNN fast Middlebury weights (`mccnn_fast_mb`: 5 convs x 64, gray, hinge loss;
+# `pip install --no-deps mccnn==1.4.1` for the starting weights only) on every Middlebury scene of
+# ../shared/realdata/scenes.json outside a validation split chosen by family (siblings together), within a
+# 60-minute budget on 2 CPU cores. Its best checkpoint ships as the pretrained name `sl_fast_mb` (docs/pretrained.md):
+#   OMP_NUM_THREADS=1 stereo-lightning fit --config configs/mccnn_fast_realdata_finetune.yaml --seed_everything 1
+#   stereo-lightning test --config configs/mb_mccnn_fast.yaml --model.pretrained null --model.checkpoint <ckpt> \
+#     --data.include '<the val_ids below as one regex>'
+# (docs/training.md, "The shipped fine-tuning", has the numbers and the exact commands.)
+#
+# Split. Validation (never trained on), 11 pairs: Middlebury 2005 Laundry / Moebius / Reindeer, 2006 Cloth1-4 and
+# Wood1-2 (half and third size), MiddEval3 Playroom and Recycle. Training, 19 pairs: every other Middlebury pair
+# (2001 x5, 2003 Teddy, 2005 Art / Books / Dolls, 2006 Lampshade1-2 / Midd1-2, the 2014 Motorcycle at quarter size,
+# MiddEval3 ArtL / MotorcycleE / Piano / PianoL / Shelves). Art and ArtL, Piano and PianoL, Motorcycle and
+# MotorcycleE are sibling pairs and train together. The KITTI, ETH3D and SceneFlow pairs of the manifest are left
+# out: the patch builder would take them (each pair has its own max_disp), but the starting weights and the target
+# are Middlebury's, and three pairs of other domains (a road scene, an outdoor terrace, a synthetic render) would
+# add their statistics to a 20-pair Middlebury set for no gain on the Middlebury validation.
+#
+# Schedule. StereoTask steps its scheduler once per epoch, so an "epoch" here is a fixed number of batches
+# (limit_train_batches) and the budget is max_epochs x limit_train_batches steps; OneCycleLR over max_epochs
+# epochs warms the rate up over the first 10 % of the budget and anneals it (cosine) to zero at its end, so a
+# longer or shorter budget stretches the whole schedule (change max_epochs and total_steps together).
+# Validation (winner-takes-all bad-2 on every ground-truth pixel of the 11 pairs) runs every few epochs; the best
+# checkpoint by it and last.ckpt are kept, and the whole pipeline (`test`) scores them at the end: the pipeline
+# validation (--model.val_pipeline middlebury_fast) costs 1-2.5 CPU minutes per pair, 15-25 minutes per
+# validation of these 11 pairs, more than a third of the budget each time.
+seed_everything: 1
+trainer:
+  max_epochs: 24
+  limit_train_batches: 250          # one "epoch" = 250 batches of 64 positions; 24 x 250 = 6000 SGD steps
+  check_val_every_n_epoch: 6        # WTA validation at 25 %, 50 %, 75 % and 100 % of the budget
+  max_time: "00:01:00:00"           # the hard cap (the checkpoints are kept if it stops the run first)
+  num_sanity_val_steps: 0
+  log_every_n_steps: 50
+  logger:
+    class_path: lightning.pytorch.loggers.TensorBoardLogger
+    init_args: {save_dir: logs, name: mccnn_fast_realdata_finetune}
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # the best on validation
+      init_args: {monitor: val/bad, mode: min, auto_insert_metric_name: false,
+                  filename: "step{step:06d}-bad{val/bad:.2f}"}
+    - class_path: stereo_lightning.callbacks.LastCheckpoint     # last.ckpt: always the latest step
+    - class_path: lightning.pytorch.callbacks.LearningRateMonitor
+      init_args: {logging_interval: epoch}
+model:
+  class_path: stereo_lightning.tasks.MatchingCostTask
+  init_args:
+    network:
+      class_path: stereo_lightning.models.MCCNNFast
+      init_args: {in_channels: 1, num_layers: 5, num_features: 64}   # the shape of mccnn_fast_mb
+    init_weights: mccnn_fast_mb
+    loss:
+      class_path: stereo_lightning.losses.HingeLoss
+      init_args: {margin: 0.2}
+    optimizer:
+      class_path: torch.optim.SGD
+      init_args: {lr: 0.0005, momentum: 0.9, nesterov: false, weight_decay: 0.0}
+    lr_scheduler:
+      class_path: torch.optim.lr_scheduler.OneCycleLR
+      init_args: {max_lr: 0.0005, total_steps: 24, pct_start: 0.1, anneal_strategy: cos,
+                  cycle_momentum: false, div_factor: 10.0, final_div_factor: 100.0}
+    val_threshold: 2.0              # WTA bad-2 on every ground-truth pixel
+    val_mask: all
+    extra_thresholds: [1.0, 3.0]
+    val_pipeline: null              # --model.val_pipeline middlebury_fast: also the whole pipeline (slow, above)
+    channels_last: true             # faster also in float32 on the AVX2 development CPU
+    num_logged_images: 0
+data:
+  class_path: stereo_lightning.data.ManifestPatchDataModule
+  init_args:
+    root: ../shared/realdata/scenes.json
+    train_ids: [mb2001_sawtooth, mb2001_barn1, mb2001_barn2, mb2001_bull, mb2001_poster, mb2003_teddy,
+                mb2005h_art, mb2005h_books, mb2005h_dolls, mb2014q_motorcycle,
+                mbe3q_artl, mbe3q_motorcyclee, mbe3q_piano, mbe3q_pianol, mbe3q_shelves,
+                mb2006t3_lampshade1, mb2006t3_lampshade2, mb2006t3_midd1, mb2006t3_midd2]
+    val_ids: [mb2005h_laundry, mb2005h_moebius, mb2005h_reindeer, mb2006h_cloth3, mb2006t3_cloth1,
+              mb2006t3_cloth2, mb2006t3_cloth4, mb2006h_wood2, mb2006t3_wood1, mbe3q_playroom, mbe3q_recycle]
+    channels: 1
+    patch_size: 11
+    batch_size: 64                  # positions: 64 x (positive + negative) = the paper's 128 examples
+    num_workers: 0
