@@ -76,9 +76,9 @@ def load_matching_network(source: MatchingSource | MatchingNetwork, *, network: 
     """The matching-cost network of a checkpoint path or a pretrained name: the one loader of matching weights.
 
     ``source`` is, in this order: a pretrained name (:data:`PRETRAINED_NAMES`, a ``str``): the weights shipped in
-    this package (``sl_fast_mb``) or the CNES weights, built as their ``MCCNNFast`` / ``MCCNNAccurate``; or a checkpoint file: a Lightning checkpoint of a
-    ``MatchingCostTask`` (its ``network.*`` weights; without ``network`` the architecture is rebuilt from the
-    ``class_path`` the checkpoint records) or a plain state dict (``torch.save(net.state_dict())``, with or
+    this package (``sl_fast_mb``) or the CNES weights, built as their ``MCCNNFast`` / ``MCCNNAccurate``; or a
+    checkpoint file: a Lightning checkpoint of a ``MatchingCostTask`` (its ``network.*`` weights; without
+    ``network`` the architecture is rebuilt from the ``class_path`` the checkpoint records) or a plain state dict (``torch.save(net.state_dict())``, with or
     without the ``network.`` prefix), which needs ``network``. A network instance is returned as it is. The
     network's mode (training or eval) is left as built.
 

@@ -396,7 +396,9 @@ def _architecture_value(network: MCCNNFast | MCCNNAccurate, key: str) -> int:
     layers = network.decision.layers  # type: ignore[union-attr]
     if key == "fc_layers":
         return len(layers) - 1
-    return int(layers[0].out_features)  # fc_units
+    hidden = layers[0]
+    assert isinstance(hidden, torch.nn.Linear)
+    return int(hidden.out_features)  # fc_units
 
 
 def load_matching_weights(path: str | Path, map_location: str | torch.device = "cpu") -> MCCNNFast | MCCNNAccurate:
