@@ -26,9 +26,9 @@
 # validation of these 11 pairs, more than a third of the budget each time.
 seed_everything: 1
 trainer:
-  max_epochs: 24
-  limit_train_batches: 250          # one "epoch" = 250 batches of 64 positions; 24 x 250 = 6000 SGD steps
-  check_val_every_n_epoch: 6        # WTA validation at 25 %, 50 %, 75 % and 100 % of the budget
+  max_epochs: 12
+  limit_train_batches: 250          # one "epoch" = 250 batches of 64 positions; 12 x 250 = 3000 SGD steps
+  check_val_every_n_epoch: 3        # WTA validation at 25 %, 50 %, 75 % and 100 % of the budget
   max_time: "00:01:00:00"           # the hard cap (the checkpoints are kept if it stops the run first)
   num_sanity_val_steps: 0
   log_every_n_steps: 50
@@ -54,10 +54,10 @@ model:
       init_args: {margin: 0.2}
     optimizer:
       class_path: torch.optim.SGD
-      init_args: {lr: 0.0005, momentum: 0.9, nesterov: false, weight_decay: 0.0}
+      init_args: {lr: 0.001, momentum: 0.9, nesterov: false, weight_decay: 0.0}
     lr_scheduler:
       class_path: torch.optim.lr_scheduler.OneCycleLR
-      init_args: {max_lr: 0.0005, total_steps: 24, pct_start: 0.1, anneal_strategy: cos,
+      init_args: {max_lr: 0.001, total_steps: 12, pct_start: 0.1, anneal_strategy: cos,
                   cycle_momentum: false, div_factor: 10.0, final_div_factor: 100.0}
     val_threshold: 2.0              # WTA bad-2 on every ground-truth pixel
     val_mask: all
