@@ -331,13 +331,15 @@ def test_predict_without_a_config(manifest: Path, tmp_path: Path, monkeypatch: p
     assert not (tmp_path / "config.yaml").exists()
 
 
-def test_predict_without_a_config_and_without_the_weights(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_predict_without_a_config_needs_no_mccnn_package(monkeypatch: pytest.MonkeyPatch) -> None:
     import importlib.util
+    import json
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "mc_cnn" else real(name, *a))
-    with pytest.raises(UsageError, match=r"pip install --no-deps mccnn==1\.4\.1.*--config configs/pipeline/kitti"):
-        with_predict_defaults(["predict", "--data.left", "l.png", "--data.right", "r.png"])
+    argv = with_predict_defaults(["predict", "--data.left", "l.png", "--data.right", "r.png"])
+    assert argv[:2] == ["predict", "--config"] and argv[3:] == ["--data.left", "l.png", "--data.right", "r.png"]
+    assert json.loads(argv[2])["model"]["init_args"]["pretrained"] == "sl_fast_mb"  # shipped in the package
     assert with_predict_defaults(["predict", "--config", "c.yaml"]) == ["predict", "--config", "c.yaml"]
     assert with_predict_defaults(["test", "--data.left", "l.png"]) == ["test", "--data.left", "l.png"]
 

@@ -318,7 +318,7 @@ def run_predict_config(config: Path, spec: dict, tmp_path: Path) -> None:
     """``predict --config <config> --data.manifest <fixture scenes.json> --output_dir <dir>`` writes PFMs."""
     from stereo_lightning.io import read_pfm
 
-    if spec["model"]["init_args"].get("pretrained"):
+    if str(spec["model"]["init_args"].get("pretrained") or "").startswith("mccnn_"):  # sl_*: shipped here
         pytest.importorskip("mc_cnn", reason="the pretrained weights come from `pip install --no-deps mccnn==1.4.1`")
     manifest = fixtures.make_manifest(tmp_path / "manifest")
     out = tmp_path / "predictions"

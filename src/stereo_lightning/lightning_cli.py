@@ -368,18 +368,18 @@ def replace_config_source(config: jsonargparse.Namespace, argv: Sequence[str]) -
 
 
 def predict_default_config() -> dict[str, Any]:
-    """The config of ``stereo-lightning predict`` without ``--config``: configs/mb_mccnn_fast.yaml's pipeline.
+    """The config of ``stereo-lightning predict`` without ``--config``: configs/mb_sl_fast.yaml's pipeline.
 
-    The pretrained MC-CNN fast (CNES Middlebury weights) with the Middlebury fast post-processing
-    (``StereoPipeline.preset('middlebury_fast', variant='ours')``) on the pairs of a
-    :class:`~stereo_lightning.data.StereoPairDataModule` (the source comes from the command line).
+    MC-CNN fast with the weights fine-tuned here (``sl_fast_mb``, shipped in the package: docs/pretrained.md) and
+    the Middlebury fast post-processing (``StereoPipeline.preset('middlebury_fast', variant='ours')``) on the pairs
+    of a :class:`~stereo_lightning.data.StereoPairDataModule` (the source comes from the command line).
     """
     from stereo_lightning.postprocess.presets import preset_parameters
 
     return {
         "trainer": {"accelerator": "auto", "devices": 1, "logger": False, "default_root_dir": "logs/predict"},
         "model": {"class_path": "stereo_lightning.tasks.PipelineTask",
-                  "init_args": {"pretrained": "mccnn_fast_mb",
+                  "init_args": {"pretrained": "sl_fast_mb",
                                 "pipeline": {"class_path": "stereo_lightning.postprocess.StereoPipeline",
                                              "init_args": preset_parameters("middlebury_fast", "ours")},
                                 "memory_budget_gb": "auto"}},
@@ -390,26 +390,11 @@ def predict_default_config() -> dict[str, Any]:
 def with_predict_defaults(argv: Sequence[str]) -> list[str]:
     """``argv``, with :func:`predict_default_config` first when it is ``predict`` without ``--config``.
 
-    Raises:
-        UsageError: the default needs the pretrained weights of the ``mccnn`` package, which is not installed (the
-            message gives the pip command and the ``--config`` alternative).
+    The default's weights ship in the package, so it needs no other package.
     """
     argv = list(argv)
     if not argv or argv[0] != "predict" or any(a in ("-c", "--config") or a.startswith("--config=") for a in argv):
         return argv
-    help_only = any(a in ("-h", "--help") or a.startswith("--print_config") for a in argv[1:])
-    if not help_only and "--model" not in argv:
-        import importlib.util
-
-        from stereo_lightning.models.pretrained import MCCNN_PACKAGE, MCCNN_PIP_HINT
-
-        if importlib.util.find_spec(MCCNN_PACKAGE) is None:
-            raise UsageError(
-                "predict without --config runs the fast Middlebury pipeline on the pretrained MC-CNN weights of the "
-                f"'mccnn' package, which is not installed: `{MCCNN_PIP_HINT}`; or pass a pipeline config and a "
-                "matching-cost checkpoint (e.g. --config configs/pipeline/kitti2015_fast.yaml --model.checkpoint "
-                "<ckpt>)"
-            )
     return [argv[0], "--config", json.dumps(predict_default_config()), *argv[1:]]
 
 

@@ -78,9 +78,9 @@ def load_matching_network(source: MatchingSource | MatchingNetwork, *, network: 
     ``source`` is, in this order: a pretrained name (:data:`PRETRAINED_NAMES`, a ``str``): the weights shipped in
     this package (``sl_fast_mb``) or the CNES weights, built as their ``MCCNNFast`` / ``MCCNNAccurate``; or a
     checkpoint file: a Lightning checkpoint of a ``MatchingCostTask`` (its ``network.*`` weights; without
-    ``network`` the architecture is rebuilt from the ``class_path`` the checkpoint records) or a plain state dict (``torch.save(net.state_dict())``, with or
-    without the ``network.`` prefix), which needs ``network``. A network instance is returned as it is. The
-    network's mode (training or eval) is left as built.
+    ``network`` the architecture is rebuilt from the ``class_path`` the checkpoint records) or a plain state dict
+    (``torch.save(net.state_dict())``, with or without the ``network.`` prefix), which needs ``network``. A network
+    instance is returned as it is. The network's mode (training or eval) is left as built.
 
     Args:
         source: the checkpoint path or pretrained name (or a network).
