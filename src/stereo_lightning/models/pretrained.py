@@ -57,7 +57,6 @@ import torch
 from torch import Tensor
 
 from stereo_lightning.errors import InputError, MissingFileError
-from stereo_lightning.models.loading import load_weights
 from stereo_lightning.models.matching.mccnn import MCCNNAccurate, MCCNNFast
 
 __all__ = [
@@ -423,7 +422,11 @@ def load_matching_weights(path: str | Path, map_location: str | torch.device = "
     state = content.get("state_dict")
     if not isinstance(state, dict):
         raise InputError(f"{fn}: {file} has no state_dict")
-    load_weights(net, state, f"the weights of {file} ({kind}({init_args}))", fn)
+    try:
+        net.load_state_dict(state, strict=True)
+    except RuntimeError as err:  # torch lists the missing, unexpected and mis-shaped keys over several lines
+        detail = " ".join(line.strip() for line in str(err).splitlines() if line.strip())
+        raise InputError(f"{fn}: {file}: the weights do not fit {kind}({init_args}): {detail[:300]}") from err
     net.one_sided_decision = bool(content.get("one_sided_decision", False))
     return net.to(map_location).eval()
 
