@@ -1,10 +1,11 @@
 # Fine-tuning the CNES MC-CNN fast Middlebury weights (`mccnn_fast_mb`: 5 convs x 64, gray, hinge loss;
 # `pip install --no-deps mccnn==1.4.1` for the starting weights only) on every Middlebury scene of
 # ../shared/realdata/scenes.json outside a validation split chosen by family (siblings together), within a
-# 60-minute budget on 2 CPU cores. Its best checkpoint ships as the pretrained name `sl_fast_mb` (docs/pretrained.md):
-#   OMP_NUM_THREADS=1 stereo-lightning fit --config configs/mccnn_fast_realdata_finetune.yaml --seed_everything 1
+# 60-minute budget on 2 CPU cores. Its result ships as the pretrained name `sl_fast_mb` (docs/pretrained.md):
+#   OMP_NUM_THREADS=1 stereo-lightning fit --config configs/mccnn_fast_realdata_finetune.yaml --seed_everything 1 \
+#     --data.init_args.seed 1 --trainer.logger.init_args.name seed1
 #   stereo-lightning test --config configs/mb_mccnn_fast.yaml --model.pretrained null --model.checkpoint <ckpt> \
-#     --data.include '<the val_ids below as one regex>'
+#     --data.manifest ../shared/realdata/scenes.json --data.include '<the val_ids below as one regex>'
 # (docs/training.md, "The shipped fine-tuning", has the numbers and the exact commands.)
 #
 # Split. Validation (never trained on), 11 pairs: Middlebury 2005 Laundry / Moebius / Reindeer, 2006 Cloth1-4 and
@@ -14,16 +15,18 @@
 # MotorcycleE are sibling pairs and train together. The KITTI, ETH3D and SceneFlow pairs of the manifest are left
 # out: the patch builder would take them (each pair has its own max_disp), but the starting weights and the target
 # are Middlebury's, and three pairs of other domains (a road scene, an outdoor terrace, a synthetic render) would
-# add their statistics to a 20-pair Middlebury set for no gain on the Middlebury validation.
+# only dilute a 19-pair Middlebury set.
 #
 # Schedule. StereoTask steps its scheduler once per epoch, so an "epoch" here is a fixed number of batches
 # (limit_train_batches) and the budget is max_epochs x limit_train_batches steps; OneCycleLR over max_epochs
-# epochs warms the rate up over the first 10 % of the budget and anneals it (cosine) to zero at its end, so a
-# longer or shorter budget stretches the whole schedule (change max_epochs and total_steps together).
-# Validation (winner-takes-all bad-2 on every ground-truth pixel of the 11 pairs) runs every few epochs; the best
-# checkpoint by it and last.ckpt are kept, and the whole pipeline (`test`) scores them at the end: the pipeline
-# validation (--model.val_pipeline middlebury_fast) costs 1-2.5 CPU minutes per pair, 15-25 minutes per
-# validation of these 11 pairs, more than a third of the budget each time.
+# epochs warms the rate up (1e-4 -> 1e-3) over the first 10 % of the budget and anneals it (cosine) to 1e-6 at its
+# end, so a longer or shorter budget stretches the whole schedule (change max_epochs and total_steps together;
+# Lightning's warning about an epoch interval for OneCycleLR is expected). 3000 steps: 4 minutes at one thread on an
+# idle core (13 steps/s), 33 minutes with the validations on the shared machine at load 9-13.
+# Validation (winner-takes-all bad-2 on every ground-truth pixel of the 11 pairs) runs every 750 steps; the best
+# checkpoint by it and last.ckpt are kept, and the whole pipeline (`test`) scores both at the end, the better one
+# being the result. --model.val_pipeline middlebury_fast would score every validation point through the pipeline
+# (18-40 s per pair measured, 3.5-6 minutes per validation of these 11 pairs at that load).
 seed_everything: 1
 trainer:
   max_epochs: 12
