@@ -22,7 +22,7 @@
 # epochs warms the rate up (1e-4 -> 1e-3) over the first 10 % of the budget and anneals it (cosine) to 1e-6 at its
 # end, so a longer or shorter budget stretches the whole schedule (change max_epochs and total_steps together;
 # Lightning's warning about an epoch interval for OneCycleLR is expected). 3000 steps: 4 minutes at one thread on an
-# idle core (13 steps/s), 33 minutes with the validations on the shared machine at load 9-13.
+# idle core (13 steps/s), 17-33 minutes with the validations on the shared machine at load 5-13.
 # Validation (winner-takes-all bad-2 on every ground-truth pixel of the 11 pairs) runs every 750 steps; the best
 # checkpoint by it and last.ckpt are kept, and the whole pipeline (`test`) scores both at the end, the better one
 # being the result. --model.val_pipeline middlebury_fast would score every validation point through the pipeline
