@@ -318,8 +318,7 @@ def test_the_documented_single_pair_form(manifest: Path, tmp_path: Path, monkeyp
 
 
 def test_predict_without_a_config(manifest: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.chdir(tmp_path)
-    pytest.importorskip("mc_cnn", reason="the pretrained weights come from `pip install --no-deps mccnn==1.4.1`")
+    monkeypatch.chdir(tmp_path)  # the default's weights (sl_fast_mb) ship in the package: no mccnn needed
     files = manifest.parent / "files"
     args = ["predict", "--data.left", str(files / "a_left.png"), "--data.right", str(files / "a_right.png"),
             "--output_dir", str(tmp_path / "out"), "--trainer.enable_progress_bar", "false"]
