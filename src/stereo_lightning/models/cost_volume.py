@@ -10,22 +10,32 @@ each pair once and scatters it into both views. Invalid entries are set to ``inv
 cost, as in the resmatch code; MC-CNN's NaN fill caused its known border bug).
 
 * :func:`dot_product_cost_volume`: ``-<u_L, u_R>`` (MC-CNN-fast, ResMatch-fast), as tiled batched matrix
-  products whose diagonal band is read out through a strided view.
+  products whose diagonal band is read out through a strided view, or on the CPU by the native kernel
+  (``backend``, below).
 * :func:`dot_product_left_volume`: the left volume alone, raw (no border fix), in float32 or float16 storage, for
   the one-volume chain of :mod:`~stereo_lightning.postprocess.one_volume`.
 * :func:`decision_cost_volume`: the decision network of the accurate/hybrid architectures as matrix products
   over (pairs, channels) rows; the first layer is linear in ``concat(u_L, u_R)`` and is applied once per pixel.
 * :func:`fix_border`: MC-CNN's ``fixBorder``.
+
+The dot-product volumes take ``backend="auto" | "torch" | "native"``: ``native`` is one OpenMP region over the
+image rows (``postprocess/native/dot_volume.c``: register-blocked vector products, float16 stored directly), which
+the post-processing hands to this module when it is imported (:func:`register_native_dot_volume`; the networks do
+not import the post-processing); ``auto`` uses it for CPU tensors where it builds, ``torch`` the tiled matrix
+products everywhere. The native kernel sums in float32 whatever ``dtype`` (the features are rounded to ``dtype``
+first); in ``torch.bfloat16`` the tensor code also rounds each product sum to bfloat16, so the native volume is the
+more precise of the two.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import torch
 from torch import Tensor, nn
 
-from stereo_lightning.checks import check_max_disp
+from stereo_lightning.checks import BACKENDS, check_choice, check_max_disp
+from stereo_lightning.errors import InputError
 
 __all__ = [
     "decision_cost_volume",
@@ -34,7 +44,15 @@ __all__ = [
     "dot_product_left_volume",
     "fill_invalid",
     "fix_border",
+    "register_native_dot_volume",
 ]
+
+NativeDotVolume = Callable[[Tensor, Tensor, Tensor, float, bool], bool]
+"""``(left_rows, right_rows, out, invalid, required) -> built``: fills the contiguous ``(B, D, H, W)`` float32 or
+float16 ``out`` with ``-<l(x), r(x - d)>`` from float32 ``(B, H, W, F)`` rows (``invalid`` where ``x < d``); returns
+``False`` where the kernel is unavailable (raises instead when ``required``)."""
+
+_native_dot_volume: NativeDotVolume | None = None
 
 CPU_STEP_BYTES = 48 * 2**20
 """Activation budget of one decision step on CPU: about the size of a last-level cache (1 GiB steps were ~2.5x
@@ -42,6 +60,33 @@ slower in bfloat16), large enough that a step's GEMMs, not its synchronisation p
 were up to 1.3x slower on a loaded 2-core machine)."""
 DEVICE_STEP_BYTES = 2**30
 """Activation budget of one decision step on accelerators (≲ 1 GiB)."""
+
+
+def register_native_dot_volume(builder: NativeDotVolume | None) -> None:
+    """Install (or, with ``None``, remove) the native CPU builder of the dot-product volumes (``backend``)."""
+    global _native_dot_volume
+    _native_dot_volume = builder
+
+
+def _native_dot(feat_l: Tensor, feat_r: Tensor, work: torch.dtype, out: Tensor, invalid_value: float, backend: str,
+                fn: str) -> bool:
+    """Fill ``out`` (the left volume) with the native kernel if ``backend`` picks it; whether it did."""
+    check_choice(backend, BACKENDS, "backend", fn)
+    if backend == "torch":
+        return False
+    applies = feat_l.device.type == "cpu" and out.dtype in (torch.float32, torch.float16)
+    builder = _native_dot_volume
+    if backend == "native" and (not applies or builder is None):
+        why = ("no native builder is registered (import stereo_lightning.postprocess)" if applies
+               else f"CPU features, got {feat_l.device}")
+        raise InputError(f"{fn}: backend='native' needs {why}")
+    if not applies or builder is None:
+        return False
+    rows = []
+    for feat in (feat_l, feat_r):
+        r = _channels_last_rows(feat, work)  # rounded to the product dtype, as the tensor code's operands
+        rows.append(r if r.dtype == torch.float32 else r.to(torch.float32))
+    return builder(rows[0], rows[1], out, float(invalid_value), backend == "native")
 
 
 def _check_features(feat_l: Tensor, feat_r: Tensor, max_disp: int, fn: str) -> None:
@@ -151,6 +196,7 @@ def dot_product_cost_volume(
     block_rows: int = 32,
     block_cols: int = 64,
     out: Sequence[Tensor] | None = None,
+    backend: str = "auto",
 ) -> tuple[Tensor, Tensor]:
     r"""Dot-product cost volumes ``C[d, y, x] = -<u_L, u_R>`` for both reference views in one pass.
 
@@ -160,7 +206,8 @@ def dot_product_cost_volume(
     disparity of the tile: ``C_R[d, y, x0 + i] = -P[y, i + d, i]``, a diagonal band that is read through a
     strided view (strides ``(bx, ·, bx + 1)``) and written to ``C_R``. ``C_L`` is then the same data shifted
     by ``d`` columns per disparity plane. The waste is ``(block_cols - 1) / D`` extra products and the memory
-    traffic is two writes of each volume.
+    traffic is two writes of each volume. The native backend computes ``C_L`` (module docstring) and shifts it
+    into ``C_R``.
 
     Args:
         feat_l: ``(B, F, H, W)`` left descriptors (already normalised if the network normalises them).
@@ -173,12 +220,14 @@ def dot_product_cost_volume(
         block_cols: tile width.
         out: optional preallocated ``(cost_left, cost_right)`` float32 contiguous ``(B, D, H, W)`` tensors,
             reused to avoid allocating (and page-faulting) two fresh volumes per call.
+        backend: ``"auto"``, ``"torch"`` or ``"native"`` (module docstring).
 
     Returns:
         ``(cost_left, cost_right)``, each ``(B, D, H, W)`` float32.
 
     Raises:
         ValueError: on mismatched or non-4D features, a bad ``max_disp``, block size or ``out``.
+        InputError: an unknown ``backend``, or ``"native"`` where it does not apply.
     """
     fn = "dot_product_cost_volume"
     _check_features(feat_l, feat_r, max_disp, fn)
@@ -189,6 +238,11 @@ def dot_product_cost_volume(
     cost_l, cost_r = _check_out(out, (bsz, num_d, height, width), feat_l.device, fn)
     work = dtype or feat_l.dtype
     with torch.no_grad():
+        if _native_dot(feat_l, feat_r, work, cost_l, invalid_value, backend, fn):
+            for d in range(min(num_d, width)):
+                cost_r[:, d, :, : width - d] = cost_l[:, d, :, d:]
+            fill_invalid(None, cost_r, invalid_value)
+            return cost_l, cost_r
         # (B, H, W, F) rows; free views when the descriptors are channels-last (as the networks return them).
         lrows = _channels_last_rows(feat_l, work)
         rrows = _channels_last_rows(feat_r, work)
@@ -211,6 +265,7 @@ def dot_product_left_volume(
     invalid_value: float = 1.0,
     block_rows: int = 32,
     block_cols: int = 64,
+    backend: str = "auto",
 ) -> Tensor:
     r"""The left-reference dot-product volume ``C_L[d, y, x] = -<u_L(x), u_R(x - d)>`` alone, without border fix.
 
@@ -231,12 +286,15 @@ def dot_product_left_volume(
         invalid_value: value of the entries without a partner pixel.
         block_rows: tile height.
         block_cols: tile width.
+        backend: ``"auto"``, ``"torch"`` or ``"native"`` (module docstring; the native kernel writes each entry
+            once, in ``storage``, with no slack).
 
     Returns:
         ``(B, D, H, W)`` contiguous volume of dtype ``storage``.
 
     Raises:
         ValueError: on mismatched features, a bad ``max_disp``, block size or storage dtype.
+        InputError: an unknown ``backend``, or ``"native"`` where it does not apply.
     """
     fn = "dot_product_left_volume"
     _check_features(feat_l, feat_r, max_disp, fn)
@@ -252,6 +310,8 @@ def dot_product_left_volume(
     cost_l = flat[:numel].view(bsz, num_d, height, width)
     work = dtype or feat_l.dtype
     with torch.no_grad():
+        if _native_dot(feat_l, feat_r, work, cost_l, invalid_value, backend, fn):
+            return cost_l
         lrows = _channels_last_rows(feat_l, work)
         rrows = _channels_last_rows(feat_r, work)
         for b, y0, x0, band in _dot_product_bands(lrows, rrows, num_d, block_rows, block_cols):

@@ -29,6 +29,7 @@ from torch import Tensor
 from stereo_lightning.checks import BACKENDS, check_choice
 from stereo_lightning.errors import InputError
 from stereo_lightning.files import atomic_path, bytes_sha256
+from stereo_lightning.models import cost_volume as _cost_volume
 
 __all__ = [
     "Backend",
@@ -36,6 +37,7 @@ __all__ = [
     "available",
     "cbca",
     "cbca_arms",
+    "dot_left_volume",
     "gated_gaussian",
     "median",
     "mismatch_interpolation",
@@ -49,7 +51,7 @@ Backend = Literal["auto", "torch", "native"]
 """Implementation of a post-processing step: ``auto`` (the native CPU kernel for float32 CPU tensors where it
 builds, else the tensor code), ``torch`` (the tensor code, every device) or ``native``."""
 
-_SOURCES = ("sgm.c", "sgm_one_volume.c", "cbca.c", "refine.c")
+_SOURCES = ("sgm.c", "sgm_one_volume.c", "cbca.c", "refine.c", "dot_volume.c")
 _HEADERS = ("sgm_common.h", "team.h")
 _FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
 
@@ -124,6 +126,8 @@ def _load() -> ctypes.CDLL | None:
         lib.sl_median.restype = i
         lib.sl_mismatch.argtypes = [p, p, p, i, i, i, p, p, i, i]
         lib.sl_mismatch.restype = i
+        lib.sl_dot_left_volume.argtypes = [p, p, p, i, i, i, i, i, i, f, i]
+        lib.sl_dot_left_volume.restype = i
         _library = lib
         return _library
 
@@ -222,6 +226,39 @@ def sgm4_one_volume(cost: Tensor, acc: Tensor, ref: Tensor, other: Tensor, direc
     return disp
 
 
+def dot_left_volume(left_rows: Tensor, right_rows: Tensor, out: Tensor, invalid: float) -> None:
+    """The left-reference dot-product volume ``out[b, d, y, x] = -<l[b, y, x], r[b, y, x - d]>``, in place.
+
+    ``left_rows`` / ``right_rows`` are contiguous float32 ``(B, H, W, F)`` CPU descriptor rows, ``out`` a contiguous
+    float32 or float16 ``(B, D, H, W)`` CPU tensor; entries with ``x < d`` get ``invalid``
+    (:func:`stereo_lightning.models.cost_volume.dot_product_left_volume`).
+    """
+    lib = _require()
+    if left_rows.dtype != torch.float32 or right_rows.shape != left_rows.shape or right_rows.dtype != torch.float32:
+        raise ValueError("dot_left_volume: left_rows and right_rows must be float32 (B, H, W, F) tensors of one shape")
+    if not left_rows.is_contiguous() or not right_rows.is_contiguous() or not out.is_contiguous():
+        raise ValueError("dot_left_volume: the rows and out must be contiguous")
+    if out.dtype not in (torch.float32, torch.float16) or out.device.type != "cpu" or left_rows.device.type != "cpu":
+        raise ValueError(f"dot_left_volume: out must be a float32 or float16 CPU tensor, got {out.dtype} on {out.device}")
+    batch, height, width, nf = left_rows.shape
+    if out.dim() != 4 or out.shape[0] != batch or tuple(out.shape[2:]) != (height, width):
+        raise ValueError(f"dot_left_volume: out must be ({batch}, D, {height}, {width}), got {tuple(out.shape)}")
+    status = lib.sl_dot_left_volume(left_rows.data_ptr(), right_rows.data_ptr(), out.data_ptr(),
+                                    int(out.dtype == torch.float16), batch, out.shape[1], height, width, nf,
+                                    float(invalid), max(1, torch.get_num_threads()))
+    if status != 0:
+        raise MemoryError("dot_left_volume: could not allocate the per-thread work buffers")
+
+
+def _dot_volume_hook(left_rows: Tensor, right_rows: Tensor, out: Tensor, invalid: float, required: bool) -> bool:
+    """The native builder of :mod:`stereo_lightning.models.cost_volume`: ``False`` where the kernels do not build
+    (:class:`NativeUnavailableError` instead when ``required``)."""
+    if not required and not available():
+        return False
+    dot_left_volume(left_rows, right_rows, out, invalid)
+    return True
+
+
 def cbca_arms(arms: Tensor) -> Tensor:
     """``(B, 4, H, W)`` int32 ``[first column, end column, first row, end row]`` of :func:`..cbca.cross_arms`."""
     bounds = torch.stack([arms[:, 0] + 1, arms[:, 1], arms[:, 2] + 1, arms[:, 3]], dim=1)
@@ -300,3 +337,8 @@ def mismatch_interpolation(disp: Tensor, labels: Tensor, directions: Tensor) -> 
     if status != 0:
         raise ValueError("mismatch_interpolation: at most 64 directions")
     return out
+
+
+# The networks build their own volumes and do not import the post-processing: the native dot-product builder is
+# handed to them here (the tensor code runs where this module is not imported or the kernels do not build).
+_cost_volume.register_native_dot_volume(_dot_volume_hook)
