@@ -43,15 +43,20 @@ __all__ = [
     "mismatch_interpolation",
     "sgm4",
     "sgm4_one_volume",
+    "sgm_precision",
     "unavailable_reason",
     "use_native",
 ]
+
+SgmPrecision = Literal["float32", "int16"]
+"""Arithmetic of the one-volume SGM kernel: ``float32`` (the reference) or ``int16`` (``sgm_int16.c``)."""
+SGM_PRECISIONS: tuple[str, ...] = ("float32", "int16")
 
 Backend = Literal["auto", "torch", "native"]
 """Implementation of a post-processing step: ``auto`` (the native CPU kernel for float32 CPU tensors where it
 builds, else the tensor code), ``torch`` (the tensor code, every device) or ``native``."""
 
-_SOURCES = ("sgm.c", "sgm_one_volume.c", "cbca.c", "refine.c", "dot_volume.c")
+_SOURCES = ("sgm.c", "sgm_one_volume.c", "sgm_int16.c", "cbca.c", "refine.c", "dot_volume.c")
 _HEADERS = ("sgm_common.h", "team.h")
 _FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
 
@@ -126,6 +131,8 @@ def _load() -> ctypes.CDLL | None:
         lib.sl_median.restype = i
         lib.sl_mismatch.argtypes = [p, p, p, i, i, i, p, p, i, i]
         lib.sl_mismatch.restype = i
+        lib.sl_sgm4_int16.argtypes = [p, p, p, p, p, i, i, i, i, i, i, i, f, f, f, i, p, p, p, f, i, i]
+        lib.sl_sgm4_int16.restype = i
         lib.sl_dot_left_volume.argtypes = [p, p, p, i, i, i, i, i, i, f, i]
         lib.sl_dot_left_volume.restype = i
         _library = lib
@@ -193,9 +200,42 @@ def sgm4(cost: Tensor, ref: Tensor, other: Tensor, direction: int, p2: float, ra
     return out
 
 
+def sgm_precision(precision: str | None = None) -> str:
+    """The one-volume SGM precision: ``precision``, else ``$STEREO_LIGHTNING_SGM_PRECISION``, else ``float32``.
+
+    Raises:
+        InputError: a value that is not ``float32`` or ``int16``.
+    """
+    if precision is None:
+        precision = os.environ.get("STEREO_LIGHTNING_SGM_PRECISION", "").strip().lower() or "float32"
+        return check_choice(precision, SGM_PRECISIONS, "STEREO_LIGHTNING_SGM_PRECISION", "sgm4_one_volume")
+    return check_choice(precision, SGM_PRECISIONS, "precision", "sgm4_one_volume")
+
+
+#: Largest quantised path value of the int16 kernel plus the small penalty (below ``INT16_MAX``, rounding slack).
+INT16_PATH_LIMIT = 32000
+
+
+def int16_quantisation(cost_min: float, cost_max: float, p2: float, ratio: float, q1: float, q2: float,
+                       alpha1: float) -> tuple[float, float, int, list[int], list[int], list[int]]:
+    """``(offset, scale, qmax, P2, P1 horizontal, P1 vertical α1)`` of the int16 SGM for costs in the range given.
+
+    A path value is at most ``qmax + max P2`` and a step adds at most ``max P1`` to it before the minimum:
+    ``scale`` is the largest with ``scale · (range + max P2 + max P1) <= INT16_PATH_LIMIT``; the penalties are
+    ``round(scale · P)`` for the three gradient cases (both below τ, otherwise, both above).
+    """
+    p2s = [p2, p2 / q1, p2 / (q1 * q2)]
+    small = max(ratio, ratio / alpha1)
+    span = max(cost_max - cost_min, 0.0)
+    scale = INT16_PATH_LIMIT / (span + max(p2s) * (1.0 + small))
+    return (cost_min, scale, int(span * scale + 0.5), [int(scale * p + 0.5) for p in p2s],
+            [int(scale * ratio * p + 0.5) for p in p2s], [int(scale * (ratio / alpha1) * p + 0.5) for p in p2s])
+
+
 def sgm4_one_volume(cost: Tensor, acc: Tensor, ref: Tensor, other: Tensor, direction: int, border: int,
                     invalid: float, p2: float, ratio: float, q1: float, q2: float, alpha1: float, tau: float, *,
-                    normalize: bool, write_back: bool) -> Tensor:
+                    normalize: bool, write_back: bool, precision: str | None = None,
+                    quantisation: tuple[float, float, int, list[int], list[int], list[int]] | None = None) -> Tensor:
     """Four-path SGM of one view of the raw left volume ``cost``, fused with winner-takes-all.
 
     ``cost`` and ``acc`` are contiguous ``(B, D, H, W)`` CPU tensors of the same dtype (float32 or float16):
@@ -205,8 +245,15 @@ def sgm4_one_volume(cost: Tensor, acc: Tensor, ref: Tensor, other: Tensor, direc
     :mod:`~stereo_lightning.postprocess.one_volume`), ``border`` the columns of the border fix, ``invalid`` the
     cost of the entries without a partner pixel; the penalties are those of :func:`sgm4`. Returns the
     ``(B, 1, H, W)`` float32 arg-min disparities (first minimum).
+
+    ``precision`` (:func:`sgm_precision`): ``"int16"`` runs ``sgm_int16.c``: the costs quantised to int16 over the
+    range of ``cost`` and ``invalid`` (:func:`int16_quantisation`, or the given ``quantisation``), four-path sums in
+    int32; the written-back volume is shifted by its per-pixel minimum whatever ``normalize``.
     """
     lib = _require()
+    if sgm_precision(precision) == "int16":
+        return _sgm4_int16(lib, cost, acc, ref, other, direction, border, invalid, p2, ratio, q1, q2, alpha1, tau,
+                           write_back, quantisation)
     if cost.dtype not in (torch.float32, torch.float16) or acc.dtype != cost.dtype or acc.shape != cost.shape:
         raise ValueError(f"sgm4_one_volume: cost and acc must be float32 or float16 volumes of one shape and dtype, "
                          f"got {cost.dtype} {tuple(cost.shape)} and {acc.dtype} {tuple(acc.shape)}")
@@ -257,6 +304,37 @@ def _dot_volume_hook(left_rows: Tensor, right_rows: Tensor, out: Tensor, invalid
         return False
     dot_left_volume(left_rows, right_rows, out, invalid)
     return True
+
+
+def _sgm4_int16(lib: ctypes.CDLL, cost: Tensor, acc: Tensor, ref: Tensor, other: Tensor, direction: int,
+                border: int, invalid: float, p2: float, ratio: float, q1: float, q2: float, alpha1: float,
+                tau: float, write_back: bool,
+                quantisation: tuple[float, float, int, list[int], list[int], list[int]] | None) -> Tensor:
+    if cost.dtype not in (torch.float32, torch.float16) or acc.dtype != cost.dtype or acc.shape != cost.shape:
+        raise ValueError(f"sgm4_one_volume: cost and acc must be float32 or float16 volumes of one shape and dtype, "
+                         f"got {cost.dtype} {tuple(cost.shape)} and {acc.dtype} {tuple(acc.shape)}")
+    if not cost.is_contiguous() or not acc.is_contiguous() or cost.device.type != "cpu":
+        raise ValueError("sgm4_one_volume: cost and acc must be contiguous CPU tensors")
+    if quantisation is None:
+        low, high = torch.aminmax(cost)
+        quantisation = int16_quantisation(min(float(low), invalid), max(float(high), invalid), p2, ratio, q1, q2,
+                                          alpha1)
+    offset, scale, qmax, p2q, p1hq, p1vq = quantisation
+    if max(p2q) + max(max(p1hq), max(p1vq)) + qmax > 32767:
+        raise ValueError(f"sgm4_one_volume: int16 quantisation out of range (qmax {qmax}, P2 {p2q}, P1 {p1hq})")
+    tables = [torch.tensor(t, dtype=torch.int16) for t in (p2q, p1hq, p1vq)]
+    ref = ref.to(torch.float32).contiguous()
+    other = other.to(torch.float32).contiguous()
+    batch, num_disp, height, width = cost.shape
+    disp = torch.empty((batch, 1, height, width), dtype=torch.float32)
+    status = lib.sl_sgm4_int16(cost.data_ptr(), acc.data_ptr(), disp.data_ptr(), ref.data_ptr(), other.data_ptr(),
+                               int(cost.dtype == torch.float16), batch, num_disp, height, width, int(direction),
+                               int(border), float(invalid), float(offset), float(scale), int(qmax),
+                               tables[0].data_ptr(), tables[1].data_ptr(), tables[2].data_ptr(), float(tau),
+                               int(write_back), max(1, torch.get_num_threads()))
+    if status != 0:
+        raise MemoryError("sgm4_one_volume: could not allocate the per-thread work buffers")
+    return disp
 
 
 def cbca_arms(arms: Tensor) -> Tensor:

@@ -6,6 +6,11 @@
 #ifndef STEREO_LIGHTNING_SGM_COMMON_H
 #define STEREO_LIGHTNING_SGM_COMMON_H
 
+#include <stddef.h>
+#if defined(__F16C__) || defined(__AVX512F__)
+#include <immintrin.h>
+#endif
+
 #define OUT_OF_BOUNDS_GRADIENT 10.0f
 #define TILE 64
 
@@ -69,6 +74,34 @@ static inline __attribute__((always_inline)) void v_row(float *restrict cv, cons
         }
         cv[j] = src[j] + best;
     }
+}
+
+/* n float16 values (IEEE binary16 bits) to float32, eight or sixteen at a time with F16C / AVX-512 (the compiler
+ * does not vectorise the _Float16 conversion loop). Exact, as every float16 is a float32. */
+static inline void half_to_float(float *restrict dst, const unsigned short *restrict src, size_t n) {
+    size_t j = 0;
+#if defined(__AVX512F__)
+    for (; j + 16 <= n; j += 16)
+        _mm512_storeu_ps(dst + j, _mm512_cvtph_ps(_mm256_loadu_si256((const __m256i *)(src + j))));
+#endif
+#if defined(__F16C__)
+    for (; j + 8 <= n; j += 8) _mm256_storeu_ps(dst + j, _mm256_cvtph_ps(_mm_loadu_si128((const __m128i *)(src + j))));
+#endif
+    for (; j < n; ++j) dst[j] = (float)((const _Float16 *)src)[j];
+}
+
+/* n float32 values to float16 (round to nearest even, as the _Float16 conversion), vectorised likewise. */
+static inline void float_to_half(unsigned short *restrict dst, const float *restrict src, size_t n) {
+    size_t j = 0;
+#if defined(__AVX512F__)
+    for (; j + 16 <= n; j += 16)
+        _mm256_storeu_si256((__m256i *)(dst + j), _mm512_cvtps_ph(_mm512_loadu_ps(src + j), _MM_FROUND_TO_NEAREST_INT));
+#endif
+#if defined(__F16C__)
+    for (; j + 8 <= n; j += 8)
+        _mm_storeu_si128((__m128i *)(dst + j), _mm256_cvtps_ph(_mm256_loadu_ps(src + j), _MM_FROUND_TO_NEAREST_INT));
+#endif
+    for (; j < n; ++j) ((_Float16 *)dst)[j] = (_Float16)src[j];
 }
 
 #endif

@@ -38,9 +38,7 @@ typedef struct {
 /* n contiguous storage values from element index i on, converted to float32. */
 static inline void load_run(float *restrict dst, const void *src, int is_half, size_t i, int n) {
     if (is_half) {
-        const half *s = (const half *)src + i;
-#pragma omp simd
-        for (int j = 0; j < n; ++j) dst[j] = (float)s[j];
+        half_to_float(dst, (const unsigned short *)src + i, (size_t)n);
     } else {
         memcpy(dst, (const float *)src + i, sizeof(float) * (size_t)n);
     }
@@ -52,9 +50,7 @@ static inline float load_one(const void *src, int is_half, size_t i) {
 
 static inline void store_run(void *dst, int is_half, size_t i, const float *restrict src, int n) {
     if (is_half) {
-        half *t = (half *)dst + i;
-#pragma omp simd
-        for (int j = 0; j < n; ++j) t[j] = (half)src[j];
+        float_to_half((unsigned short *)dst + i, src, (size_t)n);
     } else {
         memcpy((float *)dst + i, src, sizeof(float) * (size_t)n);
     }
