@@ -17,7 +17,8 @@ ratios taken in one invocation. The last row is OpenCV StereoSGBM (HH, block 5, 
 Usage::
 
     python benchmarks/bench_predict.py [--config configs/mb_mccnn_fast.yaml] [--small 1] [--large 3] \\
-        [--load quiet busy] [--competitor spin|matmul] [--repeats 1] [--json out.json] [-- extra predict args]
+        [--load quiet busy] [--competitor spin|matmul] [--repeats 1] [--threads N] [--set KEY=VALUE ...] \\
+        [--json out.json] [-- extra predict args]
 """
 
 from __future__ import annotations
@@ -58,6 +59,10 @@ def write_manifest(folder: Path, pair: str, copies: int) -> Path:
     return path
 
 
+ENV: dict[str, str] = {}
+"""Extra environment of the ``predict`` subprocesses (``--set``), e.g. ``STEREO_LIGHTNING_SGM_PRECISION=int16``."""
+
+
 def run_predict(config: Path, manifest: Path, work: Path, extra: list[str]) -> tuple[float, list[dict[str, Any]]]:
     """Wall-clock seconds of one ``predict`` subprocess and its per-pair rows."""
     tag = manifest.stem
@@ -65,7 +70,7 @@ def run_predict(config: Path, manifest: Path, work: Path, extra: list[str]) -> t
     cmd = [sys.executable, "-m", "stereo_lightning", "predict", "--config", str(config),
            "--data.manifest", str(manifest), "--output_dir", str(work / f"out_{tag}"),
            "--model.results_file", str(results), "--overwrite", *extra]  # the folders are reused per condition
-    env = dict(os.environ)
+    env = dict(os.environ, **ENV)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     start = time.perf_counter()
     proc = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, check=False)
@@ -120,10 +125,28 @@ def main() -> None:
     parser.add_argument("--competitor", choices=tuple(COMPETITORS), default="spin")
     parser.add_argument("--repeats", type=int, default=1, help="measurements per condition (conditions interleaved)")
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--threads", type=int, default=None,
+                        help="OMP_NUM_THREADS of the predict runs and torch / OpenCV threads of the SGBM row")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="environment of the predict runs, e.g. STEREO_LIGHTNING_SGM_PRECISION=int16")
     parser.add_argument("extra", nargs="*", help="extra predict arguments (after --)")
     args = parser.parse_args()
     if args.large <= args.small:
         parser.error("--large must be greater than --small")
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            parser.error(f"--set takes KEY=VALUE, got {item!r}")
+        ENV[key] = value
+    if args.threads is not None:
+        if args.threads < 1:
+            parser.error("--threads must be >= 1")
+        ENV["OMP_NUM_THREADS"] = str(args.threads)
+        import cv2
+        import torch
+
+        torch.set_num_threads(args.threads)
+        cv2.setNumThreads(args.threads)
     config = args.config.resolve()
     results: dict[str, list[dict[str, Any]]] = {load: [] for load in args.load}
     with tempfile.TemporaryDirectory(prefix="bench_predict_") as tmp:
@@ -147,7 +170,8 @@ def main() -> None:
     names = [s for s in STAGE_ORDER if any(s in b["stages"] for b in best.values())]
     names += sorted({s for b in best.values() for s in b["stages"]} - set(names))
     print(f"config {args.config.name}, pair {args.pair}, {args.large} minus {args.small} copies, "
-          f"competitor {args.competitor}, best of {args.repeats}; cpus {os.cpu_count()}")
+          f"competitor {args.competitor}, best of {args.repeats}; cpus {os.cpu_count()}, threads "
+          f"{args.threads or 'default'}, env {ENV or '-'}, load average {os.getloadavg()[0]:.1f}")
     header = " | ".join(best)
     print(f"| stage | {header} |" + (" busy / quiet |" if len(best) == 2 else ""))
     print("|---|" + "---:|" * len(best) + ("---:|" if len(best) == 2 else ""))

@@ -55,8 +55,7 @@ def test_int16_close_to_float32_on_a_real_valued_volume() -> None:
     agree = (disp_f == disp_i).float().mean().item()
     assert agree > 0.99, agree
     shifted = post_f - post_f.min(dim=1, keepdim=True).values
-    offset, scale, qmax, p2q, p1hq, p1vq = native.int16_quantisation(0.0, 1.0, **{
-        k: PENALTIES[k] for k in ("p2", "ratio", "q1", "q2", "alpha1")})
+    scale = native.int16_quantisation(0.0, 1.0, **{k: PENALTIES[k] for k in ("p2", "ratio", "q1", "q2", "alpha1")})[1]
     # four paths of a few hundred steps each, one rounding of half a quantum per cost and penalty
     assert (post_i - shifted).abs().max().item() < 200 * 4 / scale
 

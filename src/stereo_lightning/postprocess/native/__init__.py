@@ -286,7 +286,8 @@ def dot_left_volume(left_rows: Tensor, right_rows: Tensor, out: Tensor, invalid:
     if not left_rows.is_contiguous() or not right_rows.is_contiguous() or not out.is_contiguous():
         raise ValueError("dot_left_volume: the rows and out must be contiguous")
     if out.dtype not in (torch.float32, torch.float16) or out.device.type != "cpu" or left_rows.device.type != "cpu":
-        raise ValueError(f"dot_left_volume: out must be a float32 or float16 CPU tensor, got {out.dtype} on {out.device}")
+        raise ValueError(f"dot_left_volume: out must be a float32 or float16 CPU tensor, got {out.dtype} "
+                         f"on {out.device}")
     batch, height, width, nf = left_rows.shape
     if out.dim() != 4 or out.shape[0] != batch or tuple(out.shape[2:]) != (height, width):
         raise ValueError(f"dot_left_volume: out must be ({batch}, D, {height}, {width}), got {tuple(out.shape)}")
@@ -298,8 +299,11 @@ def dot_left_volume(left_rows: Tensor, right_rows: Tensor, out: Tensor, invalid:
 
 
 def _dot_volume_hook(left_rows: Tensor, right_rows: Tensor, out: Tensor, invalid: float, required: bool) -> bool:
-    """The native builder of :mod:`stereo_lightning.models.cost_volume`: ``False`` where the kernels do not build
-    (:class:`NativeUnavailableError` instead when ``required``)."""
+    """The native builder of :mod:`stereo_lightning.models.cost_volume` (``False`` where the kernels do not build).
+
+    Raises:
+        NativeUnavailableError: when ``required`` and the kernels do not build.
+    """
     if not required and not available():
         return False
     dot_left_volume(left_rows, right_rows, out, invalid)
