@@ -7,7 +7,9 @@
 # 2. the CUDA-marked tests: `pytest -m gpu` (tests/conftest.py skips them without a device; -m replaces the
 #    default `-m 'not slow'` of pyproject.toml, so slow CUDA tests run too);
 # 3. the post-processing steps on CUDA (the tensor backend: the native kernels are CPU-only);
-# 4. the whole pipeline per stage on CUDA (MC-CNN fast, KITTI and Middlebury sizes), float32 and bfloat16 towers.
+# 4. the whole pipeline per stage on CUDA (MC-CNN fast, KITTI and Middlebury sizes), float32 and bfloat16 towers;
+# 5. the 2900x2000, max disparity 400 pair (mb2005h_art upscaled; `mb_full`) on CUDA, bfloat16 towers, with its
+#    per-stage peak memory (the CUDA caching allocator's).
 #
 # Environment: PYTHON (default: python), QUICK=1 for the benchmarks' smoke sizes. Exits non-zero on the first
 # failing step; the logs of the steps that ran stay in OUT_DIR.
@@ -33,4 +35,6 @@ PYEOF
     "${quick[@]}" --json "$DEST/bench_postprocess_cuda.json" 2>&1 | tee "$DEST/bench_postprocess_cuda.txt"
 "$PY" benchmarks/bench_pipeline.py --device cuda --cases kitti_fast mb_fast --bf16 "${quick[@]}" \
     --json "$DEST/bench_pipeline_cuda.json" 2>&1 | tee "$DEST/bench_pipeline_cuda.txt"
+"$PY" benchmarks/bench_pipeline.py --device cuda --cases mb_full --bf16 "${quick[@]}" \
+    --json "$DEST/bench_pipeline_cuda_full.json" 2>&1 | tee "$DEST/bench_pipeline_cuda_full.txt"
 echo "gpu_check.sh: all steps passed; results in $DEST"

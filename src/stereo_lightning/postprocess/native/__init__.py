@@ -57,7 +57,7 @@ Backend = Literal["auto", "torch", "native"]
 builds, else the tensor code), ``torch`` (the tensor code, every device) or ``native``."""
 
 _SOURCES = ("sgm.c", "sgm_one_volume.c", "sgm_int16.c", "cbca.c", "refine.c", "dot_volume.c")
-_HEADERS = ("sgm_common.h", "team.h")
+_HEADERS = ("sgm_common.h", "one_volume_view.h", "team.h")
 _FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
 
 _lock = threading.Lock()

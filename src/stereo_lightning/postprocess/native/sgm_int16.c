@@ -18,18 +18,15 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "one_volume_view.h"
 #include "sgm_common.h"
 #include "team.h"
-
-typedef _Float16 half;
 
 #define XCHUNK 32 /* columns per block of the horizontal pass's transposes */
 
 typedef struct {
-    const void *cost;
-    void *acc;
-    int is_half, n_disp, height, width, direction, border;
-    float invalid, offset, scale;
+    volume_view g; /* the volume and its view (one_volume_view.h) */
+    float offset, scale;
     int qmax;
 } view16;
 
@@ -58,58 +55,23 @@ static inline int16_t quantise(float c, const view16 *v) {
     return (int16_t)q; /* truncation of a non-negative value: round half up */
 }
 
-/* n contiguous storage values from element index i on, as float32. */
-static inline void load_run16(float *restrict dst, const view16 *v, size_t i, int n) {
-    if (v->is_half) {
-        half_to_float(dst, (const unsigned short *)v->cost + i, (size_t)n);
-    } else {
-        memcpy(dst, (const float *)v->cost + i, sizeof(float) * (size_t)n);
-    }
-}
-
-static inline float load_one16(const view16 *v, size_t i) {
-    return v->is_half ? (float)((const half *)v->cost)[i] : ((const float *)v->cost)[i];
-}
-
-/* Columns x0 .. x0 + nx - 1 of the view's plane d, row y, through the border index map (as load_view_row of
- * sgm_one_volume.c), quantised; tmp holds nx floats. */
+/* Columns x0 .. x0 + nx - 1 of the view's plane d, row y (load_view_row of one_volume_view.h), quantised; tmp
+ * holds nx floats. */
 static void load_view_row16(int16_t *restrict dst, float *restrict tmp, const view16 *v, size_t base, int d, int y,
                             int x0, int nx) {
-    const int w = v->width, n = v->border;
-    const size_t row = base + ((size_t)d * v->height + y) * w;
-    if (v->direction < 0) {
-        int last = w - n - 1; /* columns >= W - n repeat column W - n - 1 */
-        int run = last + 1 - x0;
-        run = run < 0 ? 0 : (run > nx ? nx : run);
-        load_run16(tmp, v, row + x0, run);
-        if (run < nx) {
-            float fill = load_one16(v, row + last);
-            for (int j = run; j < nx; ++j) tmp[j] = fill;
-        }
-    } else {
-        int j = 0;
-        if (x0 < n) { /* columns < n repeat column n */
-            int end = n - x0 < nx ? n - x0 : nx;
-            float fill = n + d < w ? load_one16(v, row + n + d) : v->invalid;
-            for (; j < end; ++j) tmp[j] = fill;
-        }
-        int stop = w - d - x0; /* first j with x0 + j + d >= W */
-        stop = stop < j ? j : (stop > nx ? nx : stop);
-        if (stop > j) load_run16(tmp + j, v, row + (size_t)(x0 + j + d), stop - j);
-        for (j = stop; j < nx; ++j) tmp[j] = v->invalid;
-    }
+    load_view_row(tmp, &v->g, base, d, y, x0, nx);
 #pragma omp simd
     for (int j = 0; j < nx; ++j) dst[j] = quantise(tmp[j], v);
 }
 
 /* ----------------------------------------------------------------------------------------- vertical paths */
-static inline uint16_t *acc16(const view16 *v) { return (uint16_t *)v->acc; }
+static inline uint16_t *acc16(const view16 *v) { return (uint16_t *)v->g.acc; }
 /* uint16 slot of storage element i */
-static inline size_t slot(const view16 *v, size_t i) { return v->is_half ? i : 2 * i; }
+static inline size_t slot(const view16 *v, size_t i) { return v->g.is_half ? i : 2 * i; }
 
 static void vertical_tile16(const view16 *v, size_t base, const float *ref, const float *other,
                             const penalties16 *pen, int x0, int nx, void *work) {
-    const int n_disp = v->n_disp, height = v->height, width = v->width, direction = v->direction;
+    const int n_disp = v->g.n_disp, height = v->g.height, width = v->g.width, direction = v->g.direction;
     const size_t plane = (size_t)height * width;
     /* work: prev, cur ((D + 2) * TILE int16 each, a sentinel row on each side), src (D * TILE) | low, c1 (TILE) |
      * gradient classes (TILE + 2D) | tmp (TILE floats) */
@@ -165,7 +127,7 @@ static void vertical_tile16(const view16 *v, size_t base, const float *ref, cons
                     cv[j] = (int16_t)(s[j] + best - low[j]);
                 }
                 size_t at = base + d * plane + (size_t)y * width + x0;
-                if (v->is_half) {
+                if (v->g.is_half) {
                     uint16_t *o = out + at;
 #pragma omp simd
                     for (int j = 0; j < nx; ++j) o[j] = (uint16_t)(pass == 0 ? cv[j] : o[j] + cv[j]);
@@ -213,8 +175,8 @@ static inline __attribute__((always_inline)) void h_step16(int16_t *restrict cur
 
 static void horizontal_row16(const view16 *v, size_t base, int y, const float *ref, const float *other,
                              const penalties16 *pen, int write_back, float *disp_row, void *work) {
-    const int n_disp = v->n_disp, width = v->width, direction = v->direction;
-    const size_t plane = (size_t)v->height * width;
+    const int n_disp = v->g.n_disp, width = v->g.width, direction = v->g.direction;
+    const size_t plane = (size_t)v->g.height * width;
     /* work: acc (W*D int32) | row floats (W) | costs (W*D int16) | prev, cur (D + 32 each) | classes (W + 2D) */
     int32_t *acc = work;
     float *row = (float *)(acc + (size_t)width * n_disp);
@@ -269,7 +231,7 @@ static void horizontal_row16(const view16 *v, size_t base, int y, const float *r
         for (int d = 0; d < n_disp; ++d) {
             size_t at = base + d * plane + (size_t)y * width + x0;
             int32_t *a = acc + (size_t)x0 * n_disp + d;
-            if (v->is_half) {
+            if (v->g.is_half) {
                 const uint16_t *s = vert + at;
                 for (int j = 0; j < nx; ++j) a[(size_t)j * n_disp] += s[j];
             } else {
@@ -292,11 +254,11 @@ static void horizontal_row16(const view16 *v, size_t base, int y, const float *r
         for (int d = 0; d < n_disp; ++d) {
             size_t at = base + d * plane + (size_t)y * width + x0;
             const int32_t *a = acc + (size_t)x0 * n_disp + d;
-            if (v->is_half) {
-                half *o = (half *)v->acc + at;
+            if (v->g.is_half) {
+                half *o = (half *)v->g.acc + at;
                 for (int j = 0; j < nx; ++j) o[j] = (half)(((float)a[(size_t)j * n_disp] - row[j]) * unit);
             } else {
-                float *o = (float *)v->acc + at;
+                float *o = (float *)v->g.acc + at;
                 for (int j = 0; j < nx; ++j) o[j] = ((float)a[(size_t)j * n_disp] - row[j]) * unit;
             }
         }
@@ -320,7 +282,7 @@ int sl_sgm4_int16(const void *cost, void *acc, float *disp, const float *ref, co
         p1max = p1vq[i] > p1max ? p1vq[i] : p1max;
     }
     pen.sentinel = (int16_t)(INT16_MAX - p1max);
-    view16 view = {cost, acc, is_half, n_disp, height, width, direction, border, invalid, offset, scale, qmax};
+    view16 view = {{cost, acc, is_half, n_disp, height, width, direction, border, invalid}, offset, scale, qmax};
     const size_t plane = (size_t)height * width, volume = (size_t)n_disp * plane;
     int failed = 0;
     const size_t hbuf = sizeof(int32_t) * (size_t)width * n_disp + sizeof(float) * (size_t)width +
