@@ -87,6 +87,8 @@ def test_backend_choice_and_fallback_without_a_registered_builder(monkeypatch: p
     feat_l, feat_r = _features((1, 4, 3, 12, 5), seed=7, channels_last=False)
     with pytest.raises(InputError, match="backend"):
         dot_product_left_volume(feat_l, feat_r, 5, backend="fast")
+    with pytest.raises(InputError, match="float64"):
+        dot_product_left_volume(feat_l.double(), feat_r.double(), 5, backend="native")
     expected = _reference_left(feat_l, feat_r, 5, invalid=1.0)
     monkeypatch.setattr(cost_volume, "_native_dot_volume", None)
     got = dot_product_left_volume(feat_l, feat_r, 5)  # auto: the tensor code

@@ -74,11 +74,12 @@ def _native_dot(feat_l: Tensor, feat_r: Tensor, work: torch.dtype, out: Tensor, 
     check_choice(backend, BACKENDS, "backend", fn)
     if backend == "torch":
         return False
-    applies = feat_l.device.type == "cpu" and out.dtype in (torch.float32, torch.float16)
+    applies = (feat_l.device.type == "cpu" and out.dtype in (torch.float32, torch.float16)
+               and work in (torch.float32, torch.bfloat16, torch.float16))  # float64 products stay in float64
     builder = _native_dot_volume
     if backend == "native" and (not applies or builder is None):
         why = ("no native builder is registered (import stereo_lightning.postprocess)" if applies
-               else f"CPU features, got {feat_l.device}")
+               else f"CPU features with products in float32 or less, got {work} on {feat_l.device}")
         raise InputError(f"{fn}: backend='native' needs {why}")
     if not applies or builder is None:
         return False
