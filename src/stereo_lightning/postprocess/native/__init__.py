@@ -2,7 +2,10 @@
 
 The tensor implementations in :mod:`stereo_lightning.postprocess` are the reference and run on every device;
 these kernels are a faster CPU path for the steps whose tensor form is a long chain of small ops (the SGM
-recursion, CBCA's per-disparity prefix sums, the median's sort and the gated Gaussian's one op per window tap).
+recursion, CBCA's per-disparity prefix sums, the median's sort, the gated Gaussian's one op per window tap and the
+fast networks' dot-product volume, whose tensor form is ≈ 240 tiles of matrix products per KITTI pair; that builder
+is handed to :mod:`stereo_lightning.models.cost_volume` when this module is imported). The one-volume SGM also has an
+int16 form (``sgm_int16.c``, opt-in: :func:`sgm_precision`).
 Each kernel is one OpenMP region with a dynamic schedule, so a thread preempted by another process does not stall
 the others at thousands of barriers. They are built from the C sources next to this file with
 ``cc -O3 -march=native -fopenmp`` into ``$STEREO_LIGHTNING_CACHE`` (default ``~/.cache/stereo_lightning``), keyed
