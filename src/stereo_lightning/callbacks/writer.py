@@ -19,6 +19,13 @@ from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from torch import Tensor
 from torch.utils.data import DataLoader, Dataset, Subset
 
+from stereo_lightning.callbacks.pair_outputs import (
+    LABEL_COLORS,
+    confidence_files,
+    depth_files,
+    labels_picture,
+    prediction_map,
+)
 from stereo_lightning.callbacks.run_record import (
     SCENE_SELECTION_KEYS,
     RunPlan,
@@ -29,9 +36,8 @@ from stereo_lightning.callbacks.run_record import (
 )
 from stereo_lightning.errors import InputError, NotAFolderError
 from stereo_lightning.files import atomic_paths, reported_write_errors
-from stereo_lightning.io import read_image, write_image, write_kitti_disparity, write_pfm
+from stereo_lightning.io import write_image, write_kitti_disparity, write_pfm
 from stereo_lightning.io.calib import Calibration, find_calibration, kitti_cameras, read_calibration
-from stereo_lightning.io.depth import depth_from_disparity, points_from_disparity, write_depth_png16, write_ply
 from stereo_lightning.viz import annotated_disparity
 
 __all__ = ["CONFIDENCE_MEASURES", "LABEL_COLORS", "OUTPUT_FORMATS", "PREDICT_OUTPUT_OPTIONS", "DisparityWriter",
@@ -44,11 +50,6 @@ CONFIDENCE_MEASURES = ("auto", "gdn", "pkrn", "lrd", "msm", "cur", "nem")
 #: The writer options that ``stereo-lightning predict`` takes on its command line (``--output_format ...``).
 PREDICT_OUTPUT_OPTIONS = ("output_format", "write_confidence", "confidence_measure", "density", "calib", "focal",
                           "baseline", "doffs")
-#: RGB colour and name of each left-right class in ``<id>_lr.png`` (0 correct, 1 mismatch, 2 occlusion).
-LABEL_COLORS: dict[int, tuple[tuple[int, int, int], str]] = {0: ((40, 170, 60), "correct"),
-                                                             1: ((240, 170, 0), "mismatch"),
-                                                             2: ((200, 30, 30), "occlusion")}
-_NO_LABEL = 255
 
 
 def parse_output_format(value: str | Sequence[str] | None) -> tuple[str, ...] | None:
@@ -68,36 +69,6 @@ def parse_output_format(value: str | Sequence[str] | None) -> tuple[str, ...] | 
                          f"{value!r}")
     return formats
 
-
-def labels_picture(labels: np.ndarray) -> np.ndarray:
-    """The left-right classes as an RGB picture with a colour legend below (black: not predicted)."""
-    import cv2
-
-    codes = np.asarray(labels)
-    height, width = codes.shape
-    picture = np.zeros((height, width, 3), np.uint8)
-    for code, (color, _) in LABEL_COLORS.items():
-        picture[codes == code] = color
-    scale = max(0.3, min(1.0, width / 420))
-    row = max(14, round(26 * scale))
-    legend = np.full((row, width, 3), 255, np.uint8)
-    x = 4
-    for color, name in LABEL_COLORS.values():
-        cv2.rectangle(legend, (x, 3), (x + row - 7, row - 4), color, thickness=-1)
-        x += row - 3
-        cv2.putText(legend, name, (x, row - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.45 * scale, (0, 0, 0), 1, cv2.LINE_AA)
-        x += round(cv2.getTextSize(name, cv2.FONT_HERSHEY_SIMPLEX, 0.45 * scale, 1)[0][0]) + 10
-    return np.concatenate([picture, legend], axis=0)
-
-
-def _confidence_picture(conf: np.ndarray) -> np.ndarray:
-    """A confidence map as 8-bit gray: its finite range stretched to 0 .. 255 (the PFM keeps the values)."""
-    finite = np.isfinite(conf)
-    if not finite.any():
-        return np.zeros(conf.shape, np.uint8)
-    lo, hi = float(conf[finite].min()), float(conf[finite].max())
-    unit = (np.where(finite, conf, lo) - lo) / (hi - lo if hi > lo else 1.0)
-    return np.rint(np.clip(unit, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 Layout = Literal["plain", "kitti2012", "kitti2015", "middlebury"]
 _LAYOUTS = ("plain", "kitti2012", "kitti2015", "middlebury")
@@ -461,7 +432,7 @@ class DisparityWriter(BasePredictionWriter):
         pair_id = str(prediction["id"])
         if not _SAFE.match(pair_id) or ".." in pair_id:
             raise InputError(f"DisparityWriter: pair id {pair_id!r} is not a safe file name")
-        disp = _map(prediction["disp"], "disp", pair_id)
+        disp = prediction_map(prediction["disp"], "disp", pair_id)
         holes = ~np.isfinite(disp) | (disp < 0)
         pfm_disp = np.where(holes, np.float32(np.inf), disp).astype(np.float32)
         max_disp = float(prediction.get("max_disp") or (np.nanmax(disp) if (~holes).any() else 1.0))
@@ -490,77 +461,17 @@ class DisparityWriter(BasePredictionWriter):
             rank_zero_warn(f"DisparityWriter(confidence=True): pair {pair_id!r} has no confidence map (the selector "
                            "gives none, e.g. winner-takes-all); no <id>_conf.pfm is written")
         if self.confidence and conf is not None and not self.write_confidence:
-            conf_map = np.nan_to_num(_map(conf, "confidence", pair_id), nan=0.0).astype(np.float32)
+            conf_map = np.nan_to_num(prediction_map(conf, "confidence", pair_id), nan=0.0).astype(np.float32)
             files.append((extra / f"{pair_id}_conf.pfm", lambda p: write_pfm(p, conf_map)))
-        files.extend(self._confidence_files(prediction, disp, holes, extra / pair_id))
+        files.extend(confidence_files(self, prediction, disp, holes, extra / pair_id))
         if self.needs_calibration:
-            files.extend(self._depth_files(pair_id, disp, extra / pair_id, image))
+            files.extend(depth_files(self, pair_id, disp, extra / pair_id, image))
         volume = prediction.get("cost_volume")
         if self.cost_volume:
             if volume is None:
                 raise ValueError(f"DisparityWriter: prediction of pair {pair_id!r} has no cost_volume")
             array = (volume.numpy() if isinstance(volume, Tensor) else np.asarray(volume)).astype(np.float16)
             files.append((extra / f"{pair_id}_cost.npy", _save_npy(array)))
-        return files
-
-    def _confidence_files(self, prediction: dict[str, Any], disp: np.ndarray, holes: np.ndarray,
-                          stem: Path) -> list[tuple[Path, Callable[[Path], Any]]]:
-        """``<id>_conf.*``, ``<id>_lr*.png`` and the semi-dense maps (see the class docstring)."""
-        if not self.needs_confidence:
-            return []
-        from stereo_lightning.metrics.prediction import most_confident
-
-        pair_id = stem.name
-        conf = prediction.get("confidence")
-        if conf is None:
-            raise InputError(f"DisparityWriter(confidence_measure={self.confidence_measure!r}): pair {pair_id!r} has "
-                             "no confidence: the selector gives none (only a Global Disparity Network does, "
-                             "--model.gdn_checkpoint); choose a classic measure (pkrn, lrd, ...) or auto")
-        conf_map = _map(conf, "confidence", pair_id)
-        conf_map = np.where(holes, np.nan, conf_map).astype(np.float32)
-        files: list[tuple[Path, Callable[[Path], Any]]] = []
-        if self.write_confidence:
-            stored = np.nan_to_num(conf_map, nan=-np.inf, posinf=np.finfo(np.float32).max).astype(np.float32)
-            files.append((stem.with_name(f"{pair_id}_conf.pfm"), lambda p: write_pfm(p, stored)))
-            gray = _confidence_picture(np.where(holes, np.nan, conf_map))
-            files.append((stem.with_name(f"{pair_id}_conf.png"), lambda p: write_image(p, gray)))
-            labels = prediction.get("labels")
-            if labels is None and not self._warned_no_labels:
-                self._warned_no_labels = True
-                rank_zero_warn(f"DisparityWriter(write_confidence=True): pair {pair_id!r} has no left-right classes "
-                               "(the pipeline runs no left-right check); no <id>_lr.png is written")
-            if labels is not None:
-                codes = np.squeeze(labels.numpy() if isinstance(labels, Tensor) else np.asarray(labels))
-                codes8 = np.where(codes < 0, _NO_LABEL, codes).astype(np.uint8)
-                files.append((stem.with_name(f"{pair_id}_lr.png"), lambda p: write_image(p, labels_picture(codes8))))
-                files.append((stem.with_name(f"{pair_id}_lr8.png"), lambda p: write_image(p, codes8)))
-        if self.density is not None:
-            import torch
-
-            keep = most_confident(torch.from_numpy(conf_map), self.density, torch.from_numpy(~holes)).numpy()
-            semi = np.where(keep, disp, np.float32(np.inf)).astype(np.float32)
-            files.append((stem.with_name(f"{pair_id}_semi.pfm"), lambda p: write_pfm(p, semi)))
-            files.append((stem.with_name(f"{pair_id}_semi_disp16.png"),
-                          lambda p: write_kitti_disparity(p, np.where(keep, disp, 0.0), keep)))
-        return files
-
-    def _depth_files(self, pair_id: str, disp: np.ndarray, stem: Path,
-                     image: np.ndarray | None) -> list[tuple[Path, Callable[[Path], Any]]]:
-        """``<id>_depth.pfm`` / ``<id>_depth.png`` and ``<id>.ply`` (see the class docstring)."""
-        left = self.left_files.get(pair_id)
-        calib = self.calibrations.get(pair_id) or self.pair_calibration(pair_id, left)
-        files: list[tuple[Path, Callable[[Path], Any]]] = []
-        if self.depth:
-            depth = depth_from_disparity(disp, calib)
-            files.append((stem.with_name(f"{pair_id}_depth.pfm"), lambda p: write_pfm(p, depth)))
-            files.append((stem.with_name(f"{pair_id}_depth.png"), lambda p: write_depth_png16(p, depth)))
-        if self.ply:
-            if image is None and left is not None:
-                image = read_image(left)
-            if image is not None and image.shape[:2] != disp.shape:
-                image = None
-            points, rgb = points_from_disparity(disp, calib, image)
-            files.append((stem.with_name(f"{pair_id}.ply"), lambda p: write_ply(p, points, rgb)))
         return files
 
     def write_prediction(self, prediction: dict[str, Any], image: np.ndarray | None = None) -> list[Path]:
@@ -621,15 +532,6 @@ def _without_scenes(loader: DataLoader[Any], skip: set[str], folder: Path) -> Da
                    f"{len(keep)} to run")
     return DataLoader(Subset(dataset, keep), batch_size=loader.batch_size, num_workers=loader.num_workers,
                       collate_fn=loader.collate_fn, pin_memory=loader.pin_memory)
-
-
-def _map(value: Any, name: str, pair_id: str) -> np.ndarray:
-    array = value.detach().float().cpu().numpy() if isinstance(value, Tensor) else np.asarray(value, np.float32)
-    array = np.squeeze(array)
-    if array.ndim != 2:
-        raise ValueError(f"DisparityWriter: {name} of pair {pair_id!r} must be (H, W) or (1, H, W), got "
-                         f"{np.shape(value)}")
-    return array.astype(np.float32)
 
 
 def _writer_options(init_args: Mapping[str, Any], given: Mapping[str, Any] | None = None) -> dict[str, Any]:
