@@ -270,7 +270,7 @@ def test_a_gdn_narrower_than_a_pair_fails_naming_it(manifest: Path, tmp_path: Pa
 @pytest.mark.parametrize(("native", "expected"), [(True, torch.bfloat16), (False, None)])
 def test_auto_dtype_is_bfloat16_only_where_the_device_runs_it_natively(
         monkeypatch: pytest.MonkeyPatch, native: bool, expected: torch.dtype | None) -> None:
-    import stereo_lightning.models.gdn as gdn_module
+    import stereo_lightning.models.gdn_input as gdn_module
     import stereo_lightning.tasks.pipeline as task_module
 
     seen: list[torch.device] = []
