@@ -177,7 +177,8 @@ def test_predict_stops_on_sigterm_after_the_current_pair(tmp_path: Path) -> None
     assert 0 < len(written) < total
     for path in written:  # complete, and each pair has both files
         assert read_pfm(path).shape == (24, 48)
-        assert read_image(path.with_suffix(".png")).shape == (24, 48, 3)
+        picture = read_image(path.with_suffix(".png"))  # the map, then its title and colour bar under it
+        assert picture.ndim == 3 and picture.shape[0] > 24 and picture.shape[1] >= 48
     assert len(list(out.glob("*.png"))) == len(written) and not list(out.glob(".*"))
     lines = MESSAGE.findall(stderr)
     assert len(lines) == 1, stderr
