@@ -197,6 +197,18 @@ def test_bad_matcher_options_and_sources(tiny: Path, tmp_path: Path) -> None:
         StereoMatcher.from_pretrained("mccnn_slow")
 
 
+def test_the_default_pretrained_matcher_is_the_shipped_fast_network() -> None:
+    """``from_pretrained()`` is ``predict`` without ``--config``: the shipped ``sl_fast_mb`` weights (no ``mccnn``
+    package needed) with the fast Middlebury post-processing, not the accurate preset."""
+    from stereo_lightning.postprocess.presets import preset_parameters
+
+    matcher = StereoMatcher.from_pretrained(device="cpu")
+    assert isinstance(matcher.task.network, MCCNNFast)
+    fast = preset_parameters("middlebury_fast", "ours")
+    assert matcher.task.pipeline.sgm.penalty_p1 == pytest.approx(fast["sgm_penalty_p1"])
+    assert matcher.task.pipeline.sgm.penalty_p2 == pytest.approx(fast["sgm_penalty_p2"])
+
+
 def test_gdn_confidence_without_a_gdn_is_refused(tiny: Path) -> None:
     matcher = StereoMatcher.from_config(tiny, confidence_measure="gdn")
     left, right = _pair()

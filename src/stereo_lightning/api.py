@@ -239,17 +239,18 @@ class StereoMatcher:
 
     # ------------------------------------------------------------------------------------------------ building
     @classmethod
-    def from_pretrained(cls, name: str = "mccnn_fast_mb", device: str | torch.device | None = None,
+    def from_pretrained(cls, name: str = "sl_fast_mb", device: str | torch.device | None = None,
                         **options: Any) -> StereoMatcher:
-        """The pretrained CNES MC-CNN with the Middlebury post-processing: ``predict``'s default without a config.
+        """Pretrained weights with the Middlebury post-processing: ``predict``'s default without a config.
 
-        ``"mccnn_fast_mb"`` is exactly ``stereo-lightning predict`` without ``--config``
-        (:func:`~stereo_lightning.lightning_cli.predict_default_config`); ``"mccnn_acrt_mb"`` the same with the
-        accurate network and the ``middlebury_accurate`` preset. Needs the ``mccnn`` package
-        (``pip install --no-deps mccnn==1.4.1``).
+        ``"sl_fast_mb"`` (the default: the CNES fast weights fine-tuned on real pairs, shipped in the package) is
+        exactly ``stereo-lightning predict`` without ``--config``
+        (:func:`~stereo_lightning.lightning_cli.predict_default_config`); ``"mccnn_fast_mb"`` the same on the CNES
+        fast weights and ``"mccnn_acrt_mb"`` on the accurate network with the ``middlebury_accurate`` preset. The
+        two CNES names need the ``mccnn`` package (``pip install --no-deps mccnn==1.4.1``).
 
         Args:
-            name: ``"mccnn_fast_mb"`` or ``"mccnn_acrt_mb"``.
+            name: ``"sl_fast_mb"``, ``"mccnn_fast_mb"`` or ``"mccnn_acrt_mb"``.
             device: where the network runs.
             **options: :class:`StereoMatcher` options (``confidence_measure``, ...).
         """
@@ -262,7 +263,7 @@ class StereoMatcher:
         config = predict_default_config()
         model = config["model"]
         model["init_args"]["pretrained"] = name
-        if name != "mccnn_fast_mb":
+        if name == "mccnn_acrt_mb":
             model["init_args"]["pipeline"]["init_args"] = preset_parameters("middlebury_accurate", "ours")
         return cls._from_sections(model, config["data"], device, options)
 
