@@ -77,6 +77,20 @@ def test_the_clause_is_switched_off_when_no_setting_helps() -> None:
     assert "off" in format_refinement(result)
 
 
+def test_a_clause_that_rescues_mostly_wrong_pixels_stays_off() -> None:
+    """Every left pixel fails the check (the right map is off by 5 px); the clause rescues them all, 60 % of them
+    wrong: the error falls on this scene, but a rule of such precision is not kept (unless min_precision is 0)."""
+    gt, right = _scene(2)
+    left = gt.clone()
+    left[torch.rand(gt.shape, generator=torch.Generator().manual_seed(7)) < 0.6] += 6.0
+    view = _view(left, right + 5.0, torch.full_like(gt, 0.9), torch.full_like(gt, 0.1), gt)
+    loose = calibrate_refinement([view], min_precision=0.0)
+    assert loose["enabled"] and loose["bad"] < loose["bad_off"] and loose["precision"] < 0.5
+    strict = calibrate_refinement([view])
+    assert not strict["enabled"]
+    assert {k: v for k, v in strict.items() if k != "enabled"} == {k: v for k, v in loose.items() if k != "enabled"}
+
+
 def test_min_gain_and_bad_inputs() -> None:
     gt, right = _scene(1)
     view = _view(gt.clone(), right, torch.full_like(gt, 0.9), torch.full_like(gt, 0.1), gt)

@@ -75,6 +75,8 @@ class RefinementCalibration(Callback):
         right_from_left: without ``right_key`` in a batch, re-index the left volume (an approximation after SGM);
             ``False``: such batches are skipped.
         min_gain: the refinement is enabled only when it lowers the validation error by more than this (points).
+        min_precision: ... and when at least this fraction of the pixels it rescues is right
+            (:func:`~stereo_lightning.postprocess.refinement_calibration.calibrate_refinement`).
         max_pairs: calibrate on at most this many validation pairs (``None``: all).
 
     Attributes:
@@ -92,6 +94,7 @@ class RefinementCalibration(Callback):
         right_from_left: bool = False,
         min_gain: float = 0.0,
         max_pairs: int | None = None,
+        min_precision: float = 0.5,
     ) -> None:
         super().__init__()
         if mask not in _MASK_KEYS:
@@ -108,6 +111,9 @@ class RefinementCalibration(Callback):
         self.right_mirrored = bool(right_mirrored)
         self.right_from_left = bool(right_from_left)
         self.min_gain = float(min_gain)
+        if not 0.0 <= float(min_precision) <= 1.0:
+            raise InputError(f"RefinementCalibration: min_precision must be in [0, 1], got {min_precision}")
+        self.min_precision = float(min_precision)
         self.max_pairs = max_pairs
         self.result: dict[str, Any] | None = None
 
@@ -155,7 +161,8 @@ class RefinementCalibration(Callback):
                            "ground truth: the confidence refinement is not calibrated")
             return None
         result = calibrate_refinement(views, tau_confidence=self.tau_confidence, tau_margin=self.tau_margin,
-                                      threshold=self.threshold, min_gain=self.min_gain)
+                                      threshold=self.threshold, min_gain=self.min_gain,
+                                      min_precision=self.min_precision)
         result["mask"] = self.mask
         return result
 

@@ -107,6 +107,7 @@ def calibrate_refinement(
     threshold: float = 2.0,
     check: LeftRightCheck | None = None,
     min_gain: float = 0.0,
+    min_precision: float = 0.5,
 ) -> dict[str, Any]:
     """Sweep τ2 × τ3 of the confidence clause and keep the setting of the lowest error after the refinement.
 
@@ -117,6 +118,10 @@ def calibrate_refinement(
         threshold: the error threshold in pixels of the score and of the precision (2 on Middlebury).
         check: the left-right check whose τ1, τ4 and comparison are kept (default: the code's, 1.1 / strict).
         min_gain: the clause is enabled only when it lowers the mean error rate by more than this many points.
+        min_precision: ... and when at least this fraction of the pixels it rescues (failed by the check, made
+            correct by the clause) is within ``threshold`` of the truth: a rescued wrong pixel keeps its wrong value
+            and seeds its neighbours' interpolation, so a clause of low precision that happens to lower the error on
+            the validation scenes is noise (0.5 by default; 0 keeps the error criterion alone).
 
     Returns:
         ``{"tau_confidence", "tau_margin", "enabled", "firing_rate", "precision", "bad", "bad_off",
@@ -167,7 +172,7 @@ def calibrate_refinement(
     return {
         "tau_confidence": t2,
         "tau_margin": t3,
-        "enabled": bool(bad_on < bad_off - float(min_gain)),
+        "enabled": bool(bad_on < bad_off - float(min_gain) and fired > 0 and hits / fired >= float(min_precision)),
         "firing_rate": fired / pixels,
         "precision": hits / fired if fired else math.nan,
         "bad": bad_on,
