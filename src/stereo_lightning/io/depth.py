@@ -123,7 +123,7 @@ def write_ply(path: PathLike, points: Any, colors: Any | None = None) -> Path:
         ModuleNotFoundError: ``plyfile`` is not installed (the message gives the pip command).
     """
     try:
-        from plyfile import PlyData, PlyElement  # type: ignore[import-untyped]
+        from plyfile import PlyData, PlyElement
     except ModuleNotFoundError:
         raise ModuleNotFoundError(f"write_ply: writing PLY point clouds needs plyfile: {PLYFILE_HINT}",
                                   name="plyfile") from None
