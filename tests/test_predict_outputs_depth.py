@@ -76,6 +76,7 @@ def test_depth_and_points_from_the_calib_next_to_the_images(config: Path, tmp_pa
 def test_a_middlebury_2014_pair_gives_a_ply_on_the_calibration_formula(config: Path, realdata: Path,
                                                                        tmp_path: Path) -> None:
     """mbe3q_artl of ../shared/realdata: its own calib.txt (doffs 50) is found next to im0.png."""
+    pytest.importorskip("plyfile", reason="PLY point clouds need plyfile (the [depth] extra)")
     out = predict(config, ["--data.manifest", str(realdata / "scenes.json"), "--data.include", "^mbe3q_artl$"],
                   tmp_path / "out", "--output_format", "pfm,ply")
     disp = read_pfm(out / "mbe3q_artl.pfm").astype(np.float64)

@@ -78,6 +78,17 @@ class SignalAt(Dataset[Any]):
 
 
 # ------------------------------------------------------------------------------------------------------ fixtures
+@pytest.fixture(autouse=True)
+def sigint_not_ignored() -> Any:
+    """These tests send SIGINT to this process; a launcher that ignores it (a shell's background job, ``nohup``)
+    would make StopSignals leave it ignored, as it should in real runs, so each test starts from the default."""
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 def make_pairs(root: Path, count: int, shape: tuple[int, int] = (24, 48), family: str = "synthetic") -> Path:
     """A manifest of ``count`` pairs (one procedural pair under several ids); returns its path."""
     scene = fixtures.fixture_scene(7, shape=shape, max_disp=8)

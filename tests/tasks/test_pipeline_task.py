@@ -54,7 +54,9 @@ def test_predict_writes_pfms_of_the_image_size(manifest: Path, tmp_path: Path) -
         disp = read_pfm(out / f"{sample_id}.pfm")
         assert disp.shape == fixtures.FIXTURE_SHAPE and disp.dtype == np.float32
         assert np.isfinite(disp).all() and (disp >= 0).all() and (disp < fixtures.FIXTURE_MAX_DISP).all()
-        assert read_image(out / f"{sample_id}.png").shape == (*fixtures.FIXTURE_SHAPE, 3)
+        picture = read_image(out / f"{sample_id}.png")  # the map, then its title and colour bar under it
+        assert picture.ndim == 3 and picture.shape[0] > fixtures.FIXTURE_SHAPE[0]
+        assert picture.shape[1] >= fixtures.FIXTURE_SHAPE[1]
     first = predictions[0]
     assert first["disp"].shape == (1, *fixtures.FIXTURE_SHAPE) and first["confidence"] is None
     assert first["timings"]["cost_volume"] > 0 and first["seconds"] >= first["timings"]["sgm"]
@@ -171,7 +173,7 @@ def test_network_source_errors() -> None:
         PipelineTask()
     with pytest.raises(ValueError, match="not both"):
         PipelineTask(pretrained="mccnn_fast_mb", checkpoint="x.ckpt")
-    with pytest.raises(ValueError, match="pretrained_path needs pretrained"):
+    with pytest.raises(ValueError, match="pretrained_path needs a pretrained name"):
         PipelineTask(network=tiny_network(), pretrained_path="w.pt")
     with pytest.raises(TypeError, match="pipeline must be a StereoPipeline"):
         PipelineTask(network=tiny_network(), pipeline="middlebury_fast")  # type: ignore[arg-type]
