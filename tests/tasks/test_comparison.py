@@ -57,3 +57,20 @@ def test_compare_pipelines_scores_noc_on_the_generator_mask(tmp_path: Path) -> N
     sgbm = torch.from_numpy(sgbm_disparity(pair["left"], pair["right"], 16))[None, None]
     expected = 100.0 * float(bad_pixel_rate(sgbm, pair["disp"][None], pair["nonocc"][None], 2.0))
     assert row[score_key("sgbm", "noc")] == pytest.approx(expected)
+
+
+def test_a_checkpoint_whose_calibration_switched_the_refinement_off_gives_gdn_cr_equal_to_gdn(tmp_path: Path) -> None:
+    """The comparison's GDN + CR row applies the checkpoint's calibrated refinement: here ``enabled: False``."""
+    pytest.importorskip("mc_cnn", reason="the pretrained weights come from `pip install --no-deps mccnn==1.4.1`")
+    from stereo_lightning.postprocess.refinement_calibration import REFINEMENT_KEY
+    from stereo_lightning.tasks.comparison import compare_pipelines
+    from tests.postprocess.gdn_checkpoint import save_gdn_checkpoint
+
+    pair = SyntheticStereoDataset(num_pairs=1, height=48, width=80, max_disp=16, seed=3)[0]
+    path = save_gdn_checkpoint(tmp_path / "gdn.ckpt", num_disp=16)
+    content = torch.load(path, map_location="cpu", weights_only=False)
+    content[REFINEMENT_KEY] = {"tau_confidence": 0.5, "tau_margin": 0.05, "enabled": False}
+    torch.save(content, path)
+    (row,) = compare_pipelines("mccnn_fast_mb", str(path), [pair], str(tmp_path / "out"), threshold=2.0)
+    for mask in MASKS:
+        assert row[score_key("gdn_cr", mask)] == row[score_key("gdn", mask)]

@@ -67,13 +67,14 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
     from stereo_lightning.io import write_image
     from stereo_lightning.metrics.functional import bad_pixel_rate
     from stereo_lightning.models.loading import load_gdn, load_matching_network
-    from stereo_lightning.postprocess.gdn import GDNSelector
+    from stereo_lightning.postprocess.gdn import GDNSelector, read_refinement
     from stereo_lightning.postprocess.pipeline import StereoPipeline
     from stereo_lightning.postprocess.runner import network_input
     from stereo_lightning.signals import check_stop
 
     network = load_matching_network(matching, owner="quickstart").eval()
-    selector = GDNSelector.from_network(load_gdn(gdn))
+    # the checkpoint's calibrated confidence refinement (RefinementCalibration) goes with it: "auto" below applies it
+    selector = GDNSelector.from_network(load_gdn(gdn), refinement=read_refinement(gdn))
     pipelines = {  # run through forward on the same two float32 volumes: one chain for all three
         "wta": StereoPipeline.preset("middlebury_fast"),
         "gdn": StereoPipeline.preset("middlebury_fast", selector=selector, confidence_refinement="off"),
