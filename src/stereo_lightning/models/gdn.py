@@ -73,6 +73,23 @@ _CONV_CHANNELS = ((1, 1), (1, 2), (2, 2), (2, 1))  # (in, out) multiples of D of
 _HALO = len(_CONV_CHANNELS)  # one row / column of context per 3x3 convolution
 
 
+def fill_band(band: Tensor, x: Tensor, r0: int, r1: int, halo: int, input_writer: InputWriter | None) -> Tensor:
+    """Write the rows ``r0 - halo ... r1 + halo`` of the volume ``x`` into the zeroed ``band`` and return it.
+
+    ``band`` is ``(B, D, r1 - r0 + 2 halo, W + 2 halo)`` (columns ``-halo ... W + halo``): the network input inside
+    the image, zero outside. ``input_writer`` (if given) writes the input from the raw volume rows, else they are
+    copied.
+    """
+    height, width = x.shape[-2:]
+    a, b = max(0, r0 - halo), min(height, r1 + halo)
+    inside = band[:, :, halo - (r0 - a): halo - (r0 - a) + (b - a), halo: halo + width]
+    if input_writer is None:
+        inside.copy_(x[:, :, a:b])
+    else:
+        input_writer(x[:, :, a:b], inside)
+    return band
+
+
 def _check_positive(value: int, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise InputError(f"GlobalDisparityNetwork: {name} must be a positive int, got {value!r}")
@@ -353,6 +370,14 @@ class GlobalDisparityNetwork(nn.Module):
         return self._heads(flat)
 
     # ------------------------------------------------------------------ dense (fully convolutional) mode
+    def band_rows(self, tile_rows: int | None, batch: int, width: int, dtype: torch.dtype) -> int:
+        """Rows per band of the dense mode: ``tile_rows``, else the network's, else :meth:`auto_tile_rows`."""
+        rows = tile_rows if tile_rows is not None else self.tile_rows
+        rows = rows if rows is not None else self.auto_tile_rows(batch, width, dtype)
+        if isinstance(rows, bool) or not isinstance(rows, int) or rows < 1:
+            raise InputError(f"{type(self).__name__}: tile_rows must be a positive int, got {rows!r}")
+        return rows
+
     def auto_tile_rows(self, batch: int, width: int, dtype: torch.dtype) -> int:
         """Band height whose activations fit :attr:`memory_budget`.
 
@@ -390,24 +415,14 @@ class GlobalDisparityNetwork(nn.Module):
         device = x.device
         dtype = self.compute_dtype(device)
         cl = self.channels_last if self.channels_last is not None else device.type in ("cpu", "cuda")
-        rows = tile_rows if tile_rows is not None else self.tile_rows
-        if rows is None:
-            rows = self.auto_tile_rows(batch, width, dtype)
-        rows = _check_positive(rows, "tile_rows")
+        rows = self.band_rows(tile_rows, batch, width, dtype)
         halo, d = _HALO, self.num_disp
         trunk, fcs, head = self._prepared(dtype, cl)
         for r0 in range(0, height, rows):
             r1 = min(height, r0 + rows)
-            a, b = max(0, r0 - halo), min(height, r1 + halo)
-            # Rows r0 - halo ... r1 + halo and columns -halo ... W + halo, zero outside the image, written straight
-            # into a channels-last buffer in the compute dtype (one pass over the band).
+            # Written straight into a channels-last buffer in the compute dtype (one pass over the band).
             buf = torch.zeros(batch, r1 - r0 + 2 * halo, width + 2 * halo, d, dtype=dtype, device=device)
-            band = buf.permute(0, 3, 1, 2)
-            inside = band[:, :, halo - (r0 - a): halo - (r0 - a) + (b - a), halo: halo + width]
-            if input_writer is None:
-                inside.copy_(x[:, :, a:b])
-            else:
-                input_writer(x[:, :, a:b], inside)
+            band = fill_band(buf.permute(0, 3, 1, 2), x, r0, r1, halo, input_writer)
             if not cl:
                 band = band.contiguous()
             for i, layer in enumerate(trunk):

@@ -56,6 +56,7 @@ from stereo_lightning.models.gdn import (
     GlobalDisparityNetwork,
     InputWriter,
     Precision,
+    fill_band,
 )
 
 __all__ = ["EquivariantGDN", "shift_gdn_input"]
@@ -383,17 +384,11 @@ class EquivariantGDN(GlobalDisparityNetwork):
         self._check(x, fn, 1)
         batch, planes, height, width = x.shape
         dtype = self.compute_dtype(x.device)
-        rows = tile_rows if tile_rows is not None else self.tile_rows
-        rows = _positive(rows if rows is not None else self.auto_tile_rows(batch, width, dtype), "tile_rows")
+        rows = self.band_rows(tile_rows, batch, width, dtype)
         for r0 in range(0, height, rows):
             r1 = min(height, r0 + rows)
-            a, b = max(0, r0 - _HALO), min(height, r1 + _HALO)
             band = x.new_zeros((batch, planes, r1 - r0 + 2 * _HALO, width + 2 * _HALO), dtype=torch.float32)
-            inside = band[:, :, _HALO - (r0 - a): _HALO - (r0 - a) + (b - a), _HALO: _HALO + width]
-            if input_writer is None:
-                inside.copy_(x[:, :, a:b])
-            else:
-                input_writer(x[:, :, a:b], inside)
+            fill_band(band, x, r0, r1, _HALO, input_writer)
             after = _outside_zeroer(r0, r1, height) if border == "pad" else None
             scores, logit = self._score_heads(band, self._trunk(band, after))
             consume(r0, r1, scores, logit)
