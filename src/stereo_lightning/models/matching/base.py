@@ -32,6 +32,7 @@ from stereo_lightning.models.cost_volume import (
     fix_border,
 )
 from stereo_lightning.models.layers import DecisionMLP, l2_normalize
+from stereo_lightning.models.quantized import int8_tower
 
 __all__ = ["NETWORK_KINDS", "MatchingNetwork", "NetworkKind"]
 
@@ -308,7 +309,7 @@ class MatchingNetwork(nn.Module):
                                                       symmetric=symmetric)
             else:
                 ul, ur = self.similarity_features(ul), self.similarity_features(ur)
-                cost_l, cost_r = dot_product_cost_volume(ul, ur, max_disp, dtype=work, out=out)
+                cost_l, cost_r = dot_product_cost_volume(ul, ur, max_disp, dtype=ul.dtype, out=out)
             if border_fix:
                 fix_border(cost_l, cost_r, self.border_width)
         return cost_l, cost_r
@@ -325,7 +326,14 @@ class MatchingNetwork(nn.Module):
             self.train(was_training)
 
     def _full_image_descriptors(self, left: Tensor, right: Tensor, work: torch.dtype) -> tuple[Tensor, Tensor]:
-        """The same-padded towers of both images on the network's device, in ``work``, channels-last."""
+        """The same-padded towers of both images on the network's device, in ``work``, channels-last.
+
+        With ``STEREO_LIGHTNING_TOWER_PRECISION=int8`` the int8 tower of :mod:`~stereo_lightning.models.quantized`
+        (float32 descriptors).
+        """
+        tower = int8_tower(self)
+        if tower is not None:
+            return tower(left), tower(right)
         device = next(self.parameters()).device
         ul, ur = (self.describe(x.to(device, work).contiguous(memory_format=torch.channels_last), True)
                   for x in (left, right))
@@ -373,8 +381,8 @@ class MatchingNetwork(nn.Module):
         work = dtype or next(self.parameters()).dtype
         with self._inference():
             ul, ur = self._full_image_descriptors(left, right, work)
-            ul, ur = self.similarity_features(ul), self.similarity_features(ur)
-            return dot_product_left_volume(ul, ur, max_disp, dtype=work, storage=storage)
+            ul, ur = self.similarity_features(ul), self.similarity_features(ur)  # float32 from the int8 tower
+            return dot_product_left_volume(ul, ur, max_disp, dtype=ul.dtype, storage=storage)
 
     # ------------------------------------------------------------------ λ reporting
     def lambda_values(self) -> dict[str, float]:
