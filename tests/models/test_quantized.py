@@ -124,7 +124,7 @@ def test_shipped_calibration_fits_the_pretrained_weights(name: str) -> None:
     from stereo_lightning.models.loading import load_matching_network
 
     if name.startswith("mccnn"):
-        pytest.importorskip("mccnn", reason="the CNES weights come with the optional mccnn package")
+        pytest.importorskip("mc_cnn", reason="the CNES weights come with the optional mccnn package")
     net = load_matching_network(name)
     digest = weights_digest(net)
     assert digest in SHIPPED_CALIBRATIONS
