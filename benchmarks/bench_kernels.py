@@ -1,5 +1,8 @@
-"""The fast chain's two heavy kernels on a KITTI-size volume, A/B interleaved: the dot-product volume and the SGM.
+"""The fast chain's heavy kernels at KITTI size, A/B interleaved: the towers, the dot-product volume and the SGM.
 
+* towers (``--network``, default the CNES MC-CNN fast Middlebury weights, else the shipped ``sl_fast_mb``): the
+  same-padded description tower on both images (random normalised 1242×375 gray images, channels-last) in float32,
+  bfloat16 and int8 (``models/quantized.py``, the shipped calibration);
 * dot-product left volume (``dot_product_left_volume``): ``backend="torch"`` (tiled batched matrix products) against
   ``"native"`` (``postprocess/native/dot_volume.c``), from random unit-norm 64-channel channels-last descriptors, in
   float16 and float32 storage;
@@ -11,7 +14,8 @@ and the process CPU time of that run (CPU seconds / threads estimates the time o
 
 Usage::
 
-    python benchmarks/bench_kernels.py [--threads 2] [--repeats 3] [--size 375 1242] [--max-disp 228]
+    python benchmarks/bench_kernels.py [--threads 2] [--repeats 3] [--size 375 1242] [--max-disp 228] \\
+        [--kernels towers volume sgm] [--network mccnn_fast_mb]
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from stereo_lightning.models.cost_volume import dot_product_left_volume
 from stereo_lightning.models.layers import l2_normalize
+from stereo_lightning.models.loading import load_matching_network
+from stereo_lightning.models.quantized import SHIPPED_CALIBRATIONS, build_int8_tower, weights_digest
 from stereo_lightning.postprocess import native
 
 
@@ -39,6 +45,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--size", type=int, nargs=2, default=(375, 1242), metavar=("H", "W"))
     parser.add_argument("--max-disp", type=int, default=228)
+    parser.add_argument("--kernels", nargs="+", choices=("towers", "volume", "sgm"),
+                        default=["towers", "volume", "sgm"])
+    parser.add_argument("--network", default=None, help="pretrained name of the towers (default mccnn_fast_mb, "
+                        "sl_fast_mb without the mc_cnn package)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     height, width = args.size
@@ -58,14 +68,21 @@ def main() -> None:
     def volume(backend: str, storage: torch.dtype) -> Callable[[], object]:
         return lambda: dot_product_left_volume(feats[0], feats[1], num_d, storage=storage, backend=backend)
 
-    variants: dict[str, Callable[[], object]] = {
-        "dot-product volume, float16 storage, torch": volume("torch", torch.float16),
-        "dot-product volume, float16 storage, native": volume("native", torch.float16),
-        "dot-product volume, float32 storage, torch": volume("torch", torch.float32),
-        "dot-product volume, float32 storage, native": volume("native", torch.float32),
-        "SGM + WTA one view, float32 arithmetic": sgm("float32"),
-        "SGM + WTA one view, int16 arithmetic": sgm("int16"),
-    }
+    variants: dict[str, Callable[[], object]] = {}
+    if "towers" in args.kernels:
+        variants.update(towers(args.network, height, width, g))
+    if "volume" in args.kernels:
+        variants.update({
+            "dot-product volume, float16 storage, torch": volume("torch", torch.float16),
+            "dot-product volume, float16 storage, native": volume("native", torch.float16),
+            "dot-product volume, float32 storage, torch": volume("torch", torch.float32),
+            "dot-product volume, float32 storage, native": volume("native", torch.float32),
+        })
+    if "sgm" in args.kernels:
+        variants.update({
+            "SGM + WTA one view, float32 arithmetic": sgm("float32"),
+            "SGM + WTA one view, int16 arithmetic": sgm("int16"),
+        })
     best: dict[str, tuple[float, float]] = {}
     for _ in range(args.repeats):
         for name, fn in variants.items():
@@ -80,6 +97,31 @@ def main() -> None:
     print("|---|---:|---:|")
     for name, (wall, cpu) in best.items():
         print(f"| {name} | {wall:.3f} | {cpu:.3f} |")
+
+
+def towers(name: str | None, height: int, width: int, g: torch.Generator) -> dict[str, Callable[[], object]]:
+    """The tower of both images in float32, bfloat16 and int8, as ``MatchingNetwork`` runs them."""
+    import importlib.util
+
+    name = name or ("mccnn_fast_mb" if importlib.util.find_spec("mc_cnn") is not None else "sl_fast_mb")
+    net = load_matching_network(name).eval()
+    images = [torch.randn(1, net.in_channels, height, width, generator=g) for _ in range(2)]
+    int8 = build_int8_tower(net, SHIPPED_CALIBRATIONS[weights_digest(net)])
+
+    def float_towers(dtype: torch.dtype) -> Callable[[], object]:
+        def run() -> object:
+            with torch.inference_mode():
+                return [net.describe(x.to(dtype).contiguous(memory_format=torch.channels_last), same_padding=True)
+                        for x in images]
+        return run
+
+    def int8_towers() -> object:
+        with torch.inference_mode():
+            return [int8(x) for x in images]
+
+    return {f"{name} towers, both images, float32": float_towers(torch.float32),
+            f"{name} towers, both images, bfloat16": float_towers(torch.bfloat16),
+            f"{name} towers, both images, int8": int8_towers}
 
 
 if __name__ == "__main__":
