@@ -15,7 +15,7 @@ and the process CPU time of that run (CPU seconds / threads estimates the time o
 Usage::
 
     python benchmarks/bench_kernels.py [--threads 2] [--repeats 3] [--size 375 1242] [--max-disp 228] \\
-        [--kernels towers volume sgm] [--network mccnn_fast_mb]
+        [--kernels towers volume sgm] [--tower-precisions float32 bfloat16 int8] [--network mccnn_fast_mb]
 """
 
 from __future__ import annotations
@@ -47,6 +47,8 @@ def main() -> None:
     parser.add_argument("--max-disp", type=int, default=228)
     parser.add_argument("--kernels", nargs="+", choices=("towers", "volume", "sgm"),
                         default=["towers", "volume", "sgm"])
+    parser.add_argument("--tower-precisions", nargs="+", choices=("float32", "bfloat16", "int8"),
+                        default=["float32", "bfloat16", "int8"])
     parser.add_argument("--network", default=None, help="pretrained name of the towers (default mccnn_fast_mb, "
                         "sl_fast_mb without the mc_cnn package)")
     args = parser.parse_args()
@@ -70,7 +72,7 @@ def main() -> None:
 
     variants: dict[str, Callable[[], object]] = {}
     if "towers" in args.kernels:
-        variants.update(towers(args.network, height, width, g))
+        variants.update(towers(args.network, height, width, g, args.tower_precisions))
     if "volume" in args.kernels:
         variants.update({
             "dot-product volume, float16 storage, torch": volume("torch", torch.float16),
@@ -99,8 +101,9 @@ def main() -> None:
         print(f"| {name} | {wall:.3f} | {cpu:.3f} |")
 
 
-def towers(name: str | None, height: int, width: int, g: torch.Generator) -> dict[str, Callable[[], object]]:
-    """The tower of both images in float32, bfloat16 and int8, as ``MatchingNetwork`` runs them."""
+def towers(name: str | None, height: int, width: int, g: torch.Generator,
+           precisions: list[str]) -> dict[str, Callable[[], object]]:
+    """The tower of both images in ``precisions`` (float32, bfloat16, int8), as ``MatchingNetwork`` runs them."""
     import importlib.util
 
     name = name or ("mccnn_fast_mb" if importlib.util.find_spec("mc_cnn") is not None else "sl_fast_mb")
@@ -119,9 +122,8 @@ def towers(name: str | None, height: int, width: int, g: torch.Generator) -> dic
         with torch.inference_mode():
             return [int8(x) for x in images]
 
-    return {f"{name} towers, both images, float32": float_towers(torch.float32),
-            f"{name} towers, both images, bfloat16": float_towers(torch.bfloat16),
-            f"{name} towers, both images, int8": int8_towers}
+    runs = {"float32": float_towers(torch.float32), "bfloat16": float_towers(torch.bfloat16), "int8": int8_towers}
+    return {f"{name} towers, both images, {p}": runs[p] for p in precisions}
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@ runs on it as a subprocess, once with ``--small`` copies and once with ``--large
 ``(t_large - t_small) / (large - small)``, which cancels the start-up (imports, model build, weight loading, the
 native kernels' first load). The per-stage seconds are the means over the pairs of the large run after the first
 (``--model.results_file`` rows); "outside the stages" is the time per pair minus their sum (image decoding, the
-writer's PFM / PNG files, the data loader and the Lightning loop).
+writer's PFM / PNG files, the data loader and the Lightning loop). The CPU seconds per pair are the same difference
+of the subprocesses' CPU times (all threads; on a shared machine CPU / threads estimates the time on idle cores).
 
 ``--load`` picks the conditions: ``quiet``, and ``busy`` with one competing CPU-bound process started by this
 script (``--competitor spin``: a pure-Python busy loop; ``matmul``: a one-thread numpy matrix-multiply loop),
@@ -73,11 +74,24 @@ def run_predict(config: Path, manifest: Path, work: Path, extra: list[str]) -> t
     env = dict(os.environ, **ENV)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     start = time.perf_counter()
+    cpu = _children_cpu()
     proc = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, check=False)
     seconds = time.perf_counter() - start
+    CPU_SECONDS[tag] = _children_cpu() - cpu
     if proc.returncode != 0:
         raise SystemExit(f"bench_predict: `{' '.join(cmd)}` failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     return seconds, json.loads(results.read_text())
+
+
+CPU_SECONDS: dict[str, float] = {}
+"""Process CPU seconds (user + system) of the last ``predict`` subprocess per manifest tag."""
+
+
+def _children_cpu() -> float:
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def measure(config: Path, pair: str, small: int, large: int, work: Path, extra: list[str]) -> dict[str, Any]:
@@ -85,6 +99,7 @@ def measure(config: Path, pair: str, small: int, large: int, work: Path, extra: 
     t_small, _ = run_predict(config, write_manifest(work, pair, small), work, extra)
     t_large, rows = run_predict(config, write_manifest(work, pair, large), work, extra)
     per_pair = (t_large - t_small) / (large - small)
+    cpu_per_pair = (CPU_SECONDS[f"copies{large}"] - CPU_SECONDS[f"copies{small}"]) / (large - small)
     steady = rows[1:] if len(rows) > 1 else rows
     stages: dict[str, float] = {}
     for row in steady:
@@ -92,7 +107,8 @@ def measure(config: Path, pair: str, small: int, large: int, work: Path, extra: 
             if name != "total":
                 stages[name] = stages.get(name, 0.0) + value / len(steady)
     inside = sum(stages.values())
-    return {"per_pair": per_pair, "t_small": t_small, "t_large": t_large, "stages": stages, "inside": inside,
+    return {"per_pair": per_pair, "cpu_per_pair": cpu_per_pair, "t_small": t_small, "t_large": t_large,
+            "stages": stages, "inside": inside,
             "outside": per_pair - inside}
 
 
@@ -185,6 +201,7 @@ def main() -> None:
     line("stages, sum", [b["inside"] for b in best.values()])
     line("outside the stages", [b["outside"] for b in best.values()])
     line("**per pair**", [b["per_pair"] for b in best.values()])
+    line("CPU s per pair (the predict process, all threads)", [b["cpu_per_pair"] for b in best.values()])
     line("OpenCV StereoSGBM (HH, block 5)", [b["sgbm"] for b in best.values()])
     if args.json is not None:
         args.json.write_text(json.dumps({"config": str(args.config), "pair": args.pair, "runs": results}, indent=2))

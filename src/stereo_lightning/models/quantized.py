@@ -156,12 +156,13 @@ def _engine() -> Iterator[None]:
             torch.backends.quantized.engine = previous
 
 
-def _first(conv: nn.Conv2d, x: Tensor) -> Tensor:
-    """The float32 first convolution with its ReLU, channels-last."""
+def _float_layer(conv: nn.Conv2d, x: Tensor, relu: bool = True) -> Tensor:
+    """One same-padded float32 convolution (and ReLU) in the channels-last layout."""
     x = x.to(torch.float32).contiguous(memory_format=torch.channels_last)
     w = conv.weight.to(torch.float32).contiguous(memory_format=torch.channels_last)
     b = conv.bias.to(torch.float32) if conv.bias is not None else None
-    return torch.relu_(nn.functional.conv2d(x, w, b, padding=1))
+    y = nn.functional.conv2d(x, w, b, padding=1)
+    return torch.relu_(y) if relu else y
 
 
 def calibrate_tower(network: nn.Module, images: Iterable[Tensor], source: str = "") -> TowerCalibration:
@@ -189,14 +190,9 @@ def calibrate_tower(network: nn.Module, images: Iterable[Tensor], source: str = 
     seen = 0
     with torch.inference_mode():
         for image in images:
-            x = _first(convs[0], image)
-            observers[0](x)
-            for i, conv in enumerate(convs[1:], start=1):
-                w = conv.weight.to(torch.float32).contiguous(memory_format=torch.channels_last)
-                x = nn.functional.conv2d(x, w, conv.bias.to(torch.float32) if conv.bias is not None else None,
-                                         padding=1)
-                if i < len(convs) - 1:
-                    x = torch.relu_(x)
+            x = image
+            for i, conv in enumerate(convs):
+                x = _float_layer(conv, x, relu=i < len(convs) - 1)
                 observers[i](x)
             seen += 1
     if seen == 0:
@@ -228,7 +224,7 @@ class Int8Tower(nn.Module):
         """Descriptors of ``x`` (float32, channels-last)."""
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*quantize_per_tensor.*")
-            q = torch.quantize_per_tensor(_first(self.first, x), self.scale, self.zero_point, torch.quint8)
+            q = torch.quantize_per_tensor(_float_layer(self.first, x), self.scale, self.zero_point, torch.quint8)
         y = self.body(q).dequantize()
         return y.contiguous(memory_format=torch.channels_last)
 
