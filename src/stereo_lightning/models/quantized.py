@@ -8,11 +8,12 @@ output is quantized to ``quint8``, every later convolution takes ``quint8`` acti
 output is dequantized to float32 before the L2 normalisation and the dot-product volume, which stay as they are.
 
 Activation ranges come from a calibration (:func:`calibrate_tower`: PyTorch's histogram observer of the ``x86``
-engine, 7-bit activations (``reduce_range``) so that AVX2's 16-bit pair sums cannot saturate and every CPU gives
-the same integers) on the training pairs of ``../shared/realdata`` (not the validation scenes of
-``REALDATA_VAL_IDS``; ``benchmarks/calibrate_int8.py``). :data:`SHIPPED_CALIBRATIONS` holds the result for the
-shipped / pretrained fast networks, keyed by a digest of their weights; another network needs a calibration file
-(``STEREO_LIGHTNING_TOWER_CALIBRATION=<file.json>``, written by :meth:`TowerCalibration.save`).
+engine, 7-bit activations (``reduce_range``) so that AVX2's 16-bit pair sums do not saturate inside the calibrated
+range; beyond it an AVX2 and a VNNI CPU may differ by a step or two) on the training pairs of
+``../shared/realdata`` (not the validation scenes of ``REALDATA_VAL_IDS``; ``benchmarks/calibrate_int8.py``).
+:data:`SHIPPED_CALIBRATIONS` holds the result for the shipped / pretrained fast networks, keyed by a digest of
+their weights; another network needs a calibration file (``STEREO_LIGHTNING_TOWER_CALIBRATION=<file.json>``,
+written by :meth:`TowerCalibration.save`).
 
 Where it applies: CPU networks whose tower is a plain stack of 3×3 stride-1 convolutions (``MCCNNFast``); elsewhere
 (CUDA, λ-ResMatch, the accurate networks' decision head) ``int8`` is refused with an :class:`InputError` naming the
@@ -123,9 +124,10 @@ def _convs(network: nn.Module) -> list[nn.Conv2d] | None:
 
 
 def supports_int8(network: nn.Module) -> bool:
-    """Whether ``network``'s tower can run in int8 here: an MC-CNN-fast-like tower on the CPU."""
+    """Whether ``network``'s tower can run in int8 here: an MC-CNN-fast-like tower on the CPU, an x86 torch build."""
     params = next(network.parameters(), None)
-    return _convs(network) is not None and params is not None and params.device.type == "cpu"
+    return (_convs(network) is not None and params is not None and params.device.type == "cpu"
+            and _ENGINE in torch.backends.quantized.supported_engines)
 
 
 def weights_digest(network: nn.Module) -> str:
@@ -308,8 +310,8 @@ def int8_tower(network: nn.Module) -> Int8Tower | None:
     if tower_precision() != "int8":
         return None
     if not supports_int8(network):
-        raise InputError(f"{PRECISION_ENV}=int8 applies to MC-CNN-fast-like towers (3x3 convolutions) on the CPU; "
-                         f"this {type(network).__name__} is not one (unset the variable)")
+        raise InputError(f"{PRECISION_ENV}=int8 applies to MC-CNN-fast-like towers (3x3 convolutions) on an x86 "
+                         f"CPU; this {type(network).__name__} is not one (unset the variable)")
     digest = weights_digest(network)
     source = os.environ.get(CALIBRATION_ENV, "").strip()
     cached = _CACHE.get(network)
