@@ -29,10 +29,12 @@
 # (18-40 s per pair measured, 3.5-6 minutes per validation of these 11 pairs at that load).
 seed_everything: 1
 trainer:
-  max_epochs: 12
-  limit_train_batches: 250          # one "epoch" = 250 batches of 64 positions; 12 x 250 = 3000 SGD steps
-  check_val_every_n_epoch: 3        # WTA validation at 25 %, 50 %, 75 % and 100 % of the budget
-  max_time: "00:01:00:00"           # the hard cap (the checkpoints are kept if it stops the run first)
+  max_steps: 12000                  # the budget (SGD steps of 64 positions); the schedule follows it
+  max_epochs: -1                    # no epoch budget: max_steps (or max_time) ends the run
+  max_time: "00:00:50:00"           # the cap; the schedule follows it instead when it is the tighter budget
+  limit_val_batches: 0              # no validation during the run: the result is last.ckpt (header)
+  val_check_interval: 3000          # with --trainer.limit_val_batches 1.0: validate every 3000 steps
+  check_val_every_n_epoch: null
   num_sanity_val_steps: 0
   log_every_n_steps: 50
   logger:
@@ -44,7 +46,7 @@ trainer:
                   filename: "step{step:06d}-bad{val/bad:.2f}"}
     - class_path: stereo_lightning.callbacks.LastCheckpoint     # last.ckpt: always the latest step
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-      init_args: {logging_interval: epoch}
+      init_args: {logging_interval: step}
 model:
   class_path: stereo_lightning.tasks.MatchingCostTask
   init_args:
@@ -58,10 +60,9 @@ model:
     optimizer:
       class_path: torch.optim.SGD
       init_args: {lr: 0.001, momentum: 0.9, nesterov: false, weight_decay: 0.0}
-    lr_scheduler:
-      class_path: torch.optim.lr_scheduler.OneCycleLR
-      init_args: {max_lr: 0.001, total_steps: 12, pct_start: 0.1, anneal_strategy: cos,
-                  cycle_momentum: false, div_factor: 10.0, final_div_factor: 100.0}
+    lr_scheduler:                   # per step: warm-up over 2 %, cosine to 1 % over the budget
+      class_path: stereo_lightning.tasks.schedules.BudgetSchedule
+      init_args: {kind: cosine, final_factor: 0.01, warmup: 0.02}
     val_threshold: 2.0              # WTA bad-2 on every ground-truth pixel
     val_mask: all
     extra_thresholds: [1.0, 3.0]
