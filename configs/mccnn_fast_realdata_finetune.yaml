@@ -17,16 +17,18 @@
 # are Middlebury's, and three pairs of other domains (a road scene, an outdoor terrace, a synthetic render) would
 # only dilute a 19-pair Middlebury set.
 #
-# Schedule. StereoTask steps its scheduler once per epoch, so an "epoch" here is a fixed number of batches
-# (limit_train_batches) and the budget is max_epochs x limit_train_batches steps; OneCycleLR over max_epochs
-# epochs warms the rate up (1e-4 -> 1e-3) over the first 10 % of the budget and anneals it (cosine) to 1e-6 at its
-# end, so a longer or shorter budget stretches the whole schedule (change max_epochs and total_steps together;
-# Lightning's warning about an epoch interval for OneCycleLR is expected). 3000 steps: 4 minutes at one thread on an
-# idle core (13 steps/s), 17-33 minutes with the validations on the shared machine at load 5-13.
-# Validation (winner-takes-all bad-2 on every ground-truth pixel of the 11 pairs) runs every 750 steps; the best
-# checkpoint by it and last.ckpt are kept, and the whole pipeline (`test`) scores both at the end, the better one
-# being the result. --model.val_pipeline middlebury_fast would score every validation point through the pipeline
-# (18-40 s per pair measured, 3.5-6 minutes per validation of these 11 pairs at that load).
+# Schedule. BudgetSchedule (stereo_lightning.tasks.schedules), stepped every SGD step: a linear warm-up over the
+# first 2 % of the budget, then a cosine from lr 1e-3 to 1e-5 at its end. It follows the tighter of max_steps
+# (12000 steps of 64 positions) and max_time (50 minutes of training): on a loaded machine the time budget ends the
+# run first and the schedule still anneals to its end (the steps reached are in the log). 12000 steps are 15
+# minutes at one thread on an idle core (13 steps/s); on the shared 2-core machine (load average 6-9) the rate was
+# 3.5-5 steps/s per run with two runs side by side.
+# Validation. None during the run (limit_val_batches: 0): the result is last.ckpt, the end of the cosine, scored
+# through the whole pipeline with `test` (above). WTA bad-2 is a poor guide to the pipeline's error here
+# (docs/training.md), and a whole-pipeline validation of the 11 pairs costs 3.5-6 minutes at that load; to select
+# by it anyway: --trainer.limit_val_batches 1.0 --model.val_pipeline middlebury_fast validates every
+# val_check_interval steps (val/pipeline_bad2, _noc: ALL and NOC); the ModelCheckpoint below keeps the best by its
+# monitor (val/bad, the WTA number; monitor val/pipeline_bad2 to keep the pipeline's best) next to last.ckpt.
 seed_everything: 1
 trainer:
   max_steps: 12000                  # the budget (SGD steps of 64 positions); the schedule follows it
