@@ -21,8 +21,8 @@
 # first 2 % of the budget, then a cosine from lr 1e-3 to 1e-5 at its end. It follows the tighter of max_steps
 # (12000 steps of 64 positions) and max_time (50 minutes of training): on a loaded machine the time budget ends the
 # run first and the schedule still anneals to its end (the steps reached are in the log). 12000 steps are 15
-# minutes at one thread on an idle core (13 steps/s); on the shared 2-core machine (load average 6-9) the rate was
-# 3.5-5 steps/s per run with two runs side by side.
+# minutes at one thread on an idle core (13 steps/s); on the shared 2-core machine (load average 6-10, two runs side
+# by side) the rate was 2-5 steps/s and max_time ended the shipped run at step 7145 (docs/training.md).
 # Validation. None during the run (limit_val_batches: 0): the result is last.ckpt, the end of the cosine, scored
 # through the whole pipeline with `test` (above). WTA bad-2 is a poor guide to the pipeline's error here
 # (docs/training.md), and a whole-pipeline validation of the 11 pairs costs 3.5-6 minutes at that load; to select
