@@ -17,22 +17,26 @@
 # are Middlebury's, and three pairs of other domains (a road scene, an outdoor terrace, a synthetic render) would
 # only dilute a 19-pair Middlebury set.
 #
-# Schedule. StereoTask steps its scheduler once per epoch, so an "epoch" here is a fixed number of batches
-# (limit_train_batches) and the budget is max_epochs x limit_train_batches steps; OneCycleLR over max_epochs
-# epochs warms the rate up (1e-4 -> 1e-3) over the first 10 % of the budget and anneals it (cosine) to 1e-6 at its
-# end, so a longer or shorter budget stretches the whole schedule (change max_epochs and total_steps together;
-# Lightning's warning about an epoch interval for OneCycleLR is expected). 3000 steps: 4 minutes at one thread on an
-# idle core (13 steps/s), 17-33 minutes with the validations on the shared machine at load 5-13.
-# Validation (winner-takes-all bad-2 on every ground-truth pixel of the 11 pairs) runs every 750 steps; the best
-# checkpoint by it and last.ckpt are kept, and the whole pipeline (`test`) scores both at the end, the better one
-# being the result. --model.val_pipeline middlebury_fast would score every validation point through the pipeline
-# (18-40 s per pair measured, 3.5-6 minutes per validation of these 11 pairs at that load).
+# Schedule. BudgetSchedule (stereo_lightning.tasks.schedules), stepped every SGD step: a linear warm-up over the
+# first 2 % of the budget, then a cosine from lr 1e-3 to 1e-5 at its end. It follows the tighter of max_steps
+# (12000 steps of 64 positions) and max_time (50 minutes of training): on a loaded machine the time budget ends the
+# run first and the schedule still anneals to its end (the steps reached are in the log). 12000 steps are 15
+# minutes at one thread on an idle core (13 steps/s); on the shared 2-core machine (load average 6-10, two runs side
+# by side) the rate was 2-5 steps/s and max_time ended the shipped run at step 7145 (docs/training.md).
+# Validation. None during the run (limit_val_batches: 0): the result is last.ckpt, the end of the cosine, scored
+# through the whole pipeline with `test` (above). WTA bad-2 is a poor guide to the pipeline's error here
+# (docs/training.md), and a whole-pipeline validation of the 11 pairs costs 3.5-6 minutes at that load; to select
+# by it anyway: --trainer.limit_val_batches 1.0 --model.val_pipeline middlebury_fast validates every
+# val_check_interval steps (val/pipeline_bad2, _noc: ALL and NOC); the ModelCheckpoint below keeps the best by its
+# monitor (val/bad, the WTA number; monitor val/pipeline_bad2 to keep the pipeline's best) next to last.ckpt.
 seed_everything: 1
 trainer:
-  max_epochs: 12
-  limit_train_batches: 250          # one "epoch" = 250 batches of 64 positions; 12 x 250 = 3000 SGD steps
-  check_val_every_n_epoch: 3        # WTA validation at 25 %, 50 %, 75 % and 100 % of the budget
-  max_time: "00:01:00:00"           # the hard cap (the checkpoints are kept if it stops the run first)
+  max_steps: 12000                  # the budget (SGD steps of 64 positions); the schedule follows it
+  max_epochs: -1                    # no epoch budget: max_steps (or max_time) ends the run
+  max_time: "00:00:50:00"           # the cap; the schedule follows it instead when it is the tighter budget
+  limit_val_batches: 0              # no validation during the run: the result is last.ckpt (header)
+  val_check_interval: 3000          # with --trainer.limit_val_batches 1.0: validate every 3000 steps
+  check_val_every_n_epoch: null
   num_sanity_val_steps: 0
   log_every_n_steps: 50
   logger:
@@ -44,7 +48,7 @@ trainer:
                   filename: "step{step:06d}-bad{val/bad:.2f}"}
     - class_path: stereo_lightning.callbacks.LastCheckpoint     # last.ckpt: always the latest step
     - class_path: lightning.pytorch.callbacks.LearningRateMonitor
-      init_args: {logging_interval: epoch}
+      init_args: {logging_interval: step}
 model:
   class_path: stereo_lightning.tasks.MatchingCostTask
   init_args:
@@ -58,10 +62,9 @@ model:
     optimizer:
       class_path: torch.optim.SGD
       init_args: {lr: 0.001, momentum: 0.9, nesterov: false, weight_decay: 0.0}
-    lr_scheduler:
-      class_path: torch.optim.lr_scheduler.OneCycleLR
-      init_args: {max_lr: 0.001, total_steps: 12, pct_start: 0.1, anneal_strategy: cos,
-                  cycle_momentum: false, div_factor: 10.0, final_div_factor: 100.0}
+    lr_scheduler:                   # per step: warm-up over 2 %, cosine to 1 % over the budget
+      class_path: stereo_lightning.tasks.schedules.BudgetSchedule
+      init_args: {kind: cosine, final_factor: 0.01, warmup: 0.02}
     val_threshold: 2.0              # WTA bad-2 on every ground-truth pixel
     val_mask: all
     extra_thresholds: [1.0, 3.0]
