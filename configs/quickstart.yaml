@@ -5,9 +5,8 @@
 #   stereo-lightning fit --config configs/quickstart.yaml     # step 1 of `stereo-lightning quickstart`
 seed_everything: 0
 trainer:
-  max_epochs: 16
+  max_epochs: 12                    # the budget: 12 x 200 = 2400 steps (~4 CPU-minutes of one thread)
   limit_train_batches: 200          # an "epoch" here is 200 batches of 64 positions, then validation + checkpoint
-  max_time: "00:00:06:00"           # stop after 6 minutes whatever the machine; the checkpoints are kept
   log_every_n_steps: 25
   logger:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
@@ -35,7 +34,7 @@ model:
       init_args: {lr: 0.002, momentum: 0.9, nesterov: true, weight_decay: 0.0001}
     lr_scheduler:
       class_path: torch.optim.lr_scheduler.MultiStepLR
-      init_args: {milestones: [12], gamma: 0.1}
+      init_args: {milestones: [9], gamma: 0.1}   # lr / 10 for the last quarter of the budget
     val_threshold: 2.0
     val_mask: all
 data:

@@ -1,14 +1,15 @@
 """Held-out evaluation of a Global Disparity Network: the pipeline with WTA / GDN / GDN + CR, and the confidences.
 
-On pairs the GDN did not train on (default: the validation split of ``configs/gdn_realdata.yaml``, five
-Middlebury 2005/2006 pairs of ``../shared/realdata``) this prints
+On pairs the GDN did not train or validate on (default: the eleven reported scenes of ``configs/gdn_realdata.yaml``,
+:data:`~stereo_lightning.data.splits.REALDATA_VAL_IDS`, of ``../shared/realdata``) this prints
 
 1. bad-2 of OpenCV SGBM and of the Middlebury fast pipeline with winner-takes-all, with the GDN (confidence clause
-   off) and with the GDN plus confidence refinement (τ2 = 0.7, τ3 = 0.1), per pair and mean;
+   off) and with the GDN plus confidence refinement (the τ2 / τ3 calibrated in the checkpoint, or off where the
+   calibration switched it off), on ALL and NOC pixels, per pair and mean;
 2. the confidence table of ``stereo-lightning confidence``: per-image ROC-AUC and sparsification AUC of Ref (the
    GDN's reflective confidence), PROB and the classic measures, averaged.
 
-    python experiments/eval_gdn.py --gdn logs/gdn_realdata/version_0/checkpoints/last.ckpt
+    python experiments/eval_gdn.py --gdn logs/gdn_realdata/version_0/checkpoints/selected.ckpt
 
 ``--raw <validation volume file>`` instead scores the selection alone on the stored post-SGM volumes (the
 ``manifest_val_*.h5`` file that ``configs/gdn_realdata.yaml`` builds next to its training file): winner-takes-all
@@ -26,12 +27,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
 from stereo_lightning.data.cost_patches import CostVolumeDataset
 from stereo_lightning.data.datasets import ManifestDataset
+from stereo_lightning.data.splits import REALDATA_VAL_IDS
 from stereo_lightning.models.loading import load_gdn
-from stereo_lightning.tasks.comparison import METHODS, compare_pipelines, format_table
+from stereo_lightning.tasks.comparison import compare_pipelines, format_table, mean_scores
 from stereo_lightning.tools.confidence import confidence
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,15 +84,14 @@ def main() -> None:
     parser.add_argument("--raw", default=None, help="score the selection on this validation volume file instead")
     parser.add_argument("--matching", default="mccnn_fast_mb", help="matching checkpoint or pretrained name")
     parser.add_argument("--manifest", default=str(ROOT.parent / "shared" / "realdata" / "scenes.json"))
-    parser.add_argument("--ids", nargs="*", default=None, help="held-out scene ids (default: gdn_realdata's val_ids)")
+    parser.add_argument("--ids", nargs="*", default=None, help="held-out scene ids (default: REALDATA_VAL_IDS)")
     parser.add_argument("--threshold", type=float, default=2.0, help="bad-N threshold of the pipeline table")
     parser.add_argument("--conf_threshold", type=float, default=2.0, help="correctness threshold of the AUCs")
+    parser.add_argument("--confidence_ids", nargs="*", default=None,
+                        help="scenes of the confidence table (default: --ids; none: skip it)")
     parser.add_argument("--output_dir", default="outputs/eval_gdn")
     args = parser.parse_args()
-    ids = args.ids
-    if ids is None:
-        spec = yaml.safe_load((ROOT / "configs" / "gdn_realdata.yaml").read_text())
-        ids = list(spec["data"]["init_args"]["val_ids"])
+    ids = list(REALDATA_VAL_IDS) if args.ids is None else args.ids
     if args.raw is not None:
         scores = raw_scores(args.raw, args.gdn, args.manifest, ids, args.threshold)
         print(format_raw(scores, args.threshold))
@@ -103,15 +103,20 @@ def main() -> None:
     gdn = args.gdn[0]
     pairs = ManifestDataset(args.manifest, ids=ids, channels=3)
     rows = compare_pipelines(args.matching, gdn, pairs, args.output_dir, args.threshold)
-    mean = {m: float(np.mean([r[m] for r in rows])) for m in METHODS}
+    mean = mean_scores(rows)
     print(format_table(rows, mean, args.threshold, f"{len(rows)} held-out pairs ({', '.join(ids)})"))
     print()
-    include = "^(" + "|".join(ids) + ")$"
+    confidence_ids = ids if args.confidence_ids is None else args.confidence_ids
+    out = Path(args.output_dir) / "eval_gdn.json"
+    if not confidence_ids:
+        out.write_text(json.dumps({"pipeline": {"pairs": rows, "mean": mean}}, indent=1, default=float))
+        print(f"\nwrote {out}")
+        return
+    include = "^(" + "|".join(confidence_ids) + ")$"
     pretrained = args.matching if not Path(args.matching).is_file() else None
     result = confidence(manifest=args.manifest, include=include, pretrained=pretrained,  # type: ignore[arg-type]
                         checkpoint=None if pretrained else args.matching, gdn_checkpoint=gdn,
                         threshold=args.conf_threshold, output_dir=str(Path(args.output_dir) / "confidence"))
-    out = Path(args.output_dir) / "eval_gdn.json"
     out.write_text(json.dumps({"pipeline": {"pairs": rows, "mean": mean},
                                "confidence": result["summary"]}, indent=1, default=float))
     print(f"\nwrote {out}")

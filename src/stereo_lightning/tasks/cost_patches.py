@@ -33,7 +33,7 @@ import shutil
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import h5py
 import lightning.pytorch as pl
@@ -64,6 +64,7 @@ from stereo_lightning.data.cost_patches import (
 )
 from stereo_lightning.data.datamodules.cost_patches import CostPatchDataModule
 from stereo_lightning.data.datasets.base import dataset_length
+from stereo_lightning.data.mirrored import MIRRORED_KEY
 from stereo_lightning.data.patch_builder import training_positions
 from stereo_lightning.data.storage import (
     existing_file_error,
@@ -83,6 +84,7 @@ __all__ = [
     "CostVolumeBuilder",
     "CostVolumeExportTask",
     "PendingImages",
+    "aggregated_cost",
     "aggregated_left_cost",
     "attach_builder",
     "build_cost_patch_file",
@@ -121,16 +123,43 @@ def aggregated_left_cost(
     Returns:
         ``(H, W, D)`` float16 tensor on the network's device.
     """
+    return aggregated_cost(network, pipeline, left, right, max_disp, dtype=dtype, view="left")
+
+
+def aggregated_cost(
+    network: MatchingNetwork,
+    pipeline: StereoPipeline,
+    left: Tensor,
+    right: Tensor,
+    max_disp: int,
+    *,
+    dtype: torch.dtype | None = None,
+    view: Literal["left", "mirrored_right"] = "left",
+) -> Tensor:
+    """One view's volume after the pipeline's CBCA + SGM + CBCA, in stored form ``1 - tanh(C)``.
+
+    ``view="left"`` is :func:`aggregated_left_cost`; ``"mirrored_right"`` aggregates the right-referenced volume
+    (``direction = +1``, as the pipeline does for the right view) and flips it along x: the left-referenced volume
+    of the mirrored pair (:mod:`stereo_lightning.data.mirrored`), what ``right_selector: gdn_mirrored`` selects on.
+    The arguments are those of :func:`aggregated_left_cost` (``left`` / ``right``: the original, unflipped pair).
+    """
+    check_choice(view, ("left", "mirrored_right"), "view", "aggregated_cost")
     with torch.inference_mode():
         lt = network_input(network, check_image(left, "left")[None])
         rt = network_input(network, check_image(right, "right")[None])
         if lt.shape != rt.shape:
             raise ValueError(f"left {tuple(lt.shape)} and right {tuple(rt.shape)} images differ in shape")
         cost_left, cost_right = network.cost_volume(lt, rt, int(max_disp), dtype=dtype)
-        del cost_right  # only the left volume is stored; free the right one before aggregating
-        post = pipeline.select(cost_left, -1, lt, rt)[0]
-        del cost_left
+        volumes = [cost_left, cost_right]
+        del cost_left, cost_right
+        direction = -1 if view == "left" else 1
+        cost = volumes[0 if view == "left" else 1]
+        volumes.clear()  # only the chosen volume is kept; the other one is freed before aggregating
+        post = pipeline.select(cost, direction, lt, rt)[0]
+        del cost
         post = post[0].tanh_().neg_().add_(1.0)  # (D, H, W), in place: no second float32 volume
+        if view == "mirrored_right":
+            post = post.flip(-1)
         return post.to(torch.float16).permute(1, 2, 0).contiguous()
 
 
@@ -252,7 +281,11 @@ def compute_image_shard(network: MatchingNetwork, pipeline: StereoPipeline, part
     if num_disp < 1:
         raise InputError(f"{what}: no max_disp in the sample and none given")
     samples, dropped = image_samples(sample, num_disp, k, what)
-    volume = aggregated_left_cost(network, pipeline, sample["left"], sample["right"], num_disp, dtype=dtype)
+    if sample.get(MIRRORED_KEY, False):  # a mirrored pair: the flipped right volume of the original pair
+        volume = aggregated_cost(network, pipeline, sample["right"].flip(-1), sample["left"].flip(-1), num_disp,
+                                 dtype=dtype, view="mirrored_right")
+    else:
+        volume = aggregated_left_cost(network, pipeline, sample["left"], sample["right"], num_disp, dtype=dtype)
     image_shard(shard_path(parts, k), volume.cpu().numpy(), samples, fingerprint=fingerprint, index=k,
                 scene_id=str(sample.get("id", k)), num_dropped=dropped, compression=compression, rank=rank,
                 remaining=remaining)

@@ -40,6 +40,7 @@ from stereo_lightning.data.cost_patches import (
 )
 from stereo_lightning.data.datamodules.patch import DatasetChoice, EmptyPairs, resolve_dataset
 from stereo_lightning.data.datasets.base import StereoDataset
+from stereo_lightning.data.mirrored import MirroredRightViews
 from stereo_lightning.data.samplers import EpochShuffleSampler
 from stereo_lightning.errors import InputError
 
@@ -84,6 +85,10 @@ class CostPatchDataModule(LightningDataModule):
         max_val_pairs: validate on at most this many validation pairs (the first ones), to bound the time.
         crop_bottom: bottom rows kept (KITTI: 350, the reference preprocessing; ``None``: whole images); -1: the
             dataset's ``bottom_crop``.
+        mirror_right: train on the mirrored right views as well
+            (:class:`~stereo_lightning.data.mirrored.MirroredRightViews`): every training scene with right-view
+            ground truth (``disp_right``) adds its right volume flipped along x, with that ground truth flipped, as
+            one more training image (the volume ``right_selector: gdn_mirrored`` selects on at test time).
         sampling: ``"tiles"`` (dense training: random ``tile_size``² output tiles, the loss over their stored
             samples; the default) or ``"patches"`` (one 9×9×D window per sample, the paper's).
         tile_size: output pixels per tile side (``sampling="tiles"``).
@@ -124,6 +129,7 @@ class CostPatchDataModule(LightningDataModule):
         val_fraction: float = 0.2,
         split_seed: int = 42,
         max_val_pairs: NonNegativeInt | None = None,
+        mirror_right: bool = False,
         crop_bottom: int | None = -1,
         sampling: Literal["tiles", "patches"] = "tiles",
         tile_size: PositiveInt = 64,
@@ -172,6 +178,12 @@ class CostPatchDataModule(LightningDataModule):
             self.train_images, self.val_images = train_dataset, val_dataset
         else:
             self.train_images, self.val_images = self._split(train_ids, val_ids, max_val_pairs)
+        self.mirror_right = bool(mirror_right)
+        if self.mirror_right:
+            self.train_images = MirroredRightViews(self.train_images)
+            if not self.train_images.mirrored:
+                log.warning("%s: mirror_right is set but no training scene has right-view ground truth "
+                            "(disp_right); only the left views train", fn)
         self.seed = int(seed)
         self.cost_patches, self.cache_dir = cost_patches, cache_dir
         self.force_rebuild = bool(force_rebuild)
@@ -266,7 +278,8 @@ class CostPatchDataModule(LightningDataModule):
         """The cost-patch file used for training."""
         if self.cost_patches is not None:
             return Path(self.cost_patches)
-        name = type(self.train_images).__name__.removesuffix("Dataset").removesuffix("Stereo").lower() or "dataset"
+        images = self.train_images.base if isinstance(self.train_images, MirroredRightViews) else self.train_images
+        name = type(images).__name__.removesuffix("Dataset").removesuffix("Stereo").lower() or "dataset"
         return default_cost_patch_path(name, self.fingerprint, self.cache_dir)
 
     @property
