@@ -101,31 +101,6 @@ def check_image(image: Tensor, what: str) -> Tensor:
     return x
 
 
-def aggregated_left_cost(
-    network: MatchingNetwork,
-    pipeline: StereoPipeline,
-    left: Tensor,
-    right: Tensor,
-    max_disp: int,
-    *,
-    dtype: torch.dtype | None = None,
-) -> Tensor:
-    """The left cost volume after the pipeline's CBCA + SGM + CBCA, in stored form ``1 - tanh(C)``.
-
-    Args:
-        network: matching network (its device is used).
-        pipeline: supplies the aggregation steps (:meth:`~stereo_lightning.postprocess.pipeline.StereoPipeline.select`).
-        left: ``(C, H, W)`` left image in ``[0, 1]``.
-        right: the right image.
-        max_disp: ``D``.
-        dtype: compute dtype of the network (``None``: its parameters').
-
-    Returns:
-        ``(H, W, D)`` float16 tensor on the network's device.
-    """
-    return aggregated_cost(network, pipeline, left, right, max_disp, dtype=dtype, view="left")
-
-
 def aggregated_cost(
     network: MatchingNetwork,
     pipeline: StereoPipeline,
@@ -138,10 +113,22 @@ def aggregated_cost(
 ) -> Tensor:
     """One view's volume after the pipeline's CBCA + SGM + CBCA, in stored form ``1 - tanh(C)``.
 
-    ``view="left"`` is :func:`aggregated_left_cost`; ``"mirrored_right"`` aggregates the right-referenced volume
-    (``direction = +1``, as the pipeline does for the right view) and flips it along x: the left-referenced volume
-    of the mirrored pair (:mod:`stereo_lightning.data.mirrored`), what ``right_selector: gdn_mirrored`` selects on.
-    The arguments are those of :func:`aggregated_left_cost` (``left`` / ``right``: the original, unflipped pair).
+    ``view="left"`` (:func:`aggregated_left_cost` is this function with the default) aggregates the left volume;
+    ``"mirrored_right"`` the right-referenced volume (``direction = +1``, as the pipeline does for the right view),
+    flipped along x: the left-referenced volume of the mirrored pair (:mod:`stereo_lightning.data.mirrored`), what
+    ``right_selector: gdn_mirrored`` selects on.
+
+    Args:
+        network: matching network (its device is used).
+        pipeline: supplies the aggregation steps (:meth:`~stereo_lightning.postprocess.pipeline.StereoPipeline.select`).
+        left: ``(C, H, W)`` left image in ``[0, 1]`` (of the original, unflipped pair).
+        right: the right image.
+        max_disp: ``D``.
+        dtype: compute dtype of the network (``None``: its parameters').
+        view: ``"left"`` or ``"mirrored_right"``.
+
+    Returns:
+        ``(H, W, D)`` float16 tensor on the network's device.
     """
     check_choice(view, ("left", "mirrored_right"), "view", "aggregated_cost")
     with torch.inference_mode():
@@ -161,6 +148,10 @@ def aggregated_cost(
         if view == "mirrored_right":
             post = post.flip(-1)
         return post.to(torch.float16).permute(1, 2, 0).contiguous()
+
+
+#: The left view's stored volume: :func:`aggregated_cost` with ``view="left"``.
+aggregated_left_cost = aggregated_cost
 
 
 def image_samples(sample: Mapping[str, Any], num_disp: int, image_index: int, what: str) -> tuple[np.ndarray, int]:
