@@ -1,4 +1,4 @@
-"""``stereo-lightning quickstart``: the paper's whole chain on the embedded data, in about ten minutes.
+"""``stereo-lightning quickstart``: the paper's whole chain on the embedded data, in about 22 CPU-minutes.
 
 1. **Matching network**: ``fit --config configs/quickstart.yaml`` trains a slim λ-ResMatch on the embedded synthetic
    pairs (plus the real pairs of ``../shared/realdata`` other than Middlebury, when present).
