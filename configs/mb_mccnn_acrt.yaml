@@ -32,7 +32,7 @@ model:
         cbca_arm_length: 14
         cbca_tau: 0.02
         cbca_iterations_pre: 2
-        cbca_iterations_post: 16
+        cbca_iterations_post: 4        # MC-CNN's 16 over-smooth these <= 741 px wide scenes (docs/pipeline.md)
         sgm_penalty_p1: 1.3
         sgm_penalty_p2: 13.9
         sgm_q1: 4.5
@@ -42,8 +42,9 @@ model:
         blur_sigma: 1.67
         blur_threshold: 2.0
         left_right_check: true
-        interpolate: true
+        interpolate: occlusions    # fill the occlusions, keep the mismatched pixels' disparities; true = reference
         symmetric_decision: auto   # both input orders for these one-sided weights (docs/pipeline.md); false = reference
+        decision_candidates: 16    # the decision network on the 16 best cosine disparities per pixel and view; null = all
     dtype: auto                  # bfloat16 where the device runs it natively (AMX / AVX-512-BF16 CPUs, CUDA), else float32
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]

@@ -37,6 +37,12 @@ from stereo_lightning.checks import (
 )
 from stereo_lightning.errors import InputError
 from stereo_lightning.postprocess.cbca import cross_arms, cross_based_aggregation
+from stereo_lightning.postprocess.chain_inputs import (
+    Interpolation,
+    check_chain_inputs,
+    check_interpolation,
+    interpolation,
+)
 from stereo_lightning.postprocess.disparity import (
     DisparitySelector,
     GatedGaussianFilter,
@@ -44,8 +50,6 @@ from stereo_lightning.postprocess.disparity import (
     MedianFilter,
     ThresholdComparison,
     WinnerTakesAll,
-    interpolate_mismatches,
-    interpolate_occlusions,
     subpixel_refinement,
 )
 from stereo_lightning.postprocess.memory import available_memory, check_memory_budget
@@ -109,7 +113,8 @@ class StereoPipeline(nn.Module):
             calibrated τ2 / τ3, its ``refinement`` attribute, else ``tau_confidence`` / ``tau_margin``), ``"on"``
             (always those two) or ``"off"``.
         left_right_check: process the right volume too and label the left pixels correct / mismatch / occlusion.
-        interpolate: fill occlusions, then interpolate mismatches (needs ``left_right_check``).
+        interpolate: fill occlusions, then interpolate mismatches (needs ``left_right_check``); ``"occlusions"``:
+            fill the occlusions only, the mismatched pixels keep their disparity (``configs/mb_mccnn_acrt.yaml``).
         tau_consistency: τ1 of the check: a pixel is correct when ``|d - D_R(x - d)| < τ1`` (code 1.1; the
             paper's τ1 = 1 with ``<=``).
         tau_confidence: τ2 of the confidence clause, which also makes a pixel correct when ``conf_L > τ2`` and
@@ -162,7 +167,7 @@ class StereoPipeline(nn.Module):
         right_selector: RightSelector = "auto",
         confidence_refinement: ConfidenceRefinement = "auto",
         left_right_check: bool = True,
-        interpolate: bool = True,
+        interpolate: Interpolation = True,
         tau_consistency: float = 1.1,
         tau_confidence: float = 0.7,
         tau_margin: float = 0.1,
@@ -186,8 +191,7 @@ class StereoPipeline(nn.Module):
         self.cbca_iterations_post = check_positive_int(cbca_iterations_post, "cbca_iterations_post", _FN)
         self.swap_right_roles = bool(swap_right_roles)
         self.backend: Backend = check_choice(backend, BACKENDS, "backend", _FN)
-        if interpolate and not left_right_check:
-            raise InputError("StereoPipeline: interpolate=True needs left_right_check=True (the labels come from it)")
+        self.interpolate: Interpolation = check_interpolation(interpolate, left_right_check)
         if selector is not None and not isinstance(selector, DisparitySelector):
             raise TypeError(
                 f"StereoPipeline: selector must be a DisparitySelector (forward(cost) -> (disp, conf)), got "
@@ -207,7 +211,6 @@ class StereoPipeline(nn.Module):
             LeftRightCheck(tau_consistency, tau_confidence, tau_margin, tau_mismatch, tau_comparison)
             if left_right_check else None
         )
-        self.interpolate = bool(interpolate)
         self.subpixel = bool(subpixel)
         self.disparity_offset = float(disparity_offset)
         self.median: MedianFilter | None = MedianFilter(median_size, backend) if median else None
@@ -384,7 +387,7 @@ class StereoPipeline(nn.Module):
             clock.end()
             if self.interpolate:
                 clock.begin("interpolation")
-                disp = interpolate_mismatches(interpolate_occlusions(disp, labels), labels, self.backend)
+                disp = interpolation(disp, labels, self.interpolate, self.backend)
                 clock.end()
         if self.subpixel:
             clock.begin("subpixel")
@@ -419,36 +422,8 @@ class StereoPipeline(nn.Module):
         """Run the chain; ``volumes = [cost_left, cost_right]`` is emptied so each raw volume is freed early."""
         cost_left, cost_right = volumes
         volumes.clear()
-        if not isinstance(cost_left, Tensor) or cost_left.dim() != 4:
-            shape = tuple(cost_left.shape) if isinstance(cost_left, Tensor) else type(cost_left).__name__
-            raise ValueError(f"StereoPipeline: cost_left must be (B, D, H, W), got {shape}")
-        batch, num_disp, height, width = cost_left.shape
-        check_max_disp(max_disp, _FN)
-        if num_disp != max_disp:
-            raise ValueError(
-                f"StereoPipeline: cost_left has D = {num_disp} disparity planes but max_disp is {max_disp}"
-            )
-        if self.needs_right_volume:
-            if cost_right is None:
-                raise ValueError(
-                    "StereoPipeline: cost_right is required when left_right_check=True (or set left_right_check=False)"
-                )
-            if cost_right.shape != cost_left.shape:
-                raise ValueError(
-                    f"StereoPipeline: cost_right must have the shape of cost_left {tuple(cost_left.shape)}, "
-                    f"got {tuple(cost_right.shape)}"
-                )
-        else:
-            cost_right = None
-        left0, right0 = channel0(image_left, "image_left", _FN), channel0(image_right, "image_right", _FN)
-        for name, img in (("image_left", left0), ("image_right", right0)):
-            if tuple(img.shape) != (batch, height, width):
-                raise ValueError(
-                    f"StereoPipeline: {name} must be (B, H, W) = ({batch}, {height}, {width}) (or (B, C, H, W)) to "
-                    f"match the cost volume {tuple(cost_left.shape)}, got {tuple(img.shape)}"
-                )
-        left0 = left0.to(cost_left.device, torch.float32)
-        right0 = right0.to(cost_left.device, torch.float32)
+        cost_left, cost_right, left0, right0 = check_chain_inputs(cost_left, cost_right, image_left, image_right,
+                                                                  max_disp, self.needs_right_volume)
         arms = self._arms(left0, right0)
         clock = StageClock(cost_left.device, stage_callback, timings)
         disp_right = conf_right = None

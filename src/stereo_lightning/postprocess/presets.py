@@ -34,6 +34,13 @@ _TABLE: dict[str, tuple[float, ...]] = {
     "kitti2015_accurate": (5, 0.03, 2, 4, 2.3, 24.25, 3.0, 2.0, 1.75, 0.08, 5.99, 5.0),
     "middlebury_accurate": (14, 0.02, 2, 16, 1.3, 13.9, 4.5, 2.0, 2.75, 0.13, 1.67, 2.0),
 }
+# ``variant="ours"`` departures from the table, measured on the training scenes of ``../shared/realdata`` (the scenes
+# there are at most 741 px wide, half the width MC-CNN tuned its Middlebury values on; ``docs/pipeline.md``): the
+# accurate chain runs 4 CBCA passes after SGM instead of 16, fills the occlusions but keeps the mismatched pixels'
+# own disparities, and scores the decision network on 16 candidate disparities per pixel and view.
+_OURS: dict[str, dict[str, Any]] = {
+    "middlebury_accurate": {"cbca_iterations_post": 4, "interpolate": "occlusions", "decision_candidates": 16},
+}
 _KEYS = (
     "cbca_arm_length",
     "cbca_tau",
@@ -93,7 +100,9 @@ def preset_parameters(name: str, variant: PresetVariant = "ours") -> dict[str, A
         name: ``{kitti2012, kitti2015, middlebury}_{fast, accurate}`` (aliases ``k12``, ``k15``, ``mb``, ``acrt``).
         variant: ``"parity"``: the reference code's behaviour (Middlebury: left volume only, no left-right check,
             no interpolation, ``symmetric_decision=False``); ``"ours"``: the left-right check and the interpolation
-            on every dataset (``symmetric_decision`` left at its ``"auto"`` default).
+            on every dataset (``symmetric_decision`` left at its ``"auto"`` default), and for
+            ``middlebury_accurate`` 4 CBCA passes after SGM, the occlusion fill only (``interpolate="occlusions"``)
+            and ``decision_candidates=16`` (``_OURS``).
 
     Returns:
         A new dict of keyword arguments.
@@ -109,4 +118,6 @@ def preset_parameters(name: str, variant: PresetVariant = "ours") -> dict[str, A
     params["interpolate"] = with_check
     if variant == "parity":
         params["symmetric_decision"] = False
+    else:
+        params.update(_OURS.get(canonical, {}))
     return params
