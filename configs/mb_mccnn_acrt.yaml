@@ -1,9 +1,16 @@
 # Pretrained MC-CNN accurate (CNES Middlebury weights, `pip install --no-deps mccnn==1.4.1`) followed by the
-# Middlebury accurate post-processing of MC-CNN / λ-ResMatch (CBCA L1 14 / tau1 0.02, 2 passes before and 16 after
-# SGM; SGM pi1 1.3 / pi2 13.9, q1 4.5 / q2 2, alpha1 2.75, tau_so 0.13; sub-pixel, 5x5 median, gated Gaussian
-# sigma 1.67 / t 2), variant "ours": the right view is processed too, with the left-right check and the occlusion /
-# mismatch interpolation (`--model.pipeline.left_right_check false --model.pipeline.interpolate false` = reference behaviour,
-# left view only). The CNES weights were trained with negatives on one side of the match only, which shifts their
+# Middlebury accurate post-processing of MC-CNN / λ-ResMatch (CBCA L1 14 / tau1 0.02, 2 passes before SGM; SGM
+# pi1 1.3 / pi2 13.9, q1 4.5 / q2 2, alpha1 2.75, tau_so 0.13; sub-pixel, 5x5 median, gated Gaussian sigma 1.67 / t 2),
+# variant "ours": the right view is processed too, with the left-right check and the occlusion fill. Three values
+# depart from MC-CNN's table, chosen on the training scenes of ../shared/realdata (none of REALDATA_VAL_IDS) and
+# measured in docs/pipeline.md ("The accurate chain on these scenes"): MC-CNN tuned its values on half-size
+# Middlebury 2014 (~1500 px wide), these scenes are at most 741 px wide, where its 16 CBCA passes after SGM and the
+# mismatch interpolation over-smooth: 4 passes after SGM, `interpolate: occlusions` (the mismatched pixels keep their
+# own disparities), and `decision_candidates: 8` (the decision network on the 8 lowest-cosine disparities per pixel
+# and view: ~0.1 pt bad-2 against 16 for half the work). The reference chain: `--model.pipeline.left_right_check
+# false --model.pipeline.interpolate false --model.pipeline.cbca_iterations_post 16
+# --model.pipeline.decision_candidates null --model.pipeline.symmetric_decision false` (left view only).
+# The CNES weights were trained with negatives on one side of the match only, which shifts their
 # cost minimum by about +0.4 px: `symmetric_decision: auto` scores each pair in both input orders and averages them
 # (twice the decision work; `--model.pipeline.symmetric_decision false` = the reference's single order).
 # The network runs in bfloat16 where the device runs it natively (2-3x faster on CPUs with AVX-512-BF16 / AMX and on
@@ -44,7 +51,7 @@ model:
         left_right_check: true
         interpolate: occlusions    # fill the occlusions, keep the mismatched pixels' disparities; true = reference
         symmetric_decision: auto   # both input orders for these one-sided weights (docs/pipeline.md); false = reference
-        decision_candidates: 16    # the decision network on the 16 best cosine disparities per pixel and view; null = all
+        decision_candidates: 8     # the decision network on the 8 best cosine disparities per pixel and view; null = all
     dtype: auto                  # bfloat16 where the device runs it natively (AMX / AVX-512-BF16 CPUs, CUDA), else float32
     memory_budget_gb: auto
     thresholds: [1.0, 2.0, 3.0, 4.0]

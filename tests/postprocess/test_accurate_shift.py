@@ -78,3 +78,14 @@ def test_symmetric_decision_rejects_other_values() -> None:
     value: Any = "yes"
     with pytest.raises(InputError, match="symmetric_decision"):
         StereoPipeline(symmetric_decision=value)
+
+
+@pytest.mark.parametrize("candidates", [None, 4], ids=["preset", "4-candidates"])
+def test_accurate_ours_chain_has_no_shift(cnes_accurate: MCCNNAccurate, candidates: int | None) -> None:
+    """The ``ours`` chain (4 passes after SGM, occlusion fill only, candidate disparities) keeps the shift out."""
+    torch.manual_seed(0)
+    overrides: dict[str, Any] = {} if candidates is None else {"decision_candidates": candidates}
+    pipe = StereoPipeline.preset("middlebury_accurate", **overrides)
+    assert pipe.interpolate == "occlusions" and pipe.decision_candidates == (candidates or 8)
+    for shift2 in (8, 9):
+        assert abs(signed_error(pipe, cnes_accurate, shift2)) < 0.1

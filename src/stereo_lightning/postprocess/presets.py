@@ -37,9 +37,9 @@ _TABLE: dict[str, tuple[float, ...]] = {
 # ``variant="ours"`` departures from the table, measured on the training scenes of ``../shared/realdata`` (the scenes
 # there are at most 741 px wide, half the width MC-CNN tuned its Middlebury values on; ``docs/pipeline.md``): the
 # accurate chain runs 4 CBCA passes after SGM instead of 16, fills the occlusions but keeps the mismatched pixels'
-# own disparities, and scores the decision network on 16 candidate disparities per pixel and view.
+# own disparities, and scores the decision network on 8 candidate disparities per pixel and view.
 _OURS: dict[str, dict[str, Any]] = {
-    "middlebury_accurate": {"cbca_iterations_post": 4, "interpolate": "occlusions", "decision_candidates": 16},
+    "middlebury_accurate": {"cbca_iterations_post": 4, "interpolate": "occlusions", "decision_candidates": 8},
 }
 _KEYS = (
     "cbca_arm_length",
@@ -102,7 +102,7 @@ def preset_parameters(name: str, variant: PresetVariant = "ours") -> dict[str, A
             no interpolation, ``symmetric_decision=False``); ``"ours"``: the left-right check and the interpolation
             on every dataset (``symmetric_decision`` left at its ``"auto"`` default), and for
             ``middlebury_accurate`` 4 CBCA passes after SGM, the occlusion fill only (``interpolate="occlusions"``)
-            and ``decision_candidates=16`` (``_OURS``).
+            and ``decision_candidates=8`` (``_OURS``).
 
     Returns:
         A new dict of keyword arguments.
