@@ -28,13 +28,14 @@ from typing import Any
 import torch
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from stereo_lightning.io import read_image
 from stereo_lightning.models.loading import load_matching_network
 from stereo_lightning.models.quantized import PRECISION_ENV
 from stereo_lightning.postprocess import STAGES, StereoPipeline
+
+ROOT = Path(__file__).resolve().parents[1]
 
 REALDATA = ROOT.parent / "shared" / "realdata" / "scenes.json"
 

@@ -22,14 +22,15 @@ from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from stereo_lightning.data.splits import REALDATA_VAL_IDS
 from stereo_lightning.io import read_image
 from stereo_lightning.models.loading import load_matching_network
 from stereo_lightning.models.quantized import calibrate_tower
 from stereo_lightning.postprocess.runner import network_input
+
+ROOT = Path(__file__).resolve().parents[1]
 
 REALDATA = ROOT.parent / "shared" / "realdata" / "scenes.json"
 

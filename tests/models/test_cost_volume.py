@@ -6,13 +6,8 @@ import pytest
 import torch
 
 from stereo_lightning.models import MCCNNAccurate, MCCNNFast, ResMatchAccurate, ResMatchFast, ResMatchHybrid
-from stereo_lightning.models.cost_volume import (
-    decision_cost_volume,
-    decision_step_plan,
-    dot_product_cost_volume,
-    fill_invalid,
-    fix_border,
-)
+from stereo_lightning.models.cost_volume import dot_product_cost_volume, fill_invalid, fix_border
+from stereo_lightning.models.decision_volume import decision_cost_volume, decision_step_plan
 from stereo_lightning.models.layers import DecisionMLP, l2_normalize
 from stereo_lightning.models.matching.base import MatchingNetwork
 
@@ -315,14 +310,14 @@ def test_decision_volume_bias_free_layers_of_different_widths() -> None:
 
 def test_decision_volume_unfused_path_equals_fused(monkeypatch: pytest.MonkeyPatch) -> None:
     # the addmm + in-place ReLU path (accelerators, or CPUs without the fused oneDNN primitive)
-    from stereo_lightning.models import cost_volume
+    from stereo_lightning.models import decision_volume
 
     torch.manual_seed(4)
     mlp = DecisionMLP(6, hidden=10, num_hidden=3)
     fl, fr = torch.randn(1, 6, 7, 19), torch.randn(1, 6, 7, 19)
     fused = decision_cost_volume(mlp, fl, fr, 9, chunk=4)
-    monkeypatch.setattr(cost_volume, "_fused_linear_failed", {torch.float32})
-    monkeypatch.setattr(cost_volume, "_add_relu", lambda a, b, out: torch.add(a, b, out=out).relu_())
+    monkeypatch.setattr(decision_volume, "_fused_linear_failed", {torch.float32})
+    monkeypatch.setattr(decision_volume, "_add_relu", lambda a, b, out: torch.add(a, b, out=out).relu_())
     plain = decision_cost_volume(mlp, fl, fr, 9, chunk=4)
     torch.testing.assert_close(plain[0], fused[0], atol=1e-6, rtol=1e-5)
     torch.testing.assert_close(plain[1], fused[1], atol=1e-6, rtol=1e-5)
@@ -424,11 +419,13 @@ def test_default_size_networks_on_small_images() -> None:
 
 def test_the_old_import_path_gives_the_same_builders() -> None:
     from stereo_lightning import postprocess
-    from stereo_lightning.models import cost_volume
+    from stereo_lightning.models import cost_volume, decision_volume
     from stereo_lightning.postprocess import cost_volume as old
 
+    assert set(old.__all__) == set(cost_volume.__all__) | set(decision_volume.__all__)
     for name in old.__all__:
-        assert getattr(old, name) is getattr(cost_volume, name) is getattr(postprocess, name)
+        new = getattr(cost_volume, name, None) or getattr(decision_volume, name)
+        assert getattr(old, name) is new is getattr(postprocess, name)
     assert (old.CPU_STEP_BYTES, old.DEVICE_STEP_BYTES) == (cost_volume.CPU_STEP_BYTES, cost_volume.DEVICE_STEP_BYTES)
 
 

@@ -14,13 +14,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from stereo_lightning.models.cost_volume import (
-    _check_features,
-    _decision_layers,
-    _linear_relu,
-    dot_product_cost_volume,
-    fill_invalid,
-)
+from stereo_lightning.models.cost_volume import _check_features, dot_product_cost_volume, fill_invalid
+from stereo_lightning.models.decision_volume import _decision_layers, _linear_relu
 from stereo_lightning.models.layers import l2_normalize
 
 __all__ = ["candidate_decision_cost_volume", "candidate_mask"]
@@ -65,12 +60,12 @@ def candidate_decision_cost_volume(
 
     Args:
         decision_net: a module with linear ``layers`` (see
-            :func:`~stereo_lightning.models.cost_volume.decision_cost_volume`).
+            :func:`~stereo_lightning.models.decision_volume.decision_cost_volume`).
         feat_l: ``(B, F, H, W)`` left descriptors.
         feat_r: ``(B, F, H, W)`` right descriptors.
         max_disp: ``D``.
         candidates: disparities kept per pixel and view (``>= D`` scores every pair, as
-            :func:`~stereo_lightning.models.cost_volume.decision_cost_volume`).
+            :func:`~stereo_lightning.models.decision_volume.decision_cost_volume`).
         dtype: compute dtype (default: the features'); the volumes are float32.
         symmetric: the mean of both input orders (as in ``decision_cost_volume``).
         fill_value: cost of the pairs that are not scored.

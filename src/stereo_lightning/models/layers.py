@@ -337,7 +337,7 @@ class DecisionMLP(nn.Module):
     """Decision network: ``concat(u_L, u_R) → num_hidden × [Linear + ReLU] → Linear(1)``.
 
     Outputs the pre-sigmoid logit; ``sigmoid(logit)`` is the matching *cost* (positive pair → 0). At test time
-    :func:`stereo_lightning.models.cost_volume.decision_cost_volume` uses :attr:`layers` directly, as
+    :func:`stereo_lightning.models.decision_volume.decision_cost_volume` uses :attr:`layers` directly, as
     matrix products over (pairs, channels) rows, and splits the first layer into its left and right halves.
     """
 

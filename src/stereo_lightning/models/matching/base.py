@@ -25,12 +25,8 @@ from torch import Tensor, nn
 from stereo_lightning.checks import check_choice, check_positive_int
 from stereo_lightning.errors import InputError
 from stereo_lightning.models.candidate_volume import candidate_decision_cost_volume
-from stereo_lightning.models.cost_volume import (
-    decision_cost_volume,
-    dot_product_cost_volume,
-    dot_product_left_volume,
-    fix_border,
-)
+from stereo_lightning.models.cost_volume import dot_product_cost_volume, dot_product_left_volume, fix_border
+from stereo_lightning.models.decision_volume import decision_cost_volume
 from stereo_lightning.models.layers import DecisionMLP, l2_normalize
 from stereo_lightning.models.quantized import int8_tower
 
@@ -254,7 +250,7 @@ class MatchingNetwork(nn.Module):
         Runs in eval and inference mode. The tower runs once per image with same padding; fast networks
         score ``-<û_L, û_R>`` (:func:`~stereo_lightning.models.cost_volume.dot_product_cost_volume`),
         accurate and hybrid networks their decision head
-        (:func:`~stereo_lightning.models.cost_volume.decision_cost_volume`). Entries without a partner
+        (:func:`~stereo_lightning.models.decision_volume.decision_cost_volume`). Entries without a partner
         pixel are 1; then :func:`~stereo_lightning.models.cost_volume.fix_border` with
         ``n = (patch_size - 1) // 2``.
 
@@ -271,7 +267,7 @@ class MatchingNetwork(nn.Module):
             out: optional preallocated float32 contiguous ``(B, D, H, W)`` pair to write into (saves the
                 allocation and first touch of two large tensors per call, ~0.1-0.2 s each for KITTI on CPU).
             symmetric: decision networks only: the mean of the scores of both input orders (``symmetric`` of
-                :func:`~stereo_lightning.models.cost_volume.decision_cost_volume`; twice the decision work).
+                :func:`~stereo_lightning.models.decision_volume.decision_cost_volume`; twice the decision work).
                 Ignored by dot-product networks, whose cost is symmetric already.
             candidates: decision networks only: score just this many disparities per pixel and view, the lowest
                 cosine costs of the network's descriptors, and give the other pairs cost 1
