@@ -2,8 +2,8 @@
 # `pip install --no-deps mccnn==1.4.1` for the starting weights only) on every Middlebury scene of
 # ../shared/realdata/scenes.json outside a validation split chosen by family (siblings together), within a
 # 60-minute budget on 2 CPU cores. Its result ships as the pretrained name `sl_fast_mb` (docs/pretrained.md):
-#   OMP_NUM_THREADS=1 stereo-lightning fit --config configs/mccnn_fast_realdata_finetune.yaml --seed_everything 1 \
-#     --data.init_args.seed 1 --trainer.logger.init_args.name seed1
+#   OMP_NUM_THREADS=1 stereo-lightning fit --config configs/mccnn_fast_realdata_finetune.yaml --seed_everything 3 \
+#     --data.init_args.seed 3 --trainer.logger.init_args.name seed3
 #   stereo-lightning test --config configs/mb_mccnn_fast.yaml --model.pretrained null --model.checkpoint <ckpt> \
 #     --data.manifest ../shared/realdata/scenes.json --data.include '<the val_ids below as one regex>'
 # (docs/training.md, "The shipped fine-tuning", has the numbers and the exact commands.)
@@ -21,8 +21,9 @@
 # first 2 % of the budget, then a cosine from lr 1e-3 to 1e-5 at its end. It follows the tighter of max_steps
 # (12000 steps of 64 positions) and max_time (50 minutes of training): on a loaded machine the time budget ends the
 # run first and the schedule still anneals to its end (the steps reached are in the log). 12000 steps are 15
-# minutes at one thread on an idle core (13 steps/s); on the shared 2-core machine (load average 6-10, two runs side
-# by side) the rate was 2-5 steps/s and max_time ended the shipped run at step 7145 (docs/training.md).
+# minutes at one thread on an idle core (13 steps/s); with two runs side by side on the 2-core machine the seeds of
+# docs/training.md reached the 12000 steps in 16-27 minutes (7-12 steps/s); on a machine loaded to 6-10 an earlier
+# set of runs got 2-5 steps/s and stopped at 3845-7145 steps by max_time.
 # Validation. None during the run (limit_val_batches: 0): the result is last.ckpt, the end of the cosine, scored
 # through the whole pipeline with `test` (above). WTA bad-2 is a poor guide to the pipeline's error here
 # (docs/training.md), and a whole-pipeline validation of the 11 pairs costs 3.5-6 minutes at that load; to select
