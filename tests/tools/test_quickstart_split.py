@@ -34,7 +34,8 @@ def test_stem_groups_siblings() -> None:
 
 
 @pytest.mark.parametrize(("config", "scored"), [("quickstart/gdn.yaml", HELD_OUT),
-                                                ("gdn_realdata.yaml", REALDATA_VAL_IDS)])
+                                                ("gdn_realdata.yaml", REALDATA_VAL_IDS),
+                                                ("gdn3d_realdata.yaml", REALDATA_VAL_IDS)])
 def test_scored_scenes_and_their_siblings_neither_train_nor_validate(config: str, scored: tuple[str, ...]) -> None:
     data = _data(config)
     used = [*data["train_ids"], *data["val_ids"]]
