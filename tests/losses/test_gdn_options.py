@@ -1,4 +1,4 @@
-"""ReflectiveLoss options: the ground-truth-centred target and the pixels the confidence trains on."""
+"""ReflectiveLoss options: the ground-truth-centred and window targets and the pixels the confidence trains on."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 
 from stereo_lightning.errors import InputError
-from stereo_lightning.losses import CODE_TARGET_WEIGHTS, ReflectiveLoss, weighted_nll
+from stereo_lightning.losses import CODE_TARGET_WEIGHTS, ReflectiveLoss, weighted_nll, window_nll
 
 
 def _target_weights(y0: float, num_disp: int = 20, option: str = "centred") -> torch.Tensor:
@@ -92,3 +92,58 @@ def test_bad_options_are_input_errors() -> None:
         ReflectiveLoss(target_weights="center")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="visible"):
         ReflectiveLoss()(_outputs(), torch.rand(8), torch.ones(3, dtype=torch.bool))
+
+
+def _plain_window_nll(log_prob: torch.Tensor, target: torch.Tensor, radius: float) -> torch.Tensor:
+    """The window NLL one sample at a time: -log of the summed probabilities of the classes within reach."""
+    losses = []
+    for lp, y0 in zip(log_prob, target, strict=True):
+        mass = sum(float(lp[i].exp()) for i in range(lp.shape[0]) if abs(i - float(y0)) <= radius)
+        losses.append(-torch.log(torch.tensor(mass, dtype=torch.float64)))
+    return torch.stack(losses).mean()
+
+
+@pytest.mark.parametrize("radius", [0.5, 1.0, 2.0, 3.5])
+def test_window_nll_is_the_log_mass_within_the_radius(radius: float) -> None:
+    gen = torch.Generator().manual_seed(3)
+    log_prob = F.log_softmax(torch.randn(6, 16, generator=gen) * 3, dim=1)
+    target = torch.tensor([0.0, 0.4, 7.0, 7.5, 14.2, 15.0])  # the borders and integer / half / real values
+    got = window_nll(log_prob, target, radius)
+    assert torch.allclose(got.double(), _plain_window_nll(log_prob, target, radius), atol=1e-5)
+
+
+def test_window_nll_is_indifferent_to_the_shape_inside_the_window() -> None:
+    """All mass inside the window: zero loss and zero gradient however it is spread; outside mass is punished."""
+    scores = torch.full((2, 12), -30.0)
+    scores[0, 5] = 0.0  # a sharp peak on the truth
+    scores[1, 3:8] = 0.0  # flat over the window 5 +- 2
+    scores.requires_grad_(True)
+    loss = window_nll(F.log_softmax(scores, dim=1), torch.tensor([5.0, 5.0]), 2.0)
+    loss.backward()
+    assert float(loss) < 1e-6
+    assert scores.grad is not None and float(scores.grad.abs().max()) < 1e-6
+    moved = torch.full((1, 12), -30.0)
+    moved[0, 8] = 0.0  # 3 px away: outside
+    assert float(window_nll(F.log_softmax(moved, dim=1), torch.tensor([5.0]), 2.0)) > 10.0
+
+
+def test_the_window_target_in_the_reflective_loss() -> None:
+    gen = torch.Generator().manual_seed(4)
+    log_prob = F.log_softmax(torch.randn(8, 20, generator=gen), dim=1)
+    target = torch.rand(8, generator=gen) * 19
+    logit = torch.randn(8, generator=gen)
+    loss = ReflectiveLoss(target_weights="window", window_radius=1.5, label_threshold=2.0)
+    terms = loss({"log_prob": log_prob, "confidence_logit": logit}, target)
+    assert torch.allclose(terms["nll"], window_nll(log_prob, target, 1.5))
+    label = ((log_prob.argmax(1).float() - target).abs() <= 2.0).float()
+    want = 0.85 * window_nll(log_prob, target, 1.5) + 0.15 * F.binary_cross_entropy_with_logits(logit, label)
+    assert torch.allclose(terms["loss"], want)
+
+
+def test_window_options_are_input_errors() -> None:
+    with pytest.raises(InputError, match="window_radius"):
+        ReflectiveLoss(target_weights="window", window_radius=0.2)
+    with pytest.raises(InputError, match="radius"):
+        window_nll(torch.zeros(1, 4), torch.tensor([1.0]), 0.3)
+    with pytest.raises(InputError, match="window_nll"):
+        weighted_nll(torch.zeros(1, 4), torch.tensor([1.0]), "window")  # type: ignore[arg-type]

@@ -23,6 +23,15 @@ With :math:`y_0` the real-valued, 0-indexed ground-truth disparity of a training
     :math:`y_0 = k` the weights {0.5, 2.5, 7, 10, 7, 2.5, 0.5}/30 on :math:`k-3 \dots k+3`, peaked at
     :math:`k`; the weights always sum to 1 (before the border clipping, not renormalised, as the code's).
 
+  - ``target_weights="window"`` (our option, the bad-N event itself): :math:`-\log \sum_{|i - y_0| \le r} p_i`
+    with :math:`r` = ``window_radius`` (2 px: the Middlebury bad-2 threshold), the negative log of the
+    probability that the selected disparity lands within the scored threshold. It asks nothing about the shape
+    of the distribution inside the window, so a sharp peak on the winner-takes-all plane is already optimal where
+    that plane is right. The weighted targets above reward a distribution spread over 6 or 7 classes; from the
+    residual-to-WTA start that spreading moves the argmax on the training tiles themselves (raw bad-2 5.71 ->
+    6.56 % after 100 Adam steps of the paper network), while the window NLL moves it the right way
+    (docs/ablation.md, GDN section).
+
   The reference prints the NLL additionally divided by ``D``; its gradient (and this value) is the batch mean.
 * **Reflective label** :math:`t = [\,|\arg\max_i p_i - y_0| \le \tau\,]` with :math:`\tau` = ``label_threshold``
   (1 in the code; the paper says "less than one pixel"), recomputed on every call without gradient.
@@ -55,6 +64,7 @@ __all__ = [
     "TargetWeights",
     "reflective_labels",
     "weighted_nll",
+    "window_nll",
 ]
 
 #: The reference code's target weights on classes ``k-2 ... k+3`` (divided by their sum, 30).
@@ -65,7 +75,7 @@ PAPER_RING_WEIGHTS: tuple[float, ...] = (0.65, 0.25, 0.1)
 CENTRED_KERNEL: tuple[tuple[float, float], ...] = (
     (-3.5, 0.0), (-2.5, 1.0), (-1.5, 4.0), (-0.5, 10.0), (0.5, 10.0), (1.5, 4.0), (2.5, 1.0), (3.5, 0.0))
 
-TargetWeights = Literal["code", "paper", "centred"]
+TargetWeights = Literal["code", "paper", "centred", "window"]
 """Named target options of :class:`ReflectiveLoss` (besides an explicit weight sequence)."""
 
 ConfidencePixels = Literal["visible", "all"]
@@ -147,9 +157,34 @@ def weighted_nll(
         Scalar loss (float32).
     """
     _check_pair(log_prob, target, "weighted_nll")
+    if isinstance(target_weights, str) and target_weights == "window":
+        raise InputError("weighted_nll: target_weights='window' is not a weighting; call window_nll")
     classes, weights = _window_weights(target, log_prob.shape[1], target_weights, ring_weights)
     picked = log_prob.float().gather(1, classes)
     per_sample = -(picked * weights).sum(dim=1)
+    return per_sample.mean() if weight is None else _weighted_mean(per_sample, weight)
+
+
+def window_nll(log_prob: Tensor, target: Tensor, radius: float = 2.0, weight: Tensor | None = None) -> Tensor:
+    r"""Batch mean of :math:`-\log \sum_{|i - y_0| \le r} p_i` (``target_weights="window"``, module docstring).
+
+    Args:
+        log_prob: ``(B, D)`` log-probabilities.
+        target: ``(B,)`` real-valued, 0-indexed ground-truth disparities in ``[0, D)``.
+        radius: ``r`` in pixels, at least 0.5 (so that every target has a class inside its window).
+        weight: optional ``(B,)`` sample weights, as in :func:`weighted_nll`.
+
+    Returns:
+        Scalar loss (float32).
+    """
+    _check_pair(log_prob, target, "window_nll")
+    if not radius >= 0.5:
+        raise InputError(f"window_nll: radius must be at least 0.5 px (a class within reach of every target), "
+                         f"got {radius}")
+    lp = log_prob.float()
+    classes = torch.arange(lp.shape[1], device=lp.device, dtype=torch.float32)
+    inside = (classes[None] - target.float()[:, None]).abs() <= radius
+    per_sample = -torch.logsumexp(lp.masked_fill(~inside, float("-inf")), dim=1)
     return per_sample.mean() if weight is None else _weighted_mean(per_sample, weight)
 
 
@@ -186,8 +221,10 @@ class ReflectiveLoss(nn.Module):
         nll_weight: weight of the weighted NLL (0.85, code and paper).
         confidence_weight: weight of the confidence BCE (0.15, code and paper).
         target_weights: ``"code"`` (default, {1,4,10,10,4,1}/30 on ``k-2 ... k+3``), ``"paper"`` (the λ rings),
-            ``"centred"`` (the code's kernel centred on the ground truth, module docstring) or an even-length
-            sequence of weights (e.g. ``[1, 4, 10, 10, 4, 1]``, normalised by its sum).
+            ``"centred"`` (the code's kernel centred on the ground truth, module docstring), ``"window"`` (the
+            NLL of the mass within ``window_radius`` of the ground truth) or an even-length sequence of weights
+            (e.g. ``[1, 4, 10, 10, 4, 1]``, normalised by its sum).
+        window_radius: ``r`` of ``target_weights="window"`` in pixels (2: the bad-2 threshold); at least 0.5.
         ring_weights: λ1, λ2, λ3 of the paper option (0.65, 0.25, 0.1).
         label_threshold: τ of the reflective label ``|argmax - y0| <= τ`` (code 1; the paper's "less than one
             pixel" differs only for exact ties, which real-valued targets make negligible). The evaluation
@@ -213,12 +250,13 @@ class ReflectiveLoss(nn.Module):
         label_threshold: float = 1.0,
         confidence_pixels: ConfidencePixels = "visible",
         check_target: bool = True,
+        window_radius: float = 2.0,
     ) -> None:
         super().__init__()
         if isinstance(target_weights, str):
-            if target_weights not in ("code", "paper", "centred"):
-                raise InputError(f"ReflectiveLoss: target_weights must be 'code', 'paper', 'centred' or a sequence "
-                                 f"of weights, got {target_weights!r}")
+            if target_weights not in ("code", "paper", "centred", "window"):
+                raise InputError(f"ReflectiveLoss: target_weights must be 'code', 'paper', 'centred', 'window' or a "
+                                 f"sequence of weights, got {target_weights!r}")
             self.target_weights: TargetWeights | tuple[float, ...] = target_weights
         else:
             seq = tuple(float(w) for w in target_weights)
@@ -232,6 +270,11 @@ class ReflectiveLoss(nn.Module):
         if label_threshold < 0:
             raise InputError(f"ReflectiveLoss: label_threshold must be >= 0, got {label_threshold}")
         self.ring_weights = rings
+        if not (isinstance(window_radius, int | float) and not isinstance(window_radius, bool)
+                and window_radius >= 0.5):
+            raise InputError(f"ReflectiveLoss: window_radius must be a number of at least 0.5 px, "
+                             f"got {window_radius!r}")
+        self.window_radius = float(window_radius)
         self.nll_weight = float(nll_weight)
         self.confidence_weight = float(confidence_weight)
         self.label_threshold = float(label_threshold)
@@ -243,7 +286,8 @@ class ReflectiveLoss(nn.Module):
     def extra_repr(self) -> str:
         """Show the hyperparameters."""
         return (f"nll_weight={self.nll_weight}, confidence_weight={self.confidence_weight}, "
-                f"target_weights={self.target_weights!r}, label_threshold={self.label_threshold}, "
+                f"target_weights={self.target_weights!r}, window_radius={self.window_radius}, "
+                f"label_threshold={self.label_threshold}, "
                 f"confidence_pixels={self.confidence_pixels!r}")
 
     def forward(self, outputs: Mapping[str, Tensor], target: Tensor,
@@ -265,7 +309,10 @@ class ReflectiveLoss(nn.Module):
         if visible is not None and tuple(visible.shape) != (log_prob.shape[0],):
             raise ValueError(f"ReflectiveLoss: visible must be ({log_prob.shape[0]},), got {tuple(visible.shape)}")
         seen = None if visible is None else visible.to(torch.float32)
-        nll = weighted_nll(log_prob, target, self.target_weights, self.ring_weights, weight=seen)
+        if self.target_weights == "window":
+            nll = window_nll(log_prob, target, self.window_radius, weight=seen)
+        else:
+            nll = weighted_nll(log_prob, target, self.target_weights, self.ring_weights, weight=seen)
         error = _argmax_error(log_prob, target)
         label = (error <= self.label_threshold).to(torch.float32)
         bce_each = F.binary_cross_entropy_with_logits(logit.float(), label, reduction="none")
