@@ -90,6 +90,8 @@ def main() -> None:
     parser.add_argument("--confidence_ids", nargs="*", default=None,
                         help="scenes of the confidence table (default: --ids; none: skip it)")
     parser.add_argument("--output_dir", default="outputs/eval_gdn")
+    parser.add_argument("--gdn_precision", choices=("auto", "bf16", "fp32"), default="auto",
+                        help="the GDN's compute precision (auto: bfloat16 where native, as predict / test)")
     args = parser.parse_args()
     ids = list(REALDATA_VAL_IDS) if args.ids is None else args.ids
     if args.raw is not None:
@@ -102,7 +104,7 @@ def main() -> None:
         parser.error("--gdn takes one checkpoint without --raw")
     gdn = args.gdn[0]
     pairs = ManifestDataset(args.manifest, ids=ids, channels=3)
-    rows = compare_pipelines(args.matching, gdn, pairs, args.output_dir, args.threshold)
+    rows = compare_pipelines(args.matching, gdn, pairs, args.output_dir, args.threshold, args.gdn_precision)
     mean = mean_scores(rows)
     print(format_table(rows, mean, args.threshold, f"{len(rows)} held-out pairs ({', '.join(ids)})"))
     print()

@@ -108,3 +108,52 @@ def test_gdn_task_checkpoint_reloads(tmp_path: Path) -> None:
     assert loaded.val_threshold == 2.0
     for a, b in zip(task.network.state_dict().values(), loaded.network.state_dict().values(), strict=True):
         assert torch.equal(a, b)
+
+
+def spiked_patches(n: int, seed: int) -> dict[str, torch.Tensor]:
+    """Patches whose true plane is high over the whole window; half carry a brighter spike at the centre only.
+
+    Winner-takes-all reads the centre pixel, so it picks the spike wherever there is one; a network that reads the
+    window can learn that a plane without support around the centre is the wrong one.
+    """
+    g = torch.Generator().manual_seed(seed)
+    disp = torch.randint(1, D - 1, (n,), generator=g).float()
+    cost = 0.05 + 0.2 * torch.rand(n, D, 9, 9, generator=g)
+    rows = torch.arange(n)
+    cost[rows, disp.long()] += 0.5
+    spiked = rows[: n // 2]
+    distractor = (disp[: n // 2].long() + torch.randint(3, D - 2, (n // 2,), generator=g)) % D
+    cost[spiked, distractor, 4, 4] += 0.9
+    return {"cost": cost, "disp": disp}
+
+
+def test_the_equivariant_gdn_with_the_window_nll_learns_to_beat_its_wta_start(tmp_path: Path) -> None:
+    from stereo_lightning.losses import ReflectiveLoss
+    from stereo_lightning.models import EquivariantGDN
+
+    class _Spiked(_Patches):
+        def __init__(self, n: int, seed: int) -> None:
+            self.data = spiked_patches(n, seed)
+
+    class _SpikedData(_Data):
+        def train_dataloader(self) -> DataLoader:
+            return DataLoader(_Spiked(1024, 0), batch_size=64, shuffle=True)
+
+    torch.manual_seed(0)
+    network = EquivariantGDN(D, precision="fp32", residual_scale=1.0)
+    task = GDNTask(network, loss=ReflectiveLoss(target_weights="window", window_radius=1.0, label_threshold=1.0),
+                   optimizer=lambda p: torch.optim.Adam(p, lr=3e-3), val_threshold=1.0, num_logged_images=0)
+    test = spiked_patches(512, 9)
+    with torch.no_grad():
+        start = network(test["cost"])["log_prob"].argmax(1).float()
+    wta = test["cost"][:, :, 4, 4].argmax(1).float()
+    assert torch.equal(start, wta)  # the residual start is winner-takes-all
+    trainer(tmp_path, 6).fit(task, datamodule=_SpikedData())
+    with torch.no_grad():
+        after = network(test["cost"])["log_prob"].argmax(1).float()
+
+    def accuracy(pred: torch.Tensor) -> float:
+        return float(((pred - test["disp"]).abs() <= 1).float().mean())
+
+    assert accuracy(wta) == pytest.approx(0.5, abs=0.02)  # every spiked patch is a WTA error
+    assert accuracy(after) > 0.9

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from stereo_lightning.baselines import sgbm_disparity
+from stereo_lightning.models.gdn_input import Precision
 
 __all__ = ["LABELS", "MASKS", "METHODS", "compare_pipelines", "format_table", "mean_scores", "score_key"]
 
@@ -50,7 +51,7 @@ def mean_scores(rows: list[dict[str, Any]]) -> dict[str, float]:
 
 
 def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
-                      threshold: float = 2.0) -> list[dict[str, Any]]:
+                      threshold: float = 2.0, gdn_precision: Precision = "auto") -> list[dict[str, Any]]:
     """Bad-N of SGBM and of the Middlebury fast pipeline with WTA, GDN and GDN + confidence refinement.
 
     Args:
@@ -59,6 +60,8 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
         pairs: a dataset of pairs with ground truth.
         output_dir: folder of the per-pair pictures.
         threshold: bad-pixel threshold in pixels.
+        gdn_precision: the GDN's compute precision, as ``PipelineTask(gdn_precision=...)`` (``"auto"``: bfloat16
+            where the device runs it natively, whatever the checkpoint trained in).
 
     Returns:
         One row per pair: ``id``, ``seconds`` and the bad-N percentage of every method of :data:`METHODS` on ALL
@@ -74,7 +77,7 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
 
     network = load_matching_network(matching, owner="quickstart").eval()
     # the checkpoint's calibrated confidence refinement (RefinementCalibration) goes with it: "auto" below applies it
-    selector = GDNSelector.from_network(load_gdn(gdn), refinement=read_refinement(gdn))
+    selector = GDNSelector.from_network(load_gdn(gdn, precision=gdn_precision), refinement=read_refinement(gdn))
     pipelines = {  # run through forward on the same two float32 volumes: one chain for all three
         "wta": StereoPipeline.preset("middlebury_fast"),
         "gdn": StereoPipeline.preset("middlebury_fast", selector=selector, confidence_refinement="off"),
