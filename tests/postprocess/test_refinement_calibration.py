@@ -134,6 +134,7 @@ def test_the_callback_calibrates_and_writes_the_checkpoint_the_selector_reads(tm
     proxy = RefinementCalibration(right_from_left=True, tau_confidence=[0.5, 0.7], tau_margin=[0.1, 0.4])
     again = proxy.calibrate(network, [_batch(0, right=False), _batch(1, right=False)])
     assert again is not None and again["bad"] == pytest.approx(result["bad"])
+    assert proxy.used_proxy and not callback.used_proxy
     callback.result = result
 
     task = GDNTask(network=network)
@@ -198,3 +199,33 @@ def test_pipeline_task_s_gdn_checkpoint_brings_its_refinement(tmp_path: Path) ->
         selector = PipelineTask(network=tiny_network(), gdn_checkpoint=str(path), **options).pipeline.selector
         assert isinstance(selector, GDNSelector)
         assert selector.refinement == {"tau_confidence": 0.85, "tau_margin": 0.4, "enabled": True}
+
+
+def test_a_clause_calibrated_on_the_right_view_proxy_stays_off_unless_trusted() -> None:
+    views = []
+    for seed in range(3):  # the views of the test above, where the sweep enables the clause
+        gt, right = _scene(seed)
+        left = gt.clone()
+        wrong = torch.rand(gt.shape, generator=torch.Generator().manual_seed(10 + seed)) < 0.2
+        left[wrong] += 6.0
+        views.append(_view(left, right, torch.where(wrong, torch.tensor(0.55), torch.tensor(0.9)),
+                           torch.full_like(gt, 0.1), gt))
+
+    class _Fixed(RefinementCalibration):
+        def __init__(self, proxy: bool, **kwargs: object) -> None:
+            super().__init__(**kwargs)
+            self.proxy = proxy
+
+        def views(self, network: torch.nn.Module, batches: object) -> list[RefinementView]:
+            self.used_proxy = self.proxy
+            return views
+
+    network = EquivariantGDN(12, precision="fp32")
+    real = _Fixed(False).calibrate(network, [])
+    proxied = _Fixed(True).calibrate(network, [])
+    trusted = _Fixed(True, trust_proxy=True).calibrate(network, [])
+    assert real is not None and proxied is not None and trusted is not None
+    assert real["enabled"] and trusted["enabled"] and "reason" not in real
+    assert not proxied["enabled"] and "proxy" in proxied["reason"]
+    assert {k: v for k, v in proxied.items() if k not in ("enabled", "reason")} == \
+        {k: v for k, v in real.items() if k != "enabled"}

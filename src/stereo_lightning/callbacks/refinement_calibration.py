@@ -74,6 +74,10 @@ class RefinementCalibration(Callback):
         right_mirrored: that volume is mirrored (see the module docstring).
         right_from_left: without ``right_key`` in a batch, re-index the left volume (an approximation after SGM);
             ``False``: such batches are skipped.
+        trust_proxy: keep the clause enabled when the calibration read such a re-indexed proxy of the right view.
+            ``False`` (default): it is stored with ``enabled: False`` and the reason. Calibrated on the proxy of
+            Midd1/Midd2, the clause gained 0.27-0.42 pt there and cost +3.3 to +5.2 pt bad-2 ALL through the
+            pipeline on the 11 reported scenes, whose real right volumes it had not seen (docs/gdn.md).
         min_gain: the refinement is enabled only when it lowers the validation error by more than this (points).
         min_precision: ... and when at least this fraction of the pixels it rescues is right
             (:func:`~stereo_lightning.postprocess.refinement_calibration.calibrate_refinement`).
@@ -95,6 +99,7 @@ class RefinementCalibration(Callback):
         min_gain: float = 0.0,
         max_pairs: int | None = None,
         min_precision: float = 0.5,
+        trust_proxy: bool = False,
     ) -> None:
         super().__init__()
         if mask not in _MASK_KEYS:
@@ -115,11 +120,14 @@ class RefinementCalibration(Callback):
             raise InputError(f"RefinementCalibration: min_precision must be in [0, 1], got {min_precision}")
         self.min_precision = float(min_precision)
         self.max_pairs = max_pairs
+        self.trust_proxy = bool(trust_proxy)
+        self.used_proxy = False  # set by views(): some right view was the left-volume proxy
         self.result: dict[str, Any] | None = None
 
     def views(self, network: torch.nn.Module, batches: Iterable[Mapping[str, Any]]) -> list[RefinementView]:
         """Both views' GDN selections of each validation batch (those without a right view skipped)."""
         views: list[RefinementView] = []
+        self.used_proxy = False
         param = next(network.parameters())
         for batch in batches:
             if self.max_pairs is not None and len(views) >= self.max_pairs:
@@ -131,6 +139,7 @@ class RefinementCalibration(Callback):
                 if not self.right_from_left:
                     continue
                 right, mirrored = right_volume_from_left(left, mirrored=True), True
+                self.used_proxy = True
             right = right.to(param.device)
             max_disp = int(torch.as_tensor(batch["max_disp"]).reshape(-1)[0])
             with torch.inference_mode():
@@ -164,6 +173,10 @@ class RefinementCalibration(Callback):
                                       threshold=self.threshold, min_gain=self.min_gain,
                                       min_precision=self.min_precision)
         result["mask"] = self.mask
+        if self.used_proxy and not self.trust_proxy and result.get("enabled"):
+            result["enabled"] = False
+            result["reason"] = ("calibrated on the left-volume proxy of the right view (right_from_left), which does "
+                                "not carry to real right volumes; trust_proxy=True keeps it")
         return result
 
     @override
