@@ -34,7 +34,9 @@ trainer:
     class_path: lightning.pytorch.loggers.TensorBoardLogger
     init_args: {save_dir: logs, name: gdn3d_realdata}
   callbacks:
-    - class_path: stereo_lightning.callbacks.RefinementCalibration  # before the checkpoints are written
+    - class_path: stereo_lightning.callbacks.RefinementCalibration  # before the checkpoints are written; the
+      # validation files hold left volumes only, so it sweeps on their proxy of the right view and stores the clause
+      # off (trust_proxy: false): calibrated that way it cost +3.3 to +5.2 pt bad-2 ALL (docs/gdn.md)
       init_args: {threshold: 2.0, mask: all, right_key: cost_right, right_from_left: true}
     - class_path: lightning.pytorch.callbacks.ModelCheckpoint   # the best on validation
       init_args: {monitor: val/bad, mode: min, auto_insert_metric_name: false,
