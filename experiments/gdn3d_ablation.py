@@ -96,20 +96,17 @@ class Volumes:
 
 
 def valid_forward(net: GlobalDisparityNetwork, x: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Scores of the interior pixels of ``(B, D, h, w)`` tiles, equal to the per-window forwards."""
+    """Scores of the interior pixels of ``(B, D, h, w)`` tiles, equal to the per-window forwards.
+
+    ``log_prob`` ``(B, D, h - 8, w - 8)`` and ``confidence_logit`` ``(B, h - 8, w - 8)``, with gradients (the paper
+    network's dense mode is inference-only; its valid-convolution scores include the residual start, if any).
+    """
     if isinstance(net, EquivariantGDN):
         return net.forward_valid(x)
-    # The paper network's layers as valid convolutions (with gradients; its dense mode is inference-only here).
-    h = x
-    for conv in (m for m in net.convs if isinstance(m, torch.nn.Conv2d)):
-        h = F.relu(F.conv2d(h, conv.weight))
-    fcs = [m for m in net.fc if isinstance(m, torch.nn.Conv2d)]
-    for i, fc in enumerate(fcs):
-        h = F.conv2d(h, fc.weight, fc.bias)
-        h = F.relu(h) if i < len(fcs) - 1 or net.relu_after_fc3 else h
-    flat = h.permute(0, 2, 3, 1)
-    logit = net.conf_out(F.relu(net.conf_hidden(flat))).squeeze(-1)
-    return {"log_prob": F.log_softmax(h, dim=1), "confidence_logit": logit}
+    scores = net._valid_scores(x)
+    flat = scores.permute(0, 2, 3, 1)
+    logit = net._confidence_logit(flat.reshape(-1, net.num_disp)).reshape(flat.shape[:3])
+    return {"log_prob": F.log_softmax(scores, dim=1), "confidence_logit": logit}
 
 
 def build(variant: str, num_disp: int) -> tuple[GlobalDisparityNetwork, ReflectiveLoss]:

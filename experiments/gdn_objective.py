@@ -31,21 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from gdn3d_ablation import HALO, Volumes, valid_forward
 
 from stereo_lightning.losses import ReflectiveLoss
 from stereo_lightning.models import EquivariantGDN, GlobalDisparityNetwork
-
-
-def forward(net: GlobalDisparityNetwork, x: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Log-probabilities ``(B, D, h, w)`` and confidence logits ``(B, h, w)`` of the interior of tiles."""
-    if isinstance(net, EquivariantGDN):
-        return valid_forward(net, x)
-    scores = net._valid_scores(x)  # the paper network with its residual, valid convolutions
-    flat = scores.permute(0, 2, 3, 1)
-    logit = net._confidence_logit(flat.reshape(-1, net.num_disp)).reshape(flat.shape[:3])
-    return {"log_prob": F.log_softmax(scores, 1), "confidence_logit": logit}
 
 
 def tile_scores(net: GlobalDisparityNetwork, data: Volumes, tiles: int, seed: int, size: int = 48
@@ -62,7 +51,7 @@ def tile_scores(net: GlobalDisparityNetwork, data: Volumes, tiles: int, seed: in
             x, gt = data.tile(k, r0, c0, size)
             have = torch.isfinite(gt)
             with torch.no_grad():
-                log_prob = forward(net, x[None])["log_prob"][0]
+                log_prob = valid_forward(net, x[None])["log_prob"][0]
             limit = int(data.max_disp[k])
             gdn.append((log_prob[:limit].argmax(0).float() - gt)[have].abs())
             wta.append((x[:limit, HALO:-HALO, HALO:-HALO].argmax(0).float() - gt)[have].abs())
@@ -119,7 +108,7 @@ def main() -> None:
         have = torch.isfinite(gt) & (gt >= 0)
         if not bool(have.any()):
             continue
-        out = forward(net, x)
+        out = valid_forward(net, x)
         terms = loss_fn({"log_prob": out["log_prob"].permute(0, 2, 3, 1)[have],
                          "confidence_logit": out["confidence_logit"][have]}, gt[have])
         opt.zero_grad()

@@ -40,7 +40,8 @@ def _view(disp_left: torch.Tensor, disp_right: torch.Tensor, conf_left: torch.Te
     return RefinementView(disp_left, disp_right, conf_left, conf_right, gt, None, 16)
 
 
-def test_the_clause_is_kept_where_it_rescues_correct_pixels() -> None:
+def _rescue_views() -> tuple[list[RefinementView], int]:
+    """Three scenes where the clause rescues correct left pixels, and how many the consistency test rejects."""
     views, rescued = [], 0
     for seed in range(3):
         gt, right = _scene(seed)
@@ -53,6 +54,11 @@ def test_the_clause_is_kept_where_it_rescues_correct_pixels() -> None:
         off = left_right_labels(left, right, max_disp=16)
         rescued += int(((off != CORRECT) & ~wrong[:, 0]).sum())
         views.append(_view(left, right, conf_l, conf_r, gt))
+    return views, rescued
+
+
+def test_the_clause_is_kept_where_it_rescues_correct_pixels() -> None:
+    views, rescued = _rescue_views()
     assert rescued > 0  # correct left pixels that the consistency test alone rejects (their match is occluded)
     result = calibrate_refinement(views)
     assert result["enabled"] is True
@@ -202,14 +208,7 @@ def test_pipeline_task_s_gdn_checkpoint_brings_its_refinement(tmp_path: Path) ->
 
 
 def test_a_clause_calibrated_on_the_right_view_proxy_stays_off_unless_trusted() -> None:
-    views = []
-    for seed in range(3):  # the views of the test above, where the sweep enables the clause
-        gt, right = _scene(seed)
-        left = gt.clone()
-        wrong = torch.rand(gt.shape, generator=torch.Generator().manual_seed(10 + seed)) < 0.2
-        left[wrong] += 6.0
-        views.append(_view(left, right, torch.where(wrong, torch.tensor(0.55), torch.tensor(0.9)),
-                           torch.full_like(gt, 0.1), gt))
+    views, _ = _rescue_views()  # where the sweep enables the clause
 
     class _Fixed(RefinementCalibration):
         def __init__(self, proxy: bool, **kwargs: object) -> None:
