@@ -10,9 +10,11 @@ Each kernel is one OpenMP region with a dynamic schedule, so a thread preempted 
 the others at thousands of barriers. They are built from the C sources next to this file with
 ``cc -O3 -march=native -fopenmp`` into ``$STEREO_LIGHTNING_CACHE`` (default ``~/.cache/stereo_lightning``), keyed
 by the source, the compiler flags and the CPU, so a cache shared between machines never runs code built for another
-CPU. Where no compiler is found, the build fails, or ``STEREO_LIGHTNING_NATIVE=0`` is set, :func:`available` is
-``False`` and callers use the tensor code (``backend="auto"``); asking for ``backend="native"`` then raises with
-the reason.
+CPU. ``STEREO_LIGHTNING_NATIVE_MARCH`` replaces ``native`` in ``-march`` (e.g. ``x86-64-v3``: AVX2 + FMA + F16C
+only, to build for an older CPU of a cluster or to measure the AVX2 code paths on an AVX-512 machine). Where
+no compiler is found, the build fails, or ``STEREO_LIGHTNING_NATIVE=0`` is set, :func:`available` is ``False``
+and callers use the tensor code (``backend="auto"``); asking for ``backend="native"`` then raises with the
+reason.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ __all__ = [
     "Backend",
     "NativeUnavailableError",
     "available",
+    "build_flags",
     "cbca",
     "cbca_arms",
     "dot_left_volume",
@@ -61,7 +64,8 @@ builds, else the tensor code), ``torch`` (the tensor code, every device) or ``na
 
 _SOURCES = ("sgm.c", "sgm_one_volume.c", "sgm_int16.c", "cbca.c", "refine.c", "dot_volume.c")
 _HEADERS = ("sgm_common.h", "one_volume_view.h", "team.h")
-_FLAGS = ("-O3", "-march=native", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
+_FLAGS = ("-O3", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
+_MARCH_VARIABLE = "STEREO_LIGHTNING_NATIVE_MARCH"
 
 _lock = threading.Lock()
 _library: ctypes.CDLL | None = None
@@ -87,17 +91,31 @@ def _cpu_signature() -> str:
     return "\n".join(sorted(set(wanted))) or platform.machine()
 
 
+def build_flags() -> tuple[str, ...]:
+    """The compiler flags of the kernels: ``_FLAGS`` and ``-march=$STEREO_LIGHTNING_NATIVE_MARCH`` (``native``).
+
+    Raises:
+        InputError: a target that is not a plain name (letters, digits, ``-``, ``_``, ``.``).
+    """
+    march = os.environ.get(_MARCH_VARIABLE, "").strip() or "native"
+    if not march.replace("-", "").replace("_", "").replace(".", "").isalnum():
+        raise InputError(f"{_MARCH_VARIABLE}={march!r}: expected a target name of the C compiler's -march "
+                         "(e.g. native, x86-64-v3, znver4)")
+    return ("-O3", f"-march={march}", *_FLAGS[1:])
+
+
 def _build(compiler: str) -> Path:
     here = Path(__file__).parent
     sources = [here / name for name in _SOURCES]
+    flags = build_flags()
     digest = bytes_sha256(*(path.read_bytes() for path in [*sources, *(here / name for name in _HEADERS)]),
-                          " ".join((compiler, *_FLAGS)).encode(), _cpu_signature().encode())
+                          " ".join((compiler, *flags)).encode(), _cpu_signature().encode())
     target = _cache_dir() / f"libstereo_lightning_{digest[:16]}.so"
     if target.exists():
         return target
     # Build next to the target and rename: a concurrent or interrupted build never leaves a partial library.
     with atomic_path(target, durable=False) as tmp:
-        cmd = [compiler, *_FLAGS, "-o", str(tmp), *map(str, sources), "-lm"]
+        cmd = [compiler, *flags, "-o", str(tmp), *map(str, sources), "-lm"]
         result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
         if result.returncode != 0:
             raise NativeUnavailableError(f"`{' '.join(cmd)}` failed:\n{result.stderr.strip()[-2000:]}")
