@@ -83,6 +83,10 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
         "gdn": StereoPipeline.preset("middlebury_fast", selector=selector, confidence_refinement="off"),
         "gdn_cr": StereoPipeline.preset("middlebury_fast", selector=selector, confidence_refinement="auto"),
     }
+    # with the clause off (an uncalibrated or disabled refinement) GDN + CR is the GDN chain exactly: run it once
+    same_as_gdn = pipelines["gdn_cr"].clause_thresholds() is None
+    if same_as_gdn:
+        del pipelines["gdn_cr"]
     rows: list[dict[str, Any]] = []
     for index in range(len(pairs)):
         check_stop(f"after comparing {index} of {len(pairs)} pairs; the trained checkpoints "
@@ -99,6 +103,8 @@ def compare_pipelines(matching: str, gdn: str, pairs: Any, output_dir: str,
             cost_left, cost_right = network.cost_volume(left, right, max_disp)
             for name, pipeline in pipelines.items():
                 disps[name] = pipeline(cost_left.clone(), cost_right.clone(), left, right, max_disp)["disp"].cpu()
+        if same_as_gdn:
+            disps["gdn_cr"] = disps["gdn"]
         del cost_left, cost_right
         row: dict[str, Any] = {"id": sample["id"], "seconds": time.perf_counter() - start}
         for name, disp in disps.items():
