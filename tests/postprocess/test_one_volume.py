@@ -79,6 +79,26 @@ def test_float32_views_match_reference(shape: tuple[int, int, int, int], border:
 
 
 @NATIVE
+@pytest.mark.parametrize("threads", [1, 2, 3])
+@pytest.mark.parametrize("direction", [-1, 1])
+def test_native_tiles_of_a_wide_volume_match_reference(threads: int, direction: int) -> None:
+    """1100 columns: five vertical tasks of 224 columns at one thread, six of 192 at two and three (last narrower)."""
+    raw, left, right = raw_case((1, 9, 4, 1100), 40 + threads + direction)
+    vol = classic_views(raw, 2)[0 if direction < 0 else 1]
+    expected = sgm_reference(vol.numpy(), left.numpy(), right.numpy(), direction, *PARAMS)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        disp, post = select_view(raw, None, left, right, direction, SemiGlobalMatching(*PARAMS), 2,
+                                 write_back=True, backend="native")
+    finally:
+        torch.set_num_threads(before)
+    assert post is not None
+    np.testing.assert_allclose(post.numpy(), expected, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(disp.numpy(), wta_reference(expected))
+
+
+@NATIVE
 @pytest.mark.parametrize(("shape", "border"), CASES)
 @pytest.mark.parametrize("direction", [-1, 1])
 def test_float16_storage_within_the_rounding_bound(shape: tuple[int, int, int, int], border: int,

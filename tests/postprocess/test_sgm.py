@@ -227,12 +227,14 @@ def test_sgm_improves_census_matching_on_a_real_pair(realdata: Path) -> None:
 @NATIVE
 @pytest.mark.parametrize("direction", [-1, 1])
 def test_native_matches_torch_on_a_larger_volume(direction: int) -> None:
-    # Several 64-column tiles, a width that is not a multiple of the tile, more disparities than columns of the
-    # last tile, the KITTI parameters (divisions that are not exact in binary) and gradients equal to tau.
+    # Several tiles of the vertical paths (TILE = 256 columns at most), a width that is not a multiple of the
+    # tile, more disparities than columns of the last tile, the KITTI parameters (divisions that are not exact in
+    # binary) and gradients equal to tau.
     g = torch.Generator().manual_seed(21)
-    cost = torch.rand(2, 40, 23, 150, generator=g) * 2
-    left = torch.randint(0, 13, (2, 23, 150), generator=g).float() * 0.04
-    right = torch.randint(0, 13, (2, 23, 150), generator=g).float() * 0.04
+    cost = torch.rand(2, 40, 23, 530, generator=g) * 2
+    cost[..., 520:] = torch.rand(2, 40, 23, 10, generator=g)  # the last columns differ from their neighbours
+    left = torch.randint(0, 13, (2, 23, 530), generator=g).float() * 0.04
+    right = torch.randint(0, 13, (2, 23, 530), generator=g).float() * 0.04
     params = (2.3, 24.25, 3.0, 2.0, 1.75, 0.08)
     expected = semi_global_matching(cost, left, right, direction, *params, backend="torch")
     out = semi_global_matching(cost, left, right, direction, *params, backend="native")

@@ -169,7 +169,7 @@ int sl_sgm4(const float *cost, float *out, const float *ref, const float *other,
     int failed = 0;
     const size_t hbuf = 2 * (size_t)width * n_disp + 4 * (size_t)n_disp + width;
     const size_t vbuf = 2 * (size_t)n_disp * TILE + 3 * TILE + 2 * (size_t)n_disp;
-    const int tiles = (width + TILE - 1) / TILE;
+    const int span = tile_span(width, threads), tiles = (width + span - 1) / span;
 #pragma omp parallel num_threads(threads)
     {
         float *buf = malloc(sizeof(float) * (hbuf > vbuf ? hbuf : vbuf));
@@ -185,8 +185,8 @@ int sl_sgm4(const float *cost, float *out, const float *ref, const float *other,
 #pragma omp for schedule(dynamic, 1)
             for (long t = 0; t < (long)batch * tiles; ++t) {
                 long b = t / tiles;
-                int x0 = (int)(t % tiles) * TILE;
-                int nx = width - x0 < TILE ? width - x0 : TILE;
+                int x0 = (int)(t % tiles) * span;
+                int nx = width - x0 < span ? width - x0 : span;
                 vertical_tile(cost + b * volume, out + b * volume, ref + b * plane, other + b * plane, n_disp,
                               height, width, direction, &pen, ratio, alpha1, x0, nx, buf);
             }

@@ -12,7 +12,20 @@
 #endif
 
 #define OUT_OF_BOUNDS_GRADIENT 10.0f
-#define TILE 64
+/* The vertical paths run over tiles of at most TILE columns (the stride of their (D, TILE) state rows). Wide
+ * tiles matter: each row step touches every disparity plane once, and a run of 2 x TILE bytes per plane (float16)
+ * is what the prefetchers get to work with (one view of a KITTI-size volume, one thread: 64 columns 1.21 s,
+ * 128 columns 1.09 s, 256 columns 0.96 s). */
+#define TILE 256
+
+/* Columns per vertical task: the widest multiple of 16 up to TILE that splits width into a multiple of threads
+ * tasks of near-equal width (1242 columns: 5 tasks of 256 at one thread, 6 of 208 at two). */
+static inline int tile_span(int width, int threads) {
+    int tasks = (width + TILE - 1) / TILE;
+    if (threads > 1) tasks = (tasks + threads - 1) / threads * threads;
+    int span = ((width + tasks - 1) / tasks + 15) / 16 * 16;
+    return span < 16 ? 16 : (span > TILE ? TILE : span);
+}
 
 typedef struct {
     float tau, p2, c0, p2_both;

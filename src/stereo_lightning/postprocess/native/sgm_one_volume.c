@@ -138,20 +138,28 @@ static void h_first(float *restrict acc, const float *restrict c, int n_disp, in
     }
 }
 
+/* The (D, W) <-> (W, D) transpositions of a row go through TB plane rows at a time (a TB x W block, in L1 / L2), so
+ * each column's TB disparities are written or read as one contiguous run instead of TB strided elements. */
+#define TB 16
+
 static void horizontal_row(const volume_view *v, size_t base, int y, const float *ref, const float *other,
                            const penalties *pen, float ratio, int normalize, int write_back, float *disp_row,
                            float *buf) {
     const int n_disp = v->n_disp, width = v->width, direction = v->direction;
     const size_t plane = (size_t)v->height * width;
-    /* buf: costs (W*D) | acc (W*D) | prev, cur (D each) | padded gradient (W + 2D) | row (W) */
+    /* buf: costs (W*D) | acc (W*D) | prev, cur (D each) | padded gradient (W + 2D) | rows (TB*W) */
     float *c = buf, *acc = buf + (size_t)width * n_disp;
     float *prev = acc + (size_t)width * n_disp, *cur = prev + n_disp;
     float *grad = cur + 2 * n_disp;
-    float *row = grad + width + n_disp;
-    /* (D, W) -> (W, D): one plane row at a time through a W-float buffer (still in L1/L2). */
-    for (int d = 0; d < n_disp; ++d) {
-        load_view_row(row, v, base, d, y, 0, width);
-        for (int x = 0; x < width; ++x) c[(size_t)x * n_disp + d] = row[x];
+    float *rows = grad + width + n_disp;
+    /* (D, W) -> (W, D) */
+    for (int d0 = 0; d0 < n_disp; d0 += TB) {
+        const int nb = n_disp - d0 < TB ? n_disp - d0 : TB;
+        for (int k = 0; k < nb; ++k) load_view_row(rows + (size_t)k * width, v, base, d0 + k, y, 0, width);
+        for (int x = 0; x < width; ++x) {
+            float *dst = c + (size_t)x * n_disp + d0;
+            for (int k = 0; k < nb; ++k) dst[k] = rows[(size_t)k * width + x];
+        }
     }
     for (int m = -n_disp; m < width + n_disp; ++m)
         grad[m] = (m >= 1 && m < width) ? fabsf(other[m] - other[m - 1]) : OUT_OF_BOUNDS_GRADIENT;
@@ -182,10 +190,15 @@ static void horizontal_row(const volume_view *v, size_t base, int y, const float
                    n_disp, 0, normalize);
         float *t = prev; prev = cur; cur = t;
     }
-    /* add the vertical paths: acc (W, D) += vertical (D, W), one plane row at a time; c is free now */
-    for (int d = 0; d < n_disp; ++d) {
-        load_run(row, v->acc, v->is_half, base + d * plane + (size_t)y * width, width);
-        for (int x = 0; x < width; ++x) acc[(size_t)x * n_disp + d] += row[x];
+    /* add the vertical paths: acc (W, D) += vertical (D, W); c is free now */
+    for (int d0 = 0; d0 < n_disp; d0 += TB) {
+        const int nb = n_disp - d0 < TB ? n_disp - d0 : TB;
+        for (int k = 0; k < nb; ++k)
+            load_run(rows + (size_t)k * width, v->acc, v->is_half, base + (d0 + k) * plane + (size_t)y * width, width);
+        for (int x = 0; x < width; ++x) {
+            float *dst = acc + (size_t)x * n_disp + d0;
+            for (int k = 0; k < nb; ++k) dst[k] += rows[(size_t)k * width + x];
+        }
     }
     /* winner-takes-all (first minimum), and the shift of the stored row */
     for (int x = 0; x < width; ++x) {
@@ -201,9 +214,14 @@ static void horizontal_row(const volume_view *v, size_t base, int y, const float
         c[x] = normalize ? low : 0.0f;
     }
     if (!write_back) return;
-    for (int d = 0; d < n_disp; ++d) {
-        for (int x = 0; x < width; ++x) row[x] = acc[(size_t)x * n_disp + d] - c[x];
-        store_run(v->acc, v->is_half, base + d * plane + (size_t)y * width, row, width);
+    for (int d0 = 0; d0 < n_disp; d0 += TB) {
+        const int nb = n_disp - d0 < TB ? n_disp - d0 : TB;
+        for (int x = 0; x < width; ++x) {
+            const float *src = acc + (size_t)x * n_disp + d0;
+            for (int k = 0; k < nb; ++k) rows[(size_t)k * width + x] = src[k] - c[x];
+        }
+        for (int k = 0; k < nb; ++k)
+            store_run(v->acc, v->is_half, base + (d0 + k) * plane + (size_t)y * width, rows + (size_t)k * width, width);
     }
 }
 
@@ -216,9 +234,9 @@ int sl_sgm4_one_volume(const void *cost, void *acc, float *disp, const float *re
     volume_view view = {cost, acc, is_half, n_disp, height, width, direction, border, invalid};
     const size_t plane = (size_t)height * width, volume = (size_t)n_disp * plane;
     int failed = 0;
-    const size_t hbuf = 2 * (size_t)width * n_disp + 4 * (size_t)n_disp + 2 * (size_t)width;
+    const size_t hbuf = 2 * (size_t)width * n_disp + 4 * (size_t)n_disp + (1 + TB) * (size_t)width;
     const size_t vbuf = 3 * (size_t)n_disp * TILE + 4 * TILE + 2 * (size_t)n_disp;
-    const int tiles = (width + TILE - 1) / TILE;
+    const int span = tile_span(width, threads), tiles = (width + span - 1) / span;
 #pragma omp parallel num_threads(threads)
     {
         float *buf = malloc(sizeof(float) * (hbuf > vbuf ? hbuf : vbuf));
@@ -226,8 +244,8 @@ int sl_sgm4_one_volume(const void *cost, void *acc, float *disp, const float *re
 #pragma omp for schedule(dynamic, 1)
             for (long t = 0; t < (long)batch * tiles; ++t) {
                 long b = t / tiles;
-                int x0 = (int)(t % tiles) * TILE;
-                int nx = width - x0 < TILE ? width - x0 : TILE;
+                int x0 = (int)(t % tiles) * span;
+                int nx = width - x0 < span ? width - x0 : span;
                 vertical_tile(&view, b * volume, ref + b * plane, other + b * plane, &pen, ratio, alpha1, normalize,
                               x0, nx, buf);
             }
