@@ -79,6 +79,23 @@ def test_float32_views_match_reference(shape: tuple[int, int, int, int], border:
 
 
 @NATIVE
+@pytest.mark.parametrize("direction", [-1, 1])
+def test_native_winner_is_the_first_minimum_on_ties(direction: int) -> None:
+    """Integer costs and penalties: the aggregated values tie often, and the winner is the first minimum."""
+    g = torch.Generator().manual_seed(7 + direction)
+    raw = torch.randint(0, 3, (1, 37, 5, 90), generator=g).float()
+    fill_invalid(raw, None, 2.0)
+    left, right = (torch.randint(0, 2, (1, 5, 90), generator=g).float() for _ in range(2))
+    params = (1.0, 2.0, 1.0, 1.0, 1.0, 0.5)  # P1 = 1, P2 = 2 whatever the gradients
+    vol = classic_views(raw, 1)[0 if direction < 0 else 1]
+    expected = sgm_reference(vol.numpy(), left.numpy(), right.numpy(), direction, *params)
+    ties = (expected == expected.min(axis=1, keepdims=True)).sum(axis=1)
+    assert (ties > 1).mean() > 0.05  # the case is one of ties
+    disp, _ = select_view(raw, None, left, right, direction, SemiGlobalMatching(*params), 1, backend="native")
+    np.testing.assert_array_equal(disp.numpy(), wta_reference(expected))
+
+
+@NATIVE
 @pytest.mark.parametrize("threads", [1, 2, 3])
 @pytest.mark.parametrize("direction", [-1, 1])
 def test_native_tiles_of_a_wide_volume_match_reference(threads: int, direction: int) -> None:

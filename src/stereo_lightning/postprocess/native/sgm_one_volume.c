@@ -107,6 +107,30 @@ static inline __attribute__((always_inline)) float min_of(const float *x, int n)
     return low;
 }
 
+/* The index of the first minimum of x[0 .. n - 1] and the minimum, as the scalar scan `if (x[d] < low)` from
+ * low = x[0] gives them (NaNs are never taken; a NaN at 0 is): a vector minimum, then a search for its first
+ * occurrence 16 at a time, with no loop-carried compare-and-move chain (4-5 cycles per disparity). */
+static inline int first_argmin(const float *x, int n, float *low_out) {
+    float low = x[0];
+    if (low == low) {
+        float rest = min_of(x, n);
+        low = rest < low ? rest : low;
+    }
+    int d = 0;
+    if (low == low) {
+        for (; d + 16 <= n; d += 16) {
+            int hit = 0;
+#pragma omp simd reduction(| : hit)
+            for (int k = 0; k < 16; ++k) hit |= x[d + k] == low;
+            if (hit) break;
+        }
+        while (d < n && x[d] != low) ++d;
+        if (d == n) d = 0;
+    }
+    *low_out = low;
+    return d;
+}
+
 /* One step; acc receives 0.25 * (cur - shift) where shift is min(cur) (normalize) or 0. */
 static inline __attribute__((always_inline)) void h_step(float *restrict cur, const float *restrict prev,
                                                          const float *restrict cost, float *restrict acc,
@@ -202,14 +226,8 @@ static void horizontal_row(const volume_view *v, size_t base, int y, const float
     }
     /* winner-takes-all (first minimum), and the shift of the stored row */
     for (int x = 0; x < width; ++x) {
-        const float *a = acc + (size_t)x * n_disp;
-        float low = a[0];
-        int arg = 0;
-        for (int d = 1; d < n_disp; ++d)
-            if (a[d] < low) {
-                low = a[d];
-                arg = d;
-            }
+        float low;
+        int arg = first_argmin(acc + (size_t)x * n_disp, n_disp, &low);
         disp_row[x] = (float)arg;
         c[x] = normalize ? low : 0.0f;
     }
