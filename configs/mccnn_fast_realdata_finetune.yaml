@@ -2,8 +2,8 @@
 # `pip install --no-deps mccnn==1.4.1` for the starting weights only) on every Middlebury scene of
 # ../shared/realdata/scenes.json outside a validation split chosen by family (siblings together), within a
 # 60-minute budget on 2 CPU cores. Its result ships as the pretrained name `sl_fast_mb` (docs/pretrained.md):
-#   OMP_NUM_THREADS=1 stereo-lightning fit --config configs/mccnn_fast_realdata_finetune.yaml --seed_everything 3 \
-#     --data.init_args.seed 3 --trainer.logger.init_args.name seed3
+#   OMP_NUM_THREADS=1 stereo-lightning fit --config configs/mccnn_fast_realdata_finetune.yaml --seed_everything 2 \
+#     --data.init_args.seed 2 --trainer.logger.init_args.name seed2
 #   stereo-lightning test --config configs/mb_mccnn_fast.yaml --model.pretrained null --model.checkpoint <ckpt> \
 #     --data.manifest ../shared/realdata/scenes.json --data.include '<the val_ids below as one regex>'
 # (docs/training.md, "The shipped fine-tuning", has the numbers and the exact commands.)
@@ -19,11 +19,11 @@
 #
 # Schedule. BudgetSchedule (stereo_lightning.tasks.schedules), stepped every SGD step: a linear warm-up over the
 # first 2 % of the budget, then a cosine from lr 1e-3 to 1e-5 at its end. It follows the tighter of max_steps
-# (12000 steps of 64 positions) and max_time (50 minutes of training): on a loaded machine the time budget ends the
-# run first and the schedule still anneals to its end (the steps reached are in the log). 12000 steps are 15
+# (20000 steps of 64 positions) and max_time (58 minutes of training): on a loaded machine the time budget ends the
+# run first and the schedule still anneals to its end (the steps reached are in the log). 20000 steps are 26
 # minutes at one thread on an idle core (13 steps/s); with two runs side by side on the 2-core machine the seeds of
-# docs/training.md reached the 12000 steps in 16-27 minutes (7-12 steps/s); on a machine loaded to 6-10 an earlier
-# set of runs got 2-5 steps/s and stopped at 3845-7145 steps by max_time.
+# docs/training.md reached them in 29-30 minutes (11 steps/s). The gain grows with the steps: 12000-step runs
+# gained 0.49-0.50 points (ALL), 3845-7145-step runs (stopped by max_time on a loaded machine) 0.37-0.45.
 # Validation. None during the run (limit_val_batches: 0): the result is last.ckpt, the end of the cosine, scored
 # through the whole pipeline with `test` (above). WTA bad-2 is a poor guide to the pipeline's error here
 # (docs/training.md), and a whole-pipeline validation of the 11 pairs costs 3.5-6 minutes at that load; to select
@@ -32,11 +32,11 @@
 # monitor (val/bad, the WTA number; monitor val/pipeline_bad2 to keep the pipeline's best) next to last.ckpt.
 seed_everything: 1
 trainer:
-  max_steps: 12000                  # the budget (SGD steps of 64 positions); the schedule follows it
+  max_steps: 20000                  # the budget (SGD steps of 64 positions); the schedule follows it
   max_epochs: -1                    # no epoch budget: max_steps (or max_time) ends the run
-  max_time: "00:00:50:00"           # the cap; the schedule follows it instead when it is the tighter budget
+  max_time: "00:00:58:00"           # the cap; the schedule follows it instead when it is the tighter budget
   limit_val_batches: 0              # no validation during the run: the result is last.ckpt (header)
-  val_check_interval: 3000          # with --trainer.limit_val_batches 1.0: validate every 3000 steps
+  val_check_interval: 5000          # with --trainer.limit_val_batches 1.0: validate every 5000 steps
   check_val_every_n_epoch: null
   num_sanity_val_steps: 0
   log_every_n_steps: 50

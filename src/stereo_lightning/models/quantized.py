@@ -101,8 +101,8 @@ SHIPPED_CALIBRATIONS: dict[str, TowerCalibration] = {
     "fd9c7bc9dd721302": TowerCalibration(  # mccnn_fast_mb (the CNES MC-CNN fast Middlebury weights)
         "fd9c7bc9dd721302", (0.040083971, 0.037757456, 0.018307446, 0.01069048, 0.012014343), (0, 0, 0, 0, 63),
         f"mccnn_fast_mb: both views of {_CALIBRATION_PAIRS}"),
-    "b77e02692c298159": TowerCalibration(  # sl_fast_mb (shipped)
-        "b77e02692c298159", (0.040171012, 0.03947952, 0.019661644, 0.00880446, 0.010105249), (0, 0, 0, 0, 63),
+    "252cbf8695b321af": TowerCalibration(  # sl_fast_mb (shipped)
+        "252cbf8695b321af", (0.040122114, 0.039213423, 0.017222855, 0.0085664, 0.009843139), (0, 0, 0, 0, 64),
         f"sl_fast_mb: both views of {_CALIBRATION_PAIRS}"),
 }
 
