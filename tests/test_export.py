@@ -64,7 +64,8 @@ def _metadata(path: Path, fmt: str) -> dict[str, object]:
 
 @pytest.mark.skipif(not HAS_MCCNN, reason=f"the CNES 'mccnn' package is not installed (`{MCCNN_PIP_HINT}`)")
 @pytest.mark.parametrize("fmt", FORMATS)
-def test_mccnn_fast_mb_tower(tmp_path: Path, fmt: str) -> None:
+def test_mccnn_fast_mb_tower(tmp_path: Path, fmt: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("STEREO_LIGHTNING_TOWER_PRECISION", "float")  # the exported graph is the float tower
     out = tmp_path / f"fast.{fmt}"
     graphs = export_network("mccnn_fast_mb", fmt, out)  # type: ignore[arg-type]
     assert [g.graph for g in graphs] == ["tower"] and not decision_path(out).exists()

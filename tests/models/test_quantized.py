@@ -129,3 +129,56 @@ def test_shipped_calibration_fits_the_pretrained_weights(name: str) -> None:
     digest = weights_digest(net)
     assert digest in SHIPPED_CALIBRATIONS
     assert len(SHIPPED_CALIBRATIONS[digest].scales) == len(net.convs)
+
+
+def test_auto_takes_int8_only_for_calibrated_cpu_fast_towers(monkeypatch, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The default: int8 where a calibration of these weights exists, the float tower elsewhere (no error)."""
+    monkeypatch.delenv(PRECISION_ENV, raising=False)
+    monkeypatch.delenv(CALIBRATION_ENV, raising=False)
+    net = _net(4)
+    assert int8_tower(net) is None  # no calibration of these weights: float
+    path = tmp_path / "c.json"
+    calibrate_tower(net, _images(3)).save(path)
+    monkeypatch.setenv(CALIBRATION_ENV, str(path))
+    tower = int8_tower(net)
+    assert tower is not None and int8_tower(net) is tower
+    monkeypatch.setenv(PRECISION_ENV, "float")
+    assert int8_tower(net) is None  # the float reference on request
+    monkeypatch.setenv(PRECISION_ENV, "auto")
+    accurate = MCCNNAccurate(num_layers=2, num_features=8, fc_layers=1, fc_units=8)
+    assert int8_tower(accurate) is None  # not a plain fast tower: float, no error
+    left, right = _images(2, seed=3)
+    accurate.cost_volume(left, right, 4)
+
+
+def test_auto_falls_back_to_float_with_a_warning_where_int8_cannot_be_built(monkeypatch, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import stereo_lightning.models.quantized as quantized
+
+    net = _net(3, seed=4)
+    path = tmp_path / "c.json"
+    calibrate_tower(net, _images(2)).save(path)
+    monkeypatch.setenv(CALIBRATION_ENV, str(path))
+    monkeypatch.setenv(PRECISION_ENV, "auto")
+    monkeypatch.setattr(quantized, "_AUTO_FAILED", [])
+
+    def broken(*_: object) -> None:
+        raise ImportError("no torch.ao.quantization here")
+
+    monkeypatch.setattr(quantized, "build_int8_tower", broken)
+    with pytest.warns(UserWarning, match="float tower runs instead"):
+        assert int8_tower(net) is None
+    assert int8_tower(net) is None  # remembered: no second attempt, no second warning
+    monkeypatch.setenv(PRECISION_ENV, "int8")
+    with pytest.raises(ImportError):
+        int8_tower(net)  # an explicit int8 does not fall back
+
+
+@pytest.mark.parametrize("name", ["sl_fast_mb", "mccnn_fast_mb"])
+def test_auto_runs_the_shipped_weights_in_int8(name: str, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from stereo_lightning.models.loading import load_matching_network
+
+    if name.startswith("mccnn"):
+        pytest.importorskip("mc_cnn", reason="the CNES weights come with the optional mccnn package")
+    monkeypatch.delenv(PRECISION_ENV, raising=False)
+    monkeypatch.delenv(CALIBRATION_ENV, raising=False)
+    assert int8_tower(load_matching_network(name)) is not None

@@ -1,4 +1,11 @@
-"""int8 inference of a plain convolution tower (MC-CNN fast), opt-in: ``STEREO_LIGHTNING_TOWER_PRECISION=int8``.
+"""int8 inference of a plain convolution tower (MC-CNN fast), the CPU default where a calibration exists.
+
+``STEREO_LIGHTNING_TOWER_PRECISION`` picks it: ``auto`` (default) runs the int8 tower for a network it applies to
+(below) whose weights have a calibration (shipped, or the file of ``STEREO_LIGHTNING_TOWER_CALIBRATION``) and the
+float tower for every other network; ``int8`` requires it (an error where it does not apply); ``float`` is the
+float reference. On the project's Middlebury dev pairs the int8 towers change the mean bad-2 of the whole fast
+pipeline by +0.003 (``sl_fast_mb``) and +0.016 points (``mccnn_fast_mb``), and cut the fast KITTI pair's time on
+2 AVX2 cores by about a fifth (``docs/benchmarks.md``).
 
 The full-image description tower of :class:`~stereo_lightning.models.matching.mccnn.MCCNNFast` (3×3 convolutions
 with ReLU between them) runs as PyTorch's quantized convolutions (the ``x86`` engine: FBGEMM / oneDNN, AVX2 or
@@ -16,8 +23,10 @@ their weights; another network needs a calibration file (``STEREO_LIGHTNING_TOWE
 written by :meth:`TowerCalibration.save`).
 
 Where it applies: CPU networks whose tower is a plain stack of 3×3 stride-1 convolutions (``MCCNNFast``); elsewhere
-(CUDA, λ-ResMatch, the accurate networks' decision head) ``int8`` is refused with an :class:`InputError` naming the
-variable. The accuracy and speed on this project's pairs are in ``docs/benchmarks.md``.
+(CUDA, λ-ResMatch, the accurate networks' decision head) ``auto`` takes the float tower and ``int8`` is refused with
+an :class:`InputError` naming the variable. ``auto`` also falls back to the float tower, with a warning, where this
+torch build cannot run the quantized convolutions (``torch.ao.quantization`` is deprecated upstream). The accuracy
+and speed on this project's pairs are in ``docs/benchmarks.md``.
 """
 
 from __future__ import annotations
@@ -43,13 +52,14 @@ __all__ = ["CALIBRATION_ENV", "PRECISION_ENV", "SHIPPED_CALIBRATIONS", "TOWER_PR
            "TowerCalibration", "build_int8_tower", "calibrate_tower", "int8_tower", "supports_int8",
            "tower_precision", "weights_digest"]
 
-#: Environment variable selecting the tower precision of the CPU fast networks: ``float`` (default) or ``int8``.
+#: Environment variable selecting the tower precision of the CPU fast networks: ``auto`` (default), ``float`` or
+#: ``int8``.
 PRECISION_ENV = "STEREO_LIGHTNING_TOWER_PRECISION"
 #: Environment variable naming a calibration file (:meth:`TowerCalibration.save`) for networks not in
 #: :data:`SHIPPED_CALIBRATIONS`.
 CALIBRATION_ENV = "STEREO_LIGHTNING_TOWER_CALIBRATION"
 #: Accepted values of :data:`PRECISION_ENV`.
-TOWER_PRECISIONS: tuple[str, ...] = ("float", "int8")
+TOWER_PRECISIONS: tuple[str, ...] = ("auto", "float", "int8")
 _ENGINE = "x86"
 
 
@@ -274,16 +284,18 @@ def build_int8_tower(network: nn.Module, calibration: TowerCalibration) -> Int8T
 
 
 def tower_precision() -> str:
-    """``$STEREO_LIGHTNING_TOWER_PRECISION`` (``float`` when unset).
+    """``$STEREO_LIGHTNING_TOWER_PRECISION`` (``auto`` when unset).
 
     Raises:
-        InputError: a value other than ``float`` / ``int8``.
+        InputError: a value other than ``auto`` / ``float`` / ``int8``.
     """
-    value = os.environ.get(PRECISION_ENV, "").strip().lower() or "float"
+    value = os.environ.get(PRECISION_ENV, "").strip().lower() or "auto"
     return check_choice(value, TOWER_PRECISIONS, PRECISION_ENV, "the matching network")
 
 
 _CACHE: weakref.WeakKeyDictionary[nn.Module, tuple[str, str, Int8Tower]] = weakref.WeakKeyDictionary()
+#: The error of a failed ``auto`` build in this process (then ``auto`` keeps to the float tower).
+_AUTO_FAILED: list[str] = []
 
 
 def _calibration_for(network: nn.Module, digest: str) -> TowerCalibration:
@@ -301,17 +313,35 @@ def _calibration_for(network: nn.Module, digest: str) -> TowerCalibration:
 def int8_tower(network: nn.Module) -> Int8Tower | None:
     """The int8 tower to use for ``network``'s full-image descriptors, or ``None`` for the float tower.
 
-    ``None`` unless ``$STEREO_LIGHTNING_TOWER_PRECISION`` is ``int8``. The tower is built once per network and
-    calibration (cached; rebuilt when the weights change).
+    ``$STEREO_LIGHTNING_TOWER_PRECISION``: ``float`` gives ``None``; ``auto`` (default) the int8 tower where it
+    applies (:func:`supports_int8`) and a calibration of these weights exists, else ``None``; ``int8`` the int8
+    tower. The tower is built once per network and calibration (cached; rebuilt when the weights change).
 
     Raises:
         InputError: ``int8`` for a network or device where it does not apply, or without a calibration.
     """
-    if tower_precision() != "int8":
+    precision = tower_precision()
+    if precision == "float":
         return None
+    if precision == "auto":
+        if not supports_int8(network) or _AUTO_FAILED:
+            return None
+        if not os.environ.get(CALIBRATION_ENV, "").strip() and weights_digest(network) not in SHIPPED_CALIBRATIONS:
+            return None
+        try:
+            return _int8_tower(network)
+        except (ImportError, AttributeError, RuntimeError, NotImplementedError) as err:
+            _AUTO_FAILED.append(repr(err))
+            warnings.warn(f"{PRECISION_ENV}=auto: the int8 tower could not be built here ({err!r}); the float "
+                          f"tower runs instead (set {PRECISION_ENV}=float to silence this)", stacklevel=2)
+            return None
     if not supports_int8(network):
         raise InputError(f"{PRECISION_ENV}=int8 applies to MC-CNN-fast-like towers (3x3 convolutions) on an x86 "
                          f"CPU; this {type(network).__name__} is not one (unset the variable)")
+    return _int8_tower(network)
+
+
+def _int8_tower(network: nn.Module) -> Int8Tower:
     digest = weights_digest(network)
     source = os.environ.get(CALIBRATION_ENV, "").strip()
     cached = _CACHE.get(network)
