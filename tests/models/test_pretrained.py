@@ -250,7 +250,8 @@ def test_fast_descriptors_and_patch_cost_equal_the_package() -> None:
 
 
 @needs_mccnn
-def test_fast_cost_volume_equals_the_package_kernel() -> None:
+def test_fast_cost_volume_equals_the_package_kernel(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("STEREO_LIGHTNING_TOWER_PRECISION", "float")  # the package's kernel is the float tower's
     bind = pytest.importorskip("mc_cnn.cost_volume_cpp.cost_volume_bind", reason="mccnn cost-volume kernel missing")
     pkg = _package_fast()
     net = load_mccnn_pretrained("fast")
