@@ -182,3 +182,16 @@ def test_auto_runs_the_shipped_weights_in_int8(name: str, monkeypatch) -> None: 
     monkeypatch.delenv(PRECISION_ENV, raising=False)
     monkeypatch.delenv(CALIBRATION_ENV, raising=False)
     assert int8_tower(load_matching_network(name)) is not None
+
+
+def test_auto_ignores_a_calibration_file_of_other_weights(monkeypatch, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.setenv(PRECISION_ENV, "auto")
+    other, net = _net(3, seed=5), _net(3, seed=6)
+    path = tmp_path / "other.json"
+    calibrate_tower(other, _images(2)).save(path)
+    monkeypatch.setenv(CALIBRATION_ENV, str(path))
+    assert int8_tower(other) is not None
+    assert int8_tower(net) is None  # not its weights: the float tower, no error
+    monkeypatch.setenv(PRECISION_ENV, "int8")
+    with pytest.raises(InputError, match="calibration is of weights"):
+        int8_tower(net)

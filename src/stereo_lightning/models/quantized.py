@@ -298,12 +298,21 @@ _CACHE: weakref.WeakKeyDictionary[nn.Module, tuple[str, str, Int8Tower]] = weakr
 _AUTO_FAILED: list[str] = []
 
 
-def _calibration_for(network: nn.Module, digest: str) -> TowerCalibration:
+def _calibration_for(network: nn.Module, digest: str, strict: bool = True) -> TowerCalibration | None:
+    """The calibration of ``$STEREO_LIGHTNING_TOWER_CALIBRATION``, else the shipped one of these weights.
+
+    ``strict`` (``int8``): the file whatever weights it is of (a mismatch is refused by :func:`build_int8_tower`)
+    and an error without any; otherwise (``auto``) only a calibration of these weights, or ``None``.
+    """
     path = os.environ.get(CALIBRATION_ENV, "").strip()
     if path:
-        return TowerCalibration.load(path)
+        calibration = TowerCalibration.load(path)
+        if strict or calibration.digest == digest:
+            return calibration
     if digest in SHIPPED_CALIBRATIONS:
         return SHIPPED_CALIBRATIONS[digest]
+    if not strict:
+        return None
     raise InputError(f"{PRECISION_ENV}=int8: no calibration for the weights of this {type(network).__name__} "
                      f"(digest {digest}; shipped: {', '.join(sorted(SHIPPED_CALIBRATIONS)) or 'none'}): write one "
                      f"with stereo_lightning.models.quantized.calibrate_tower(...).save(path) and set "
@@ -314,8 +323,10 @@ def int8_tower(network: nn.Module) -> Int8Tower | None:
     """The int8 tower to use for ``network``'s full-image descriptors, or ``None`` for the float tower.
 
     ``$STEREO_LIGHTNING_TOWER_PRECISION``: ``float`` gives ``None``; ``auto`` (default) the int8 tower where it
-    applies (:func:`supports_int8`) and a calibration of these weights exists, else ``None``; ``int8`` the int8
-    tower. The tower is built once per network and calibration (cached; rebuilt when the weights change).
+    applies (:func:`supports_int8`) and a calibration of these weights exists (the file of
+    ``$STEREO_LIGHTNING_TOWER_CALIBRATION`` when it is of these weights, else a shipped one), else ``None``;
+    ``int8`` the int8 tower. The tower is built once per network and calibration (cached; rebuilt when the weights
+    change).
 
     Raises:
         InputError: ``int8`` for a network or device where it does not apply, or without a calibration.
@@ -323,31 +334,31 @@ def int8_tower(network: nn.Module) -> Int8Tower | None:
     precision = tower_precision()
     if precision == "float":
         return None
-    if precision == "auto":
-        if not supports_int8(network) or _AUTO_FAILED:
-            return None
-        if not os.environ.get(CALIBRATION_ENV, "").strip() and weights_digest(network) not in SHIPPED_CALIBRATIONS:
-            return None
-        try:
-            return _int8_tower(network)
-        except (ImportError, AttributeError, RuntimeError, NotImplementedError) as err:
-            _AUTO_FAILED.append(repr(err))
-            warnings.warn(f"{PRECISION_ENV}=auto: the int8 tower could not be built here ({err!r}); the float "
-                          f"tower runs instead (set {PRECISION_ENV}=float to silence this)", stacklevel=2)
-            return None
+    strict = precision == "int8"
     if not supports_int8(network):
+        if not strict:
+            return None
         raise InputError(f"{PRECISION_ENV}=int8 applies to MC-CNN-fast-like towers (3x3 convolutions) on an x86 "
                          f"CPU; this {type(network).__name__} is not one (unset the variable)")
-    return _int8_tower(network)
-
-
-def _int8_tower(network: nn.Module) -> Int8Tower:
+    if not strict and _AUTO_FAILED:
+        return None
     digest = weights_digest(network)
+    calibration = _calibration_for(network, digest, strict)
+    if calibration is None:
+        return None
     source = os.environ.get(CALIBRATION_ENV, "").strip()
     cached = _CACHE.get(network)
     if cached is not None and cached[0] == digest and cached[1] == source:
         return cached[2]
-    tower = build_int8_tower(network, _calibration_for(network, digest))
+    try:
+        tower = build_int8_tower(network, calibration)
+    except (ImportError, AttributeError, RuntimeError, NotImplementedError) as err:
+        if strict:
+            raise
+        _AUTO_FAILED.append(repr(err))
+        warnings.warn(f"{PRECISION_ENV}=auto: the int8 tower could not be built here ({err!r}); the float "
+                      f"tower runs instead (set {PRECISION_ENV}=float to silence this)", stacklevel=2)
+        return None
     _CACHE[network] = (digest, source, tower)
     return tower
 
