@@ -132,5 +132,6 @@ class StartCheckpoint(Callback):
             with atomic_path(target) as tmp:
                 shutil.copyfile(chosen, tmp)
         self.selected = {"path": str(target), "kind": kind, "source": chosen, "score": best, "baseline": baseline}
-        rank_zero_info(f"StartCheckpoint: selected {kind} ({Path(chosen).name}): validation {self.monitor} "
-                       f"{best:.3f} vs winner-takes-all {baseline:.3f} (min_gain {self.min_gain:g}) -> {target}")
+        rank_zero_info(f"StartCheckpoint: selected {kind} ({Path(chosen).name}): the best trained checkpoint's "
+                       f"validation {self.monitor} {best:.3f} vs winner-takes-all {baseline:.3f} "
+                       f"(min_gain {self.min_gain:g}) -> {target}")

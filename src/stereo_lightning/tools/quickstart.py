@@ -49,8 +49,8 @@ def _checkpoint(cli: Any) -> str:
 
     for cb in cli.trainer.callbacks:
         if isinstance(cb, StartCheckpoint) and cb.selected is not None:
-            print(f"kept: the {cb.selected['kind']} checkpoint (validation bad {cb.selected['score']:.2f} % vs "
-                  f"winner-takes-all {cb.selected['baseline']:.2f} %)")
+            print(f"kept: the {cb.selected['kind']} checkpoint (the trained GDN's best validation bad "
+                  f"{cb.selected['score']:.2f} % vs winner-takes-all {cb.selected['baseline']:.2f} %)")
             return str(cb.selected["path"])
     callbacks = cli.trainer.checkpoint_callbacks
     last = [cb.last_model_path for cb in callbacks if getattr(cb, "last_model_path", "")]
