@@ -167,6 +167,9 @@ def main() -> None:
     results: dict[str, list[dict[str, Any]]] = {load: [] for load in args.load}
     with tempfile.TemporaryDirectory(prefix="bench_predict_") as tmp:
         work = Path(tmp)
+        # one untimed run first: the native kernels' first build (a fresh STEREO_LIGHTNING_CACHE or a new
+        # STEREO_LIGHTNING_NATIVE_MARCH) would otherwise land in the first measurement's small run
+        run_predict(config, write_manifest(work, args.pair, 1), work, args.extra)
         for _ in range(args.repeats):
             for load in args.load:
                 competitor = None
