@@ -343,13 +343,13 @@ def int8_tower(network: nn.Module) -> Int8Tower | None:
     if not strict and _AUTO_FAILED:
         return None
     digest = weights_digest(network)
-    calibration = _calibration_for(network, digest, strict)
-    if calibration is None:
-        return None
     source = os.environ.get(CALIBRATION_ENV, "").strip()
     cached = _CACHE.get(network)
     if cached is not None and cached[0] == digest and cached[1] == source:
-        return cached[2]
+        return cached[2]  # built for these weights and calibration source: no file read per pair
+    calibration = _calibration_for(network, digest, strict)
+    if calibration is None:
+        return None
     try:
         tower = build_int8_tower(network, calibration)
     except (ImportError, AttributeError, RuntimeError, NotImplementedError) as err:

@@ -64,7 +64,7 @@ builds, else the tensor code), ``torch`` (the tensor code, every device) or ``na
 
 _SOURCES = ("sgm.c", "sgm_one_volume.c", "sgm_int16.c", "cbca.c", "refine.c", "dot_volume.c")
 _HEADERS = ("sgm_common.h", "one_volume_view.h", "team.h")
-_FLAGS = ("-O3", "-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
+_FLAGS = ("-fopenmp", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")  # after -O3 and -march (build_flags)
 _MARCH_VARIABLE = "STEREO_LIGHTNING_NATIVE_MARCH"
 
 _lock = threading.Lock()
@@ -101,7 +101,7 @@ def build_flags() -> tuple[str, ...]:
     if not march.replace("-", "").replace("_", "").replace(".", "").isalnum():
         raise InputError(f"{_MARCH_VARIABLE}={march!r}: expected a target name of the C compiler's -march "
                          "(e.g. native, x86-64-v3, znver4)")
-    return ("-O3", f"-march={march}", *_FLAGS[1:])
+    return ("-O3", f"-march={march}", *_FLAGS)
 
 
 def _build(compiler: str) -> Path:
